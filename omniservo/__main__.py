@@ -1,0 +1,5 @@
+import sys
+
+from omniservo.cli import main
+
+sys.exit(main())

@@ -1,0 +1,2 @@
+"""Omnidirectional vision: catadioptric camera models, epipolar geometry on the sphere,
+features, frame sources and the vision process."""
