@@ -1,0 +1,749 @@
+"""Epipolar geometry on the sphere: relative pose from unit bearing vectors, epipoles, servo outputs, arcs.
+
+Conventions (pinned by ``tests/test_epipolar*.py``)
+--------------------------------------------------
+* Rays are unit 3-vectors in the robot BODY frame (REP 103: x forward, y left, z up), see
+  :meth:`vision.camera.UnifiedCamera.lift_body`.
+* View 1 = the goal, view 2 = the current view, ``x2 = R x1 + t`` (as PoseLib and pycolmap), ``E = [t]x R``,
+  ``x2^T E x1 = 0``.
+* Epipoles: ``e1 = -R^T t / |t|`` is the epipole in view 1 (goal body frame) pointing TOWARD camera 2's centre
+  (the current position); ``e2 = +t / |t|`` is the epipole in view 2 (current body frame) pointing TOWARD
+  camera 1's centre (the goal). Their antipodes are the other intersections of the baseline with the sphere.
+* World frame = the goal robot frame of the paper, goal pose ``(0, 0, pi/2)``, poses ``(x, y, theta)``.
+  Servo outputs by their geometric meaning: ``y2 = atan2(x, y)``, ``y1 = wrap(y2 + theta - pi/2)``.
+
+Residuals are measured on the sphere: the first-order (Sampson) distance of a correspondence to the epipolar
+constraint, with the gradients projected on the tangent planes of both rays, in radians.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "Quality",
+    "RelativePose",
+    "arc_lengths",
+    "arc_lengths_px",
+    "epipolar_conic_px",
+    "epipolar_great_circle",
+    "essential_from_pose",
+    "estimate_relative_pose",
+    "geometric_outputs",
+    "relative_pose_from_poses",
+    "robust_mean",
+    "sampson_residuals",
+    "servo_outputs",
+    "servo_outputs_from_pose",
+    "wrap_angle",
+]
+
+
+class Quality(StrEnum):
+    """How far an estimate can be trusted."""
+
+    GOOD = "good"
+    SHORT_BASELINE = "short_baseline"  # parallax of the inliers too small: the epipoles are noise-dominated
+    TOO_FEW_INLIERS = "too_few_inliers"
+    PLANAR_SCENE = "planar_scene"  # inlier points lie on one plane: E is ambiguous (twisted pair)
+    DEGENERATE = "degenerate"  # the data do not determine E (e.g. all rays in the plane of motion)
+
+
+@dataclass(frozen=True)
+class RelativePose:
+    """A relative pose ``x2 = R x1 + t`` (view 1 = goal, view 2 = current, body frames) estimated from rays.
+
+    ``E`` (3x3, unit Frobenius norm, ``E = [t]x R``), ``R`` (3x3), ``t`` (unit 3-vector; the sign chosen by
+    positive depths along the rays), ``inliers`` (bool mask over the input correspondences), ``n_inliers``,
+    ``e1`` = ``-R^T t`` (view 1, pointing toward camera 2's centre), ``e2`` = ``+t`` (view 2, pointing toward
+    camera 1's centre), residual statistics over the inliers in radians on the sphere (``residual_median``,
+    ``residual_rms``, ``sigma``: a robust noise scale), ``parallax_median`` (rad: median angle between
+    ``R x1`` and ``x2`` over the inliers), ``quality``, ``method``, ``iterations`` (hypotheses drawn).
+    """
+
+    E: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+    inliers: np.ndarray
+    n_inliers: int
+    e1: np.ndarray
+    e2: np.ndarray
+    residual_median: float
+    residual_rms: float
+    sigma: float
+    parallax_median: float
+    quality: Quality
+    method: str
+    iterations: int
+
+    @property
+    def ok(self) -> bool:
+        """``quality == "good"``."""
+        return self.quality is Quality.GOOD
+
+
+# ------------------------------------------------------------------------------------------ small helpers
+def wrap_angle(a: Any) -> Any:
+    """Wrap angles (rad) to (-pi, pi]."""
+    w = np.pi - np.mod(np.pi - np.asarray(a, dtype=np.float64), 2.0 * np.pi)
+    return float(w) if np.ndim(w) == 0 else w
+
+
+def _rz(phi: float) -> np.ndarray:
+    c, s = math.cos(phi), math.sin(phi)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _so3_exp(w: np.ndarray) -> np.ndarray:
+    th = float(np.linalg.norm(w))
+    K = _skew(w)
+    if th < 1e-12:
+        return np.eye(3) + K
+    return np.eye(3) + math.sin(th) / th * K + (1.0 - math.cos(th)) / th**2 * (K @ K)
+
+
+def essential_from_pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """``E = [t]x R`` normalised to unit Frobenius norm."""
+    E = _skew(np.asarray(t, dtype=np.float64)) @ np.asarray(R, dtype=np.float64)
+    n = np.linalg.norm(E)
+    return E / n if n > 0 else E
+
+
+def _check_rays(rays1: Any, rays2: Any, minimal: int) -> tuple[np.ndarray, np.ndarray]:
+    x1 = np.asarray(rays1, dtype=np.float64)
+    x2 = np.asarray(rays2, dtype=np.float64)
+    for name, x in (("rays1", x1), ("rays2", x2)):
+        if x.ndim != 2 or x.shape[1] != 3:
+            raise ValueError(f"{name}: expected an array of shape (N, 3), got shape {x.shape}")
+    if x1.shape != x2.shape:
+        raise ValueError(f"rays1 and rays2: expected the same shape (one row per correspondence), "
+                         f"got {x1.shape} and {x2.shape}")
+    if x1.shape[0] < minimal:
+        raise ValueError(f"rays1/rays2: need at least {minimal} correspondences, got {x1.shape[0]}")
+    for name, x in (("rays1", x1), ("rays2", x2)):
+        bad = ~np.all(np.isfinite(x), axis=1)
+        if bad.any():
+            raise ValueError(f"{name}: non-finite values in row(s) {np.flatnonzero(bad)[:10].tolist()}")
+        n = np.linalg.norm(x, axis=1)
+        zero = n < 1e-12
+        if zero.any():
+            raise ValueError(f"{name}: zero-length ray(s) in row(s) {np.flatnonzero(zero)[:10].tolist()}")
+    x1 = x1 / np.linalg.norm(x1, axis=1)[:, None]
+    x2 = x2 / np.linalg.norm(x2, axis=1)[:, None]
+    return np.ascontiguousarray(x1), np.ascontiguousarray(x2)
+
+
+def sampson_residuals(E: np.ndarray, rays1: np.ndarray, rays2: np.ndarray) -> np.ndarray:
+    """Signed first-order distance on the sphere (rad) of each correspondence to ``x2^T E x1 = 0``.
+
+    ``E`` may be one (3, 3) matrix -> (N,), or a stack (M, 3, 3) -> (M, N). The gradients are projected on the
+    tangent planes of the unit rays, so the value is the angular displacement (split over both rays) that puts
+    the pair on the constraint."""
+    E = np.asarray(E, dtype=np.float64)
+    single = E.ndim == 2
+    Es = E[None] if single else E
+    Ex1 = np.matmul(Es, rays1.T)  # (M, 3, N)
+    Etx2 = np.matmul(np.swapaxes(Es, 1, 2), rays2.T)  # (M, 3, N)
+    c = np.einsum("mkn,nk->mn", Ex1, rays2)
+    den = np.sum(Ex1 * Ex1, axis=1) + np.sum(Etx2 * Etx2, axis=1) - 2.0 * c * c
+    r = c / np.sqrt(np.maximum(den, 1e-300))
+    return r[0] if single else r
+
+
+def _depths(R: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares depths (l1, l2) with ``l2 x2 ~= l1 R x1 + t`` for unit rays."""
+    a = x1 @ R.T
+    c = np.sum(a * x2, axis=1)
+    at = a @ t
+    bt = x2 @ t
+    det = np.maximum(1.0 - c * c, 1e-12)
+    l1 = (-at + c * bt) / det
+    l2 = (bt - c * at) / det
+    return l1, l2
+
+
+def _cheirality(R: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> int:
+    l1, l2 = _depths(R, t, x1, x2)
+    return int(np.count_nonzero((l1 > 0) & (l2 > 0))) - int(np.count_nonzero((l1 < 0) & (l2 < 0)))
+
+
+def robust_mean(values: Any, *, c: float = 1.345, iterations: int = 10) -> float:
+    """Huber M-estimate of the location of ``values`` (scale 1.4826 x MAD). NaNs ignored; NaN if empty."""
+    v = np.asarray(values, dtype=np.float64).ravel()
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return float("nan")
+    mu = float(np.median(v))
+    s = 1.4826 * float(np.median(np.abs(v - mu)))
+    if s <= 0:
+        return mu
+    for _ in range(iterations):
+        r = (v - mu) / s
+        w = np.minimum(1.0, c / np.maximum(np.abs(r), 1e-12))
+        mu_new = float(np.sum(w * v) / np.sum(w))
+        if abs(mu_new - mu) < 1e-12 * (1.0 + abs(mu)):
+            mu = mu_new
+            break
+        mu = mu_new
+    return mu
+
+
+# ---------------------------------------------------------------------------------- planar parametrisation
+# Planar motion: R = Rz(phi), t = (tx, ty, 0). E = [[0, 0, a], [0, 0, b], [c, d, 0]] with a = ty, b = -tx,
+# c = tx sin(phi) - ty cos(phi), d = tx cos(phi) + ty sin(phi): two degrees of freedom
+# (a^2 + b^2 = c^2 + d^2).
+def _planar_design(x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
+    return np.stack([x2[:, 0] * x1[:, 2], x2[:, 1] * x1[:, 2], x2[:, 2] * x1[:, 0], x2[:, 2] * x1[:, 1]],
+                    axis=1)
+
+
+def _planar_h(phi: np.ndarray, psi: np.ndarray) -> np.ndarray:
+    """(a, b, c, d) for R = Rz(phi), t = (cos psi, sin psi, 0); broadcasts, last axis = 4."""
+    tx, ty = np.cos(psi), np.sin(psi)
+    s, co = np.sin(phi), np.cos(phi)
+    return np.stack([ty, -tx, tx * s - ty * co, tx * co + ty * s], axis=-1)
+
+
+def _planar_decompose(h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest planar motion (phi, psi) of (a, b, c, d) rows (M, 4); psi: t's azimuth up to t's sign."""
+    a, b, c, d = h[..., 0], h[..., 1], h[..., 2], h[..., 3]
+    tx, ty = -b, a
+    cphi = tx * d - ty * c
+    sphi = tx * c + ty * d
+    return np.arctan2(sphi, cphi), np.arctan2(ty, tx)
+
+
+def _planar_residuals(h: np.ndarray, x1: np.ndarray, x2: np.ndarray,
+                      A: np.ndarray | None = None) -> np.ndarray:
+    """Sampson residuals (M, N) for planar hypotheses h (M, 4): the fast path of ``sampson_residuals``."""
+    if A is None:
+        A = _planar_design(x1, x2)
+    c = h @ A.T  # (M, N)
+    a, b, cc, dd = h[:, 0:1], h[:, 1:2], h[:, 2:3], h[:, 3:4]
+    z1, z2 = x1[:, 2][None, :], x2[:, 2][None, :]
+    e1z = cc * x1[:, 0][None, :] + dd * x1[:, 1][None, :]
+    e2z = a * x2[:, 0][None, :] + b * x2[:, 1][None, :]
+    den = (a * a + b * b) * z1 * z1 + e1z * e1z + (cc * cc + dd * dd) * z2 * z2 + e2z * e2z - 2.0 * c * c
+    return c / np.sqrt(np.maximum(den, 1e-300))
+
+
+def _planar_minimal(A: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """2-point minimal solver, vectorised over samples idx (K, 2) -> hypotheses (M, 4), <= 2 per sample."""
+    As = A[idx]  # (K, 2, 4)
+    _, _, vt = np.linalg.svd(As, full_matrices=True)
+    v1, v2 = vt[:, 2, :], vt[:, 3, :]
+    D = np.array([1.0, 1.0, -1.0, -1.0])
+    q11 = np.sum(v1 * v1 * D, axis=1)
+    q12 = np.sum(v1 * v2 * D, axis=1)
+    q22 = np.sum(v2 * v2 * D, axis=1)
+    # q(v1 + mu v2) = q11 + 2 mu q12 + mu^2 q22 = 0; and q(v2) = 0 when q22 = 0 (then mu = -q11 / (2 q12)).
+    disc = q12 * q12 - q11 * q22
+    ok = disc >= 0
+    sq = np.sqrt(np.where(ok, disc, 0.0))
+    hyps = []
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for sgn in (1.0, -1.0):
+            # stable form: mu = q11 / (-q12 -/+ sq)  (the roots of q22 mu^2 + 2 q12 mu + q11 = 0)
+            den = -q12 - sgn * sq
+            mu = q11 / den
+            h = v1 + mu[:, None] * v2
+            good = ok & np.isfinite(mu) & (np.abs(den) > 1e-15)
+            hyps.append(h[good])
+    H = np.concatenate(hyps, axis=0)
+    n = np.linalg.norm(H, axis=1)
+    return H[n > 0] / n[n > 0, None]
+
+
+def _planar_linear(A: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+    """Linear (>= 3 points) planar estimate: weighted least-squares null vector on planar motion."""
+    Aw = A if w is None else A * np.sqrt(w)[:, None]
+    _, _, vt = np.linalg.svd(Aw, full_matrices=False)
+    phi, psi = _planar_decompose(vt[-1][None, :])
+    return _planar_h(phi, psi)[0]
+
+
+# ------------------------------------------------------------------------------------ general (8-point)
+def _rank2(E: np.ndarray) -> np.ndarray:
+    """Project (M, 3, 3) matrices onto essential matrices (singular values 1, 1, 0), unit Frobenius norm."""
+    u, _, vt = np.linalg.svd(E)
+    S = np.array([1.0, 1.0, 0.0]) / math.sqrt(2.0)
+    return np.matmul(u * S[None, None, :], vt)
+
+
+def _general_design(x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
+    return (x2[:, :, None] * x1[:, None, :]).reshape(-1, 9)
+
+
+def _general_minimal(A: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    As = A[idx]  # (K, 8, 9)
+    _, _, vt = np.linalg.svd(As, full_matrices=True)
+    return _rank2(vt[:, -1, :].reshape(-1, 3, 3))
+
+
+def _general_linear(A: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+    Aw = A if w is None else A * np.sqrt(w)[:, None]
+    _, _, vt = np.linalg.svd(Aw, full_matrices=False)
+    return _rank2(vt[-1].reshape(1, 3, 3))[0]
+
+
+def _decompose_essential(E: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    u, _, vt = np.linalg.svd(E)
+    if np.linalg.det(u) < 0:
+        u = -u
+    if np.linalg.det(vt) < 0:
+        vt = -vt
+    W = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    t = u[:, 2]
+    R1 = u @ W @ vt
+    R2 = u @ W.T @ vt
+    return [(R1, t), (R1, -t), (R2, t), (R2, -t)]
+
+
+# ------------------------------------------------------------------------------------ robust machinery
+def _lm(
+    residual: Callable[[Any], np.ndarray],
+    apply: Callable[[Any, np.ndarray], Any],
+    state: Any,
+    n_params: int,
+    scale: float,
+    iterations: int = 20,
+) -> Any:
+    """Levenberg-Marquardt on a Cauchy-robustified cost (IRLS weights), central-difference Jacobian.
+
+    ``residual(state) -> (N,)`` residuals (rad); ``apply(state, delta) -> state``; ``scale``: Cauchy scale."""
+    c2 = scale * scale
+
+    def cost(r: np.ndarray) -> float:
+        return float(np.sum(np.log1p(r * r / c2)))
+
+    r = residual(state)
+    f = cost(r)
+    lam = 1e-3
+    h = 1e-6
+    for _ in range(iterations):
+        J = np.empty((r.size, n_params))
+        for k in range(n_params):
+            d = np.zeros(n_params)
+            d[k] = h
+            J[:, k] = (residual(apply(state, d)) - residual(apply(state, -d))) / (2 * h)
+        w = 1.0 / (1.0 + r * r / c2)
+        JtW = J.T * w
+        H = JtW @ J
+        g = JtW @ r
+        improved = False
+        for _ in range(6):
+            try:
+                delta = -np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), g)
+            except np.linalg.LinAlgError:
+                lam *= 10
+                continue
+            cand = apply(state, delta)
+            rc = residual(cand)
+            fc = cost(rc)
+            if fc < f:
+                state, r, improved = cand, rc, True
+                lam = max(lam / 10, 1e-9)
+                small = float(np.max(np.abs(delta))) < 1e-10 or (f - fc) < 1e-12 * max(f, 1e-300)
+                f = fc
+                break
+            lam *= 10
+        if not improved or small:
+            break
+    return state
+
+
+def _n_iterations(inlier_ratio: float, m: int, confidence: float) -> float:
+    p = inlier_ratio**m
+    if p <= 0:
+        return math.inf
+    if p >= 1:
+        return 0.0
+    return math.log(1.0 - confidence) / math.log(1.0 - p)
+
+
+def _sample(rng: np.random.Generator, n: int, k: int, m: int) -> np.ndarray:
+    """k random subsets of size m from range(n), each without repetition (K, m)."""
+    return np.argpartition(rng.random((k, n)), m, axis=1)[:, :m] if n > m else np.tile(np.arange(n), (k, 1))
+
+
+# --------------------------------------------------------------------------------------------- estimator
+def estimate_relative_pose(
+    rays1: Any,
+    rays2: Any,
+    *,
+    method: str = "planar",
+    rng: np.random.Generator | int | None = None,
+    threshold: float = 5e-3,
+    max_iterations: int = 2000,
+    min_iterations: int = 32,
+    confidence: float = 0.999,
+    batch: int = 64,
+    min_inliers: int = 12,
+    short_baseline_parallax: float = 0.01,
+    refine: bool = True,
+) -> RelativePose:
+    """Robust relative pose ``x2 = R x1 + t`` from rays of the same points (view 1 = goal, view 2 = current).
+
+    ``rays1``, ``rays2``: (N, 3) rays in the BODY frames of view 1 and view 2 (any length > 0, normalised
+    here). ``method``: ``"planar"`` (R = Rz(phi), t in the xy plane: 2-point minimal solver, 2 DoF) or
+    ``"general"`` (normalised linear 8-point with projection on rank 2). Either runs inside MSAC with local
+    optimisation (linear re-fit on the inliers) and a Sampson error on the sphere; ``threshold`` (rad) is the
+    inlier bound of that error. The best model is then refined on its inliers by Levenberg-Marquardt with
+    Cauchy M-estimator weights (``refine``). The sign of t (and, for the general method, the choice among the
+    four decompositions of E) is decided by positive depths along the rays.
+
+    ``rng``: a ``numpy.random.Generator`` or a seed (the result is deterministic for a given seed).
+    Raises ``ValueError`` for fewer correspondences than the minimal set, non-finite values, zero rays or
+    mismatched shapes. Degenerate data give a result whose ``quality`` says so (never a silent pose).
+    """
+    if method not in ("planar", "general"):
+        raise ValueError(f"method: expected 'planar' or 'general', got {method!r}")
+    if not (threshold > 0 and math.isfinite(threshold)):
+        raise ValueError(f"threshold: expected a positive number of radians, got {threshold!r}")
+    if max_iterations < 1:
+        raise ValueError(f"max_iterations: expected >= 1, got {max_iterations}")
+    m = 2 if method == "planar" else 8
+    x1, x2 = _check_rays(rays1, rays2, 3 if method == "planar" else 8)
+    gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    n = x1.shape[0]
+    th2 = threshold * threshold
+
+    if method == "planar":
+        A = _planar_design(x1, x2)
+
+        def minimal(idx: np.ndarray) -> np.ndarray:
+            return _planar_minimal(A, idx)
+
+        def resid(H: np.ndarray) -> np.ndarray:
+            return _planar_residuals(H, x1, x2, A)
+
+        def linear(w: np.ndarray) -> np.ndarray:
+            return _planar_linear(A, w)[None, :]
+    else:
+        A = _general_design(x1, x2)
+
+        def minimal(idx: np.ndarray) -> np.ndarray:
+            return _general_minimal(A, idx)
+
+        def resid(H: np.ndarray) -> np.ndarray:
+            return sampson_residuals(H, x1, x2)
+
+        def linear(w: np.ndarray) -> np.ndarray:
+            return _general_linear(A, w)[None]
+
+    best_h = None
+    best_score = math.inf
+    best_r = None
+    drawn = 0
+    needed = float(max_iterations)
+    while drawn < min(needed, max_iterations) or drawn < min_iterations:
+        k = min(batch, max_iterations - drawn) if drawn < max_iterations else 0
+        if k <= 0:
+            break
+        idx = _sample(gen, n, k, m)
+        drawn += k
+        H = minimal(idx)
+        if H.shape[0] == 0:
+            continue
+        R2 = resid(H) ** 2
+        scores = np.minimum(R2, th2).sum(axis=1)
+        j = int(np.argmin(scores))
+        if scores[j] < best_score:
+            h, r2, score = H[j : j + 1], R2[j], float(scores[j])
+            # local optimisation: weighted linear re-fit on the inliers, kept while it improves the score
+            for _ in range(4):
+                inl = r2 < th2
+                if np.count_nonzero(inl) < m + 2:
+                    break
+                w = np.where(inl, 1.0 - r2 / th2, 0.0) + 1e-9
+                hl = linear(w)
+                r2l = resid(hl)[0] ** 2
+                sl = float(np.minimum(r2l, th2).sum())
+                if sl < score - 1e-12:
+                    h, r2, score = hl, r2l, sl
+                else:
+                    break
+            if score < best_score:
+                best_h, best_r, best_score = h, r2, score
+                ratio = float(np.count_nonzero(best_r < th2)) / n
+                needed = _n_iterations(ratio, m, confidence)
+
+    if best_h is None:
+        return _degenerate_result(x1, x2, method, drawn)
+
+    inl = best_r < th2
+    # --------------------------------------------------------------- decomposition + refinement
+    if method == "planar":
+        phi, psi = _planar_decompose(best_h)
+        state = (float(phi[0]), float(psi[0]))
+
+        def residual_p(s: tuple[float, float], xa: np.ndarray, xb: np.ndarray) -> np.ndarray:
+            return _planar_residuals(_planar_h(np.array([s[0]]), np.array([s[1]])), xa, xb)[0]
+
+        def apply_p(s: tuple[float, float], d: np.ndarray) -> tuple[float, float]:
+            return (s[0] + float(d[0]), s[1] + float(d[1]))
+
+        if refine and np.count_nonzero(inl) >= 3:
+            for _ in range(2):
+                xa, xb = x1[inl], x2[inl]
+                r0 = residual_p(state, xa, xb)
+                scale = max(2.3849 * 1.4826 * float(np.median(np.abs(r0))), threshold / 20)
+                state = _lm(lambda s, xa=xa, xb=xb: residual_p(s, xa, xb), apply_p, state, 2, scale)
+                inl = residual_p(state, x1, x2) ** 2 < th2
+        phi_f, psi_f = state
+        R = _rz(phi_f)
+        t = np.array([math.cos(psi_f), math.sin(psi_f), 0.0])
+        if _cheirality(R, t, x1[inl], x2[inl]) < 0:
+            t = -t
+    else:
+        E0 = best_h[0]
+        cands = _decompose_essential(E0)
+        scores_c = [_cheirality(Rc, tc, x1[inl], x2[inl]) for Rc, tc in cands]
+        R, t = cands[int(np.argmax(scores_c))]
+
+        def residual_g(s: tuple[np.ndarray, np.ndarray], xa: np.ndarray, xb: np.ndarray) -> np.ndarray:
+            return sampson_residuals(essential_from_pose(s[0], s[1]), xa, xb)
+
+        def apply_g(s: tuple[np.ndarray, np.ndarray], d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            Rn = s[0] @ _so3_exp(d[:3])
+            tt = s[1]
+            # tangent basis of t
+            a = np.array([1.0, 0.0, 0.0]) if abs(tt[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+            b1 = np.cross(tt, a)
+            b1 /= np.linalg.norm(b1)
+            b2 = np.cross(tt, b1)
+            tn = tt + d[3] * b1 + d[4] * b2
+            return Rn, tn / np.linalg.norm(tn)
+
+        state_g = (R, t)
+        if refine and np.count_nonzero(inl) >= 8:
+            for _ in range(2):
+                xa, xb = x1[inl], x2[inl]
+                r0 = residual_g(state_g, xa, xb)
+                scale = max(2.3849 * 1.4826 * float(np.median(np.abs(r0))), threshold / 20)
+                state_g = _lm(lambda s, xa=xa, xb=xb: residual_g(s, xa, xb), apply_g, state_g, 5, scale)
+                inl = residual_g(state_g, x1, x2) ** 2 < th2
+        R, t = state_g
+        # the sign / twisted-pair choice again on the refined model
+        cands = _decompose_essential(essential_from_pose(R, t))
+        scores_c = [_cheirality(Rc, tc, x1[inl], x2[inl]) for Rc, tc in cands]
+        R, t = cands[int(np.argmax(scores_c))]
+    return _finish(x1, x2, R, t, inl, method, drawn, threshold, min_inliers, short_baseline_parallax)
+
+
+def _finish(x1: np.ndarray, x2: np.ndarray, R: np.ndarray, t: np.ndarray, inl: np.ndarray, method: str,
+            drawn: int, threshold: float, min_inliers: int, short_parallax: float) -> RelativePose:
+    t = t / np.linalg.norm(t)
+    E = essential_from_pose(R, t)
+    r = sampson_residuals(E, x1, x2)
+    ni = int(np.count_nonzero(inl))
+    ri = np.abs(r[inl])
+    med = float(np.median(ri)) if ni else float("nan")
+    rms = float(np.sqrt(np.mean(ri * ri))) if ni else float("nan")
+    rx = x1[inl] @ R.T
+    par = np.arctan2(np.linalg.norm(np.cross(rx, x2[inl]), axis=1), np.sum(rx * x2[inl], axis=1))
+    par_med = float(np.median(par)) if ni else float("nan")
+    quality = Quality.GOOD
+    if ni < max(min_inliers, 8 if method == "general" else 3):
+        quality = Quality.TOO_FEW_INLIERS
+    else:
+        A = _planar_design(x1[inl], x2[inl]) if method == "planar" else _general_design(x1[inl], x2[inl])
+        s = np.linalg.svd(A, compute_uv=False)
+        # a second (near-)null direction: the data do not pin E down
+        if s[-2] < 1e-6 * s[0] or s[-2] < 2.0 * s[-1]:
+            quality = Quality.DEGENERATE
+        elif method == "general" and _is_planar_scene(R, t, x1[inl], x2[inl]):
+            quality = Quality.PLANAR_SCENE
+        elif par_med < short_parallax:
+            quality = Quality.SHORT_BASELINE
+    return RelativePose(
+        E=E, R=R, t=t, inliers=inl.copy(), n_inliers=ni, e1=-(R.T @ t), e2=t.copy(), residual_median=med,
+        residual_rms=rms, sigma=1.4826 * med, parallax_median=par_med, quality=quality, method=method,
+        iterations=drawn,
+    )
+
+
+def _is_planar_scene(R: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> bool:
+    """True when the triangulated inlier points (view-1 frame, baseline = 1) lie close to one plane."""
+    l1, l2 = _depths(R, t, x1, x2)
+    ok = (l1 > 0) & (l2 > 0) & (l1 < 1e3)
+    if np.count_nonzero(ok) < 8:
+        return False
+    P = x1[ok] * l1[ok][:, None]
+    Pc = P - np.median(P, axis=0)
+    s = np.linalg.svd(Pc, compute_uv=False)
+    return bool(s[2] < 0.02 * s[1])
+
+
+def _degenerate_result(x1: np.ndarray, x2: np.ndarray, method: str, drawn: int) -> RelativePose:
+    nan3 = np.full(3, np.nan)
+    return RelativePose(
+        E=np.full((3, 3), np.nan), R=np.full((3, 3), np.nan), t=nan3, inliers=np.zeros(x1.shape[0], bool),
+        n_inliers=0, e1=nan3, e2=nan3.copy(), residual_median=float("nan"), residual_rms=float("nan"),
+        sigma=float("nan"), parallax_median=float("nan"), quality=Quality.DEGENERATE, method=method,
+        iterations=drawn,
+    )
+
+
+# ------------------------------------------------------------------------------ poses and servo outputs
+def relative_pose_from_poses(goal_pose: Any, current_pose: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Ground-truth ``(R, t)`` with ``x2 = R x1 + t`` between the body frames of two planar poses.
+
+    Poses ``(x, y, theta)`` (m, m, rad) in the paper's world frame (the goal normally ``(0, 0, pi/2)``).
+    ``R = Rz(theta - theta_goal)``, ``t = Rz(theta)^T (p_goal - p)`` (metres, NOT normalised). For the goal at
+    ``(0, 0, pi/2)``: ``R = Rz(theta - pi/2)`` and ``t = -Rz(theta)^T p``."""
+    xg, yg, thg = (float(v) for v in goal_pose)
+    x, y, th = (float(v) for v in current_pose)
+    R = _rz(th - thg)
+    t = _rz(th).T @ np.array([xg - x, yg - y, 0.0])
+    return R, t
+
+
+def geometric_outputs(x: float, y: float, theta: float) -> tuple[float, float]:
+    """The servo outputs by their geometric meaning for the current pose ``(x, y, theta)`` (goal at
+    ``(0, 0, pi/2)``): ``y2 = atan2(x, y)``, ``y1 = wrap(y2 + theta - pi/2)`` (rad, in (-pi, pi])."""
+    y2 = math.atan2(x, y)
+    return wrap_angle(y2 + theta - math.pi / 2), wrap_angle(y2)
+
+
+def servo_outputs(e_goal: Any, e_current: Any) -> tuple[float, float]:
+    """``(y1, y2)`` (rad) from the two epipoles.
+
+    ``e_goal``: epipole in the GOAL body frame pointing toward the current position (``e1 = -R^T t``).
+    ``e_current``: epipole in the CURRENT body frame pointing toward the goal (``e2 = +t``). Only their
+    horizontal components are used (any positive scale).
+
+    ``y2 = atan2(-e_goal_y, e_goal_x)`` and ``y1 = atan2(e_current_y, -e_current_x)``. Proof: with
+    ``x = d sin y2``, ``y = d cos y2`` (d = |p|), ``e_goal = Rz(pi/2)^T p / d = (y, -x, 0) / d``, so
+    ``atan2(-e_goal_y, e_goal_x) = atan2(x, y) = y2``. And ``e_current = -Rz(theta)^T p / d``:
+    ``-e_current_x = (x cos(theta) + y sin(theta)) / d = sin(a)`` and
+    ``e_current_y = (x sin(theta) - y cos(theta)) / d = -cos(a)`` with ``a = y2 + theta``, so
+    ``atan2(e_current_y, -e_current_x) = a - pi/2 = y1`` (mod 2 pi). Pinned by a test over poses all around
+    the goal."""
+    eg = np.asarray(e_goal, dtype=np.float64).reshape(-1)
+    ec = np.asarray(e_current, dtype=np.float64).reshape(-1)
+    if eg.shape != (3,) or ec.shape != (3,) or not (np.all(np.isfinite(eg)) and np.all(np.isfinite(ec))):
+        raise ValueError(f"servo_outputs: expected two finite 3-vectors, got {e_goal!r}, {e_current!r}")
+    if math.hypot(eg[0], eg[1]) < 1e-12 or math.hypot(ec[0], ec[1]) < 1e-12:
+        raise ValueError("servo_outputs: an epipole has no horizontal component (vertical baseline)")
+    y2 = math.atan2(-eg[1], eg[0])
+    y1 = math.atan2(ec[1], -ec[0])
+    return wrap_angle(y1), wrap_angle(y2)
+
+
+def servo_outputs_from_pose(pose: RelativePose) -> tuple[float, float]:
+    """``servo_outputs(pose.e1, pose.e2)``."""
+    return servo_outputs(pose.e1, pose.e2)
+
+
+# --------------------------------------------------------------------------------- arcs and conics
+def _unit_rows(x: Any, name: str) -> np.ndarray:
+    a = np.asarray(x, dtype=np.float64)
+    if a.ndim == 1:
+        a = a[None, :]
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise ValueError(f"{name}: expected shape (N, 3), got {np.shape(x)}")
+    n = np.linalg.norm(a, axis=1)
+    if not np.all(np.isfinite(n)) or np.any(n < 1e-12):
+        raise ValueError(f"{name}: rays must be finite and non-zero")
+    return a / n[:, None]
+
+
+def arc_lengths(rays_goal: Any, rays_current: Any, R: Any, *, toward: Any = None) -> np.ndarray:
+    """Arc lengths ``s_i`` (rad) between goal features and rotation-compensated current features.
+
+    ``rays_goal`` (N, 3): view-1 (goal) body-frame rays; ``rays_current`` (N, 3): view-2 (current) rays of the
+    same points; ``R``: the rotation of ``x2 = R x1 + t``. The current rays are brought into the goal's
+    orientation (``R^T x2``); each then lies with its goal ray on their common epipolar great circle (through
+    the epipoles) and ``s_i`` is the angle between the two along it (``>= 0``; zero at the goal).
+
+    ``toward`` (optional 3-vector, goal body frame, e.g. ``(1, 0, 0)`` = the goal's forward axis): return
+    SIGNED arcs, positive when the feature moved away from ``toward`` (i.e. the current position is displaced
+    from the goal along ``+toward``), negative when it moved toward it. The sign needs only R, not the sign
+    of t."""
+    g = _unit_rows(rays_goal, "rays_goal")
+    c = _unit_rows(rays_current, "rays_current")
+    if g.shape != c.shape:
+        raise ValueError(f"rays_goal and rays_current: expected the same shape, got {g.shape} and {c.shape}")
+    Rm = np.asarray(R, dtype=np.float64)
+    if Rm.shape != (3, 3) or not np.all(np.isfinite(Rm)):
+        raise ValueError(f"R: expected a finite 3x3 rotation, got shape {Rm.shape}")
+    cc = c @ Rm  # rows R^T x2
+    s = np.arctan2(np.linalg.norm(np.cross(g, cc), axis=1), np.sum(g * cc, axis=1))
+    if toward is None:
+        return s
+    e = _unit_rows(toward, "toward")[0]
+    ang_c = np.arccos(np.clip(cc @ e, -1.0, 1.0))
+    ang_g = np.arccos(np.clip(g @ e, -1.0, 1.0))
+    return np.where(ang_c >= ang_g, s, -s)
+
+
+def _slerp_arcs(g: np.ndarray, c: np.ndarray, n: int) -> np.ndarray:
+    """(N, n, 3) points on the shorter great-circle arc from g to c (unit rows)."""
+    omega = np.arctan2(np.linalg.norm(np.cross(g, c), axis=1), np.sum(g * c, axis=1))  # (N,)
+    u = np.linspace(0.0, 1.0, n)[None, :]
+    so = np.sin(omega)[:, None]
+    small = so < 1e-12
+    with np.errstate(invalid="ignore", divide="ignore"):
+        wa = np.where(small, 1.0 - u, np.sin((1.0 - u) * omega[:, None]) / so)
+        wb = np.where(small, u, np.sin(u * omega[:, None]) / so)
+    P = wa[:, :, None] * g[:, None, :] + wb[:, :, None] * c[:, None, :]
+    return P / np.linalg.norm(P, axis=2, keepdims=True)
+
+
+def arc_lengths_px(rays_goal: Any, rays_current: Any, R: Any, camera: Any, *, n_samples: int = 16,
+                   toward: Any = None) -> tuple[np.ndarray, np.ndarray]:
+    """The arcs of :func:`arc_lengths` measured in pixels along the epipolar conic of the GOAL image.
+
+    The great-circle arc from each goal ray to its rotation-compensated current ray (body frame of view 1) is
+    sampled at ``n_samples`` points, projected through ``camera`` (a :class:`vision.camera.UnifiedCamera`,
+    mounting applied) and the polyline length summed. Returns ``(s_px (N,), valid (N,))``; invalid where a
+    sample has no finite projection (NaN there). ``toward``: signed, as in :func:`arc_lengths`."""
+    g = _unit_rows(rays_goal, "rays_goal")
+    c = _unit_rows(rays_current, "rays_current") @ np.asarray(R, dtype=np.float64)
+    if g.shape != c.shape:
+        raise ValueError(f"rays_goal and rays_current: expected the same shape, got {g.shape} and {c.shape}")
+    if n_samples < 2:
+        raise ValueError(f"n_samples: expected >= 2, got {n_samples}")
+    P = _slerp_arcs(g, c, n_samples)
+    px, _ = camera.project_body(P.reshape(-1, 3))
+    px = px.reshape(g.shape[0], n_samples, 2)
+    seg = np.linalg.norm(np.diff(px, axis=1), axis=2)
+    s_px = seg.sum(axis=1)
+    valid = np.all(np.isfinite(px), axis=(1, 2))
+    s_px = np.where(valid, s_px, np.nan)
+    if toward is not None:
+        s_sign = np.sign(arc_lengths(g, c, np.eye(3), toward=toward))
+        s_px = np.where(s_sign < 0, -s_px, s_px)
+    return s_px, valid
+
+
+def epipolar_great_circle(epipole: Any, ray: Any, n: int = 181) -> np.ndarray:
+    """Points (n, 3) on the great circle through ``epipole`` and ``ray`` (same frame): the epipolar plane
+    cut with the unit sphere, starting at the epipole and passing through ``ray`` first.
+    If ``ray`` is (anti)parallel to the epipole the plane is undefined: ``ValueError``."""
+    e = _unit_rows(epipole, "epipole")[0]
+    x = _unit_rows(ray, "ray")[0]
+    nrm = np.cross(e, x)
+    if np.linalg.norm(nrm) < 1e-12:
+        raise ValueError("epipolar_great_circle: the ray is parallel to the epipole (no epipolar plane)")
+    nrm /= np.linalg.norm(nrm)
+    b = np.cross(nrm, e)
+    a = np.linspace(0.0, 2.0 * np.pi, n)
+    return np.cos(a)[:, None] * e[None, :] + np.sin(a)[:, None] * b[None, :]
+
+
+def epipolar_conic_px(camera: Any, epipole: Any, ray: Any, n: int = 361) -> tuple[np.ndarray, np.ndarray]:
+    """The epipolar conic in the image (body-frame inputs): pixels (n, 2) of :func:`epipolar_great_circle`
+    through ``camera.project_body``, and their validity mask (inside the image and the annulus)."""
+    return camera.project_body(epipolar_great_circle(epipole, ray, n))
