@@ -1,0 +1,19 @@
+# The default for robots: the paper's laws with the safeguards described in controller/servo.py.
+mode: robust
+k1: 0.4              # 1/s (paper)
+k2: 3.0              # 1/s (paper)
+beta: 17
+gamma: 19
+d_hat0: 10.0         # m, upper bound of the room size
+tau_v_deg: 7.0       # deg, a zero crossing of y2 below this also ends step 1
+k_t: 10.0            # m/s per rad of mean arc length s
+s_tol: 5.0e-4        # rad (about 5 mm in a room of 5-8 m)
+max_measurement_age: 0.5   # s
+rotate_target_deg: 45.0    # alpha: y1 held at -sign(y2)·alpha in step 1 (robot spirals toward the axis)
+s_per_metre: 0.3     # rad/m, upper bound of ds/dd for the scene (time scaling near the end of step 1)
+y2_tol_deg: 0.3
+heading_tol_deg: 0.1
+done_count: 3
+max_refinements: 2
+# Pioneer 3-DX limits (the base's configuration overrides these when given)
+limits: {max_v: 0.75, max_w: 1.7453, max_acc_v: 1.0, max_acc_w: 5.236}

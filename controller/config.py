@@ -1,0 +1,203 @@
+"""Controller configuration: gains, thresholds and limits, loaded from ``config/controller/*.yaml``.
+
+Every field is checked on load; a bad value raises :class:`ControllerConfigError` naming the file and
+the field and what was expected. Angles in the file are in degrees (fields ending in ``_deg``); lengths
+in m, arc lengths ``s`` in rad on the unit sphere, times in s, speeds in m/s and rad/s.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+MODES = ("paper", "robust")
+
+
+class ControllerConfigError(ValueError):
+    """A controller configuration is malformed; the message names the file and the field."""
+
+
+@dataclass(frozen=True)
+class SpeedLimits:
+    """Speed and acceleration limits (m/s, rad/s, m/s^2, rad/s^2), usually those of the base."""
+
+    max_v: float
+    max_w: float
+    max_acc_v: float = math.inf
+    max_acc_w: float = math.inf
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """All parameters of :class:`controller.servo.ServoController`.
+
+    Paper gains (Sec. VI): k1 = 0.4, k2 = 3, beta/gamma = 17/19, d_hat0 = 4 m; switch threshold
+    tau_v = 7 deg (Sec. VII).
+    """
+
+    mode: str = "robust"
+    # --- step 1 (paper eqs. 11-17) ---
+    k1: float = 0.4  #: 1/s
+    k2: float = 3.0  #: 1/s (times rad^(1 - beta/gamma))
+    beta: int = 17  #: odd positive integer, beta < gamma
+    gamma: int = 19  #: odd positive integer
+    d_hat0: float = 10.0  #: m, initial distance estimate, an upper bound of the room size (> d0)
+    tau_v_deg: float = 7.0  #: step 1 -> step 2 switch when |y1|, |y2| below this
+    # --- step 2 (paper eqs. 19-20) ---
+    k_t: float = 10.0  #: m/s per rad of arc length s
+    s_tol: float = 5.0e-4  #: rad, stop when s is below this
+    # --- safety ---
+    max_measurement_age: float = 0.5  #: s, older measurements give a zero command
+    sin_min: float = 1.0e-6  #: |sin y1| floor in the paper law (no division by zero)
+    limits: SpeedLimits | None = None  #: None = no saturation (the paper's simulation)
+    # --- paper mode: preliminary maneuver when y1 = 0 at the start (paper, remark to Prop. 1) ---
+    prelim_min_deg: float = 1.0  #: rotate first when |y1| is below this
+    prelim_rotation_deg: float = 30.0  #: the fixed rotation
+    # --- robust mode ---
+    rotate_target_deg: float = 45.0  #: alpha: rotation, then step 1, hold y1 at -sign(y2) * alpha
+    rotate_tol_deg: float = 3.0
+    sin_guard_deg: float = 5.0  #: back to the rotation if |y1| falls below this before y2 reaches 0
+    k_rot: float = 2.0  #: 1/s, proportional gain of the rotations in place
+    s_per_metre: float = 0.3  #: rad/m, upper bound of ds/dd in the scene (d >= s / s_per_metre)
+    y2_step: float = 0.3  #: step 1 moves y2 by at most this fraction of itself per measurement period
+    y2_tol_deg: float = 0.3  #: step 1 ends when |y2| is below this (then align in place)
+    heading_tol_deg: float = 0.1  #: align ends when |y1 - y2| is below this
+    k_heading: float = 1.5  #: 1/s, heading gain in step 2
+    lateral_gain: float = 2.5  #: step 2 steers the heading to -lateral_gain * y2 (> 1 converges)
+    lateral_max_deg: float = 8.0  #: bound of that heading offset
+    steer_min_s: float = 0.03  #: rad, below this s the epipoles are not used for steering
+    s_flip_margin: float = 3.0e-3  #: rad, s above its minimum by this (+ 30 %) = moving away
+    max_flips: int = 2
+    done_count: int = 3  #: consecutive measurements below tolerance needed to stop
+    max_refinements: int = 2  #: restarts from step 1 when step 2 ends above tolerance
+
+    @property
+    def power(self) -> float:
+        return self.beta / self.gamma
+
+    def with_limits(self, limits: SpeedLimits | None) -> ControllerConfig:
+        return replace(self, limits=limits)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+_POSITIVE = {
+    "k1", "k2", "d_hat0", "tau_v_deg", "k_t", "s_tol", "max_measurement_age", "sin_min",
+    "prelim_min_deg", "prelim_rotation_deg", "rotate_target_deg", "rotate_tol_deg", "sin_guard_deg", "k_rot",
+    "y2_tol_deg", "heading_tol_deg", "s_per_metre", "y2_step", "k_heading", "lateral_max_deg", "steer_min_s",
+    "s_flip_margin",
+}
+_NONNEG = {"lateral_gain"}
+_INTS = {"beta", "gamma", "max_flips", "done_count", "max_refinements"}
+
+
+def _num(where: str, key: str, v: Any, positive: bool, allow_inf: bool = False) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ControllerConfigError(f"{where}: field {key!r} must be a number, got {v!r}")
+    f = float(v)
+    if math.isnan(f) or (math.isinf(f) and not allow_inf):
+        raise ControllerConfigError(f"{where}: field {key!r} must be finite, got {v!r}")
+    if positive and not f > 0:
+        raise ControllerConfigError(f"{where}: field {key!r} must be > 0, got {v!r}")
+    if not positive and f < 0:
+        raise ControllerConfigError(f"{where}: field {key!r} must be >= 0, got {v!r}")
+    return f
+
+
+def _limits(where: str, v: Any) -> SpeedLimits | None:
+    if v is None:
+        return None
+    if not isinstance(v, dict):
+        raise ControllerConfigError(f"{where}: field 'limits' must be a mapping or null, got {v!r}")
+    names = {f.name for f in fields(SpeedLimits)}
+    unknown = set(v) - names
+    if unknown:
+        raise ControllerConfigError(
+            f"{where}: unknown field(s) limits.{', limits.'.join(sorted(map(str, unknown)))} "
+            f"(expected {', '.join(sorted(names))})"
+        )
+    for req in ("max_v", "max_w"):
+        if req not in v:
+            raise ControllerConfigError(f"{where}: field 'limits.{req}' is missing")
+    vals = {k: _num(where, f"limits.{k}", v[k], positive=True, allow_inf=True) for k in v}
+    return SpeedLimits(**vals)
+
+
+def config_from_dict(data: dict[str, Any], where: str = "<dict>") -> ControllerConfig:
+    """Build and validate a :class:`ControllerConfig` from a mapping (``where`` names its origin)."""
+    if not isinstance(data, dict):
+        raise ControllerConfigError(f"{where}: expected a mapping of fields, got {type(data).__name__}")
+    names = {f.name for f in fields(ControllerConfig)}
+    unknown = set(data) - names
+    if unknown:
+        raise ControllerConfigError(
+            f"{where}: unknown field(s) {', '.join(sorted(map(str, unknown)))} "
+            f"(known: {', '.join(sorted(names))})"
+        )
+    kw: dict[str, Any] = {}
+    for key, v in data.items():
+        if key == "mode":
+            if v not in MODES:
+                raise ControllerConfigError(f"{where}: field 'mode' must be one of {MODES}, got {v!r}")
+            kw[key] = v
+        elif key == "limits":
+            kw[key] = _limits(where, v)
+        elif key in _INTS:
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise ControllerConfigError(f"{where}: field {key!r} must be an integer, got {v!r}")
+            if key in ("beta", "gamma") and (v <= 0 or v % 2 == 0):
+                raise ControllerConfigError(f"{where}: field {key!r} must be a positive odd integer, got {v}")
+            if v < 0:
+                raise ControllerConfigError(f"{where}: field {key!r} must be >= 0, got {v}")
+            kw[key] = v
+        else:
+            kw[key] = _num(where, key, v, positive=key in _POSITIVE)
+            if key not in _POSITIVE and key not in _NONNEG:  # pragma: no cover - table completeness
+                raise ControllerConfigError(f"{where}: field {key!r} has no validation rule")
+    cfg = ControllerConfig(**kw)
+    if not cfg.beta < cfg.gamma:
+        raise ControllerConfigError(
+            f"{where}: fields 'beta' < 'gamma' required (odd-root power beta/gamma < 1), "
+            f"got {cfg.beta}/{cfg.gamma}"
+        )
+    if cfg.done_count < 1:
+        raise ControllerConfigError(f"{where}: field 'done_count' must be >= 1, got {cfg.done_count}")
+    return cfg
+
+
+def _resolve(name: str | os.PathLike[str]) -> Path:
+    """A name in ``$OMNISERVO_CONFIG/controller`` or ``config/controller`` of the source tree."""
+    env = os.environ.get("OMNISERVO_CONFIG")
+    folder = (Path(env) if env else Path(__file__).resolve().parent.parent / "config") / "controller"
+    n = Path(name).name
+    for c in (folder / n, folder / f"{n}.yaml", folder / f"{n}.yml"):
+        if c.is_file():
+            return c
+    raise FileNotFoundError(f"no controller configuration {str(name)!r}: not a file, and not in {folder}")
+
+
+def load_controller_config(
+    path_or_dict: str | os.PathLike[str] | dict[str, Any], limits: SpeedLimits | None = None
+) -> ControllerConfig:
+    """Load a controller configuration from a YAML file, a name in ``config/controller/``, or a dict.
+
+    ``limits``, if given, replaces the file's limits (typically the base's own limits).
+    """
+    if isinstance(path_or_dict, dict):
+        cfg = config_from_dict(path_or_dict)
+    else:
+        p = Path(path_or_dict)
+        if not p.is_file():
+            p = _resolve(path_or_dict)
+        try:
+            data = yaml.safe_load(p.read_text())
+        except yaml.YAMLError as exc:
+            raise ControllerConfigError(f"{p}: not valid YAML: {exc}") from exc
+        cfg = config_from_dict(data if data is not None else {}, where=str(p))
+    return cfg.with_limits(limits) if limits is not None else cfg

@@ -1,0 +1,296 @@
+"""The servo controller: the phase machine around the two-step law, with saturation and safety.
+
+``ServoController(config).update(measurement, now_ns) -> Command`` is a pure state machine (no clocks,
+no I/O): the caller passes the time. Phases: start -> (rotate) -> step1 -> (align) -> step2 -> done.
+
+Modes:
+
+* ``paper`` — the equations as published: step 1 eqs. (16), (17), (13) until |y1|, |y2| < tau_v, step 2
+  eq. (19) with the live epipole, a fixed preliminary rotation only when y1 is about 0 at the start.
+* ``robust`` (the default) — the same laws with: the goal's axis taken modulo pi (a robot behind the goal
+  converges to the other half of the axis, u1 sign flipped, and finishes step 2 forward); a preliminary
+  rotation putting y1 at -sign(y2)·90° (the robot then approaches the axis instead of leaving it);
+  a rotation in place once y2 reaches 0 (no division by a vanishing sin y1); step 2 with its direction
+  fixed by the half of the axis (never by a noisy epipole sign), heading held from the relative rotation
+  y1 - y2, lateral steering while the baseline is long, reversal if s grows, a final heading alignment,
+  and restarts (iterative refinement) when step 2 ends above tolerance.
+
+In both modes (u1, u2, d_hat') are scaled by one common positive factor to meet the speed and
+acceleration limits (the path is unchanged), and a missing, stale, invalid or degenerate measurement gives
+a zero command with the phase held. Nothing non-finite ever leaves :meth:`ServoController.update`.
+"""
+
+from __future__ import annotations
+
+import math
+
+from controller.config import ControllerConfig
+from controller.law import common_scale, odd_power, step1_paper, step2_paper, wrap
+from controller.types import INVALID_QUALITIES, Command, Measurement, Phase
+
+DEG = math.pi / 180.0
+_MAX_LOG_STEP = 5.0  #: bound of one d_hat update, in log units (d_hat stays finite and positive)
+
+
+def _finite(*xs: float) -> bool:
+    return all(isinstance(x, (int, float)) and math.isfinite(x) for x in xs)
+
+
+class ServoController:
+    """The two-step visual servo. Not thread-safe; one loop owns it."""
+
+    def __init__(self, config: ControllerConfig):
+        self.config = config
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Back to the start phase, d_hat = d_hat0, all latches cleared."""
+        self._phase = Phase.START
+        self.d_hat = self.config.d_hat0
+        self._last_ns: int | None = None
+        self._last_stamp: int | None = None
+        self._period = 0.0  #: s, measured period between measurements
+        self._prev = (0.0, 0.0)
+        self._half = 1  # +1: the goal axis ahead of the goal (y > 0); -1: the half behind it
+        self._rot_target = 0.0
+        self._last_y2p: float | None = None
+        self._y2_prev: float | None = None
+        self._y2_rate = 0.0
+        self._dir = 0  # step-2 direction of u1, latched
+        self._s_min = math.inf
+        self._rising = 0
+        self._below = 0
+        self._flips = 0
+        self.refinements = 0
+        self._final_align = False
+
+    @property
+    def phase(self) -> Phase:
+        return self._phase
+
+    # ----------------------------------------------------------------- update
+    def update(self, meas: Measurement | None, now_ns: int) -> Command:
+        """One control step at time ``now_ns`` (ns) with the latest measurement (or None)."""
+        cfg = self.config
+        dt = 0.0
+        if self._last_ns is not None:
+            dt = min(max((now_ns - self._last_ns) * 1e-9, 0.0), cfg.max_measurement_age)
+        self._last_ns = now_ns
+        if meas is not None and self._last_stamp is not None:
+            p = (meas.stamp_ns - self._last_stamp) * 1e-9
+            if 0.0 < p <= cfg.max_measurement_age:
+                self._period = p
+        if meas is not None:
+            self._last_stamp = meas.stamp_ns
+        if self._phase is Phase.DONE:
+            return self._zero("done")
+        reason = self._check(meas, now_ns)
+        if reason is not None:
+            return self._zero(reason)
+        assert meas is not None
+        try:
+            if cfg.mode == "paper":
+                u1, u2, d_rate = self._paper(meas)
+            else:
+                u1, u2, d_rate = self._robust(meas)
+        except (ValueError, OverflowError, ZeroDivisionError):
+            return self._zero("degenerate")
+        if not _finite(u1, u2, d_rate):
+            return self._zero("degenerate")
+        if self._phase is Phase.DONE:
+            return self._zero("done")
+        sigma = common_scale(u1, u2, cfg.limits, self._prev, dt if dt > 0.0 else None)
+        if not _finite(sigma) or sigma < 0.0:
+            return self._zero("degenerate")
+        u1, u2 = sigma * u1, sigma * u2
+        if d_rate != 0.0 and dt > 0.0 and self.d_hat > 0.0:
+            step = max(-_MAX_LOG_STEP, min(_MAX_LOG_STEP, sigma * d_rate / self.d_hat * dt))
+            d_new = self.d_hat * math.exp(step)
+            if _finite(d_new) and d_new > 0.0:
+                self.d_hat = d_new
+        if not _finite(u1, u2):
+            return self._zero("degenerate")
+        self._prev = (u1, u2)
+        return Command(u1=u1, u2=u2, phase=self._phase, d_hat=self.d_hat, scale=sigma, reason="ok")
+
+    # ------------------------------------------------------------- internals
+    def _zero(self, reason: str) -> Command:
+        self._prev = (0.0, 0.0)
+        d_hat = self.d_hat if _finite(self.d_hat) else self.config.d_hat0
+        return Command(u1=0.0, u2=0.0, phase=self._phase, d_hat=d_hat, scale=0.0, reason=reason)
+
+    def _check(self, meas: Measurement | None, now_ns: int) -> str | None:
+        if meas is None:
+            return "no_measurement"
+        try:
+            age = (int(now_ns) - int(meas.stamp_ns)) * 1e-9
+        except (TypeError, ValueError, OverflowError):
+            return "invalid"
+        max_age = self.config.max_measurement_age
+        if not math.isfinite(age) or age > max_age or age < -max_age:
+            return "stale"
+        if meas.quality in INVALID_QUALITIES:
+            return "invalid"
+        if meas.quality not in ("good", "short_baseline"):
+            return "invalid"
+        try:
+            vals = (float(meas.y1), float(meas.y2), float(meas.s), *map(float, meas.e_current),
+                    *map(float, meas.e_goal))
+        except (TypeError, ValueError):
+            return "degenerate"
+        if len(vals) != 9 or not _finite(*vals):
+            return "degenerate"
+        if abs(vals[0]) > 4.0 or abs(vals[1]) > 4.0 or vals[2] > 4.0:
+            return "degenerate"
+        if self._phase in (Phase.START, Phase.ROTATE, Phase.STEP1) or self.config.mode == "paper":
+            n = math.sqrt(sum(v * v for v in vals[3:6]))
+            if not 0.5 < n < 1.5:
+                return "degenerate"
+        return None
+
+    # ---------------------------------------------------------------- paper
+    def _paper(self, m: Measurement) -> tuple[float, float, float]:
+        cfg = self.config
+        y1, y2 = m.y1, m.y2
+        if self._phase is Phase.START:
+            if abs(y1) < cfg.prelim_min_deg * DEG:
+                self._rot_target = math.copysign(cfg.prelim_rotation_deg * DEG, y1 if y1 != 0.0 else 1.0)
+                self._phase = Phase.ROTATE
+            else:
+                self._phase = Phase.STEP1
+        if self._phase is Phase.ROTATE:
+            err = wrap(self._rot_target - y1)
+            if abs(err) > cfg.rotate_tol_deg * DEG:
+                return 0.0, cfg.k_rot * err, 0.0
+            self._phase = Phase.STEP1
+        if self._phase is Phase.STEP1:
+            tau = cfg.tau_v_deg * DEG
+            if abs(y1) < tau and abs(y2) < tau:
+                self._phase = Phase.STEP2
+            else:
+                return step1_paper(y1, y2, self.d_hat, cfg.k1, cfg.k2, cfg.beta, cfg.gamma, cfg.sin_min)
+        # step 2
+        if m.s < cfg.s_tol:
+            self._phase = Phase.DONE
+            return 0.0, 0.0, 0.0
+        return step2_paper(m.s, float(m.e_current[0]), cfg.k_t), 0.0, 0.0
+
+    # --------------------------------------------------------------- robust
+    def _primed(self, m: Measurement) -> tuple[float, float]:
+        """(y1, y2) relative to the chosen half of the goal axis."""
+        if self._half > 0:
+            return m.y1, m.y2
+        return wrap(m.y1 - math.pi), wrap(m.y2 - math.pi)
+
+    def _begin(self, y1p: float, y2p: float) -> None:
+        cfg = self.config
+        self._last_y2p = None
+        self._y2_prev, self._y2_rate = None, 0.0
+        if abs(y2p) < cfg.y2_tol_deg * DEG:
+            self._phase = Phase.ALIGN
+        else:
+            self._rot_target = -math.copysign(cfg.rotate_target_deg * DEG, y2p)
+            self._phase = Phase.ROTATE
+
+    def _heading_target(self, y2p: float, use_epipoles: bool) -> float:
+        cfg = self.config
+        if not use_epipoles:
+            return 0.0
+        lim = cfg.lateral_max_deg * DEG
+        return max(-lim, min(lim, -cfg.lateral_gain * y2p))
+
+    def _robust(self, m: Measurement) -> tuple[float, float, float]:
+        cfg = self.config
+        if self._phase is Phase.START:
+            self._half = 1 if abs(m.y2) <= math.pi / 2.0 else -1
+            self._begin(*self._primed(m))
+        y1p, y2p = self._primed(m)
+        phi = wrap(m.y1 - m.y2)  # heading error theta - pi/2, from the relative rotation alone
+        s = abs(m.s)
+        if self._phase is Phase.ROTATE:
+            err = wrap(self._rot_target - y1p)
+            if abs(err) > cfg.rotate_tol_deg * DEG:
+                return 0.0, cfg.k_rot * err, 0.0
+            self._phase = Phase.STEP1
+        if self._phase is Phase.STEP1:
+            crossed = (
+                self._last_y2p is not None
+                and (y2p > 0.0) != (self._last_y2p > 0.0)
+                and abs(y2p) < cfg.tau_v_deg * DEG
+            )
+            self._last_y2p = y2p
+            if abs(y2p) < cfg.y2_tol_deg * DEG or crossed:
+                self._phase = Phase.ALIGN
+            elif abs(math.sin(y1p)) < math.sin(cfg.sin_guard_deg * DEG):
+                self._begin(y1p, y2p)  # y1 reached 0 before y2: rotate again (d_hat kept)
+                err = wrap(self._rot_target - y1p)
+                return 0.0, cfg.k_rot * err, 0.0
+            else:
+                # u1 and d_hat' as the paper (eqs. 16, 13); the heading holds y1 at -sign(y2)·alpha, so
+                # |sin y1| >= sin(alpha) and the robot approaches the axis on a spiral (d decreasing)
+                u1, _, d_rate = step1_paper(y1p, y2p, self.d_hat, cfg.k1, cfg.k2, cfg.beta, cfg.gamma,
+                                            cfg.sin_min)
+                y1_star = -math.copysign(cfg.rotate_target_deg * DEG, y2p)
+                rate = 0.0
+                if self._y2_prev is not None and self._period > 0.0:
+                    rate = wrap(y2p - self._y2_prev) / self._period
+                self._y2_rate = 0.5 * self._y2_rate + 0.5 * rate
+                self._y2_prev = y2p
+                u2 = cfg.k_rot * wrap(y1_star - y1p) - self._y2_rate
+                # time scaling (common factor, the path is unchanged): y2 moves by at most y2_step |y2|
+                # per measurement period, with d >= s / s_per_metre (d_hat only bounds d from above)
+                period = self._period if self._period > 0.0 else 0.1
+                d_low = s / cfg.s_per_metre
+                y2dot = abs(u1 * math.sin(y1p)) / max(d_low, 1e-9)  # |dy2/dt| if d were d_low
+                if y2dot * period > cfg.y2_step * abs(y2p):
+                    k = cfg.y2_step * abs(y2p) / (y2dot * period)
+                    u1, u2, d_rate = k * u1, k * u2, k * d_rate
+                return self._half * u1, u2, d_rate
+        use_epi = m.quality == "good" and s > cfg.steer_min_s
+        if self._phase is Phase.ALIGN:
+            target = 0.0 if self._final_align else self._heading_target(y2p, use_epi)
+            err = wrap(target - phi)
+            tol = cfg.heading_tol_deg * DEG if self._final_align else max(cfg.heading_tol_deg, 1.0) * DEG
+            if abs(err) > tol:
+                return 0.0, cfg.k_rot * err, 0.0
+            if self._final_align:
+                self._phase = Phase.DONE
+                return 0.0, 0.0, 0.0
+            self._phase = Phase.STEP2
+            self._dir = -self._half  # ahead of the goal: drive backward; behind it: forward
+            self._s_min, self._rising, self._below, self._flips = math.inf, 0, 0, 0
+        # step 2
+        if s < cfg.s_tol:
+            self._below += 1
+            if self._below >= cfg.done_count:
+                if abs(phi) > cfg.heading_tol_deg * DEG:
+                    self._final_align = True
+                    self._phase = Phase.ALIGN
+                    return 0.0, cfg.k_rot * wrap(-phi), 0.0
+                self._phase = Phase.DONE
+                return 0.0, 0.0, 0.0
+            return 0.0, 0.0, 0.0
+        self._below = 0
+        if s < self._s_min:
+            self._s_min, self._rising = s, 0
+        elif s > 1.3 * self._s_min + cfg.s_flip_margin:
+            self._rising += 1
+            if self._rising >= cfg.done_count:
+                # past the closest approach (a lateral residual) or moving the wrong way
+                self._rising, self._s_min = 0, s
+                if self.refinements < cfg.max_refinements:
+                    self.refinements += 1  # iterative refinement: steps 1 and 2 again from here
+                    self._phase = Phase.START
+                    return 0.0, 0.0, 0.0
+                self._flips += 1
+                if self._flips > cfg.max_flips:
+                    self._phase = Phase.DONE
+                    return 0.0, 0.0, 0.0
+                self._dir = -self._dir
+        u1 = self._dir * cfg.k_t * s
+        u2 = cfg.k_heading * wrap(self._heading_target(y2p, use_epi) - phi)
+        return u1, u2, 0.0
+
+
+__all__ = ["ServoController", "odd_power"]
