@@ -53,6 +53,7 @@ class PipelineConfig:
     refine_max_shift_px: float = 2.0  #: a refinement moving a point further than this is refused
     refine_max_residual_px: float = 4.0  #: refine only matches the global image similarity explains this well
     drop_unrefined: bool = True  #: drop the new matches whose refinement failed (mostly outliers)
+    reanchor_every: int = 5  #: refine the tracks against the goal image every this many frames (0: never)
     seed: int = 0  #: random seed of the robust estimator (reproducible runs)
 
     def __post_init__(self) -> None:
@@ -384,6 +385,14 @@ class VisionPipeline:
             self._frames_since_seed = 0
         else:
             self._frames_since_seed += 1
+            if c.reanchor_every > 0 and self._frames_since_seed % c.reanchor_every == 0 and len(ids) >= 3:
+                # KLT drifts ~0.1 px per frame: pull the tracks back onto the goal features' patches
+                pts, status = refine_matches(
+                    self.goal.gray, self.goal.features.pts[ids], gray, pts, c.refine_win_px,
+                    c.refine_max_shift_px, c.refine_max_residual_px)
+                keep = status >= 0
+                self.tracker.replace(pts[keep], ids[keep], ages=self.tracker.ages[keep])
+                pts, ids = self.tracker.pts, self.tracker.ids
         t2 = time.perf_counter()
 
         # 3. estimate

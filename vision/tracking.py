@@ -61,7 +61,7 @@ class KLTTracker:
 
     def reset(self) -> None:
         """Forget all tracks and the previous frame."""
-        self._prev_pyr = None
+        self._prev_img = None
         self._prev_shape = None
         self.pts = np.zeros((0, 2), np.float64)
         self.ids = np.zeros(0, np.int64)
@@ -70,40 +70,36 @@ class KLTTracker:
     def __len__(self) -> int:
         return int(self.pts.shape[0])
 
-    def _pyramid(self, gray: np.ndarray):
-        _, pyr = cv2.buildOpticalFlowPyramid(gray, self._win, self.config.max_level, withDerivatives=False)
-        return pyr
-
     def seed(self, gray: np.ndarray, pts: np.ndarray, ids: np.ndarray) -> None:
         """Replace the tracks by ``pts`` (N, 2) px in frame ``gray`` with goal ids ``ids`` (N,)."""
         pts = np.asarray(pts, np.float64).reshape(-1, 2)
         ids = np.asarray(ids, np.int64).reshape(-1)
         if pts.shape[0] != ids.shape[0]:
             raise ValueError(f"tracker seed: {pts.shape[0]} points but {ids.shape[0]} ids")
-        self._prev_pyr = self._pyramid(gray)
+        self._prev_img = np.ascontiguousarray(gray)
         self._prev_shape = gray.shape
         self.pts, self.ids = pts.copy(), ids.copy()
         self.ages = np.zeros(len(ids), np.int64)
 
     def track(self, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Move the tracks into ``gray``; returns (pts (M, 2) px, ids (M,)) of the surviving tracks."""
-        if self._prev_pyr is not None and gray.shape != self._prev_shape:
+        if self._prev_img is not None and gray.shape != self._prev_shape:
             raise ValueError(f"tracker: frame shape {gray.shape} differs from the previous one "
                              f"{self._prev_shape}")
-        pyr = self._pyramid(gray)
-        if self._prev_pyr is None or len(self) == 0:
-            self._prev_pyr, self._prev_shape = pyr, gray.shape
+        img = np.ascontiguousarray(gray)
+        if self._prev_img is None or len(self) == 0:
+            self._prev_img, self._prev_shape = img, gray.shape
             return self.pts, self.ids
         c = self.config
         p0 = np.ascontiguousarray(self.pts, np.float32).reshape(-1, 1, 2)
         p1, st, _ = cv2.calcOpticalFlowPyrLK(
-            self._prev_pyr, pyr, p0, None, winSize=self._win, maxLevel=c.max_level, criteria=self._crit,
+            self._prev_img, img, p0, None, winSize=self._win, maxLevel=c.max_level, criteria=self._crit,
             minEigThreshold=c.min_eig_threshold,
         )
         ok = st.reshape(-1).astype(bool)
         if c.forward_backward:
             pb, stb, _ = cv2.calcOpticalFlowPyrLK(
-                pyr, self._prev_pyr, p1, None, winSize=self._win, maxLevel=c.max_level, criteria=self._crit,
+                img, self._prev_img, p1, None, winSize=self._win, maxLevel=c.max_level, criteria=self._crit,
                 minEigThreshold=c.min_eig_threshold,
             )
             fb = np.linalg.norm(pb.reshape(-1, 2) - p0.reshape(-1, 2), axis=1)
@@ -112,7 +108,7 @@ class KLTTracker:
         ok &= np.isfinite(new).all(axis=1)
         ok &= self._inside(new)
         self.pts, self.ids, self.ages = new[ok], self.ids[ok], self.ages[ok] + 1
-        self._prev_pyr, self._prev_shape = pyr, gray.shape
+        self._prev_img, self._prev_shape = img, gray.shape
         return self.pts, self.ids
 
     def _inside(self, pts: np.ndarray) -> np.ndarray:
@@ -124,16 +120,16 @@ class KLTTracker:
             inside[inside] = self.mask[v[inside], u[inside]] > 0
         return inside
 
-    def replace(self, pts: np.ndarray, ids: np.ndarray) -> None:
-        """Replace the tracks in the frame last passed to :meth:`track` (its pyramid is kept)."""
-        if self._prev_pyr is None:
+    def replace(self, pts: np.ndarray, ids: np.ndarray, ages: np.ndarray | None = None) -> None:
+        """Replace the tracks in the frame last passed to :meth:`track`."""
+        if self._prev_img is None:
             raise RuntimeError("tracker replace: no frame yet (call track or seed first)")
         pts = np.asarray(pts, np.float64).reshape(-1, 2)
         ids = np.asarray(ids, np.int64).reshape(-1)
         if pts.shape[0] != ids.shape[0]:
             raise ValueError(f"tracker replace: {pts.shape[0]} points but {ids.shape[0]} ids")
         self.pts, self.ids = pts.copy(), ids.copy()
-        self.ages = np.zeros(len(ids), np.int64)
+        self.ages = np.zeros(len(ids), np.int64) if ages is None else np.asarray(ages, np.int64).copy()
 
     def keep(self, keep: np.ndarray) -> None:
         """Keep only the tracks where the boolean array ``keep`` (N,) is true."""
