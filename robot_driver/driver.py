@@ -7,6 +7,7 @@ u2 rad/s counter-clockwise)::
     loop.command(u1, u2, stamp_ns)    # a velocity command arrived (from the bus, a CLI, a test)
     loop.estop()                      # latch an emergency stop: base.estop() now, zero until clear_estop()
     loop.clear_estop()
+    loop.halt()                       # drop the command, zero now (normal stop, not latched)
     out = loop.step(now)              # call often (>= 20 Hz): polls the base, applies the safety layer,
                                       # sends; returns a StepResult (what went out, odometry, status)
     loop.shutdown()                   # zero velocity, then base.close() (ENABLE 0 + CLOSE on ARCOS)
@@ -140,6 +141,19 @@ class DriverLoop:
             self.base.estop()
         except BaseError as e:
             self.last_error = str(e)
+
+    def halt(self) -> None:
+        """Drop the current command and send zero now (a normal stop, not latched, not ramped)."""
+        self._cmd = None
+        self._out = (0.0, 0.0)
+        if self._connected:
+            try:
+                self.base.stop()
+                self._last_send = self.clock()
+            except BaseDisconnected as e:
+                self._on_disconnect(self.clock(), str(e))
+            except BaseError as e:
+                self.last_error = str(e)
 
     def clear_estop(self) -> None:
         """Release the e-stop latch; motion needs a new command."""

@@ -218,3 +218,12 @@ def test_limiter_property(seq):
         assert abs(out[0] - prev[0]) <= LIM.max_acc_v * dtc + 1e-12
         assert abs(out[1] - prev[1]) <= LIM.max_acc_w * dtc + 1e-12
         prev = out
+
+
+def test_halt_zeroes_now_and_needs_a_new_command(rig):
+    base, clock, loop = rig
+    steps(loop, clock, 2.0, u=(0.5, 0.0))
+    loop.halt()
+    assert base.sent[-1] == (0.0, 0.0) and loop.output == (0.0, 0.0)
+    res = steps(loop, clock, 0.2)
+    assert all(r.u1 == 0 for r in res)

@@ -1,0 +1,258 @@
+"""``omniservo base check`` and ``omniservo base drive``: the first things to run on a new robot.
+
+``check`` connects, prints the model, firmware strings, battery, pose and flags, and disconnects
+cleanly. ``drive`` drives at (u1 m/s, u2 rad/s) for T seconds through the driver's safety layer (the
+base's limits apply), stops, and prints the odometry before and after. ``--json`` prints one object:
+``protocol``, ``name``, ``class``, ``subclass``, ``battery_v`` (V, null if unknown), ``motors_enabled``,
+``pose`` [x m, y m, θ rad] (odometry frame), and for ``drive`` also ``pose_before`` and ``pose_after``.
+Errors are one line on stderr and exit status 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("base", help="check or drive a mobile base (Pioneer/ARCOS or MAVLink)",
+                              description=__doc__.split("\n\n")[1])
+    actions = p.add_subparsers(dest="base_action", metavar="ACTION")
+
+    def common(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("--base", required=True, metavar="CONFIG",
+                        help="base configuration: a YAML file or a name in config/bases/ (pioneer3dx, ...)")
+        sp.add_argument("--port", metavar="URL",
+                        help="/dev/ttyUSB0, a pseudo-terminal, socket://host:8101, or a MAVLink URL "
+                             "(required for ARCOS; MAVLink defaults to the configuration's url)")
+        sp.add_argument("--baud", type=int, help="serial baud rate (default: the configuration's)")
+        sp.add_argument("--timeout", type=float, default=10.0, help="connection timeout, s (default 10)")
+        sp.add_argument("--json", action="store_true", help="print one JSON object")
+
+    c = actions.add_parser("check", help="connect, print model, firmware, battery, pose, flags; disconnect")
+    common(c)
+    c.set_defaults(base_func=_check)
+    d = actions.add_parser("drive", help="drive at u1, u2 for T seconds, stop, print odometry before/after")
+    common(d)
+    d.add_argument("--u1", type=float, required=True, metavar="V", help="forward speed, m/s")
+    d.add_argument("--u2", type=float, required=True, metavar="W", help="yaw rate, rad/s, CCW positive")
+    d.add_argument("--seconds", type=float, required=True, metavar="T", help="how long to drive, s")
+    d.set_defaults(base_func=_drive)
+    p.set_defaults(func=lambda args: _dispatch(p, args))
+
+
+def _dispatch(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    func = getattr(args, "base_func", None)
+    if func is None:
+        p.print_help()
+        return 2
+    return func(args)
+
+
+class _Fail(Exception):
+    pass
+
+
+def _open(args: argparse.Namespace):
+    """(config, base) for the arguments; raises _Fail with a one-line message."""
+    from robot_driver.base import BaseError
+    from robot_driver.models import ConfigError, load_base_config
+
+    try:
+        cfg = load_base_config(args.base)
+    except (FileNotFoundError, ConfigError) as e:
+        raise _Fail(str(e)) from None
+    try:
+        if cfg.protocol == "arcos":
+            if not args.port:
+                raise _Fail(f"--port is required for the ARCOS base {cfg.name} (e.g. /dev/ttyUSB0)")
+            from robot_driver.arcos_base import ArcosBase
+
+            return cfg, ArcosBase(args.port, cfg, baudrate=args.baud)
+        try:
+            from robot_driver import mavlink
+        except ImportError as e:
+            raise _Fail(f"MAVLink support is not available ({e})") from None
+        return cfg, mavlink.MavlinkBase.from_config(cfg.path, port=args.port, baud=args.baud)
+    except BaseError as e:
+        raise _Fail(str(e)) from None
+
+
+def _pose(odom) -> list[float] | None:
+    return None if odom is None else [odom.x, odom.y, odom.theta]
+
+
+def _settle(base, seconds: float) -> None:
+    from robot_driver.base import BaseError
+
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        try:
+            base.poll(min(0.05, max(0.0, end - time.monotonic())))
+        except BaseError:
+            return
+
+
+def _report(cfg, base, info) -> dict:
+    st = base.status
+    out = {
+        "protocol": info.protocol,
+        "name": info.name,
+        "class": info.robot_class,
+        "subclass": info.subclass,
+        "battery_v": None if math.isnan(st.battery_v) else round(st.battery_v, 2),
+        "motors_enabled": st.motors_enabled,
+        "pose": _pose(base.odometry),
+        "config": cfg.name,
+        "model": cfg.model,
+        "firmware": info.firmware,
+        "ready": st.ready,
+        "estop_pressed": st.estop_pressed,
+        "stall_left": st.stall_left,
+        "stall_right": st.stall_right,
+        "bumpers_front": st.bumpers_front,
+        "bumpers_rear": st.bumpers_rear,
+        "mode": st.mode,
+        "faults": list(st.faults),
+        "warnings": list(getattr(base, "warnings", []) or []),
+    }
+    return out
+
+
+def _fmt_pose(p: list[float] | None) -> str:
+    if p is None:
+        return "unknown (no odometry yet)"
+    return f"x {p[0]:+.3f} m  y {p[1]:+.3f} m  θ {p[2]:+.4f} rad ({math.degrees(p[2]):+.1f}°)"
+
+
+def _print_text(r: dict) -> None:
+    rows = [
+        ("protocol", r["protocol"]),
+        ("config", f"{r['config']} ({r['model']})"),
+        ("name", r["name"]),
+        ("class", r["class"]),
+        ("subclass", r["subclass"]),
+        ("firmware", r["firmware"] or "-"),
+        ("battery", "unknown" if r["battery_v"] is None else f"{r['battery_v']:.1f} V"),
+        ("motors", "enabled" if r["motors_enabled"] else "DISABLED"),
+        ("ready", "yes" if r["ready"] else "no"),
+        ("STOP button", "PRESSED" if r["estop_pressed"] else "released"),
+        ("stall", ", ".join(s for s, on in (("left", r["stall_left"]), ("right", r["stall_right"])) if on)
+         or "none"),
+        ("bumpers", f"front {r['bumpers_front']:#04x}  rear {r['bumpers_rear']:#04x}"),
+    ]
+    if r["mode"]:
+        rows.append(("mode", r["mode"]))
+    if "pose_before" in r:
+        rows += [("pose before", _fmt_pose(r["pose_before"])), ("pose after", _fmt_pose(r["pose_after"]))]
+    else:
+        rows.append(("pose", _fmt_pose(r["pose"])))
+    if r["faults"]:
+        rows.append(("faults", "; ".join(r["faults"])))
+    for k, v in rows:
+        print(f"{k:<12} {v}")
+
+
+def _emit(args: argparse.Namespace, r: dict) -> None:
+    for w in r.get("warnings", []):
+        print(f"omniservo base: warning: {w}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(r))
+    else:
+        _print_text(r)
+
+
+def _fail(args: argparse.Namespace, msg: str) -> int:
+    print(f"omniservo base {args.base_action}: error: {msg}", file=sys.stderr)
+    return 1
+
+
+def _check(args: argparse.Namespace) -> int:
+    from robot_driver.base import BaseError
+
+    try:
+        cfg, base = _open(args)
+    except _Fail as e:
+        return _fail(args, str(e))
+    try:
+        info = base.connect(timeout=args.timeout)
+        _settle(base, 0.3)
+        r = _report(cfg, base, info)
+    except BaseError as e:
+        base.close()
+        return _fail(args, str(e))
+    base.close()
+    _emit(args, r)
+    return 0
+
+
+def _drive(args: argparse.Namespace) -> int:
+    from robot_driver.base import BaseError
+    from robot_driver.driver import DriverLoop, install_signal_handlers
+
+    if not (math.isfinite(args.u1) and math.isfinite(args.u2)):
+        return _fail(args, f"--u1 and --u2 must be finite numbers, got {args.u1}, {args.u2}")
+    if not 0 < args.seconds <= 3600:
+        return _fail(args, f"--seconds must be in (0, 3600], got {args.seconds}")
+    try:
+        cfg, base = _open(args)
+    except _Fail as e:
+        return _fail(args, str(e))
+    lim = cfg.limits
+    if abs(args.u1) > lim.max_v or abs(args.u2) > lim.max_w:
+        print(f"omniservo base drive: warning: command limited to |u1| <= {lim.max_v} m/s, "
+              f"|u2| <= {lim.max_w} rad/s ({cfg.name} limits)", file=sys.stderr)
+    try:
+        info = base.connect(timeout=args.timeout)
+        _settle(base, 0.3)
+    except BaseError as e:
+        base.close()
+        return _fail(args, str(e))
+    before = _pose(base.odometry)
+    loop = DriverLoop(base, lim, cmd_timeout=0.5, reconnect=False)
+    restore = install_signal_handlers(loop.request_stop)
+    error = ""
+    try:
+        t0 = time.monotonic()
+        next_report = t0 + 1.0
+        while not loop.stop_requested and time.monotonic() - t0 < args.seconds:
+            loop.command(args.u1, args.u2)
+            r = loop.step()
+            if not r.connected:
+                error = loop.last_error or r.event
+                break
+            if time.monotonic() >= next_report and not args.json:
+                o = r.odometry
+                v = f"v {o.v:+.2f} m/s  w {o.w:+.2f} rad/s" if o else "no odometry"
+                print(f"  t {time.monotonic() - t0:4.1f} s  out u1 {r.u1:+.2f} u2 {r.u2:+.2f}  {v}",
+                      file=sys.stderr)
+                next_report += 1.0
+            time.sleep(0.02)
+        # stop and let the base come to rest so the final pose is the resting one
+        loop.halt()
+        settle_end = time.monotonic() + 2.0
+        while not error and time.monotonic() < settle_end:
+            r = loop.step()
+            if not r.connected:
+                error = loop.last_error or r.event
+                break
+            o = r.odometry
+            if o is not None and abs(o.v) < 1e-3 and abs(o.w) < 1e-3 and time.monotonic() > settle_end - 1.5:
+                break
+            time.sleep(0.02)
+        rep = None if error else _report(cfg, base, info)
+        after = _pose(base.odometry)
+    finally:
+        loop.shutdown()
+        restore()
+    if error:
+        return _fail(args, f"link lost while driving, base stopped: {error}")
+    rep["pose_before"] = before
+    rep["pose_after"] = after
+    rep["pose"] = after
+    rep["interrupted"] = loop.stop_requested
+    _emit(args, rep)
+    return 130 if loop.stop_requested else 0

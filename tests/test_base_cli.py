@@ -1,0 +1,162 @@
+"""``omniservo base check`` / ``drive`` against the in-test ARCOS server over a real pty and TCP, and
+the one-line errors for a wrong port, a wrong baud (garbage bytes), a silent device and a device that
+speaks MAVLink."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+from test_arcos_link import MiniArcos
+
+from omniservo.cli import main
+
+
+def _run(capsys, *argv):
+    code = main(["base", *argv])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_check_json_over_pty(capsys):
+    with MiniArcos("pty") as srv:
+        code, out, err = _run(capsys, "check", "--base", "pioneer3dx", "--port", srv.url, "--json")
+    assert code == 0, err
+    r = json.loads(out)
+    assert (r["protocol"], r["name"], r["class"], r["subclass"]) == ("arcos", "MiniArcos", "Pioneer", "p3dx")
+    assert r["battery_v"] == pytest.approx(12.8) and r["motors_enabled"] is True
+    assert r["pose"] == pytest.approx([0.0, 0.0, 0.0])
+    assert "serial=TEST42" in r["firmware"]
+    assert 2 in srv.names()  # disconnected cleanly with CLOSE
+
+
+def test_check_text_over_tcp(capsys):
+    with MiniArcos("tcp", subclass="p2de", dist=0.969) as srv:
+        code, out, err = _run(capsys, "check", "--base", "pioneer2de", "--port", srv.url)
+    assert code == 0, err
+    assert "subclass     p2de" in out and "battery      12.8 V" in out and "motors       enabled" in out
+
+
+def test_drive_json_moves_forward_and_stops(capsys):
+    with MiniArcos("pty") as srv:
+        code, out, err = _run(capsys, "drive", "--base", "pioneer3dx", "--port", srv.url, "--u1", "0.2",
+                              "--u2", "0", "--seconds", "1.0", "--json")
+        time.sleep(0.1)  # let the server read the last bytes
+        assert srv.vel == 0.0 and not srv.open
+    assert code == 0, err
+    r = json.loads(out)
+    assert r["pose_before"] == pytest.approx([0.0, 0.0, 0.0])
+    dx = r["pose_after"][0] - r["pose_before"][0]
+    # ramp at 0.3 m/s² to 0.2 m/s, 1 s: between 0.1 and 0.2 m; no turn
+    assert 0.08 < dx < 0.21 and abs(r["pose_after"][2]) < 1e-9
+    assert max(a for _, a in srv.commands(11)) == 200  # never above the asked speed
+
+
+def test_drive_is_limited_by_the_base_config(capsys):
+    with MiniArcos("pty") as srv:
+        code, _, err = _run(capsys, "drive", "--base", "pioneer3dx", "--port", srv.url, "--u1", "5",
+                            "--u2", "-9", "--seconds", "0.5", "--json")
+        rv = [a for _, a in srv.commands(21)]
+    assert code == 0 and "limited" in err
+    assert min(rv) >= -100  # 100 deg/s: the configured max_w
+
+
+@pytest.mark.parametrize("args", [("--u1", "nan"), ("--seconds", "-1")])
+def test_drive_refuses_bad_numbers(capsys, args):
+    argv = dict(zip(["--u1", "--u2", "--seconds"], ["0.1", "0", "1"], strict=True))
+    argv[args[0]] = args[1]
+    flat = [x for kv in argv.items() for x in kv]
+    code, _, err = _run(capsys, "drive", "--base", "pioneer3dx", "--port", "/dev/null", *flat)
+    assert code == 1 and err.count("\n") == 1 and "error:" in err
+
+
+def _one_line_error(capsys, *argv):
+    code, out, err = _run(capsys, *argv)
+    assert code == 1 and out == "" and err.count("\n") == 1 and err.startswith("omniservo base ")
+    return err
+
+
+def test_wrong_port(capsys):
+    err = _one_line_error(capsys, "check", "--base", "pioneer3dx", "--port", "/dev/ttyNOPE9")
+    assert "cannot open /dev/ttyNOPE9" in err
+
+
+def test_unknown_config(capsys):
+    err = _one_line_error(capsys, "check", "--base", "pioneer9zz", "--port", "/dev/null")
+    assert "pioneer9zz" in err and "pioneer3dx" in err  # names what is known
+
+
+class _Talker:
+    """Writes ``chunk()`` to a pty master every 20 ms (garbage at a wrong baud, MAVLink, ...)."""
+
+    def __init__(self, chunk):
+        self.master, self.slave = os.openpty()
+        self.path = os.ttyname(self.slave)
+        self._chunk = chunk
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def _run(self):
+        while not self._stop.wait(0.02):
+            try:
+                os.write(self.master, self._chunk())
+            except OSError:
+                return
+
+    def close(self):
+        self._stop.set()
+        self._t.join(1)
+        os.close(self.master)
+        os.close(self.slave)
+
+
+def test_silent_device(capsys):
+    t = _Talker(lambda: b"")
+    try:
+        err = _one_line_error(capsys, "check", "--base", "pioneer3dx", "--port", t.path, "--timeout", "1.2")
+    finally:
+        t.close()
+    assert "no answer from" in err
+
+
+def test_wrong_baud_gives_garbage(capsys):
+    rng = random.Random(3)
+    # what a 9600-baud SIP stream looks like when read at another rate: bytes, never a valid frame
+    t = _Talker(lambda: bytes(rng.choice([0x00, 0x80, 0xF8, 0xFE, 0x1E, 0xE0, 0x78]) for _ in range(12)))
+    try:
+        err = _one_line_error(capsys, "check", "--base", "pioneer3dx", "--port", t.path, "--timeout", "1.2",
+                              "--baud", "38400")
+    finally:
+        t.close()
+    assert "no valid ARCOS packet" in err and "wrong baud rate" in err and "38400" in err
+
+
+def test_device_speaking_mavlink(capsys):
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink.dialects.v20 import common as mav
+
+    m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    hb = m.heartbeat_encode(mav.MAV_TYPE_GROUND_ROVER, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 0).pack(m)
+    t = _Talker(lambda: hb)
+    try:
+        err = _one_line_error(capsys, "check", "--base", "pioneer3dx", "--port", t.path, "--timeout", "1.2")
+    finally:
+        t.close()
+    assert "speaks MAVLink, not ARCOS" in err
+
+
+def test_console_command_runs_as_a_process():
+    with MiniArcos("tcp") as srv:
+        p = subprocess.run([sys.executable, "-m", "omniservo", "base", "check", "--base", "pioneer3dx",
+                            "--port", srv.url, "--json"], capture_output=True, text=True, timeout=30)
+    assert p.returncode == 0, p.stderr
+    r = json.loads(p.stdout)
+    assert r["subclass"] == "p3dx" and math.isfinite(r["battery_v"])
