@@ -1,0 +1,82 @@
+"""Integration: the driver (ArcosBase + DriverLoop) against sim_hw's fake Pioneer over a real pty and
+TCP. The two sides share no protocol code; this checks they agree on the wire."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+
+from robot_driver.arcos_base import ArcosBase
+from robot_driver.driver import DriverLoop
+from robot_driver.models import load_base_config
+from sim_hw.fake_pioneer import FakePioneer
+from sim_hw.world import DiffDriveWorld, WorldConfig
+
+CFG = load_base_config("pioneer3dx")
+
+
+def _world():
+    return DiffDriveWorld(WorldConfig(slip_std=0.0, encoder_noise_std=0.0))
+
+
+def _drive(loop, seconds, u):
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        if u is not None:
+            loop.command(*u)
+        loop.step()
+        time.sleep(0.02)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("transport", ["pty", "tcp"])
+def test_connect_drive_turn_and_close_against_the_fake(transport):
+    world = _world()
+    kw = {"pty": True} if transport == "pty" else {"tcp_port": 0}
+    with FakePioneer(world, "p3dx", log=lambda m: None, **kw) as fp:
+        url = fp.pty_path if transport == "pty" else f"socket://127.0.0.1:{fp.tcp_port}"
+        base = ArcosBase(url, CFG)
+        info = base.connect(timeout=10)
+        assert (info.robot_class, info.subclass) == ("Pioneer", "p3dx") and info.name
+        assert base.status.motors_enabled and fp.motors_enabled  # our ENABLE 1 did it
+        assert base.config_packet is not None  # the fake answers CONFIG
+        loop = DriverLoop(base, CFG.limits)
+        _drive(loop, 2.0, (0.3, 0.0))
+        loop.halt()
+        _drive(loop, 1.5, None)
+        o, w = base.odometry, world.odometry()
+        assert o.x > 0.3 and abs(o.y) < 0.01
+        assert o.x == pytest.approx(w.x, abs=0.005) and o.theta == pytest.approx(w.theta, abs=0.01)
+        _drive(loop, 1.5, (0.0, 0.5))  # counter-clockwise
+        loop.halt()
+        _drive(loop, 1.2, None)
+        o, w = base.odometry, world.odometry()
+        assert o.theta > 0.3 and o.theta == pytest.approx(w.theta, abs=0.01)
+        loop.shutdown()
+        time.sleep(0.3)
+        assert not fp.connected and not fp.motors_enabled
+        assert base.parser.stats.bad_checksum == 0
+
+
+@pytest.mark.slow
+def test_corrupted_line_and_command_timeout_against_the_fake():
+    world = _world()
+    with FakePioneer(world, "p3dx", pty=True, log=lambda m: None,
+                     faults={"corrupt_rate": 0.004, "direction": "tx", "seed": 3}) as fp:
+        base = ArcosBase(fp.pty_path, CFG)
+        base.connect(timeout=10)
+        loop = DriverLoop(base, CFG.limits, cmd_timeout=0.5, reconnect=False)
+        _drive(loop, 2.0, (0.3, 0.0))
+        assert fp.status()["cmd_v"] > 0.25, (loop.last_error, base.stats)
+        t_last = time.monotonic()
+        while fp.status()["cmd_v"] != 0.0 and time.monotonic() - t_last < 2.0:
+            loop.step()
+            time.sleep(0.01)
+        stopped_after = time.monotonic() - t_last
+        loop.shutdown()
+        assert stopped_after < 0.5 + 0.25  # the fake was told zero within cmd_timeout + margin
+        st = base.parser.stats
+        assert st.bad_checksum + st.bad_length + st.junk_bytes > 0 and base.sips > 20
+        assert not math.isnan(base.status.battery_v)
