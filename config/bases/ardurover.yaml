@@ -1,0 +1,28 @@
+# An ArduPilot Rover (skid-steer or Ackermann) driven over MAVLink 2 in GUIDED mode with
+# velocity + yaw-rate setpoints. See robot_driver/mavlink.py for the connection sequence and frames.
+protocol: mavlink
+name: ardurover
+# Link URL: udpout:HOST:PORT (driver speaks first), udpin:HOST:PORT (listen), tcp:HOST:PORT
+# (SITL: tcp:127.0.0.1:5760), or a serial port such as /dev/ttyUSB0 (then baud applies).
+url: udpin:0.0.0.0:14550
+baud: 115200              # bit/s, serial ports only (telemetry radios are often 57600)
+system_id: 1              # the vehicle (MAV_SYSID)
+component_id: 1           # its autopilot
+gcs_system_id: 255        # this driver (the vehicle's MAV_GCS_SYSID)
+telemetry_rate: 10.0      # Hz asked for LOCAL_POSITION_NED, ATTITUDE, SYS_STATUS, BATTERY_STATUS
+keepalive_period: 0.1     # s between setpoints (>= 5 Hz; Rover stops after 3 s without one)
+link_timeout: 3.0         # s without a vehicle heartbeat = link lost
+arm_retry_period: 2.0     # s between arming attempts (ArduPilot refuses until the EKF has a position)
+ack_timeout: 1.0          # s to wait for a COMMAND_ACK
+# Applied by the driver loop, last, whatever the controller asked (SI units).
+limits:
+  max_v: 1.0              # m/s   (keep at or below the vehicle's WP_SPEED)
+  max_w: 1.5              # rad/s
+  max_acc_v: 1.0          # m/s^2
+  max_acc_w: 3.0          # rad/s^2
+# MAVLink 2 signing (optional). key_file: 32 raw bytes or 64 hex digits, relative to this file's
+# folder unless absolute or ~/...; otherwise key_env names an environment variable holding 64 hex
+# digits. Neither set (or the variable empty) = no signing.
+signing:
+  key_file: null
+  key_env: OMNISERVO_MAVLINK_KEY
