@@ -59,6 +59,7 @@ class ServoController:
         self._y2_rate = 0.0
         self._dir = 0  # step-2 direction of u1, latched
         self._s_min = math.inf
+        self._s_hist: list[float] = []
         self._rising = 0
         self._below = 0
         self._flips = 0
@@ -260,8 +261,11 @@ class ServoController:
             self._phase = Phase.STEP2
             self._dir = -self._half  # ahead of the goal: drive backward; behind it: forward
             self._s_min, self._rising, self._below, self._flips = math.inf, 0, 0, 0
-        # step 2
-        if s < cfg.s_tol:
+            self._s_hist = []
+        # step 2: stop and reversal decisions on the median of the last measurements (pixel noise)
+        self._s_hist = (self._s_hist + [s])[-5:]
+        s_f = sorted(self._s_hist)[len(self._s_hist) // 2]
+        if s_f < cfg.s_tol:
             self._below += 1
             if self._below >= cfg.done_count:
                 if abs(phi) > cfg.heading_tol_deg * DEG:
@@ -272,13 +276,13 @@ class ServoController:
                 return 0.0, 0.0, 0.0
             return 0.0, 0.0, 0.0
         self._below = 0
-        if s < self._s_min:
-            self._s_min, self._rising = s, 0
-        elif s > 1.3 * self._s_min + cfg.s_flip_margin:
+        if s_f < self._s_min:
+            self._s_min, self._rising = s_f, 0
+        elif s_f > 1.3 * self._s_min + cfg.s_flip_margin:
             self._rising += 1
             if self._rising >= cfg.done_count:
                 # past the closest approach (a lateral residual) or moving the wrong way
-                self._rising, self._s_min = 0, s
+                self._rising, self._s_min, self._s_hist = 0, s_f, []
                 if self.refinements < cfg.max_refinements:
                     self.refinements += 1  # iterative refinement: steps 1 and 2 again from here
                     self._phase = Phase.START

@@ -7,7 +7,7 @@ gamma: 19
 d_hat0: 10.0         # m, upper bound of the room size
 tau_v_deg: 7.0       # deg, a zero crossing of y2 below this also ends step 1
 k_t: 10.0            # m/s per rad of mean arc length s
-s_tol: 5.0e-4        # rad (about 5 mm in a room of 5-8 m)
+s_tol: 7.0e-4        # rad (about 5 mm with landmarks 3.6-6 m away)
 max_measurement_age: 0.5   # s
 rotate_target_deg: 45.0    # alpha: y1 held at -sign(y2)·alpha in step 1 (robot spirals toward the axis)
 s_per_metre: 0.3     # rad/m, upper bound of ds/dd for the scene (time scaling near the end of step 1)

@@ -64,11 +64,12 @@ class SimConfig:
     t_max: float = 120.0  #: s, a run not done by then fails
     noise_px: float = 0.5  #: px, pixel noise sigma (vision model)
     n_landmarks: int = 30
-    room: float = 8.0  #: m, half-size of the landmark room
+    room: float = 6.0  #: m, landmarks 0.6-1.0 x this from the goal
     camera: str = "sim_paraboloid_640"  #: camera configuration (vision model)
     blowup_ratio: float = 50.0  #: abort when the distance exceeds this x the start distance
     pos_tol: float = 0.01  #: m, success bound on the final position error
     heading_tol_deg: float = 0.5  #: success bound on the final heading error
+    goal_frames: int = 10  #: the goal view is the mean of this many frames (vision model)
     record: bool = False  #: keep the time series (for plots)
 
 
@@ -143,13 +144,18 @@ class ExactModel:
 class VisionModel:
     """Measurements through the camera model and the epipolar estimator (see the module docstring)."""
 
-    def __init__(self, landmarks: np.ndarray, camera: Any, noise_px: float, rng: np.random.Generator):
+    def __init__(self, landmarks: np.ndarray, camera: Any, noise_px: float, rng: np.random.Generator,
+                 goal_frames: int = 1):
         self.landmarks = landmarks
         self.cam = camera
         self.noise = noise_px
         self.rng = rng
         self.h = float(camera.mounting.height)
-        self.goal_rays, self.goal_ok = self._observe(GOAL)
+        # the goal view: the mean of ``goal_frames`` noisy frames taken at the goal
+        obs = [self._observe(GOAL) for _ in range(max(1, goal_frames))]
+        rays = np.mean([o[0] for o in obs], axis=0)
+        self.goal_ok = np.all([o[1] for o in obs], axis=0)
+        self.goal_rays = rays / np.linalg.norm(np.where(np.isfinite(rays), rays, 1.0), axis=1, keepdims=True)
 
     def _observe(self, pose: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
         rays = body_rays(self.landmarks, pose, self.h)
@@ -173,15 +179,19 @@ class VisionModel:
         try:
             rp = estimate_relative_pose(g, c, method="planar", rng=self.rng)
             q = rp.quality.value if hasattr(rp.quality, "value") else str(rp.quality)
-            if q not in ("good", "short_baseline"):
-                raise ValueError(q)
+            if not np.all(np.isfinite(rp.R)):
+                raise ValueError("no rotation")
             y1, y2 = servo_outputs(rp.e1, rp.e2)
             inl = np.asarray(rp.inliers, dtype=bool)
-            s_i = arc_lengths(g[inl], c[inl], rp.R)
+            if q != "good" or inl.sum() < 12:
+                # short baseline: the epipoles are noise, the rotation is still good; arcs over all
+                q, inl = "short_baseline", np.ones(len(g), dtype=bool)
+            # signed along the goal's forward axis, so that pixel noise averages out near the goal
+            s_i = arc_lengths(g[inl], c[inl], rp.R, toward=(1.0, 0.0, 0.0))
         except ValueError:
             return Measurement(stamp_ns, math.nan, math.nan, nan3, nan3, math.nan, math.nan, n, "lost",
                                latency)
-        s = float(robust_mean(s_i))
+        s = abs(float(robust_mean(s_i)))
         return Measurement(
             stamp_ns=stamp_ns, y1=float(y1), y2=float(y2), e_goal=tuple(float(v) for v in rp.e1),
             e_current=tuple(float(v) for v in rp.e2), s=s, s_px=s * float(self.cam.fx),
@@ -200,7 +210,7 @@ def make_model(sim: SimConfig, seed: int) -> ExactModel | VisionModel:
         from vision.camera import load_calibration
 
         cam = load_calibration(resolve_config(sim.camera, "cameras"))
-        return VisionModel(lm, cam, sim.noise_px, rng)
+        return VisionModel(lm, cam, sim.noise_px, rng, sim.goal_frames)
     raise ValueError(f"SimConfig.measurement: expected 'exact' or 'vision', got {sim.measurement!r}")
 
 
