@@ -548,8 +548,7 @@ class MavlinkBase(Base):
         )
         opts = {k: config[k] for k in keys if k in config}
         baud = int(baud or config.get("baud", 115200))
-        name = str(config.get("name", ""))
-        return cls(str(url), baud=baud, limits=limits, signing_key=key, name=name, **opts)
+        return cls(str(url), baud=baud, limits=limits, signing_key=key, **opts)
 
     # ---------------------------------------------------------------- state
 
@@ -583,6 +582,14 @@ class MavlinkBase(Base):
         self._firmware = ""
         self._info: BaseInfo | None = None
         self._others: set[tuple[int, int]] = set()  # (system, component) of other senders seen
+
+    @property
+    def warnings(self) -> list[str]:
+        """Things a user should know that do not stop the base: telemetry the vehicle refused to
+        stream at the requested interval (then requested by the legacy stream groups)."""
+        return [
+            f"{name}: {how}" for name, how in self.telemetry_requests.items() if not how.endswith("ACCEPTED")
+        ]
 
     @property
     def battery_remaining(self) -> float:

@@ -523,6 +523,9 @@ def test_connect_sequence_over_udp(udp_rover) -> None:
         assert [(v[3], v[4]) for v in rds] == [(12, 1)] and rds[0][0] == 10
         assert "DENIED" in base.telemetry_requests["BATTERY_STATUS"]
         assert "ACCEPTED" in base.telemetry_requests["ATTITUDE"]
+        assert len(base.warnings) == 1 and base.warnings[0].startswith(
+            "BATTERY_STATUS: SET_MESSAGE_INTERVAL: DENIED"
+        )
         # GUIDED (custom mode 15, base_mode flag CUSTOM_MODE_ENABLED) before the first arm request
         order = [(f.values[7], f.values[0], f.values[1]) for f in frames if f.name == "COMMAND_LONG"]
         i_mode = next(i for i, o in enumerate(order) if o[0] == 176)

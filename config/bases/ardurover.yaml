@@ -2,6 +2,7 @@
 # velocity + yaw-rate setpoints. See robot_driver/mavlink.py for the connection sequence and frames.
 protocol: mavlink
 name: ardurover
+model: ArduPilot Rover (MAVLink 2, GUIDED velocity + yaw rate)
 # Link URL: udpout:HOST:PORT (driver speaks first), udpin:HOST:PORT (listen), tcp:HOST:PORT
 # (SITL: tcp:127.0.0.1:5760), or a serial port such as /dev/ttyUSB0 (then baud applies).
 url: udpin:0.0.0.0:14550
