@@ -1,0 +1,617 @@
+"""A fake MAVLink ground vehicle that behaves like ArduPilot Rover, on UDP, TCP or a pseudo-terminal.
+
+It uses pymavlink's generated dialect classes for framing (as ArduPilot uses its generated C); the
+vehicle logic is its own, written from the ArduPilot Rover facts:
+
+* system 1, component 1, HEARTBEAT at 1 Hz: type GROUND_ROVER, autopilot ARDUPILOTMEGA, base_mode =
+  CUSTOM_MODE_ENABLED | GUIDED_ENABLED (in GUIDED) | SAFETY_ARMED (armed), custom_mode = the Rover
+  mode number (MANUAL 0, ACRO 1, STEERING 3, HOLD 4, LOITER 5, ... AUTO 10, RTL 11, GUIDED 15).
+* not "ready" (no EKF origin) for ``ready_delay`` s: arming is refused (COMMAND_ACK FAILED plus a
+  PreArm STATUSTEXT) unless forced (param2 2989 / 21196); setpoints are ignored; once armed, modes
+  that need a position (GUIDED, AUTO, ...) are refused until ready (when disarmed any mode goes).
+* SET_POSITION_TARGET_LOCAL_NED: ignored outside GUIDED and before ready; frames 1, 7, 8, 9 only;
+  rejected with the STATUSTEXT ``Ignoring SET_POSITION_TARGET_LOCAL_NED; set ACC_IGNORE in mask``
+  (two chunks) unless the three acceleration-ignore bits are set; position wins over velocity;
+  velocity + yaw rate → turn rate and speed (yaw rate positive CLOCKWISE, FRD), reverse only when
+  vx < 0 with a yaw or yaw rate; velocity only → heading and speed; yaw rate only → turn in place;
+  speed clamped to ``wp_speed``. No new target for 3 s → ``target not received last 3secs,
+  stopping``, the vehicle stops and stays in GUIDED.
+* COMMAND_LONG / COMMAND_INT: DO_SET_MODE (176), COMPONENT_ARM_DISARM (400), SET_MESSAGE_INTERVAL
+  (511; DENIED with ``No ap_message for mavlink id (N)`` for a message it does not send, such as
+  ODOMETRY 331), REQUEST_MESSAGE (512), REQUEST_AUTOPILOT_CAPABILITIES (520); anything else is
+  UNSUPPORTED. SET_MODE is answered with a COMMAND_ACK whose command is 11, as ArduPilot does.
+  REQUEST_DATA_STREAM (legacy groups) is honoured.
+* telemetry: SYS_STATUS, ATTITUDE, BATTERY_STATUS streamed by default; LOCAL_POSITION_NED only when
+  asked for (as ArduPilot's default stream). The local NED frame is the odometry frame: origin where
+  the rover booted, north = its heading at boot, east = its right; yaw clockwise from north.
+* optional GCS failsafe (heartbeats from system ``gcs_sysid``): ``fs_gcs_timeout`` + ``fs_timeout`` s
+  after the last one → HOLD; it stays in HOLD after heartbeats resume.
+* optional MAVLink 2 signing: outgoing frames signed; unsigned incoming frames dropped unless
+  ``accept_unsigned`` (ArduPilot's channel 0 does accept them).
+
+Run it in a thread: ``with FakeRover(world, udp_port=14551) as r: ...``.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sim_hw.faults import FaultConfig, FaultRunner, FaultyLink
+from sim_hw.links import Link, PtyLink, TcpServerLink, UdpLink
+from sim_hw.world import DiffDriveWorld, wrap_angle
+
+__all__ = ["FakeRover", "ROVER_MODES"]
+
+ROVER_MODES = {"MANUAL": 0, "ACRO": 1, "STEERING": 3, "HOLD": 4, "LOITER": 5, "FOLLOW": 6, "SIMPLE": 7,
+               "DOCK": 8, "CIRCLE": 9, "AUTO": 10, "RTL": 11, "SMART_RTL": 12, "GUIDED": 15,
+               "INITIALISING": 16}
+MODE_NAMES = {v: k for k, v in ROVER_MODES.items()}
+GUIDED = 15
+HOLD = 4
+NEEDS_POSITION = {5, 6, 8, 9, 10, 11, 12, 15}
+SETTABLE = set(ROVER_MODES.values()) - {16}
+
+MAV_RESULT_ACCEPTED = 0
+MAV_RESULT_DENIED = 2
+MAV_RESULT_UNSUPPORTED = 3
+MAV_RESULT_FAILED = 4
+
+FORCE_ARM = (2989, 21196)
+
+ACC_IGNORE = 64 | 128 | 256
+POS_IGNORE = 1 | 2 | 4
+VEL_IGNORE = 8 | 16 | 32
+YAW_IGNORE = 1024
+YAW_RATE_IGNORE = 2048
+ALLOWED_FRAMES = (1, 7, 8, 9)
+BODY_FRAMES = (8, 9)
+
+MSG_HEARTBEAT = 0
+MSG_SYS_STATUS = 1
+MSG_ATTITUDE = 30
+MSG_LOCAL_POSITION_NED = 32
+MSG_BATTERY_STATUS = 147
+MSG_AUTOPILOT_VERSION = 148
+STREAMABLE = (MSG_HEARTBEAT, MSG_SYS_STATUS, MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_BATTERY_STATUS)
+DATA_STREAM_GROUPS = {0: (MSG_SYS_STATUS, MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_BATTERY_STATUS),
+                      2: (MSG_SYS_STATUS,), 6: (MSG_LOCAL_POSITION_NED,), 10: (MSG_ATTITUDE,),
+                      12: (MSG_BATTERY_STATUS,)}
+DEFAULT_RATES = {MSG_HEARTBEAT: 1.0, MSG_SYS_STATUS: 1.0, MSG_ATTITUDE: 4.0, MSG_BATTERY_STATUS: 1.0,
+                 MSG_LOCAL_POSITION_NED: 0.0}
+SIGNING_EPOCH = 1420070400  #: 2015-01-01, the MAVLink signing timestamp's origin (s)
+
+
+@dataclass
+class _Peer:
+    link: FaultyLink
+    mav: Any
+    rx_errors: int = 0
+    frames: int = 0
+    rates: dict[int, float] = field(default_factory=dict)  #: msg id → Hz (0 = off)
+    next_due: dict[int, float] = field(default_factory=dict)
+
+
+class FakeRover:
+    """A fake ArduPilot Rover for ``world``.
+
+    Links (at least one): ``udp_port`` (listen, answer the last sender), ``udp_out`` ((host, port) to
+    send to, a ground station listening with ``udpin``), ``tcp_port`` (server, one client; 0 = any
+    free port), ``pty`` / ``symlink`` (pseudo-terminal). Behaviour: ``ready_delay`` (s until arming
+    is possible), ``wp_speed`` (m/s, WP_SPEED), ``max_turn_rate`` (rad/s), ``guided_timeout`` (s),
+    ``initial_mode`` (Rover mode number), ``gcs_failsafe`` (FS_GCS_ENABLE), ``gcs_sysid`` (255),
+    ``fs_gcs_timeout`` / ``fs_timeout`` (s), ``signing_key`` (32 bytes; enables signing),
+    ``accept_unsigned``, ``stream_rates`` ({msg id: Hz} over the defaults), ``battery_v`` (V),
+    ``faults``, ``step_world``, ``log``.
+    """
+
+    def __init__(self, world: DiffDriveWorld, *, udp_port: int | None = None,
+                 udp_out: tuple[str, int] | None = None, tcp_port: int | None = None,
+                 pty: bool = False, symlink: str | None = None, host: str = "127.0.0.1",
+                 ready_delay: float = 3.0, wp_speed: float = 1.0, max_turn_rate: float = math.radians(120),
+                 guided_timeout: float = 3.0, initial_mode: int = 0, gcs_failsafe: bool = False,
+                 gcs_sysid: int = 255, fs_gcs_timeout: float = 5.0, fs_timeout: float = 1.5,
+                 signing_key: bytes | None = None, accept_unsigned: bool = False,
+                 stream_rates: dict[int, float] | None = None, battery_v: float = 12.6,
+                 faults: FaultConfig | dict[str, Any] | None = None, step_world: bool = True,
+                 log=None) -> None:
+        self.world = world
+        self.log = log if log is not None else (lambda m: print(f"fake rover: {m}", file=sys.stderr))
+        if initial_mode not in SETTABLE:
+            raise ValueError(f"FakeRover: initial_mode {initial_mode} is not a Rover mode number "
+                             f"({', '.join(f'{k}={v}' for k, v in ROVER_MODES.items())})")
+        if signing_key is not None and len(signing_key) != 32:
+            raise ValueError(f"FakeRover: signing_key must be 32 bytes, got {len(signing_key)}")
+        self.ready_delay = ready_delay
+        self.wp_speed = wp_speed
+        self.max_turn_rate = max_turn_rate
+        self.guided_timeout = guided_timeout
+        self.gcs_failsafe = gcs_failsafe
+        self.gcs_sysid = gcs_sysid
+        self.fs_gcs_timeout = fs_gcs_timeout
+        self.fs_timeout = fs_timeout
+        self.signing_key = signing_key
+        self.accept_unsigned = accept_unsigned
+        self.battery_v = battery_v
+        self.step_world = step_world
+        self.rates = dict(DEFAULT_RATES)
+        self.rates.update(stream_rates or {})
+        self.fault_config = faults if isinstance(faults, FaultConfig) else FaultConfig.from_dict(faults)
+        raw: list[Link] = []
+        try:
+            if udp_port is not None or udp_out is not None:
+                raw.append(UdpLink(udp_port, host, out=udp_out))
+            if tcp_port is not None:
+                raw.append(TcpServerLink(tcp_port, host))
+            if pty or symlink is not None:
+                raw.append(PtyLink(symlink))
+        except Exception:
+            for lk in raw:
+                lk.close()
+            raise
+        if not raw:
+            raise ValueError("FakeRover: give udp_port, udp_out, tcp_port or pty/symlink")
+        self.links = [FaultyLink(lk, self.fault_config) for lk in raw]
+        self._peers = [self._new_peer(lk) for lk in self.links]
+        self._faults = FaultRunner(self.fault_config, self, log=self.log)
+        self._lock = threading.RLock()
+        self._thread: threading.Thread | None = None
+        self._running = threading.Event()
+        self._t0 = time.monotonic()
+        # vehicle state
+        self.mode = initial_mode
+        self.armed = False
+        self.ready = ready_delay <= 0
+        self._sub = "stop"  #: guided sub-mode: stop, turn_rate_speed, heading_speed, position
+        self._target: tuple[float, ...] = ()
+        self._last_target = 0.0
+        self._gcs_last_hb: float | None = None
+        self.failsafe = False
+        self._statustext_id = 0
+        self.statustexts: list[str] = []  #: every STATUSTEXT sent (for tests and the status line)
+        self.acks: list[tuple[int, int]] = []  #: (command, result) sent
+
+    # ------------------------------------------------------------------ life cycle
+    def _new_peer(self, link: FaultyLink) -> _Peer:
+        mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        mav.robust_parsing = True
+        if self.signing_key is not None:
+            mav.signing.secret_key = self.signing_key
+            mav.signing.sign_outgoing = True
+            mav.signing.link_id = 0
+            mav.signing.timestamp = int((time.time() - SIGNING_EPOCH) * 1e5)
+            mav.signing.allow_unsigned_callback = self._allow_unsigned
+        return _Peer(link, mav)
+
+    def _allow_unsigned(self, mav: Any, msg_id: int) -> bool:
+        return self.accept_unsigned or msg_id == mavlink.MAVLINK_MSG_ID_RADIO_STATUS
+
+    @property
+    def udp_port(self) -> int | None:
+        for lk in self.links:
+            if isinstance(lk.inner, UdpLink):
+                return lk.inner.port
+        return None
+
+    @property
+    def tcp_port(self) -> int | None:
+        for lk in self.links:
+            if isinstance(lk.inner, TcpServerLink):
+                return lk.inner.port
+        return None
+
+    @property
+    def pty_path(self) -> str | None:
+        for lk in self.links:
+            if isinstance(lk.inner, PtyLink):
+                return lk.inner.path
+        return None
+
+    def where(self) -> str:
+        return ", ".join(lk.description for lk in self.links)
+
+    def start(self) -> FakeRover:
+        if self._thread is None:
+            self._t0 = time.monotonic()
+            self._running.set()
+            self._thread = threading.Thread(target=self._run, name="fake-rover", daemon=True)
+            self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._running.clear()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        self.world.stop()
+        for lk in self.links:
+            lk.close()
+
+    close = stop
+
+    def __enter__(self) -> FakeRover:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def set_stop_button(self, pressed: bool) -> None:
+        """A hardware kill switch: disarms (the fault runner's ``stop_button``)."""
+        if pressed:
+            with self._lock:
+                self._disarm("kill switch")
+
+    # ------------------------------------------------------------------ status
+    @property
+    def mode_name(self) -> str:
+        return MODE_NAMES.get(self.mode, str(self.mode))
+
+    def status(self) -> dict[str, Any]:
+        with self._lock:
+            return {"mode": self.mode_name, "armed": self.armed, "ready": self.ready,
+                    "failsafe": self.failsafe, "guided": self._sub, "true_pose": tuple(self.world.true_pose),
+                    "true_velocity": self.world.true_velocity,
+                    "rx_errors": sum(p.rx_errors for p in self._peers),
+                    "frames": sum(p.frames for p in self._peers)}
+
+    def status_line(self) -> str:
+        s = self.status()
+        x, y, th = s["true_pose"]
+        v, w = s["true_velocity"]
+        arm = "ARMED" if s["armed"] else "disarmed"
+        ready = "" if s["ready"] else " (not ready)"
+        return (f"{s['mode']:8s} {arm:8s}{ready} {s['guided']:15s} v={v:+.3f} m/s w={w:+.3f} rad/s "
+                f"truth x={x:+.3f} y={y:+.3f} th={math.degrees(th):+7.1f}° frames {s['frames']} "
+                f"bad {s['rx_errors']}")
+
+    # ------------------------------------------------------------------ loop
+    def _now(self) -> float:
+        return time.monotonic() - self._t0
+
+    def _run(self) -> None:
+        last = time.monotonic()
+        try:
+            while self._running.is_set():
+                now_m = time.monotonic()
+                if self.step_world and now_m > last:
+                    self.world.step(min(now_m - last, 1.0))
+                last = now_m
+                t = now_m - self._t0
+                self._faults.update(t)
+                fds = [fd for lk in self.links for fd in lk.fds()]
+                try:
+                    select.select(fds, [], [], 0.01) if fds else time.sleep(0.01)
+                except (OSError, ValueError):
+                    time.sleep(0.01)
+                for i, p in enumerate(self._peers):
+                    for ev in p.link.poll(0.0):
+                        if ev.kind == "connected" and isinstance(p.link.inner, TcpServerLink):
+                            p = self._peers[i] = self._new_peer(p.link)
+                        elif ev.kind == "data":
+                            self._receive(p, ev.data)
+                with self._lock:
+                    self._tick(self._now())
+        except Exception as exc:
+            self.log(f"loop stopped by an error: {exc!r}")
+            self.world.emergency_stop()
+            raise
+
+    def _tick(self, t: float) -> None:
+        if not self.ready and t >= self.ready_delay:
+            self.ready = True
+            self._text(6, "EKF3 IMU0 is using GPS")
+        if self.mode == GUIDED and self._sub in ("turn_rate_speed", "heading_speed"):
+            if t - self._last_target > self.guided_timeout:
+                self._text(4, "target not received last 3secs, stopping")
+                self._sub = "stop"
+                self._target = ()
+        if self.gcs_failsafe and self._gcs_last_hb is not None:
+            quiet = t - self._gcs_last_hb
+            if not self.failsafe and quiet > self.fs_gcs_timeout + self.fs_timeout:
+                self.failsafe = True
+                self._text(2, "Failsafe: GCS")
+                if self.mode != HOLD:
+                    self._set_mode(HOLD)
+        self._control()
+        for p in self._peers:
+            if not p.link.has_client:
+                continue
+            for msg_id in STREAMABLE:
+                hz = p.rates.get(msg_id, self.rates.get(msg_id, 0.0))
+                if hz <= 0:
+                    continue
+                due = p.next_due.get(msg_id, t)
+                if t >= due:
+                    p.next_due[msg_id] = max(due + 1.0 / hz, t)
+                    self._send(p, self._telemetry(p, msg_id, t))
+
+    # ------------------------------------------------------------------ guided control
+    def _yaw_ned(self) -> float:
+        return wrap_angle(-self.world.odometry().theta)
+
+    def _control(self) -> None:
+        if not (self.armed and self.mode == GUIDED and self.ready) or self._sub == "stop":
+            if self.world.target_velocity != (0.0, 0.0):
+                self.world.stop()
+            return
+        if self._sub == "turn_rate_speed":
+            speed, yaw_rate_cw = self._target
+            self.world.command(speed, -yaw_rate_cw)
+            return
+        yaw = self._yaw_ned()
+        if self._sub == "heading_speed":
+            heading, speed = self._target
+        else:  # position
+            ox, oy, _ = self.world.odometry()
+            n, e = ox, -oy
+            tn, te = self._target
+            dist = math.hypot(tn - n, te - e)
+            if dist < 0.1:
+                self._sub = "stop"
+                self.world.stop()
+                return
+            heading = math.atan2(te - e, tn - n)
+            speed = min(self.wp_speed, 0.8 * dist + 0.05)
+        err = wrap_angle(heading - yaw)
+        rate_cw = max(-self.max_turn_rate, min(self.max_turn_rate, 2.0 * err))
+        fwd = speed * max(0.0, math.cos(err)) if speed >= 0 else speed * max(0.0, math.cos(err))
+        self.world.command(fwd, -rate_cw)
+
+    def _setpoint(self, m: Any, t: float) -> None:
+        if self.mode != GUIDED or not self.ready:
+            return  # silently ignored, as ArduPilot does
+        if m.coordinate_frame not in ALLOWED_FRAMES:
+            return
+        mask = m.type_mask
+        if mask & ACC_IGNORE != ACC_IGNORE:
+            self._text(4, "Ignoring SET_POSITION_TARGET_LOCAL_NED; set ACC_IGNORE in mask")
+            return
+        body = m.coordinate_frame in BODY_FRAMES
+        yaw = self._yaw_ned()
+        pos_ok = mask & POS_IGNORE != POS_IGNORE
+        vel_ok = mask & VEL_IGNORE != VEL_IGNORE
+        yaw_ok = not mask & YAW_IGNORE
+        rate_ok = not mask & YAW_RATE_IGNORE
+        if pos_ok:
+            x, y = m.x, m.y
+            if body:
+                x, y = x * math.cos(yaw) - y * math.sin(yaw), x * math.sin(yaw) + y * math.cos(yaw)
+            if m.coordinate_frame != 1:
+                ox, oy, _ = self.world.odometry()
+                x, y = x + ox, y - oy
+            self._sub, self._target = "position", (x, y)
+        elif vel_ok:
+            speed = min(math.hypot(m.vx, m.vy), self.wp_speed)
+            direction = -1.0 if (m.vx < 0 and (yaw_ok or rate_ok)) else 1.0
+            if rate_ok:
+                rate = max(-self.max_turn_rate, min(self.max_turn_rate, m.yaw_rate))
+                self._sub, self._target = "turn_rate_speed", (direction * speed, rate)
+            elif yaw_ok:
+                heading = wrap_angle(m.yaw + yaw) if body else m.yaw
+                self._sub, self._target = "heading_speed", (heading, direction * speed)
+            else:
+                heading = math.atan2(m.vy, m.vx) + (yaw if body else 0.0)
+                self._sub, self._target = "heading_speed", (wrap_angle(heading), speed)
+        elif rate_ok:
+            rate = max(-self.max_turn_rate, min(self.max_turn_rate, m.yaw_rate))
+            self._sub, self._target = "turn_rate_speed", (0.0, rate)
+        elif yaw_ok:
+            heading = wrap_angle(m.yaw + yaw) if body else m.yaw
+            self._sub, self._target = "heading_speed", (heading, 0.0)
+        else:
+            return
+        self._last_target = t
+
+    # ------------------------------------------------------------------ messages in
+    def _receive(self, p: _Peer, data: bytes) -> None:
+        try:
+            msgs = p.mav.parse_buffer(data) or []
+        except mavlink.MAVError:
+            p.rx_errors += 1
+            return
+        for m in msgs:
+            if m.get_type() == "BAD_DATA":
+                p.rx_errors += 1
+                continue
+            p.frames += 1
+            with self._lock:
+                self._handle(p, m, self._now())
+
+    def _for_us(self, m: Any) -> bool:
+        ts = getattr(m, "target_system", 0)
+        tc = getattr(m, "target_component", 0)
+        return ts in (0, 1) and tc in (0, 1)
+
+    def _handle(self, p: _Peer, m: Any, t: float) -> None:
+        typ = m.get_type()
+        if typ == "HEARTBEAT":
+            if m.get_srcSystem() == self.gcs_sysid:
+                self._gcs_last_hb = t
+                if self.failsafe:
+                    self.failsafe = False
+                    self._text(6, "GCS Failsafe Cleared")
+        elif typ == "SET_POSITION_TARGET_LOCAL_NED":
+            if self._for_us(m):
+                self._setpoint(m, t)
+        elif typ in ("COMMAND_LONG", "COMMAND_INT"):
+            if not self._for_us(m):
+                return
+            if typ == "COMMAND_LONG":
+                params = (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7)
+            else:
+                params = (m.param1, m.param2, m.param3, m.param4, float(m.x), float(m.y), m.z)
+            result = self._command(p, m.command, params, t)
+            self._ack(p, m, m.command, result)
+        elif typ == "SET_MODE":
+            if m.target_system not in (0, 1):
+                return
+            result = self._do_set_mode(m.base_mode, m.custom_mode)
+            self._ack(p, m, mavlink.MAVLINK_MSG_ID_SET_MODE, result)
+        elif typ == "REQUEST_DATA_STREAM":
+            if m.target_system not in (0, 1):
+                return
+            ids = DATA_STREAM_GROUPS.get(m.req_stream_id, ())
+            hz = float(m.req_message_rate) if m.start_stop else 0.0
+            for i in ids:
+                p.rates[i] = hz
+
+    def _command(self, p: _Peer, cmd: int, prm: tuple[float, ...], t: float) -> int:
+        if cmd == mavlink.MAV_CMD_DO_SET_MODE:
+            return self._do_set_mode(int(prm[0]), int(prm[1]))
+        if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            if prm[0] == 1.0:
+                return self._arm(int(prm[1]) in FORCE_ARM)
+            if prm[0] == 0.0:
+                self._disarm("command")
+                return MAV_RESULT_ACCEPTED
+            return MAV_RESULT_FAILED
+        if cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            msg_id, interval = int(prm[0]), prm[1]
+            if msg_id not in STREAMABLE:
+                self._text(3, f"No ap_message for mavlink id ({msg_id})")
+                return MAV_RESULT_DENIED
+            if interval < -1 or prm[2] != 0:
+                return MAV_RESULT_FAILED
+            if interval == 0:
+                p.rates.pop(msg_id, None)
+            elif interval == -1:
+                p.rates[msg_id] = 0.0
+            else:
+                p.rates[msg_id] = 1e6 / interval
+            p.next_due[msg_id] = t
+            return MAV_RESULT_ACCEPTED
+        if cmd == mavlink.MAV_CMD_REQUEST_MESSAGE:
+            msg_id = int(prm[0])
+            if msg_id == MSG_AUTOPILOT_VERSION:
+                self._send(p, self._autopilot_version(p))
+                return MAV_RESULT_ACCEPTED
+            if msg_id not in STREAMABLE:
+                self._text(3, f"No ap_message for mavlink id ({msg_id})")
+                return MAV_RESULT_DENIED
+            self._send(p, self._telemetry(p, msg_id, t))
+            return MAV_RESULT_ACCEPTED
+        if cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            self._send(p, self._autopilot_version(p))
+            return MAV_RESULT_ACCEPTED
+        return MAV_RESULT_UNSUPPORTED
+
+    def _do_set_mode(self, base_mode: int, custom_mode: int) -> int:
+        if not base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return MAV_RESULT_UNSUPPORTED
+        return MAV_RESULT_ACCEPTED if self._set_mode(custom_mode) else MAV_RESULT_FAILED
+
+    def _set_mode(self, mode: int) -> bool:
+        if mode not in SETTABLE:
+            self._text(4, "Flight mode change failed")
+            return False
+        if self.armed and mode in NEEDS_POSITION and not self.ready:
+            self._text(4, "Flight mode change failed")
+            return False
+        if mode != self.mode:
+            self.mode = mode
+            self._sub, self._target = "stop", ()
+            self.world.stop()
+        return True
+
+    def _arm(self, force: bool) -> int:
+        if self.armed:
+            return MAV_RESULT_ACCEPTED
+        if not self.ready and not force:
+            self._text(3, "PreArm: AHRS: waiting for home")
+            return MAV_RESULT_FAILED
+        self.armed = True
+        self._text(6, "Arming motors")
+        return MAV_RESULT_ACCEPTED
+
+    def _disarm(self, why: str) -> None:
+        if self.armed:
+            self._text(6, "Disarming motors")
+        self.armed = False
+        self._sub, self._target = "stop", ()
+        self.world.emergency_stop()
+
+    # ------------------------------------------------------------------ messages out
+    def _send(self, p: _Peer, msg: Any) -> None:
+        try:
+            p.link.send(msg.pack(p.mav))
+        except Exception as exc:  # a message must never kill the loop
+            self.log(f"cannot send {msg.get_type()}: {exc!r}")
+
+    def _broadcast(self, msg_fn) -> None:
+        for p in self._peers:
+            if p.link.has_client:
+                self._send(p, msg_fn(p))
+
+    def _ack(self, p: _Peer, m: Any, command: int, result: int) -> None:
+        self.acks.append((command, result))
+        ack = p.mav.command_ack_encode(command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent())
+        self._send(p, ack)
+
+    def _text(self, severity: int, text: str) -> None:
+        self.statustexts.append(text)
+        raw = text.encode()
+        if len(raw) <= 50:
+            self._broadcast(lambda p: p.mav.statustext_encode(severity, raw))
+            return
+        self._statustext_id = (self._statustext_id % 65535) + 1
+        sid = self._statustext_id
+        for k in range(0, len(raw), 50):
+            chunk = raw[k : k + 50]
+            self._broadcast(lambda p, c=chunk, n=k // 50: p.mav.statustext_encode(severity, c, sid, n))
+
+    def _heartbeat(self, p: _Peer) -> Any:
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if self.mode == GUIDED:
+            base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+        if self.armed:
+            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        if self.failsafe:
+            state = mavlink.MAV_STATE_CRITICAL
+        elif self.armed:
+            state = mavlink.MAV_STATE_ACTIVE
+        elif self.ready:
+            state = mavlink.MAV_STATE_STANDBY
+        else:
+            state = mavlink.MAV_STATE_BOOT
+        return p.mav.heartbeat_encode(mavlink.MAV_TYPE_GROUND_ROVER, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                      base, self.mode, state)
+
+    def _telemetry(self, p: _Peer, msg_id: int, t: float) -> Any:
+        ms = int(t * 1000) & 0xFFFFFFFF
+        if msg_id == MSG_HEARTBEAT:
+            return self._heartbeat(p)
+        if msg_id == MSG_LOCAL_POSITION_NED:
+            ox, oy, oth = self.world.odometry()
+            v, _ = self.world.odometry_velocity
+            return p.mav.local_position_ned_encode(ms, ox, -oy, 0.0, v * math.cos(oth), -v * math.sin(oth),
+                                                   0.0)
+        if msg_id == MSG_ATTITUDE:
+            _, _, oth = self.world.odometry()
+            _, w = self.world.odometry_velocity
+            return p.mav.attitude_encode(ms, 0.0, 0.0, wrap_angle(-oth), 0.0, 0.0, -w)
+        remaining = 90
+        if msg_id == MSG_SYS_STATUS:
+            sensors = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                       | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_GPS
+                       | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY)
+            health = sensors if self.ready else sensors & ~mavlink.MAV_SYS_STATUS_SENSOR_GPS
+            return p.mav.sys_status_encode(sensors, sensors, health, 0, int(self.battery_v * 1000), -1,
+                                           remaining, 0, 0, 0, 0, 0, 0)
+        if msg_id == MSG_BATTERY_STATUS:
+            cells = [int(self.battery_v * 1000)] + [65535] * 9
+            return p.mav.battery_status_encode(0, 0, 0, 32767, cells, -1, -1, -1, remaining)
+        raise ValueError(f"fake rover: no telemetry for message id {msg_id}")
+
+    def _autopilot_version(self, p: _Peer) -> Any:
+        caps = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET)
+        return p.mav.autopilot_version_encode(caps, (4 << 24) | (7 << 16), 0, 0, 0, [0] * 8, [0] * 8,
+                                              [0] * 8, 0, 0, 1)

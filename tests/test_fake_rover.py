@@ -1,0 +1,427 @@
+"""The fake MAVLink rover, checked with MAVLink 2 frames packed and parsed here by hand (struct, X.25
+CRC with CRC_EXTRA, SHA-256 signatures), over real UDP / TCP sockets and a pseudo-terminal."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import socket
+import struct
+import time
+
+import pytest
+import serial
+
+from sim_hw.fake_rover import FakeRover
+from sim_hw.world import DiffDriveWorld, WorldConfig
+
+# --------------------------------------------------------------------------- the test's own MAVLink 2
+
+# message id: (CRC_EXTRA, struct format in wire order)
+MSGS = {
+    0: (50, "<IBBBBB"),  # HEARTBEAT custom_mode type autopilot base_mode system_status mavlink_version
+    11: (89, "<IBB"),  # SET_MODE custom_mode target_system base_mode
+    30: (39, "<Iffffff"),  # ATTITUDE
+    32: (185, "<Iffffff"),  # LOCAL_POSITION_NED
+    76: (152, "<fffffffHBBB"),  # COMMAND_LONG p1..p7 command target_system target_component confirmation
+    77: (143, "<HBBiBB"),  # COMMAND_ACK command result progress result_param2 target_system target_component
+    84: (143, "<IfffffffffffHBBB"),  # SET_POSITION_TARGET_LOCAL_NED
+    253: (83, "<B50sHB"),  # STATUSTEXT severity text id chunk_seq
+    1: (124, "<IIIHHhHHHHHHbIII"),  # SYS_STATUS
+    147: (154, "<iihHhBBBbiBHBI"),  # BATTERY_STATUS (first 10 voltages folded in below)
+}
+
+
+def x25(data: bytes, crc: int = 0xFFFF) -> int:
+    for b in data:
+        tmp = b ^ (crc & 0xFF)
+        tmp = (tmp ^ (tmp << 4)) & 0xFF
+        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    return crc
+
+
+def test_x25_matches_the_standard_check_value():
+    assert x25(b"123456789") == 0x6F91  # CRC-16/MCRF4XX
+
+
+class Mav:
+    """A hand-written MAVLink 2 endpoint: system 255 (a GCS) by default."""
+
+    def __init__(self, sysid: int = 255, compid: int = 190, key: bytes | None = None) -> None:
+        self.sysid, self.compid, self.seq, self.key = sysid, compid, 0, key
+        self.buf = bytearray()
+        self.bad = 0
+        self.signed_seen = 0
+        self.ts = int((time.time() - 1420070400) * 1e5)
+
+    def pack(self, msgid: int, *fields, crc_extra: int | None = None, sign: bool | None = None) -> bytes:
+        extra, fmt = MSGS[msgid]
+        payload = struct.pack(fmt, *fields).rstrip(b"\0") or b"\0"
+        sign = self.key is not None if sign is None else sign
+        hdr = struct.pack("<BBBBBBBHB", 0xFD, len(payload), 1 if sign else 0, 0, self.seq & 0xFF, self.sysid,
+                          self.compid, msgid & 0xFFFF, msgid >> 16)
+        self.seq += 1
+        crc = x25(hdr[1:] + payload)
+        crc = x25(bytes([extra if crc_extra is None else crc_extra]), crc)
+        frame = hdr + payload + struct.pack("<H", crc)
+        if sign:
+            self.ts += 1
+            link_ts = bytes([0]) + self.ts.to_bytes(6, "little")
+            frame += link_ts + hashlib.sha256(self.key + frame + link_ts).digest()[:6]
+        return frame
+
+    def parse(self, data: bytes) -> list[tuple[int, int, int, tuple]]:
+        """(msgid, sysid, compid, fields) of every valid frame; junk and bad CRCs are counted, skipped."""
+        self.buf += data
+        out = []
+        b = self.buf
+        while True:
+            i = b.find(b"\xfd")
+            if i < 0:
+                b.clear()
+                return out
+            del b[:i]
+            if len(b) < 10:
+                return out
+            n, incompat = b[1], b[2]
+            total = 12 + n + (13 if incompat & 1 else 0)
+            if len(b) < total:
+                return out
+            msgid = b[7] | (b[8] << 8) | (b[9] << 16)
+            if msgid not in MSGS:
+                del b[:total]
+                continue
+            extra, fmt = MSGS[msgid]
+            crc = x25(bytes(b[1 : 10 + n]))
+            crc = x25(bytes([extra]), crc)
+            if crc != struct.unpack_from("<H", b, 10 + n)[0]:
+                self.bad += 1
+                del b[:1]
+                continue
+            if incompat & 1:
+                sig = bytes(b[12 + n : total])
+                if self.key is not None:
+                    want = hashlib.sha256(self.key + bytes(b[: 12 + n]) + sig[:7]).digest()[:6]
+                    assert sig[7:] == want, "bad signature from the fake"
+                self.signed_seen += 1
+            size = struct.calcsize(fmt)
+            payload = bytes(b[10 : 10 + n]).ljust(size, b"\0")[:size]
+            out.append((msgid, b[5], b[6], struct.unpack(fmt, payload)))
+            del b[:total]
+
+
+class Conn:
+    """A client over UDP (udpout to the fake's port), TCP or a pyserial pty, with a Mav codec."""
+
+    def __init__(self, kind: str, where, key: bytes | None = None, sysid: int = 255) -> None:
+        self.kind = kind
+        self.mav = Mav(sysid=sysid, key=key)
+        self.got: list[tuple[int, int, int, tuple]] = []
+        if kind == "udp":
+            self.s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.addr = ("127.0.0.1", where)
+        elif kind == "tcp":
+            self.s = socket.create_connection(("127.0.0.1", where))
+        else:
+            self.s = serial.serial_for_url(where, baudrate=57600, timeout=0.05)
+
+    def send(self, frame: bytes) -> None:
+        if self.kind == "udp":
+            self.s.sendto(frame, self.addr)
+        elif self.kind == "tcp":
+            self.s.sendall(frame)
+        else:
+            self.s.write(frame)
+
+    def heartbeat(self) -> None:
+        self.send(self.mav.pack(0, 0, 6, 8, 0, 0, 3))  # GCS, autopilot INVALID
+
+    def command(self, cmd: int, *params: float, sign: bool | None = None, crc_extra: int | None = None):
+        p = list(params) + [0.0] * (7 - len(params))
+        self.send(self.mav.pack(76, *p, cmd, 1, 1, 0, sign=sign, crc_extra=crc_extra))
+
+    def setpoint(self, frame: int, mask: int, vx: float = 0.0, vy: float = 0.0, yaw: float = 0.0,
+                 yaw_rate: float = 0.0, x: float = 0.0, y: float = 0.0) -> None:
+        self.send(self.mav.pack(84, 0, x, y, 0, vx, vy, 0, 0, 0, 0, yaw, yaw_rate, mask, 1, 1, frame))
+
+    def read(self, duration: float) -> list[tuple[int, int, int, tuple]]:
+        end = time.monotonic() + duration
+        new = []
+        while time.monotonic() < end:
+            left = max(0.001, end - time.monotonic())
+            if self.kind == "pty":
+                self.s.timeout = min(left, 0.05)
+                data = self.s.read(max(1, self.s.in_waiting))
+            else:
+                self.s.settimeout(min(left, 0.05))
+                try:
+                    data = self.s.recv(65536)
+                except TimeoutError:
+                    data = b""
+            new += self.mav.parse(data)
+        self.got += new
+        return new
+
+    def wait(self, msgid: int, pred=lambda f: True, timeout: float = 2.0) -> tuple:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            for m in self.read(0.05):
+                if m[0] == msgid and pred(m[3]):
+                    return m[3]
+        raise AssertionError(f"no message {msgid} matching within {timeout} s")
+
+    def ack(self, cmd: int, timeout: float = 2.0) -> int:
+        return self.wait(77, lambda f: f[0] == cmd, timeout)[1]
+
+    def texts(self) -> list[str]:
+        return [m[3][1].rstrip(b"\0").decode() for m in self.got if m[0] == 253]
+
+    def close(self) -> None:
+        self.s.close()
+
+
+ARM, DO_SET_MODE, SET_INTERVAL = 400, 176, 511
+ACCEPTED, DENIED, UNSUPPORTED, FAILED = 0, 2, 3, 4
+GUIDED, HOLD, MANUAL = 15, 4, 0
+VEL_YAWRATE = 1511
+
+FAST = dict(slip_std=0.0, encoder_noise_std=0.0, max_acc_v=4.0, max_dec_v=4.0, max_acc_w=20.0,
+            max_dec_w=20.0, max_v=1.5, max_w=6.0, max_wheel_speed=3.0)
+
+
+@pytest.fixture
+def rover():
+    world = DiffDriveWorld(WorldConfig(**FAST))
+    with FakeRover(world, udp_port=0, ready_delay=0.6, log=lambda m: None) as r:
+        c = Conn("udp", r.udp_port)
+        c.heartbeat()
+        try:
+            yield r, world, c
+        finally:
+            c.close()
+
+
+def ready_guided_armed(c: Conn) -> None:
+    c.command(DO_SET_MODE, 1, GUIDED)
+    assert c.ack(DO_SET_MODE) == ACCEPTED
+    c.wait(0, lambda f: f[4] != 1, timeout=3.0)  # system_status no longer BOOT: ready
+    c.command(ARM, 1)
+    assert c.ack(ARM) == ACCEPTED
+
+
+# --------------------------------------------------------------------------- tests
+
+
+def test_heartbeat_identity_and_arming_refused_until_ready(rover):
+    r, world, c = rover
+    hb = c.wait(0)
+    custom, typ, autopilot, base, _status, _ver = hb
+    assert (typ, autopilot, custom) == (10, 3, MANUAL) and base & 1 and not base & 0x80
+    assert {(m[1], m[2]) for m in c.got if m[0] == 0} == {(1, 1)}
+    c.command(ARM, 1)
+    assert c.ack(ARM) == FAILED
+    assert any(t.startswith("PreArm") for t in c.texts())
+    c.wait(0, lambda f: f[4] == 3, timeout=3.0)  # STANDBY: ready
+    c.command(ARM, 1)
+    assert c.ack(ARM) == ACCEPTED
+    assert c.wait(0, lambda f: f[3] & 0x80)[4] == 4  # SAFETY_ARMED, ACTIVE
+    c.command(ARM, 1)
+    assert c.ack(ARM) == ACCEPTED  # already armed
+    c.command(ARM, 0)
+    assert c.ack(ARM) == ACCEPTED and not r.armed
+    c.command(12345)
+    assert c.ack(12345) == UNSUPPORTED
+
+
+def test_mode_changes_and_the_armed_guided_gotcha():
+    world = DiffDriveWorld(WorldConfig(**FAST))
+    with FakeRover(world, udp_port=0, ready_delay=30.0, log=lambda m: None) as r:
+        c = Conn("udp", r.udp_port)
+        c.heartbeat()
+        c.command(DO_SET_MODE, 1, GUIDED)  # disarmed: any mode goes, even before ready
+        assert c.ack(DO_SET_MODE) == ACCEPTED
+        assert c.wait(0, lambda f: f[0] == GUIDED)[3] & 0x08  # GUIDED_ENABLED flag
+        c.send(c.mav.pack(11, HOLD, 1, 1))  # SET_MODE message → COMMAND_ACK with command 11
+        assert c.ack(11) == ACCEPTED
+        c.wait(0, lambda f: f[0] == HOLD)
+        c.command(ARM, 1, 2989)  # forced arm before ready
+        assert c.ack(ARM) == ACCEPTED
+        c.command(DO_SET_MODE, 1, GUIDED)  # armed, no position: refused
+        assert c.ack(DO_SET_MODE) == FAILED
+        c.command(DO_SET_MODE, 0, GUIDED)  # no CUSTOM_MODE_ENABLED flag
+        assert c.ack(DO_SET_MODE) == UNSUPPORTED
+        c.command(DO_SET_MODE, 1, 2)  # 2 (LEARNING) is not a mode of this version
+        assert c.ack(DO_SET_MODE) == FAILED
+        assert r.mode == HOLD
+        c.close()
+
+
+def test_guided_velocity_and_clockwise_yaw_rate_drive_the_ground_truth(rover):
+    r, world, c = rover
+    # before GUIDED: setpoints are ignored
+    for _ in range(5):
+        c.setpoint(8, VEL_YAWRATE, vx=0.5)
+        c.read(0.1)
+    assert world.true_pose == (0.0, 0.0, 0.0)
+    ready_guided_armed(c)
+    for _ in range(10):
+        c.setpoint(8, VEL_YAWRATE, vx=0.5, yaw_rate=0.5)  # +0.5 = clockwise
+        c.read(0.1)
+    x, y, th = world.true_pose
+    assert x > 0.2 and th < -0.25 and y < 0  # forward, turning right
+    assert world.target_velocity == (pytest.approx(0.5), pytest.approx(-0.5))
+    # MAVSDK's mask 1479 works too; speed is clamped to WP_SPEED (1 m/s)
+    c.setpoint(8, 1479, vx=5.0)
+    c.read(0.2)
+    assert world.target_velocity == (pytest.approx(1.0), pytest.approx(0.0))
+    # reverse with a yaw rate
+    c.setpoint(8, VEL_YAWRATE, vx=-0.3, yaw_rate=0.0)
+    c.read(0.2)
+    assert world.target_velocity[0] == pytest.approx(-0.3)
+    # yaw rate only: turn in place, counter-clockwise for a negative rate
+    c.setpoint(8, 0b0000_0101_1111_1111, yaw_rate=-1.0)
+    c.read(0.2)
+    assert world.target_velocity == (pytest.approx(0.0), pytest.approx(1.0))
+
+
+def test_setpoints_without_accel_ignore_bits_or_in_other_frames_are_refused(rover):
+    r, world, c = rover
+    ready_guided_armed(c)
+    c.setpoint(8, 1511 & ~64, vx=0.5)
+    chunks = []
+    end = time.monotonic() + 2
+    while len(chunks) < 2 and time.monotonic() < end:
+        chunks += [m[3] for m in c.read(0.05) if m[0] == 253]
+    sev, text, sid, seq = zip(*chunks[:2], strict=True)
+    assert sid[0] == sid[1] != 0 and seq == (0, 1)
+    full = b"".join(t.rstrip(b"\0") for t in text).decode()
+    assert full == "Ignoring SET_POSITION_TARGET_LOCAL_NED; set ACC_IGNORE in mask"
+    c.setpoint(12, VEL_YAWRATE, vx=0.5)  # MAV_FRAME_BODY_FRD: silently dropped
+    c.read(0.3)
+    assert world.target_velocity == (0.0, 0.0) and world.true_pose.x == 0.0
+
+
+@pytest.mark.slow
+def test_guided_setpoint_timeout_stops_after_3_s_and_stays_guided(rover):
+    r, world, c = rover
+    ready_guided_armed(c)
+    c.setpoint(8, VEL_YAWRATE, vx=0.4)
+    t_last = time.monotonic()
+    c.read(2.0)
+    assert world.target_velocity[0] == pytest.approx(0.4)
+    c.wait(253, lambda f: f[1].startswith(b"target not received last 3secs"), timeout=2.5)
+    waited = time.monotonic() - t_last
+    assert 2.8 < waited < 3.8
+    c.read(0.2)
+    assert world.target_velocity == (0.0, 0.0) and r.mode == GUIDED
+    c.setpoint(8, VEL_YAWRATE, vx=0.2)  # streaming again simply resumes
+    c.read(0.3)
+    assert world.target_velocity[0] == pytest.approx(0.2)
+
+
+def test_message_intervals_local_position_and_odometry_denied(rover):
+    r, world, c = rover
+    c.read(1.2)
+    assert not [m for m in c.got if m[0] == 32]  # not in the default stream
+    assert [m for m in c.got if m[0] == 30] and [m for m in c.got if m[0] == 1]
+    c.command(SET_INTERVAL, 331, 100000)  # ODOMETRY: ArduPilot does not send it
+    assert c.ack(SET_INTERVAL) == DENIED
+    c.read(0.1)
+    assert "No ap_message for mavlink id (331)" in c.texts()
+    c.command(SET_INTERVAL, 32, 50000)  # LOCAL_POSITION_NED at 20 Hz
+    assert c.ack(SET_INTERVAL) == ACCEPTED
+    got = [m for m in c.read(1.0) if m[0] == 32]
+    assert 14 <= len(got) <= 26
+    ready_guided_armed(c)
+    for _ in range(8):
+        c.setpoint(8, VEL_YAWRATE, vx=0.5, yaw_rate=0.0)
+        c.read(0.1)
+    lp = c.wait(32)
+    assert lp[1] > 0.1 and abs(lp[2]) < 0.01 and lp[4] == pytest.approx(0.5, abs=0.05)  # north = boot heading
+    c.setpoint(8, VEL_YAWRATE, vx=0.0, yaw_rate=0.8)
+    c.read(0.6)
+    att = c.wait(30)
+    assert att[3] > 0.2 and att[6] == pytest.approx(0.8, abs=0.05)  # yaw clockwise from north
+    c.command(SET_INTERVAL, 32, -1)
+    assert c.ack(SET_INTERVAL) == ACCEPTED
+    c.read(0.2)
+    assert not [m for m in c.read(0.5) if m[0] == 32]
+
+
+def test_corrupt_frames_get_no_answer(rover):
+    r, world, c = rover
+    good = c.mav.pack(76, 1, 0, 0, 0, 0, 0, 0, ARM, 1, 1, 0)
+    flipped = bytearray(good)
+    flipped[12] ^= 0x10
+    c.send(bytes(flipped))
+    c.command(ARM, 1, crc_extra=151)  # wrong CRC_EXTRA: a definition mismatch
+    c.read(0.5)
+    assert not [m for m in c.got if m[0] == 77]
+    assert r.status()["rx_errors"] >= 2
+    c.send(b"Init Gyro***" + good)  # junk before a good frame
+    assert c.ack(ARM) == FAILED  # answered (not ready yet)
+
+
+@pytest.mark.slow
+def test_gcs_heartbeat_failsafe_to_hold_and_it_stays_in_hold():
+    world = DiffDriveWorld(WorldConfig(**FAST))
+    with FakeRover(world, udp_port=0, ready_delay=0.2, gcs_failsafe=True, fs_gcs_timeout=1.0,
+                   fs_timeout=0.5, log=lambda m: None) as r:
+        c = Conn("udp", r.udp_port)
+        c.heartbeat()
+        ready_guided_armed(c)
+        t_hb = time.monotonic()
+        c.heartbeat()
+        # setpoints keep coming, heartbeats stop
+        while r.mode == GUIDED and time.monotonic() - t_hb < 4:
+            c.setpoint(8, VEL_YAWRATE, vx=0.3)
+            c.read(0.1)
+        assert r.mode == HOLD and 1.3 < time.monotonic() - t_hb < 2.2
+        c.read(0.3)
+        assert world.target_velocity == (0.0, 0.0)
+        c.heartbeat()
+        c.wait(253, lambda f: f[1].startswith(b"GCS Failsafe Cleared"))
+        assert c.wait(0)[0] == HOLD
+        c.close()
+
+
+def test_signing_drops_unsigned_frames_and_signs_its_own():
+    key = hashlib.sha256(b"omniservo test key").digest()
+    world = DiffDriveWorld(WorldConfig(**FAST))
+    with FakeRover(world, tcp_port=0, ready_delay=0.0, signing_key=key, log=lambda m: None) as r:
+        c = Conn("tcp", r.tcp_port, key=key)
+        c.wait(0)
+        assert c.mav.signed_seen >= 1  # and every signature checked out in parse()
+        c.command(ARM, 1, sign=False)
+        c.read(0.5)
+        assert not [m for m in c.got if m[0] == 77]
+        wrong = Mav(key=bytes(32))
+        # older than ours: pymavlink's verifier records a new stream's timestamp before it checks the
+        # hash, so a forged frame with a newer timestamp would also lock the right key out for a while
+        wrong.ts = c.mav.ts - 1000
+        c.send(wrong.pack(76, 1, 0, 0, 0, 0, 0, 0, ARM, 1, 1, 0))
+        c.read(0.5)
+        assert not [m for m in c.got if m[0] == 77]
+        c.command(ARM, 1)
+        assert c.ack(ARM) == ACCEPTED
+        c.close()
+
+
+def test_tcp_and_pty_links(tmp_path):
+    world = DiffDriveWorld(WorldConfig(**FAST))
+    link = tmp_path / "ttyROVER"
+    with FakeRover(world, tcp_port=0, symlink=str(link), ready_delay=0.0, log=lambda m: None) as r:
+        assert os.path.islink(link)
+        t = Conn("tcp", r.tcp_port)
+        assert t.wait(0)[1] == 10
+        t.command(DO_SET_MODE, 1, HOLD)
+        assert t.ack(DO_SET_MODE) == ACCEPTED
+        t.close()
+        p = Conn("pty", str(link))
+        assert p.wait(0, lambda f: f[0] == HOLD)[1] == 10
+        p.command(ARM, 1)
+        assert p.ack(ARM) == ACCEPTED
+        p.close()
+        t2 = Conn("tcp", r.tcp_port)  # a new TCP client after the first left
+        assert t2.wait(0)[3] & 0x80
+        t2.close()
