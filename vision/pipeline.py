@@ -50,8 +50,8 @@ class PipelineConfig:
     mask_margin_px: float = 4.0  #: features kept this far inside the valid annulus
     refine: bool = True  #: sub-pixel refinement of new matches against the (rotated) goal image
     refine_win_px: int = 15  #: its Lucas-Kanade window (px)
-    refine_max_shift_px: float = 2.0  #: a refinement moving a point further than this is refused
-    refine_max_residual_px: float = 4.0  #: refine only matches the global image similarity explains this well
+    refine_max_shift_px: float = 3.0  #: a refinement moving a point further than this is refused
+    refine_max_residual_px: float = 10.0  #: refine only matches the image similarity explains this well (px)
     drop_unrefined: bool = True  #: drop the new matches whose refinement failed (mostly outliers)
     reanchor_every: int = 5  #: refine the tracks against the goal image every this many frames (0: never)
     seed: int = 0  #: random seed of the robust estimator (reproducible runs)
@@ -297,6 +297,10 @@ class GoalImage:
         pcfg = config if isinstance(config, PipelineConfig) else PipelineConfig(
             features=config if isinstance(config, FeatureConfig) else FeatureConfig())
         gray = to_gray(image)
+        if not int(camera.width) or not int(camera.height):  # calibration files may omit the size
+            import dataclasses
+
+            camera = dataclasses.replace(camera, width=gray.shape[1], height=gray.shape[0])
         _check_size(gray, camera, "goal image")
         mask = valid_mask(camera, pcfg.mask_margin_px)
         det = detector or FeatureDetector(pcfg.features)
@@ -321,6 +325,8 @@ class VisionPipeline:
     """Turns frames into :class:`VisionMeasurement` s against one goal image (see the module docstring)."""
 
     def __init__(self, camera, goal: GoalImage, config: PipelineConfig | None = None):
+        if not int(camera.width) or not int(camera.height):
+            camera = goal.camera  # the goal filled in the image size
         self.camera = camera
         self.goal = goal
         self.config = config or PipelineConfig()
