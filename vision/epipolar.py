@@ -177,6 +177,16 @@ def _cheirality(R: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray) ->
     return int(np.count_nonzero((l1 > 0) & (l2 > 0))) - int(np.count_nonzero((l1 < 0) & (l2 < 0)))
 
 
+def _median(v: np.ndarray) -> float:
+    """Median of a non-empty 1-D array (no NaN checks; faster than ``np.median`` for small arrays)."""
+    n = v.size
+    k = n // 2
+    p = np.partition(v, k - 1 if n % 2 == 0 else k)
+    if n % 2:
+        return float(p[k])
+    return 0.5 * float(p[k - 1] + np.min(p[k:]))
+
+
 def robust_mean(values: Any, *, c: float = 1.345, iterations: int = 10) -> float:
     """Huber M-estimate of the location of ``values`` (scale 1.4826 x MAD). NaNs ignored; NaN if empty."""
     v = np.asarray(values, dtype=np.float64).ravel()
@@ -286,8 +296,9 @@ def _general_design(x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
 
 def _general_minimal(A: np.ndarray, idx: np.ndarray) -> np.ndarray:
     As = A[idx]  # (K, 8, 9)
-    _, _, vt = np.linalg.svd(As, full_matrices=True)
-    return _rank2(vt[:, -1, :].reshape(-1, 3, 3))
+    # null vector of the 8x9 system = eigenvector of the smallest eigenvalue of A^T A (half an SVD's cost)
+    _, vec = np.linalg.eigh(np.matmul(np.swapaxes(As, 1, 2), As))
+    return _rank2(vec[:, :, 0].reshape(-1, 3, 3))
 
 
 def _general_linear(A: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
@@ -310,37 +321,51 @@ def _decompose_essential(E: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
 
 
 # ------------------------------------------------------------------------------------ robust machinery
+def _sampson_jac(E: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sampson residuals on the sphere (N,) and their derivative with respect to the entries of E (N, 9)."""
+    u = x1 @ E.T  # E x1
+    v = x2 @ E  # E^T x2
+    c = np.sum(x2 * u, axis=1)
+    den = np.maximum(np.sum(u * u, axis=1) + np.sum(v * v, axis=1) - 2.0 * c * c, 1e-30)
+    sd = np.sqrt(den)
+    r = c / sd
+    dc = (x2[:, :, None] * x1[:, None, :]).reshape(-1, 9)
+    dden = 2.0 * ((u[:, :, None] * x1[:, None, :]) + (x2[:, :, None] * v[:, None, :])).reshape(-1, 9)
+    dden -= 4.0 * c[:, None] * dc
+    dr = dc / sd[:, None] - (0.5 * c / (den * sd))[:, None] * dden
+    return r, dr
+
+
 def _lm(
-    residual: Callable[[Any], np.ndarray],
+    E_of: Callable[[Any], tuple[np.ndarray, np.ndarray]],
     apply: Callable[[Any, np.ndarray], Any],
     state: Any,
     n_params: int,
+    x1: np.ndarray,
+    x2: np.ndarray,
     scale: float,
-    iterations: int = 20,
+    iterations: int = 15,
 ) -> Any:
-    """Levenberg-Marquardt on a Cauchy-robustified cost (IRLS weights), central-difference Jacobian.
+    """Levenberg-Marquardt on the Cauchy-robustified Sampson error (IRLS weights) of E.
 
-    ``residual(state) -> (N,)`` residuals (rad); ``apply(state, delta) -> state``; ``scale``: Cauchy scale."""
+    ``E_of(state) -> (E (3, 3), dE (9, n_params))``: E and its derivative along the local coordinates that
+    ``apply(state, delta) -> state`` moves along. ``scale`` (rad): the Cauchy scale."""
     c2 = scale * scale
 
     def cost(r: np.ndarray) -> float:
         return float(np.sum(np.log1p(r * r / c2)))
 
-    r = residual(state)
+    E, dE = E_of(state)
+    r, dr = _sampson_jac(E, x1, x2)
     f = cost(r)
-    lam = 1e-3
-    h = 1e-6
+    lam = 1e-4
     for _ in range(iterations):
-        J = np.empty((r.size, n_params))
-        for k in range(n_params):
-            d = np.zeros(n_params)
-            d[k] = h
-            J[:, k] = (residual(apply(state, d)) - residual(apply(state, -d))) / (2 * h)
+        J = dr @ dE
         w = 1.0 / (1.0 + r * r / c2)
         JtW = J.T * w
         H = JtW @ J
         g = JtW @ r
-        improved = False
+        improved = small = False
         for _ in range(6):
             try:
                 delta = -np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), g)
@@ -348,13 +373,13 @@ def _lm(
                 lam *= 10
                 continue
             cand = apply(state, delta)
-            rc = residual(cand)
+            Ec, dEc = E_of(cand)
+            rc, drc = _sampson_jac(Ec, x1, x2)
             fc = cost(rc)
-            if fc < f:
-                state, r, improved = cand, rc, True
+            if fc <= f:
+                small = float(np.max(np.abs(delta))) < 1e-9 or (f - fc) <= 1e-7 * max(f, 1e-300)
+                state, E, dE, r, dr, f, improved = cand, Ec, dEc, rc, drc, fc, True
                 lam = max(lam / 10, 1e-9)
-                small = float(np.max(np.abs(delta))) < 1e-10 or (f - fc) < 1e-12 * max(f, 1e-300)
-                f = fc
                 break
             lam *= 10
         if not improved or small:
@@ -386,8 +411,8 @@ def estimate_relative_pose(
     threshold: float = 5e-3,
     max_iterations: int = 2000,
     min_iterations: int = 32,
-    confidence: float = 0.999,
-    batch: int = 64,
+    confidence: float = 0.99,
+    batch: int = 32,
     min_inliers: int = 12,
     short_baseline_parallax: float = 0.01,
     refine: bool = True,
@@ -487,6 +512,16 @@ def estimate_relative_pose(
         phi, psi = _planar_decompose(best_h)
         state = (float(phi[0]), float(psi[0]))
 
+        def E_p(s: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+            # a = sin psi, b = -cos psi, c = sin(phi - psi), d = cos(phi - psi)
+            sp, cp = math.sin(s[1]), math.cos(s[1])
+            sd, cd = math.sin(s[0] - s[1]), math.cos(s[0] - s[1])
+            E = np.array([[0.0, 0.0, sp], [0.0, 0.0, -cp], [sd, cd, 0.0]])
+            dE = np.zeros((9, 2))
+            dE[6, 0], dE[7, 0] = cd, -sd
+            dE[2, 1], dE[5, 1], dE[6, 1], dE[7, 1] = cp, sp, -cd, sd
+            return E, dE
+
         def residual_p(s: tuple[float, float], xa: np.ndarray, xb: np.ndarray) -> np.ndarray:
             return _planar_residuals(_planar_h(np.array([s[0]]), np.array([s[1]])), xa, xb)[0]
 
@@ -497,9 +532,13 @@ def estimate_relative_pose(
             for _ in range(2):
                 xa, xb = x1[inl], x2[inl]
                 r0 = residual_p(state, xa, xb)
-                scale = max(2.3849 * 1.4826 * float(np.median(np.abs(r0))), threshold / 20)
-                state = _lm(lambda s, xa=xa, xb=xb: residual_p(s, xa, xb), apply_p, state, 2, scale)
-                inl = residual_p(state, x1, x2) ** 2 < th2
+                scale = max(2.3849 * 1.4826 * _median(np.abs(r0)), threshold / 20)
+                state = _lm(E_p, apply_p, state, 2, xa, xb, scale)
+                new = residual_p(state, x1, x2) ** 2 < th2
+                same = bool(np.array_equal(new, inl))
+                inl = new
+                if same:
+                    break
         phi_f, psi_f = state
         R = _rz(phi_f)
         t = np.array([math.cos(psi_f), math.sin(psi_f), 0.0])
@@ -512,28 +551,47 @@ def estimate_relative_pose(
         R, t = cands[int(np.argmax(scores_c))]
 
         def residual_g(s: tuple[np.ndarray, np.ndarray], xa: np.ndarray, xb: np.ndarray) -> np.ndarray:
-            return sampson_residuals(essential_from_pose(s[0], s[1]), xa, xb)
+            return sampson_residuals(_skew(s[1]) @ s[0], xa, xb)
 
-        def apply_g(s: tuple[np.ndarray, np.ndarray], d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        def E_g(s: tuple[np.ndarray, np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+            tx = _skew(s[1])
+            txR = tx @ s[0]
+            dE = np.empty((9, 5))
+            for k in range(3):
+                ek = np.zeros(3)
+                ek[k] = 1.0
+                dE[:, k] = (txR @ _skew(ek)).ravel()  # R <- R exp([w]x)
+            dE[:, 3] = (_skew(s[2][0]) @ s[0]).ravel()
+            dE[:, 4] = (_skew(s[2][1]) @ s[0]).ravel()
+            return txR, dE
+
+        def apply_g(s: tuple[np.ndarray, np.ndarray, np.ndarray],
+                    d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            # s = (R, t, tangent basis of t (2, 3)); the basis is re-derived only when a step is taken
             Rn = s[0] @ _so3_exp(d[:3])
-            tt = s[1]
-            # tangent basis of t
-            a = np.array([1.0, 0.0, 0.0]) if abs(tt[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-            b1 = np.cross(tt, a)
-            b1 /= np.linalg.norm(b1)
-            b2 = np.cross(tt, b1)
-            tn = tt + d[3] * b1 + d[4] * b2
-            return Rn, tn / np.linalg.norm(tn)
+            tn = s[1] + d[3] * s[2][0] + d[4] * s[2][1]
+            return Rn, tn / math.sqrt(float(tn @ tn)), s[2]
 
-        state_g = (R, t)
+        def with_basis(R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            a = np.array([1.0, 0.0, 0.0]) if abs(t[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+            b1 = np.cross(t, a)
+            b1 /= np.linalg.norm(b1)
+            return R, t, np.stack([b1, np.cross(t, b1)])
+
+        state_g = with_basis(R, t)
         if refine and np.count_nonzero(inl) >= 8:
             for _ in range(2):
+                state_g = with_basis(state_g[0], state_g[1])
                 xa, xb = x1[inl], x2[inl]
                 r0 = residual_g(state_g, xa, xb)
-                scale = max(2.3849 * 1.4826 * float(np.median(np.abs(r0))), threshold / 20)
-                state_g = _lm(lambda s, xa=xa, xb=xb: residual_g(s, xa, xb), apply_g, state_g, 5, scale)
-                inl = residual_g(state_g, x1, x2) ** 2 < th2
-        R, t = state_g
+                scale = max(2.3849 * 1.4826 * _median(np.abs(r0)), threshold / 20)
+                state_g = _lm(E_g, apply_g, state_g, 5, xa, xb, scale)
+                new = residual_g(state_g, x1, x2) ** 2 < th2
+                same = bool(np.array_equal(new, inl))
+                inl = new
+                if same:
+                    break
+        R, t = state_g[0], state_g[1]
         # the sign / twisted-pair choice again on the refined model
         cands = _decompose_essential(essential_from_pose(R, t))
         scores_c = [_cheirality(Rc, tc, x1[inl], x2[inl]) for Rc, tc in cands]
@@ -548,24 +606,26 @@ def _finish(x1: np.ndarray, x2: np.ndarray, R: np.ndarray, t: np.ndarray, inl: n
     r = sampson_residuals(E, x1, x2)
     ni = int(np.count_nonzero(inl))
     ri = np.abs(r[inl])
-    med = float(np.median(ri)) if ni else float("nan")
+    med = _median(ri) if ni else float("nan")
     rms = float(np.sqrt(np.mean(ri * ri))) if ni else float("nan")
     rx = x1[inl] @ R.T
     par = np.arctan2(np.linalg.norm(np.cross(rx, x2[inl]), axis=1), np.sum(rx * x2[inl], axis=1))
-    par_med = float(np.median(par)) if ni else float("nan")
+    par_med = _median(par) if ni else float("nan")
     quality = Quality.GOOD
     if ni < max(min_inliers, 8 if method == "general" else 3):
         quality = Quality.TOO_FEW_INLIERS
     else:
         A = _planar_design(x1[inl], x2[inl]) if method == "planar" else _general_design(x1[inl], x2[inl])
         s = np.linalg.svd(A, compute_uv=False)
-        # a second (near-)null direction: the data do not pin E down
-        if s[-2] < 1e-6 * s[0] or s[-2] < 2.0 * s[-1]:
-            quality = Quality.DEGENERATE
-        elif method == "general" and _is_planar_scene(R, t, x1[inl], x2[inl]):
-            quality = Quality.PLANAR_SCENE
-        elif par_med < short_parallax:
+        if par_med < short_parallax:
+            # rotation-compensated rays hardly move: any t fits (a second null direction of the design)
             quality = Quality.SHORT_BASELINE
+        elif method == "general" and _is_planar_scene(x1[inl], x2[inl], threshold):
+            quality = Quality.PLANAR_SCENE
+        elif s[0] <= 1e-12 or s[-2] <= 1e-6 * s[0] or s[-2] < 2.0 * s[-1]:
+            # a second (near-)null direction with parallax: the rays do not pin E down (e.g. all of them in
+            # the plane of motion, for the planar model)
+            quality = Quality.DEGENERATE
     return RelativePose(
         E=E, R=R, t=t, inliers=inl.copy(), n_inliers=ni, e1=-(R.T @ t), e2=t.copy(), residual_median=med,
         residual_rms=rms, sigma=1.4826 * med, parallax_median=par_med, quality=quality, method=method,
@@ -573,16 +633,24 @@ def _finish(x1: np.ndarray, x2: np.ndarray, R: np.ndarray, t: np.ndarray, inl: n
     )
 
 
-def _is_planar_scene(R: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> bool:
-    """True when the triangulated inlier points (view-1 frame, baseline = 1) lie close to one plane."""
-    l1, l2 = _depths(R, t, x1, x2)
-    ok = (l1 > 0) & (l2 > 0) & (l1 < 1e3)
-    if np.count_nonzero(ok) < 8:
+def _is_planar_scene(x1: np.ndarray, x2: np.ndarray, threshold: float) -> bool:
+    """True when one homography ``x2 ~ H x1`` explains >= 90 % of the correspondences within ``threshold``
+    (rad): the points lie on one plane (or the motion is a pure rotation), which leaves E ambiguous."""
+    n = x1.shape[0]
+    if n < 8:
         return False
-    P = x1[ok] * l1[ok][:, None]
-    Pc = P - np.median(P, axis=0)
-    s = np.linalg.svd(Pc, compute_uv=False)
-    return bool(s[2] < 0.02 * s[1])
+    # DLT on the sphere: x2 x (H x1) = 0, two independent rows per point
+    z = np.zeros((n, 3))
+    r1 = np.concatenate([z, -x2[:, 2:3] * x1, x2[:, 1:2] * x1], axis=1)
+    r2 = np.concatenate([x2[:, 2:3] * x1, z, -x2[:, 0:1] * x1], axis=1)
+    r3 = np.concatenate([-x2[:, 1:2] * x1, x2[:, 0:1] * x1, z], axis=1)
+    _, _, vt = np.linalg.svd(np.concatenate([r1, r2, r3]), full_matrices=False)
+    H = vt[-1].reshape(3, 3)
+    hx = x1 @ H.T
+    hx /= np.maximum(np.linalg.norm(hx, axis=1, keepdims=True), 1e-300)
+    # angle between x2 and the line through +-H x1 (the sign of H is arbitrary)
+    err = np.arctan2(np.linalg.norm(np.cross(hx, x2), axis=1), np.abs(np.sum(hx * x2, axis=1)))
+    return bool(np.mean(err < threshold) >= 0.9)
 
 
 def _degenerate_result(x1: np.ndarray, x2: np.ndarray, method: str, drawn: int) -> RelativePose:
@@ -600,11 +668,13 @@ def relative_pose_from_poses(goal_pose: Any, current_pose: Any) -> tuple[np.ndar
     """Ground-truth ``(R, t)`` with ``x2 = R x1 + t`` between the body frames of two planar poses.
 
     Poses ``(x, y, theta)`` (m, m, rad) in the paper's world frame (the goal normally ``(0, 0, pi/2)``).
-    ``R = Rz(theta - theta_goal)``, ``t = Rz(theta)^T (p_goal - p)`` (metres, NOT normalised). For the goal at
-    ``(0, 0, pi/2)``: ``R = Rz(theta - pi/2)`` and ``t = -Rz(theta)^T p``."""
+    ``R = Rz(theta)^T Rz(theta_goal) = Rz(theta_goal - theta)`` (it maps goal-frame coordinates into the
+    current frame, so it turns the opposite way to the robot), ``t = Rz(theta)^T (p_goal - p)`` (metres, NOT
+    normalised). For the goal at ``(0, 0, pi/2)``: ``R = Rz(pi/2 - theta)`` and ``t = -Rz(theta)^T p``, so
+    ``e_goal = -R^T t / |t| = (y, -x, 0) / d`` and ``e_current = t / |t|``."""
     xg, yg, thg = (float(v) for v in goal_pose)
     x, y, th = (float(v) for v in current_pose)
-    R = _rz(th - thg)
+    R = _rz(thg - th)
     t = _rz(th).T @ np.array([xg - x, yg - y, 0.0])
     return R, t
 

@@ -1,0 +1,414 @@
+"""Epipolar geometry on the sphere: conventions (poses, epipoles, servo outputs), estimators with fixed seeds,
+the real stereo rig against ``cv2.omnidir.stereoCalibrate``, arcs and conics, bad input."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from omniservo.paths import resolve_config
+from vision.camera import UnifiedCamera, load_calibration
+from vision.epipolar import (
+    Quality,
+    arc_lengths,
+    arc_lengths_px,
+    epipolar_conic_px,
+    epipolar_great_circle,
+    estimate_relative_pose,
+    geometric_outputs,
+    relative_pose_from_poses,
+    robust_mean,
+    sampson_residuals,
+    servo_outputs,
+    servo_outputs_from_pose,
+    wrap_angle,
+)
+
+GOAL = (0.0, 0.0, math.pi / 2)
+
+
+def unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def rz(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rot_err_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
+    return math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(Ra @ Rb.T) - 1) / 2))))
+
+
+def ang_deg(a: np.ndarray, b: np.ndarray) -> float:
+    return math.degrees(math.acos(max(-1.0, min(1.0, float(unit(a) @ unit(b))))))
+
+
+def world_points(rng: np.random.Generator, n: int, near: float = 3.0, far: float = 6.0) -> np.ndarray:
+    """Points around the goal (world frame), 3-6 m away, from the floor to 2.5 m (camera focus at 0.5 m)."""
+    a = rng.uniform(-np.pi, np.pi, n)
+    r = rng.uniform(near, far, n)
+    return np.stack([r * np.cos(a), r * np.sin(a), rng.uniform(0.0, 2.5, n) - 0.5], axis=1)
+
+
+def body_rays(P_world: np.ndarray, pose: tuple[float, float, float]) -> np.ndarray:
+    """Unit rays (body frame of the robot at ``pose``) toward world points (z relative to the focus)."""
+    x, y, th = pose
+    return unit((P_world - np.array([x, y, 0.0])) @ rz(th))
+
+
+def planar_scene(rng, baseline, n=200, sigma=1.7e-3, outliers=0.1):
+    P = world_points(rng, n)
+    psi = rng.uniform(-np.pi, np.pi)
+    cur = (baseline * math.cos(psi), baseline * math.sin(psi), math.pi / 2 + rng.uniform(-0.6, 0.6))
+    x1, x2 = body_rays(P, GOAL), body_rays(P, cur)
+    x1 = unit(x1 + sigma * rng.normal(size=x1.shape))
+    x2 = unit(x2 + sigma * rng.normal(size=x2.shape))
+    k = int(outliers * n)
+    x2[:k] = unit(rng.normal(size=(k, 3)))
+    R, t = relative_pose_from_poses(GOAL, cur)
+    return x1, x2, R, t, cur
+
+
+# ------------------------------------------------------------------------------------------ conventions
+def test_relative_pose_from_poses_convention() -> None:
+    """x2 = R x1 + t for the body coordinates of any world point: R = Rz(pi/2 - theta), t = -Rz(theta)^T p."""
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        cur = (rng.uniform(-3, 3), rng.uniform(-3, 3), rng.uniform(-np.pi, np.pi))
+        R, t = relative_pose_from_poses(GOAL, cur)
+        np.testing.assert_allclose(R, rz(math.pi / 2 - cur[2]), atol=1e-15)
+        np.testing.assert_allclose(t, -rz(cur[2]).T @ np.array([cur[0], cur[1], 0.0]), atol=1e-15)
+        P = rng.normal(size=(5, 3)) * 3
+        X1 = P @ rz(GOAL[2])  # body of the goal
+        X2 = (P - np.array([cur[0], cur[1], 0.0])) @ rz(cur[2])
+        np.testing.assert_allclose(X2, X1 @ R.T + t, atol=1e-12)
+        # the epipole in the goal view toward the current position is (y, -x, 0) / d
+        d = math.hypot(cur[0], cur[1])
+        np.testing.assert_allclose(-R.T @ t / np.linalg.norm(t), [cur[1] / d, -cur[0] / d, 0.0], atol=1e-12)
+
+
+def _poses_all_around():
+    for d in (0.05, 0.7, 2.0, 7.5):
+        for a in np.linspace(-np.pi, np.pi, 24, endpoint=False):
+            for th in np.linspace(-np.pi, np.pi, 13):
+                yield (d * math.cos(a + 0.01), d * math.sin(a + 0.01), float(th))
+
+
+def test_servo_outputs_from_true_epipoles_match_geometry() -> None:
+    """Noise-free: y1, y2 from the two epipoles equal y2 = atan2(x, y), y1 = wrap(y2 + theta - pi/2), 1e-9."""
+    n = 0
+    for x, y, th in _poses_all_around():
+        R, t = relative_pose_from_poses(GOAL, (x, y, th))
+        e_goal = -R.T @ t / np.linalg.norm(t)
+        e_current = t / np.linalg.norm(t)
+        y1, y2 = servo_outputs(e_goal, e_current)
+        g1, g2 = geometric_outputs(x, y, th)
+        assert abs(wrap_angle(y1 - g1)) < 1e-9 and abs(wrap_angle(y2 - g2)) < 1e-9, (x, y, th)
+        assert -math.pi < y1 <= math.pi and -math.pi < y2 <= math.pi
+        n += 1
+    assert n == 4 * 24 * 13
+    # spot values: robot on the goal's right (x > 0) facing the goal's heading
+    assert geometric_outputs(1.0, 0.0, math.pi / 2) == pytest.approx((math.pi / 2, math.pi / 2))
+    assert geometric_outputs(0.0, -2.0, math.pi / 2) == pytest.approx((math.pi, math.pi))
+
+
+def test_servo_outputs_from_estimated_pose_match_geometry() -> None:
+    """Noise-free rays through the planar estimator: the same outputs (it picks the right antipodes)."""
+    rng = np.random.default_rng(1)
+    P = world_points(rng, 60)
+    worst = 0.0
+    for x, y, th in list(_poses_all_around())[::7]:
+        if math.hypot(x, y) < 0.5:
+            continue
+        pose = estimate_relative_pose(body_rays(P, GOAL), body_rays(P, (x, y, th)), rng=0)
+        assert pose.quality == Quality.GOOD
+        y1, y2 = servo_outputs_from_pose(pose)
+        g1, g2 = geometric_outputs(x, y, th)
+        worst = max(worst, abs(wrap_angle(y1 - g1)), abs(wrap_angle(y2 - g2)))
+    assert worst < 1e-9
+
+
+def test_output_kinematics_eqs_8_to_10() -> None:
+    """With these outputs the paper's eqs. (9)-(10) hold: y1' = u2 - u1 sin(y1)/d, y2' = -u1 sin(y1)/d."""
+    rng = np.random.default_rng(2)
+    h = 1e-6
+    for _ in range(50):
+        x, y, th = rng.uniform(-3, 3), rng.uniform(-3, 3), rng.uniform(-np.pi, np.pi)
+        u1, u2 = rng.uniform(-1, 1), rng.uniform(-1, 1)
+        y1, y2 = geometric_outputs(x, y, th)
+        z1, z2 = geometric_outputs(x + h * u1 * math.cos(th), y + h * u1 * math.sin(th), th + h * u2)
+        d = math.hypot(x, y)
+        assert wrap_angle(z1 - y1) / h == pytest.approx(u2 - u1 * math.sin(y1) / d, abs=1e-4)
+        assert wrap_angle(z2 - y2) / h == pytest.approx(-u1 * math.sin(y1) / d, abs=1e-4)
+
+
+def test_servo_outputs_bad_input() -> None:
+    with pytest.raises(ValueError, match="horizontal"):
+        servo_outputs([0.0, 0.0, 1.0], [1.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="finite"):
+        servo_outputs([np.nan, 0.0, 1.0], [1.0, 0.0, 0.0])
+
+
+# ------------------------------------------------------------------------------------------ estimators
+def test_general_full_sphere_with_outliers() -> None:
+    rng = np.random.default_rng(3)
+    for outl in (0.0, 0.2, 0.5):
+        for trial in range(4):
+            d = unit(rng.normal(size=(300, 3)))
+            P = d * rng.uniform(2, 10, 300)[:, None]
+            w = unit(rng.normal(size=3)) * rng.uniform(0.05, 0.5)
+            R, _ = cv2.Rodrigues(w)
+            t = unit(rng.normal(size=3))
+            x1 = unit(P + 1.7e-3 * np.linalg.norm(P, axis=1, keepdims=True) * rng.normal(size=P.shape))
+            x2 = unit(P @ R.T + t)
+            x2 = unit(x2 + 1.7e-3 * rng.normal(size=x2.shape))
+            k = int(outl * 300)
+            x2[:k] = unit(rng.normal(size=(k, 3)))
+            assert np.mean(x1[:, 2] < 0) > 0.4  # about half the rays behind
+            pose = estimate_relative_pose(x1, x2, method="general", rng=trial)
+            assert pose.quality == Quality.GOOD
+            assert rot_err_deg(pose.R, R) < 0.1, (outl, trial)
+            assert ang_deg(pose.t, t) < 0.5, (outl, trial)
+            assert np.count_nonzero(pose.inliers[:k]) < 0.05 * max(k, 1) + 2  # outliers rejected
+            assert pose.n_inliers > 0.9 * (300 - k)
+            np.testing.assert_allclose(pose.e2, pose.t)
+            np.testing.assert_allclose(pose.e1, -pose.R.T @ pose.t)
+
+
+@pytest.mark.parametrize(("baseline", "max_median_deg"), [(1.0, 0.3), (0.3, 0.6), (0.1, 1.5), (0.03, 8.0)])
+def test_planar_accuracy_by_baseline(baseline: float, max_median_deg: float) -> None:
+    rng = np.random.default_rng(4)
+    err, rot = [], []
+    for trial in range(20):
+        x1, x2, R, t, _ = planar_scene(rng, baseline)
+        pose = estimate_relative_pose(x1, x2, method="planar", rng=trial)
+        az = math.degrees(abs(wrap_angle(math.atan2(pose.t[1], pose.t[0]) - math.atan2(t[1], t[0]))))
+        err.append(az)
+        rot.append(rot_err_deg(pose.R, R))
+        assert pose.t[2] == 0.0 and abs(pose.R[2, 2] - 1.0) < 1e-15
+    assert np.median(err) < max_median_deg
+    assert np.median(rot) < 0.1
+
+
+@pytest.mark.parametrize("baseline", [0.01, 0.03, 0.1, 1.0])
+def test_planar_sign_never_wrong(baseline: float) -> None:
+    rng = np.random.default_rng(5)
+    for trial in range(25):
+        x1, x2, _, t, _ = planar_scene(rng, baseline)
+        pose = estimate_relative_pose(x1, x2, method="planar", rng=trial)
+        assert pose.t @ t > 0, (baseline, trial)
+
+
+def test_deterministic_with_seed() -> None:
+    x1, x2, *_ = planar_scene(np.random.default_rng(6), 0.3)
+    for method in ("planar", "general"):
+        a = estimate_relative_pose(x1, x2, method=method, rng=11)
+        b = estimate_relative_pose(x1, x2, method=method, rng=11)
+        np.testing.assert_array_equal(a.E, b.E)
+        np.testing.assert_array_equal(a.inliers, b.inliers)
+
+
+def test_quality_flags() -> None:
+    rng = np.random.default_rng(7)
+    # no baseline: rotation only
+    P = world_points(rng, 100)
+    x1 = body_rays(P, GOAL)
+    x2 = body_rays(P, (0.0, 0.0, 2.0))
+    assert estimate_relative_pose(x1, x2, rng=0).quality == Quality.SHORT_BASELINE
+    # random pairs: nothing agrees
+    r1, r2 = unit(rng.normal(size=(60, 3))), unit(rng.normal(size=(60, 3)))
+    q = estimate_relative_pose(r1, r2, method="general", rng=0, threshold=1e-4).quality
+    assert q == Quality.TOO_FEW_INLIERS
+    # all points at the focus' height: rays in the plane of motion do not determine planar motion
+    P0 = P.copy()
+    P0[:, 2] = 0.0
+    cur = (1.0, 0.5, 1.2)
+    q = estimate_relative_pose(body_rays(P0, GOAL), body_rays(P0, cur), rng=0).quality
+    assert q == Quality.DEGENERATE
+    # only the floor (one plane) seen by the general estimator
+    Pf = P.copy()
+    Pf[:, 2] = -0.5
+    q = estimate_relative_pose(body_rays(Pf, GOAL), body_rays(Pf, cur), method="general", rng=0).quality
+    assert q == Quality.PLANAR_SCENE
+    # a good case is good
+    assert estimate_relative_pose(body_rays(P, GOAL), body_rays(P, cur), rng=0).quality == Quality.GOOD
+
+
+def test_bad_input_errors() -> None:
+    good = unit(np.random.default_rng(8).normal(size=(20, 3)))
+    with pytest.raises(ValueError, match="at least 8"):
+        estimate_relative_pose(good[:7], good[:7], method="general")
+    with pytest.raises(ValueError, match="at least 3"):
+        estimate_relative_pose(good[:2], good[:2], method="planar")
+    with pytest.raises(ValueError, match="same shape"):
+        estimate_relative_pose(good, good[:10])
+    with pytest.raises(ValueError, match=r"shape \(N, 3\)"):
+        estimate_relative_pose(good[:, :2], good[:, :2])
+    bad = good.copy()
+    bad[4, 1] = np.nan
+    with pytest.raises(ValueError, match=r"rays2: non-finite values in row\(s\) \[4\]"):
+        estimate_relative_pose(good, bad)
+    zero = good.copy()
+    zero[3] = 0.0
+    with pytest.raises(ValueError, match=r"rays1: zero-length ray\(s\) in row\(s\) \[3\]"):
+        estimate_relative_pose(zero, good)
+    with pytest.raises(ValueError, match="method"):
+        estimate_relative_pose(good, good, method="five-point")
+    with pytest.raises(ValueError, match="threshold"):
+        estimate_relative_pose(good, good, threshold=-1.0)
+
+
+@settings(max_examples=50)
+@given(seed=st.integers(0, 2**32 - 1), eps=st.floats(1e-5, 1e-3))
+def test_sampson_residual_is_an_angle(seed: int, eps: float) -> None:
+    """Zero on exact correspondences; moving one ray off its epipolar great circle by a small angle eps gives
+    a residual of at most eps (the correction is shared by both rays); invariant to E's scale and sign."""
+    rng = np.random.default_rng(seed)
+    R, _ = cv2.Rodrigues(rng.normal(size=3) * 0.3)
+    t = unit(rng.normal(size=3))
+    E = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]]) @ R
+    P = unit(rng.normal(size=(10, 3))) * rng.uniform(2, 5, (10, 1))
+    x1, x2 = unit(P), unit(P @ R.T + t)
+    assert np.all(np.abs(sampson_residuals(E, x1, x2)) < 1e-12)
+    n = unit(x1 @ E.T)  # normals of the epipolar planes in view 2 (x2 is orthogonal to them)
+    x2p = unit(x2 + math.tan(eps) * n)
+    r = sampson_residuals(E, x1, x2p)
+    assert np.all(np.abs(r) <= eps * (1 + 1e-3)) and np.all(np.abs(r) > 0.05 * eps)
+    np.testing.assert_allclose(sampson_residuals(-3.0 * E, x1, x2p), -r, rtol=1e-9)
+    stack = sampson_residuals(np.stack([E, 2 * E]), x1, x2p)
+    assert stack.shape == (2, 10)
+    np.testing.assert_allclose(stack[1], r, rtol=1e-9)
+
+
+# ---------------------------------------------------------------------------------- the real stereo rig
+@pytest.fixture(scope="module")
+def stereo_rig(data_dir):
+    fs = cv2.FileStorage(str(data_dir / "omnidir" / "omni_stereocalib_data.xml"), cv2.FILE_STORAGE_READ)
+
+    def views(key: str, dim: int) -> list[np.ndarray]:
+        node = fs.getNode(key)
+        return [
+            np.ascontiguousarray(node.at(i).mat(), dtype=np.float64).reshape(-1, 1, dim)
+            for i in range(node.size())
+        ]
+
+    obj, im1, im2 = views("objectPoints", 3), views("imagePoints1", 2), views("imagePoints2", 2)
+    fs.release()
+    # 60 iterations: within 0.005 deg of the 200-iteration rig pose, in a third of the time
+    crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 60, 1e-8)
+    out = cv2.omnidir.stereoCalibrate(
+        obj, im1, im2, (704, 576), (704, 576), None, None, None, None, None, None, 0, crit
+    )
+    rms, _, _, _, K1, xi1, D1, K2, xi2, D2, rvec, tvec, _, _, idx = out
+    assert rms < 0.6
+
+    def cam(K, xi, D):
+        d = D.ravel()
+        return UnifiedCamera(
+            xi=float(xi.ravel()[0]),
+            fx=K[0, 0],
+            fy=K[1, 1],
+            skew=K[0, 1],
+            cx=K[0, 2],
+            cy=K[1, 2],
+            k1=d[0],
+            k2=d[1],
+            p1=d[2],
+            p2=d[3],
+        )
+
+    used = np.asarray(idx).ravel()
+    p1 = np.concatenate([im1[i] for i in used]).reshape(-1, 2)
+    p2 = np.concatenate([im2[i] for i in used]).reshape(-1, 2)
+    R, _ = cv2.Rodrigues(rvec)
+    return cam(K1, xi1, D1), cam(K2, xi2, D2), p1, p2, R, tvec.ravel()
+
+
+@pytest.mark.slow
+def test_real_stereo_rig_against_stereo_calibrate(stereo_rig) -> None:
+    c1, c2, p1, p2, R, T = stereo_rig
+    r1, ok1 = c1.lift(p1)
+    r2, ok2 = c2.lift(p2)
+    assert ok1.all() and ok2.all() and len(r1) > 1500
+    pose = estimate_relative_pose(r1, r2, method="general", rng=0, threshold=2e-3)
+    assert pose.quality == Quality.GOOD
+    assert rot_err_deg(pose.R, R) < 0.05
+    assert ang_deg(pose.t, T) < 0.05
+    assert pose.n_inliers > 0.85 * len(r1)
+
+
+# -------------------------------------------------------------------------------------- arcs and conics
+def test_arc_lengths_zero_at_goal_and_signed_by_displacement() -> None:
+    rng = np.random.default_rng(9)
+    P = world_points(rng, 40)
+    g = body_rays(P, GOAL)
+    np.testing.assert_allclose(arc_lengths(g, g, np.eye(3)), 0.0, atol=1e-7)
+    fwd = np.array([1.0, 0.0, 0.0])  # the goal's forward axis in its body frame (world +y)
+    for dy, sign in ((0.4, 1.0), (-0.4, -1.0)):
+        cur = (0.0, dy, math.pi / 2 + 0.3)  # displaced along the goal heading, and turned
+        R, t = relative_pose_from_poses(GOAL, cur)
+        c = body_rays(P, cur)
+        s = arc_lengths(g, c, R)
+        # the arc is the angle between the goal ray and the rotation-compensated current ray ...
+        expected = [math.radians(ang_deg(a, b)) for a, b in zip(g, c @ R, strict=True)]
+        np.testing.assert_allclose(s, expected, rtol=1e-6, atol=1e-7)
+        assert np.all(s > 1e-3)
+        # ... which lies on the epipolar great circle through the goal ray and the epipole
+        e1 = -R.T @ t
+        normals = unit(np.cross(e1[None, :], g))
+        np.testing.assert_allclose(np.sum(normals * (c @ R), axis=1), 0.0, atol=1e-12)
+        signed = arc_lengths(g, c, R, toward=fwd)
+        assert np.all(np.sign(signed) == sign)
+        assert robust_mean(signed) == pytest.approx(sign * robust_mean(s), rel=1e-9)
+
+
+def test_arc_lengths_px_on_the_horizon() -> None:
+    """Near the horizon of a xi = 1 camera one radian of arc is gamma pixels, in both directions."""
+    cam = load_calibration(resolve_config("sim_paraboloid_640", "cameras"))
+    az = np.array([0.0, 1.0, 2.0, -2.5])
+    g = np.stack([np.cos(az), np.sin(az), np.zeros(4)], axis=1)
+    up = np.stack(
+        [np.cos(az) * math.cos(0.01), np.sin(az) * math.cos(0.01), np.full(4, math.sin(0.01))], axis=1
+    )
+    side = np.stack([np.cos(az + 0.01), np.sin(az + 0.01), np.zeros(4)], axis=1)
+    for c in (up, side):
+        s = arc_lengths(g, c, np.eye(3))
+        np.testing.assert_allclose(s, 0.01, rtol=1e-9)
+        s_px, ok = arc_lengths_px(g, c, np.eye(3), cam)
+        assert ok.all()
+        np.testing.assert_allclose(s_px, 150.0 * s, rtol=2e-2)
+    # signed: the features rose, i.e. moved away from the floor direction and toward the ceiling
+    s_down, _ = arc_lengths_px(g, up, np.eye(3), cam, toward=[0.0, 0.0, -1.0])
+    s_up, _ = arc_lengths_px(g, up, np.eye(3), cam, toward=[0.0, 0.0, 1.0])
+    assert np.all(s_down > 0) and np.all(s_up < 0)
+    np.testing.assert_allclose(-s_up, s_down)
+
+
+def test_epipolar_great_circle_and_conic() -> None:
+    cam = load_calibration(resolve_config("sim_paraboloid_1280", "cameras"))
+    rng = np.random.default_rng(10)
+    P = world_points(rng, 5)
+    cur = (0.8, -1.1, 2.0)
+    R, t = relative_pose_from_poses(GOAL, cur)
+    e1 = unit(-R.T @ t)
+    g = body_rays(P, GOAL)
+    c = body_rays(P, cur) @ R
+    for gi, ci in zip(g, c, strict=True):
+        pts = epipolar_great_circle(e1, gi, n=721)
+        np.testing.assert_allclose(np.linalg.norm(pts, axis=1), 1.0, atol=1e-12)
+        np.testing.assert_allclose(pts[0], e1, atol=1e-12)
+        nrm = unit(np.cross(e1, gi))
+        np.testing.assert_allclose(pts @ nrm, 0.0, atol=1e-12)
+        assert np.max(pts @ gi) > 1 - 1e-5 and np.max(pts @ ci) > 1 - 1e-5  # through both features
+        px, ok = epipolar_conic_px(cam, e1, gi, n=721)
+        assert px.shape == (721, 2) and ok.any()
+        gp, _ = cam.project_body(gi[None, :])
+        assert np.min(np.linalg.norm(px[ok] - gp, axis=1)) < 3.0
+    with pytest.raises(ValueError, match="parallel"):
+        epipolar_great_circle(e1, -e1)
