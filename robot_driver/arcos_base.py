@@ -18,6 +18,7 @@ from __future__ import annotations
 import collections
 import math
 import select
+import socket
 import time
 
 import serial
@@ -143,6 +144,12 @@ class ArcosBase(Base):
             )
         except (serial.SerialException, OSError, ValueError) as e:
             raise BaseError(f"cannot open {self.url}: {e}") from None
+        sock = getattr(self._ser, "_socket", None)  # socket://: pyserial leaves Nagle on
+        if sock is not None:
+            try:
+                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            except OSError:
+                pass
 
     def _write(self, data: bytes) -> None:
         if self._ser is None:
