@@ -284,11 +284,14 @@ class _SerialLink(_Link):
 
     def read(self, timeout: float) -> bytes:
         try:
-            if timeout > 0:
-                if self._fd is not None:
-                    select.select([self._fd], [], [], timeout)
-                elif not self._port.in_waiting:
-                    time.sleep(min(timeout, 0.005))
+            if self._fd is not None:
+                ready, _, _ = select.select([self._fd], [], [], max(0.0, timeout))
+                if not ready:
+                    return b""
+                # readable: read at least one byte, so a vanished device raises instead of spinning
+                return self._port.read(max(1, self._port.in_waiting))
+            if timeout > 0 and not self._port.in_waiting:
+                time.sleep(min(timeout, 0.005))
             n = self._port.in_waiting
             return self._port.read(n) if n else b""
         except (serial.SerialException, OSError, ValueError) as e:
@@ -856,6 +859,11 @@ class MavlinkBase(Base):
             self._find_vehicle(deadline)
             self._request_telemetry(deadline)
             self._request_version(deadline)
+            if self._armed and self._custom_mode != GUIDED:
+                raise BaseError(
+                    f"MAVLink vehicle on {self.url} is armed in {self.mode}: someone else is driving it; "
+                    "disarm it (or switch it to GUIDED) first"
+                )
             self._set_guided(deadline)
             self._arm(deadline)
             self._engaged = True

@@ -840,6 +840,45 @@ def test_silent_vehicle_is_reported_and_raises(udp_rover) -> None:
     base.close()
 
 
+def test_an_armed_vehicle_in_another_mode_is_not_taken_over(udp_rover) -> None:
+    rover, base = udp_rover(armed=True, mode=HOLD)
+    with pytest.raises(BaseError, match="armed in HOLD"):
+        base.connect(timeout=3.0)
+    assert rover.commands(176) == [] and rover.commands(400) == [] and rover.armed
+
+
+def test_port_or_socket_closed_mid_run_raises_disconnected() -> None:
+    end = PtyEnd()
+    rover = Rover(end)
+    base = fast_base(end.path)
+    base.connect(timeout=5.0)
+    drive(base, 0.2, 0.0, 0.2)
+    rover.running = False
+    rover.thread.join(2.0)
+    os.close(end.master)  # the USB adapter is unplugged
+    t = time.monotonic()
+    with pytest.raises(BaseDisconnected, match=end.path):
+        while time.monotonic() - t < 3.0:
+            base.send_velocity(0.2, 0.0)
+            base.poll(0.05)
+    assert time.monotonic() - t < 1.0
+    base.close()  # after a lost link: no exception
+    assert not base.status.connected
+    os.close(end.slave)
+    rover = Rover(TcpEnd())
+    try:
+        base = fast_base(f"tcp:127.0.0.1:{rover.end.port}")
+        base.connect(timeout=5.0)
+        rover.running = False
+        rover.thread.join(2.0)
+        rover.end.conn.close()  # the simulator is restarted (closed or reset, both are a lost link)
+        with pytest.raises(BaseDisconnected, match=r"TCP link .*(closed by the vehicle|reset)"):
+            base.poll(0.5)
+        base.close()
+    finally:
+        rover.close()
+
+
 @pytest.mark.parametrize("what", ["silent", "arcos", "mavlink_other_system"])
 def test_wrong_device_gives_a_clear_error(what) -> None:
     end = PtyEnd()
