@@ -1,0 +1,83 @@
+"""``omniservo sim base mavlink`` as a real process: UDP out to a listening ground station, and TCP."""
+
+from __future__ import annotations
+
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+from test_fake_rover import ARM, FAILED, Conn, Mav
+
+
+def _free_port(kind: int) -> int:
+    s = socket.socket(socket.AF_INET, kind)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def test_sim_base_mavlink_sends_to_a_listening_ground_station():
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    gcs.settimeout(0.2)
+    port = gcs.getsockname()[1]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "omniservo", "sim", "base", "mavlink", "--udp", f"127.0.0.1:{port}",
+         "--ready-delay", "30", "--status-period", "0.5"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        mav = Mav()
+        heartbeats, vehicle = [], None
+        end = time.monotonic() + 10
+        while not heartbeats and time.monotonic() < end:
+            try:
+                data, vehicle = gcs.recvfrom(65536)
+            except TimeoutError:
+                continue
+            heartbeats = [m for m in mav.parse(data) if m[0] == 0]
+        assert heartbeats and heartbeats[0][1:3] == (1, 1) and heartbeats[0][3][1] == 10
+        # answer to the address it sends from, like a ground station listening with udpin
+        gcs.sendto(mav.pack(76, 1, 0, 0, 0, 0, 0, 0, ARM, 1, 1, 0), vehicle)
+        acks = []
+        end = time.monotonic() + 3
+        while not acks and time.monotonic() < end:
+            try:
+                data, _ = gcs.recvfrom(65536)
+            except TimeoutError:
+                continue
+            acks = [m for m in mav.parse(data) if m[0] == 77]
+        assert acks and acks[0][3][:2] == (ARM, FAILED)  # not ready for 30 s
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=10)
+        gcs.close()
+    assert proc.returncode == 0, out
+    assert f"udp → 127.0.0.1:{port}" in out and "stopped after" in out
+
+
+def test_sim_base_mavlink_tcp():
+    port = _free_port(socket.SOCK_STREAM)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "omniservo", "sim", "base", "mavlink", "--tcp", str(port),
+         "--ready-delay", "0", "--status-period", "0", "--quiet"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        end = time.monotonic() + 10
+        c = None
+        while c is None and time.monotonic() < end:
+            try:
+                c = Conn("tcp", port)
+            except ConnectionRefusedError:
+                time.sleep(0.05)
+        assert c is not None
+        assert c.wait(0, timeout=3)[1] == 10
+        c.command(ARM, 1)
+        assert c.ack(ARM) == 0
+        c.close()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=10)
+    assert proc.returncode == 0, out
