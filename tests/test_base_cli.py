@@ -160,3 +160,48 @@ def test_console_command_runs_as_a_process():
     assert p.returncode == 0, p.stderr
     r = json.loads(p.stdout)
     assert r["subclass"] == "p3dx" and math.isfinite(r["battery_v"])
+
+
+def test_sigint_during_drive_stops_the_base_before_exit():
+    import signal
+
+    with MiniArcos("tcp") as srv:
+        p = subprocess.Popen([sys.executable, "-m", "omniservo", "base", "drive", "--base", "pioneer3dx",
+                              "--port", srv.url, "--u1", "0.3", "--u2", "0", "--seconds", "30", "--json"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 20
+        while srv.vel <= 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert srv.vel > 0
+        t_sig = time.monotonic()
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=20)
+        time.sleep(0.1)
+        zero = [t for t, a in srv.commands(11) if a == 0 and t > t_sig]
+        assert p.returncode == 130, err
+        assert zero and zero[0] - t_sig < 0.5  # VEL 0 went out promptly
+        assert srv.names()[-2:] == [4, 2] and not srv.open  # ENABLE 0, CLOSE
+        assert json.loads(out)["interrupted"] is True
+
+
+def _rover():
+    from sim_hw.fake_rover import FakeRover
+    from sim_hw.world import DiffDriveWorld, WorldConfig
+
+    world = DiffDriveWorld(WorldConfig(slip_std=0.0, encoder_noise_std=0.0))
+    return FakeRover(world, tcp_port=0, ready_delay=0.2, log=lambda m: None)
+
+
+@pytest.mark.slow
+def test_mavlink_base_goes_through_the_same_command(capsys):
+    with _rover() as rv:
+        port = f"tcp:127.0.0.1:{rv.tcp_port}"
+        code, out, err = _run(capsys, "check", "--base", "ardurover", "--port", port, "--json")
+        assert code == 0, err
+        r = json.loads(out)
+        assert r["protocol"] == "mavlink" and len(r["pose"]) == 3
+        code, out, err = _run(capsys, "drive", "--base", "ardurover", "--port", port, "--u1", "0.3",
+                              "--u2", "0", "--seconds", "1.0", "--json")
+    assert code == 0, err
+    r = json.loads(out)
+    assert r["pose_after"][0] - r["pose_before"][0] > 0.05
