@@ -80,3 +80,48 @@ def test_corrupted_line_and_command_timeout_against_the_fake():
         st = base.parser.stats
         assert st.bad_checksum + st.bad_length + st.junk_bytes > 0 and base.sips > 20
         assert not math.isnan(base.status.battery_v)
+
+
+@pytest.mark.slow
+def test_usb_unplugged_and_back_reconnects_at_zero(tmp_path):
+    world = _world()
+    link = str(tmp_path / "ttyPioneer")
+    faults = {"events": [{"at": 1.5, "action": "reopen_link"}]}
+    with FakePioneer(world, "p3dx", symlink=link, log=lambda m: None, faults=faults) as fp:
+        base = ArcosBase(link, CFG)
+        base.connect(timeout=10)
+        loop = DriverLoop(base, CFG.limits, backoff_min=0.2, connect_timeout=3.0)
+        events = []
+        end = time.monotonic() + 6.0
+        while time.monotonic() < end and "reconnected" not in events:
+            if not events:
+                loop.command(0.3, 0.0)  # the controller stops sending once the link is lost
+            r = loop.step()
+            if r.event:
+                events.append(r.event)
+            time.sleep(0.02)
+        assert events[0].startswith("disconnected") and events[-1] == "reconnected", events
+        _drive(loop, 0.5, None)
+        assert fp.connected and fp.status()["cmd_v"] == 0.0  # nothing stale replayed
+        assert fp.motors_enabled  # ENABLE 1 again after the reconnect
+        loop.shutdown()
+
+
+@pytest.mark.slow
+def test_stop_button_is_reported_and_motors_stay_off():
+    world = _world()
+    faults = {"events": [{"at": 1.0, "action": "stop_button", "duration": 0.5}]}
+    with FakePioneer(world, "p3dx", pty=True, log=lambda m: None, faults=faults) as fp:
+        base = ArcosBase(fp.pty_path, CFG)
+        base.connect(timeout=10)
+        loop = DriverLoop(base, CFG.limits)
+        seen = []
+        end = time.monotonic() + 2.5
+        while time.monotonic() < end:
+            r = loop.step()
+            seen.append(r.status)
+            time.sleep(0.02)
+        loop.shutdown()
+    assert any(s.estop_pressed and not s.ready and "STOP button pressed" in s.faults for s in seen)
+    last = seen[-1]
+    assert not last.estop_pressed and not last.motors_enabled and not last.ready
