@@ -1,0 +1,277 @@
+"""The bus: eclipse-zenoh publish/subscribe of message bytes between the processes of one run.
+
+Scheme (loopback by default, the same code across machines):
+
+* every process opens a zenoh session in **peer** mode with **multicast scouting off**;
+* the launcher's session listens on one explicit endpoint (``tcp/127.0.0.1:<port>``, a free port chosen
+  per run); every other process connects to it and listens on its own ``tcp/127.0.0.1:0`` (a port the OS
+  picks), so zenoh's gossip lets peers reach each other directly and data does not hop through the
+  launcher; if the launcher goes away the others still talk to each other;
+* every key is ``omniservo/<run_id>/<topic>``: two runs on one machine never see each other's data, even
+  when their sessions are connected.
+
+On real hardware across machines, point ``connect`` (and ``listen``) at the other hosts' addresses: no
+code change. Payloads are the CDR bytes of :mod:`omniservo.messages`; seq, stamp and type travel in the
+zenoh attachment (:func:`omniservo.messages.envelope`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import socket
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import zenoh
+
+from omniservo import messages as M
+
+PREFIX = "omniservo"
+_RUN_ID = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
+_TOPIC = re.compile(r"^[A-Za-z0-9_.-]+(/[A-Za-z0-9_.-]+)*$")
+
+_log_initialised = False
+#: Topics whose samples may be dropped under congestion (large and only useful when fresh).
+_DROP_TOPICS = frozenset({"camera/image"})
+
+
+class BusError(RuntimeError):
+    """The bus could not be opened, or a key or payload was not what was expected."""
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port that is free on ``host`` right now (the OS's choice)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def new_run_id() -> str:
+    """A run id: UTC time plus the pid, e.g. ``20261214T133500-4242``."""
+    return time.strftime("%Y%m%dT%H%M%S", time.gmtime()) + f"-{os.getpid()}"
+
+
+def check_run_id(run_id: str) -> str:
+    if not _RUN_ID.match(run_id):
+        raise BusError(f"run id {run_id!r}: expected 1-64 characters of letters, digits, '_', '.', '-'")
+    return run_id
+
+
+def key(run_id: str, topic: str) -> str:
+    """``omniservo/<run_id>/<topic>``."""
+    check_run_id(run_id)
+    if not _TOPIC.match(topic):
+        raise BusError(f"topic {topic!r}: expected '/'-separated words of letters, digits, '_', '.', '-'")
+    return f"{PREFIX}/{run_id}/{topic}"
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """Where a session listens and what it connects to (zenoh endpoints, e.g. ``tcp/127.0.0.1:7447``)."""
+
+    run_id: str
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
+    connect: tuple[str, ...] = ()
+
+    def to_args(self) -> list[str]:
+        """Command-line arguments that rebuild this config in a child process (see :func:`add_bus_args`)."""
+        args = ["--run-id", self.run_id]
+        for e in self.listen:
+            args += ["--listen", e]
+        for e in self.connect:
+            args += ["--connect", e]
+        return args
+
+
+def add_bus_args(parser) -> None:
+    """Add ``--run-id``, ``--listen``, ``--connect`` to an argparse parser."""
+    parser.add_argument("--run-id", required=True, help="the run's id (keys are omniservo/<run_id>/...)")
+    parser.add_argument("--listen", action="append", default=None, help="zenoh endpoint to listen on")
+    parser.add_argument("--connect", action="append", default=None, help="zenoh endpoint to connect to")
+
+
+def config_from_args(args) -> BusConfig:
+    return BusConfig(
+        run_id=args.run_id,
+        listen=tuple(args.listen or ("tcp/127.0.0.1:0",)),
+        connect=tuple(args.connect or ()),
+    )
+
+
+def _zenoh_config(cfg: BusConfig) -> zenoh.Config:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
+    conf.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
+    # Keep trying to reach the launcher's endpoint while it starts, instead of failing at open.
+    conf.insert_json5("connect/timeout_ms", "-1")
+    conf.insert_json5("connect/exit_on_failure", "false")
+    return conf
+
+
+Callback = Callable[["Received"], None]
+
+
+@dataclass(frozen=True)
+class Received:
+    """One sample as it came off the bus: the payload bytes unchanged, plus the envelope."""
+
+    topic: str  #: relative to omniservo/<run_id>/
+    payload: bytes  #: CDR bytes, exactly as published
+    seq: int
+    stamp: int  #: ns since the Unix epoch (the message's stamp)
+    type_name: str  #: short type name (messages.TYPES)
+    receive_ns: int  #: ns since the Unix epoch, when this process got it
+
+    def decode(self) -> M.Message:
+        return M.decode(self.type_name, self.payload, seq=self.seq)
+
+
+class Bus:
+    """One process's connection to the run's bus. Thread-safe for publishing.
+
+    ``publish(topic, msg)`` encodes and sends; ``publish_raw`` sends bytes as they are (replay);
+    ``subscribe(topic, callback)`` calls ``callback(Received)`` on zenoh's thread for each sample
+    (``topic`` may end in ``/**`` or be ``**``). Callbacks must be short: hand work to your own loop.
+    """
+
+    def __init__(self, cfg: BusConfig):
+        global _log_initialised
+        if not _log_initialised:
+            zenoh.init_log_from_env_or("error")
+            _log_initialised = True
+        self.cfg = cfg
+        self.run_id = check_run_id(cfg.run_id)
+        self._prefix = f"{PREFIX}/{self.run_id}/"
+        try:
+            self._session = zenoh.open(_zenoh_config(cfg))
+        except Exception as e:  # zenoh raises ZError with the reason
+            raise BusError(
+                f"cannot open the bus (listen {list(cfg.listen)}, connect {list(cfg.connect)}): {e}"
+            ) from e
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._subscribers: list[zenoh.Subscriber] = []
+        self._seq = M.SeqCounter()
+        self._lock = threading.Lock()
+        self._closed = False
+
+    # -- publishing -----------------------------------------------------------------------------
+    def _publisher(self, topic: str) -> zenoh.Publisher:
+        pub = self._publishers.get(topic)
+        if pub is None:
+            # Control topics block rather than drop under a burst; frames drop (a late frame is useless).
+            cc = zenoh.CongestionControl.DROP if topic in _DROP_TOPICS else zenoh.CongestionControl.BLOCK
+            pub = self._session.declare_publisher(key(self.run_id, topic), congestion_control=cc)
+            self._publishers[topic] = pub
+        return pub
+
+    def next_seq(self, topic: str) -> int:
+        with self._lock:
+            return self._seq.next(topic)
+
+    def publish(self, topic: str, msg: M.Message) -> bytes:
+        """Encode and publish ``msg`` on ``topic``; returns the bytes sent. Its seq must be set by the
+        caller (use :meth:`next_seq`, or :meth:`send`)."""
+        payload = M.encode(msg)
+        self.publish_raw(topic, payload, msg.seq, msg.stamp, type(msg).__name__)
+        return payload
+
+    def send(self, topic: str, cls: type[M.Message], **fields) -> M.Message:
+        """Build a message with the next seq for ``topic`` (and ``stamp`` now unless given), publish it."""
+        fields.setdefault("stamp", M.now_ns())
+        msg = cls(seq=self.next_seq(topic), **fields)
+        self.publish(topic, msg)
+        return msg
+
+    def publish_raw(self, topic: str, payload: bytes, seq: int, stamp: int, type_name: str) -> None:
+        """Publish bytes as they are (replay: the logged bytes go out unchanged)."""
+        if self._closed:
+            raise BusError(f"bus of run {self.run_id} is closed; cannot publish on {topic!r}")
+        with self._lock:
+            self._publisher(topic).put(payload, attachment=M.envelope(seq, stamp, type_name))
+
+    # -- subscribing ----------------------------------------------------------------------------
+    def subscribe(self, topic: str, callback: Callback) -> None:
+        expr = f"{self._prefix}{topic}" if topic != "**" else f"{self._prefix}**"
+        prefix = self._prefix
+
+        def handler(sample: zenoh.Sample) -> None:
+            t = M.now_ns()
+            att = sample.attachment
+            try:
+                seq, stamp, tname = M.parse_envelope(att.to_bytes() if att is not None else b"")
+            except M.MessageError:
+                return  # not one of ours: ignore rather than crash zenoh's thread
+            k = str(sample.key_expr)
+            callback(
+                Received(
+                    topic=k[len(prefix) :] if k.startswith(prefix) else k,
+                    payload=sample.payload.to_bytes(),
+                    seq=seq,
+                    stamp=stamp,
+                    type_name=tname,
+                    receive_ns=t,
+                )
+            )
+
+        self._subscribers.append(self._session.declare_subscriber(expr, handler))
+
+    def subscribe_messages(self, topic: str, callback: Callable[[str, M.Message], None]) -> None:
+        """Like :meth:`subscribe`, decoding each sample; undecodable samples are dropped."""
+
+        def cb(r: Received) -> None:
+            try:
+                msg = r.decode()
+            except M.MessageError:
+                return
+            callback(r.topic, msg)
+
+        self.subscribe(topic, cb)
+
+    # -- peers ----------------------------------------------------------------------------------
+    def peers(self) -> list[str]:
+        """The zenoh ids of the peers this session is connected to."""
+        return [str(z) for z in self._session.info.peers_zid()]
+
+    def wait_for_peers(self, n: int = 1, timeout: float = 10.0) -> bool:
+        """Wait until at least ``n`` peers are connected (True) or ``timeout`` s passed (False)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if len(self.peers()) >= n:
+                return True
+            time.sleep(0.02)
+        return len(self.peers()) >= n
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for s in self._subscribers:
+            try:
+                s.undeclare()
+            except Exception:  # closing anyway
+                pass
+        for p in self._publishers.values():
+            try:
+                p.undeclare()
+            except Exception:
+                pass
+        try:
+            self._session.close()
+        except Exception:
+            pass
+
+    def __enter__(self) -> Bus:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def open_bus(run_id: str, listen: Sequence[str] = ("tcp/127.0.0.1:0",), connect: Sequence[str] = ()) -> Bus:
+    return Bus(BusConfig(run_id=run_id, listen=tuple(listen), connect=tuple(connect)))
