@@ -54,17 +54,17 @@ class CameraFaultConfig:
         for name in ("drop_rate", "black_rate", "freeze_rate"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not 0.0 <= v <= 1.0:
-                raise ValueError(f"camera faults: {name} must be a probability in [0, 1], got {v!r}")
+                raise ValueError(f"CameraFaultConfig.{name} must be a probability in [0, 1], got {v!r}")
         if (
             isinstance(self.freeze_frames, bool)
             or not isinstance(self.freeze_frames, int)
             or self.freeze_frames < 1
         ):
             raise ValueError(
-                f"camera faults: freeze_frames must be an integer >= 1, got {self.freeze_frames!r}"
+                f"CameraFaultConfig.freeze_frames must be an integer >= 1, got {self.freeze_frames!r}"
             )
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ValueError(f"camera faults: seed must be a non-negative integer, got {self.seed!r}")
+            raise ValueError(f"CameraFaultConfig.seed must be a non-negative integer, got {self.seed!r}")
 
     @property
     def active(self) -> bool:

@@ -148,6 +148,12 @@ class Scenario:
 
         return Scene.from_config(self.scene_config, source=f"{self.source}: scene")
 
+    def fault_config(self):  # -> sim_hw.camera_faults.CameraFaultConfig
+        """The ``camera_faults`` section as a :class:`sim_hw.camera_faults.CameraFaultConfig`."""
+        from sim_hw.camera_faults import CameraFaultConfig
+
+        return CameraFaultConfig.from_dict(self.camera_faults, source=f"{self.source}: camera_faults")
+
     def camera_path(self) -> Path:
         """The camera YAML: ``camera`` as a path, or a name in ``config/cameras/``; a relative path is
         looked up next to the scenario file too."""
@@ -221,7 +227,10 @@ def scenario_from_dict(data: Any, source: str = "<scenario>") -> Scenario:
         raise ScenarioError(f"{source}: field 'camera_faults': expected a mapping, got {faults!r}")
     from sim_hw.camera_faults import CameraFaultConfig
 
-    CameraFaultConfig.from_dict(faults, source=f"{source}: camera_faults")
+    try:
+        CameraFaultConfig.from_dict(faults, source=f"{source}: camera_faults")
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(str(exc)) from exc
     # geometry checks without painting textures: the start and the goal must be free floor with margin
     try:
         probe = Scene.from_config(
