@@ -113,8 +113,8 @@ def _event(d: Any, i: int) -> FaultEvent:
         raise ValueError(f"faults: events[{i}]: unknown key(s) {', '.join(unknown)}")
     try:
         return FaultEvent(**d)
-    except TypeError as exc:
-        raise ValueError(f"faults: events[{i}]: {exc}") from exc
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"events[{i}]: {exc}") from exc
 
 
 class ByteFaults:
