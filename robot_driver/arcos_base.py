@@ -298,6 +298,7 @@ class ArcosBase(Base):
         self._write(arcos.open_())
         self._connected = True
         self._read_config(deadline)
+        self._maybe_switch_baud()
         self._write(arcos.enable(True))
         if self.params.set_firmware_limits:
             self._write(arcos.setv(min(32767, math.ceil(self.limits.max_v * 1000))))
@@ -331,6 +332,34 @@ class ArcosBase(Base):
                 self._handle(pkt)
                 if self.config_packet is not None:
                     return
+
+    def _maybe_switch_baud(self) -> None:
+        """ARIA's baud switch: when CONFIG says AUTOBAUD 2 and ``switch_to_baud`` is faster than the
+        current rate, send HOSTBAUD, switch the port, PULSE, and wait up to 0.9 s for any packet; with
+        none, go back to the old rate. Serial ports only (not ``socket://``)."""
+        new = self.params.switch_to_baud
+        c = self.config_packet
+        if (not c or c.get("auto_baud") != 2 or not new or new <= self.baudrate
+                or "://" in self.url or self._ser is None):
+            return
+        old = self.baudrate
+        self._write(arcos.hostbaud(new))
+        try:
+            self._ser.flush()
+            time.sleep(0.01)
+            self._ser.baudrate = new
+        except (serial.SerialException, OSError, ValueError) as e:
+            self.warnings.append(f"{self.url}: could not switch to {new} baud: {e}")
+            return
+        self._queue.clear()
+        self._write(arcos.pulse())
+        pkt = self._next_packet(0.9)
+        if pkt is not None:
+            self.baudrate = new
+            self._handle(pkt)
+            return
+        self._ser.baudrate = old
+        self.warnings.append(f"{self.url}: no answer at {new} baud after HOSTBAUD, staying at {old}")
 
     def _wait_first_sip(self, deadline: float) -> None:
         end = min(deadline, time.monotonic() + max(3 * self.params.sip_timeout, self.enable_wait))

@@ -45,6 +45,7 @@ class ArcosParams:
     keepalive: float = 0.5  #: s
     sip_timeout: float = 0.6  #: s
     set_firmware_limits: bool = True
+    switch_to_baud: int = 38400  #: HOSTBAUD to this after CONFIG says AUTOBAUD 2 (serial only; 0 = never)
 
 
 @dataclass(frozen=True)
@@ -150,7 +151,11 @@ def parse_base_config(doc: Any, path: Path | str = "<config>") -> BaseConfig:
             keepalive=_get(link, "keepalive", f"{where}: link", float, 0.5),
             sip_timeout=_get(link, "sip_timeout", f"{where}: link", float, 0.6),
             set_firmware_limits=_get(link, "set_firmware_limits", f"{where}: link", bool, True),
+            switch_to_baud=_get(link, "switch_to_baud", f"{where}: link", int, 38400),
         )
+        if arcos.switch_to_baud not in (0, 9600, 19200, 38400, 57600, 115200):
+            raise ConfigError(f"{where}: link.switch_to_baud {arcos.switch_to_baud}: expected 0 (never) or "
+                              f"9600, 19200, 38400, 57600, 115200")
         for k in ("dist_conv_factor", "vel_conv_factor", "angle_conv_factor", "diff_conv_factor"):
             if getattr(arcos, k) <= 0:
                 raise ConfigError(f"{where}: conversion.{k} must be > 0")

@@ -125,3 +125,15 @@ def test_stop_button_is_reported_and_motors_stay_off():
     assert any(s.estop_pressed and not s.ready and "STOP button pressed" in s.faults for s in seen)
     last = seen[-1]
     assert not last.estop_pressed and not last.motors_enabled and not last.ready
+
+
+def test_switches_to_38400_baud_when_config_offers_autobaud():
+    with FakePioneer(_world(), "p3dx", pty=True, log=lambda m: None) as fp:
+        base = ArcosBase(fp.pty_path, CFG)
+        base.connect(timeout=10)
+        try:
+            assert base.config_packet["auto_baud"] == 2
+            assert fp.status()["host_baud"] == 38400 and base.baudrate == 38400
+            assert base.poll(0.5) and not base.warnings
+        finally:
+            base.close()

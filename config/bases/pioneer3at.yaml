@@ -26,3 +26,4 @@ link:
   keepalive: 0.5                # s, longest gap between two commands to the base (watchdog is 2 s)
   sip_timeout: 0.6              # s without a SIP before the link counts as lost
   set_firmware_limits: true     # send SETV / SETRV from `limits` after connecting
+  switch_to_baud: 38400         # serial only: HOSTBAUD to this when CONFIG says AUTOBAUD 2 (0 = never)
