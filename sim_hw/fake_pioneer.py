@@ -153,6 +153,7 @@ class FakePioneer:
         if self._thread is not None:
             return self
         self._running.set()
+        self.log(f"serving {self.where()}")
         self._thread = threading.Thread(target=self._run, name="fake-pioneer", daemon=True)
         self._thread.start()
         return self

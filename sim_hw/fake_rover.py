@@ -221,6 +221,7 @@ class FakeRover:
         if self._thread is None:
             self._t0 = time.monotonic()
             self._running.set()
+            self.log(f"serving {self.where()}")
             self._thread = threading.Thread(target=self._run, name="fake-rover", daemon=True)
             self._thread.start()
         return self
