@@ -224,7 +224,16 @@ class OmniRenderer:
         if self.noise_std > 0:
             rng = np.random.default_rng([self.seed, 0x5EED])
             n = cam.width * cam.height
-            self._noise_bank = np.round(rng.normal(0.0, self.noise_std, n + 65536)).astype(np.int16)
+            # two banks of N(0, σ²/2) in 1/16 grey levels; a frame adds windows of both at independent
+            # random offsets, so its noise is not a shifted copy of another frame's
+            sd = 16.0 * self.noise_std / math.sqrt(2.0)
+            self._noise_banks = [
+                np.clip(np.round(rng.normal(0.0, sd, n + self._BANK)), -16000, 16000).astype(np.int16)
+                for _ in range(2)
+            ]
+
+    CHUNK = 32768  #: rays per chunk of work in :meth:`render` (a multiple of 1024)
+    _BANK = 1 << 18  #: spare length of the noise banks (offsets are drawn in [0, _BANK))
 
     def for_scene(self, scene: Scene) -> OmniRenderer:
         """The same camera and image effects in another scene, reusing the per-pixel rays."""
@@ -268,7 +277,7 @@ class OmniRenderer:
         cy_, sy_ = math.cos(cam.yaw), math.sin(cam.yaw)
         bx0, by0, bz = d[0], -d[1], d[2]  # mirror frame -> body before the mounting yaw
         bx, by = cy_ * bx0 - sy_ * by0, sy_ * bx0 + cy_ * by0
-        hn = np.hypot(bx, by)
+        hn = np.maximum(np.hypot(bx, by), 1e-12)  # the nadir itself (r_min = 0) gets any azimuth
         alpha = np.arctan2(by, bx)
         order = np.argsort(alpha, kind="stable")
         self._pix = idx[order].astype(np.int64)  #: flat pixel index of each sorted ray
@@ -282,7 +291,6 @@ class OmniRenderer:
             self._ik = (1.0 / k).astype(_F)
         n = len(idx)
         self._n = n
-        self._npad = max(1024, -(-n // 1024) * 1024)
 
     def _precompute_static(self) -> None:
         """Floor/ceiling distances and atlas offsets depend only on the pixel (and the fixed height)."""
@@ -321,14 +329,14 @@ class OmniRenderer:
         rho_fc: np.ndarray,
         fc_col0: np.ndarray,
         fc_row0: np.ndarray,
-        alpha: np.ndarray | None,
-        theta: float,
+        windows: list[list[slice]] | None,
         S: np.ndarray | None = None,
         q_fc: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
         """Nearest hit of rays from (ox, oy, h) with world horizontal directions (ca, sa) and slope k.
-        Returns (rho (m, horizontal distance), atlas column, atlas row, texture footprint (texels) or
-        None when ``S`` is None) per ray."""
+        ``windows``: per object (boxes, then cylinders), the index ranges of the rays that may hit it
+        (None: all rays). Returns (rho (m, horizontal distance), atlas column, atlas row, texture
+        footprint (texels) or None when ``S`` is None) per ray."""
         sc, h = self.scene, self.camera.mount_height
         rm, tx = sc.room, sc.texel
         itx = _F(1.0 / tx)
@@ -364,7 +372,7 @@ class OmniRenderer:
                 q = (rw * S) / np.abs(np.where(isx, ca, sa))
             np.copyto(q, q_fc, where=fc)
         for j, obj in enumerate([*sc.boxes, *sc.cylinders]):
-            for sl in self._windows(obj, ox, oy, theta, alpha):
+            for sl in [slice(None)] if windows is None else windows[j]:
                 if isinstance(obj, Box):
                     self._hit_box(j, obj, ox, oy, h, sl, ca, sa, ic, is_, k, ik, rho, col, row, S, q)
                 else:
@@ -373,21 +381,19 @@ class OmniRenderer:
                     )
         return rho, col, row, q
 
-    def _windows(
-        self, obj: Box | Cylinder, ox: float, oy: float, theta: float, alpha: np.ndarray | None
-    ) -> list[slice]:
-        """Index ranges of the (body-azimuth-sorted) rays that can see ``obj``; all if ``alpha`` is None."""
-        if alpha is None:
-            return [slice(None)]
+    def _windows(self, obj: Box | Cylinder, ox: float, oy: float, theta: float) -> list[tuple[int, int]]:
+        """Index ranges [i0, i1) of the (body-azimuth-sorted) rays that can see ``obj`` from (ox, oy)."""
+        alpha = self._alpha
+        everything = [(0, len(alpha))]
         if isinstance(obj, Box):
             if obj.x0 <= ox <= obj.x1 and obj.y0 <= oy <= obj.y1:
-                return [slice(None)]
+                return everything
             phis = [math.atan2(y - oy, x - ox) for x in (obj.x0, obj.x1) for y in (obj.y0, obj.y1)]
             half = 0.0
         else:
             dist = math.hypot(obj.cx - ox, obj.cy - oy)
             if dist <= obj.r * 1.0001:
-                return [slice(None)]
+                return everything
             phis = [math.atan2(obj.cy - oy, obj.cx - ox)]
             half = math.asin(obj.r / dist)
         p0 = phis[0]
@@ -403,7 +409,7 @@ class OmniRenderer:
         for a0, a1 in ranges:
             i0, i1 = np.searchsorted(alpha, [a0, a1])
             if i1 > i0:
-                out.append(slice(int(i0), int(i1)))
+                out.append((int(i0), int(i1)))
         return out
 
     def _hit_box(self, j, b: Box, ox, oy, h, sl, ca, sa, ic, is_, k, ik, rho, col, row, S, q) -> None:
@@ -507,24 +513,36 @@ class OmniRenderer:
         if not self.scene.contains_free(x, y):
             raise ValueError(f"OmniRenderer.render: pose {pose!r} is outside the room or inside an object")
         c, s = _F(math.cos(th)), _F(math.sin(th))
-        ca = self._cb * c - self._sb * s
-        sa = self._sb * c + self._cb * s
-        _, col, row, q = self._trace(
-            x,
-            y,
-            ca,
-            sa,
-            self._k,
-            self._ik,
-            self._rho_fc,
-            self._fc_col0,
-            self._fc_row0,
-            self._alpha,
-            th,
-            self._S,
-            self._q_fc,
-        )
-        vals = self._sample(col, row, q)
+        sc = self.scene
+        wins = [self._windows(obj, x, y, th) for obj in [*sc.boxes, *sc.cylinders]]
+        n = self._n
+        vals = np.empty(n, np.uint8)
+        # chunks of rays small enough for the CPU caches; rays are sorted by azimuth, so an object's
+        # window is a contiguous range in every chunk
+        for i0 in range(0, n, self.CHUNK):
+            i1 = min(n, i0 + self.CHUNK)
+            sl = slice(i0, i1)
+            cw = [
+                [slice(max(a, i0) - i0, min(b, i1) - i0) for a, b in ws if a < i1 and b > i0] for ws in wins
+            ]
+            cb, sb = self._cb[sl], self._sb[sl]
+            ca = cb * c - sb * s
+            sa = sb * c + cb * s
+            _, col, row, q = self._trace(
+                x,
+                y,
+                ca,
+                sa,
+                self._k[sl],
+                self._ik[sl],
+                self._rho_fc[sl],
+                self._fc_col0[sl],
+                self._fc_row0[sl],
+                cw,
+                self._S[sl],
+                self._q_fc[sl],
+            )
+            vals[sl] = self._sample(col, row, q)
         img = self._img.copy()
         img[self._pix] = vals
         img = img.reshape(self.camera.height, self.camera.width)
@@ -533,7 +551,8 @@ class OmniRenderer:
 
     def _sample(self, col: np.ndarray, row: np.ndarray, q: np.ndarray) -> np.ndarray:
         """Trilinear texture lookup: bilinear in the two pyramid levels around log2(footprint), blended."""
-        n, npad = self._n, self._npad
+        n = len(col)
+        npad = -(-n // 1024) * 1024
         L = self.scene.MIP_LEVELS
         R2 = _F(2 * self.scene.atlas.shape[0])
         qq = np.clip(q, _F(1.0), _F(2.0**L * 0.99999))
@@ -573,15 +592,25 @@ class OmniRenderer:
             img = cv2.GaussianBlur(img, (0, 0), self.blur_sigma)
         if self.noise_std > 0:
             rng = np.random.default_rng([self.seed, int(frame_index), 2])
-            off = int(rng.integers(0, 65536))
+            o1, o2 = (int(v) for v in rng.integers(0, self._BANK, 2))
             n = img.size
-            noisy = img.reshape(-1).astype(np.int16) + self._noise_bank[off : off + n]
-            img = np.clip(noisy, 0, 255).astype(np.uint8).reshape(img.shape)
+            b1, b2 = self._noise_banks
+            acc = (img.reshape(-1).astype(np.int32) << 4) + 8  # 1/16 grey levels, +0.5 for rounding
+            acc += b1[o1 : o1 + n]
+            acc += b2[o2 : o2 + n]
+            acc >>= 4
+            img = np.clip(acc, 0, 255).astype(np.uint8).reshape(img.shape)
         if self.blur_sigma > 0 or self.noise_std > 0:
             img[~self.valid_mask] = 0
         return img
 
     # -- points -----------------------------------------------------------------------------
+
+    def project_landmarks(
+        self, pose: tuple[float, float, float], points: Any
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The scene's landmark points (or ``points``) seen from ``pose``: see :meth:`project_points`."""
+        return self.project_points(pose, self.scene.landmarks if points is None else points)
 
     def project_points(self, pose: tuple[float, float, float], points: Any) -> tuple[np.ndarray, np.ndarray]:
         """Pixels (N, 2) of world points (N, 3) (m) seen from ``pose``, traced through the mirror (the
@@ -618,6 +647,6 @@ class OmniRenderer:
             ).astype(_F)
             ik = (1.0 / k).astype(_F)
         zeros = np.zeros(len(P), _F)
-        rho, _, _, _ = self._trace(x, y, ca, sa, k.astype(_F), ik, rfc, zeros, zeros, None, th)
+        rho, _, _, _ = self._trace(x, y, ca, sa, k.astype(_F), ik, rfc, zeros, zeros, None)
         vis &= rho >= hdist * (1 - 1e-4) - 1e-4
         return uv, vis
