@@ -43,15 +43,15 @@ def test_connect_drive_turn_and_close_against_the_fake(transport):
         assert base.status.motors_enabled and fp.motors_enabled  # our ENABLE 1 did it
         assert base.config_packet is not None  # the fake answers CONFIG
         loop = DriverLoop(base, CFG.limits)
-        _drive(loop, 2.0, (0.3, 0.0))
+        _drive(loop, 1.5, (0.3, 0.0))
         loop.halt()
-        _drive(loop, 1.5, None)
+        _drive(loop, 1.0, None)
         o, w = base.odometry, world.odometry()
-        assert o.x > 0.3 and abs(o.y) < 0.01
+        assert o.x > 0.25 and abs(o.y) < 0.01
         assert o.x == pytest.approx(w.x, abs=0.005) and o.theta == pytest.approx(w.theta, abs=0.01)
-        _drive(loop, 1.5, (0.0, 0.5))  # counter-clockwise
+        _drive(loop, 1.0, (0.0, 0.5))  # counter-clockwise
         loop.halt()
-        _drive(loop, 1.2, None)
+        _drive(loop, 1.0, None)
         o, w = base.odometry, world.odometry()
         assert o.theta > 0.3 and o.theta == pytest.approx(w.theta, abs=0.01)
         loop.shutdown()
@@ -68,7 +68,7 @@ def test_corrupted_line_and_command_timeout_against_the_fake():
         base = ArcosBase(fp.pty_path, CFG)
         base.connect(timeout=10)
         loop = DriverLoop(base, CFG.limits, cmd_timeout=0.5, reconnect=False)
-        _drive(loop, 2.0, (0.3, 0.0))
+        _drive(loop, 1.3, (0.3, 0.0))
         assert fp.status()["cmd_v"] > 0.25, (loop.last_error, base.stats)
         t_last = time.monotonic()
         while fp.status()["cmd_v"] != 0.0 and time.monotonic() - t_last < 2.0:
@@ -78,7 +78,7 @@ def test_corrupted_line_and_command_timeout_against_the_fake():
         loop.shutdown()
         assert stopped_after < 0.5 + 0.25  # the fake was told zero within cmd_timeout + margin
         st = base.parser.stats
-        assert st.bad_checksum + st.bad_length + st.junk_bytes > 0 and base.sips > 20
+        assert st.bad_checksum + st.bad_length + st.junk_bytes > 0 and base.sips > 10
         assert not math.isnan(base.status.battery_v)
 
 

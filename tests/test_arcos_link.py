@@ -556,7 +556,10 @@ def test_reconnect_with_backoff_never_replays_a_stale_command():
         assert srv.vel > 0
         srv.drop()  # the simulator restarts
         t_drop = time.monotonic()
-        res = run_loop(loop, 3.0)  # the controller sent nothing more
+        res = []  # the controller sends nothing more
+        while time.monotonic() - t_drop < 4.0 and not any(r.event == "reconnected" for _, r in res):
+            res += run_loop(loop, 0.1)
+        res += run_loop(loop, 0.3)
         events = [r.event for _, r in res if r.event]
         assert events[0].startswith("disconnected") and "reconnected" in events
         t_back = _first_time(res, lambda r: r.event == "reconnected")
