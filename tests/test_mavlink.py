@@ -28,7 +28,14 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from robot_driver.base import BaseDisconnected, BaseError
-from robot_driver.mavlink import MavlinkBase, NedOrigin, load_signing_key, ned_to_odometry, setpoint_fields
+from robot_driver.mavlink import (
+    MavlinkBase,
+    NedOrigin,
+    load_signing_key,
+    ned_to_odometry,
+    parse_signing_key,
+    setpoint_fields,
+)
 
 # ---------------------------------------------------------------------------------------------------
 # An independent MAVLink 2 codec (values from MAVLink common.xml / minimal.xml)
@@ -304,6 +311,7 @@ class Rover:
     yaw: float = 0.0  # rad, clockwise from north
     voltage_mv: int = 12150
     cell_mv: tuple = (12100,)
+    sensors_health: int = 0x2F  # SYS_STATUS health bits (present = enabled = 0x2F)
     camera_heartbeat: bool = True  # a second component (a camera) heartbeating with HOLD-like fields
     rx: list = field(default_factory=list)
     streams: dict = field(default_factory=dict)  # msgid → period s
@@ -360,7 +368,7 @@ class Rover:
         elif msgid == 30:
             self.send(30, (ms, 0.0, 0.0, yaw, 0.0, 0.0, yawspeed))
         elif msgid == 1:
-            self.send(1, (0x2F, 0x2F, 0x2F, 100, self.voltage_mv, 150, 0, 0, 0, 0, 0, 0, 80))
+            self.send(1, (0x2F, 0x2F, self.sensors_health, 100, self.voltage_mv, 150, 0, 0, 0, 0, 0, 0, 80))
         elif msgid == 147:
             cells = list(self.cell_mv) + [0xFFFF] * (10 - len(self.cell_mv))
             self.send(147, (-1, -1, 2500, *cells, 150, 0, 1, 1, 77))
@@ -690,11 +698,14 @@ def test_odometry_and_status_conversion(udp_rover) -> None:
 
 
 def test_battery_from_sys_status_when_battery_status_is_denied(udp_rover) -> None:
-    rover, base = udp_rover(denied=frozenset({147}), cell_mv=())
+    rover, base = udp_rover(denied=frozenset({147}), cell_mv=(), sensors_health=0x2F & ~0x20)
     base.connect(timeout=5.0)
     try:
         base.poll(0.4)
-        assert base.status.battery_v == pytest.approx(12.15)
+        s = base.status
+        assert s.battery_v == pytest.approx(12.15)  # no cell voltage in BATTERY_STATUS: SYS_STATUS
+        assert base.battery_remaining == 77  # BATTERY_STATUS (streamed by the legacy group) preferred
+        assert s.faults == ("unhealthy sensors: gps",) and s.ready  # reported, not a reason to stop
     finally:
         base.close()
 
@@ -965,6 +976,22 @@ def test_unsigned_or_wrongly_signed_vehicle_is_rejected(caplog) -> None:
         finally:
             rover.close()
     assert KEY.hex() not in caplog.text
+
+
+@given(key=st.binary(min_size=32, max_size=32), pad=st.sampled_from(["", "\n", "  \r\n"]))
+def test_signing_key_raw_and_hex(key, pad) -> None:
+    assert parse_signing_key(key, "k") == key
+    assert parse_signing_key((key.hex() + pad).encode(), "k") == key
+    assert parse_signing_key((key.hex().upper() + pad).encode(), "k") == key
+
+
+@given(data=st.binary(max_size=100).filter(lambda b: len(b) != 32 and len(b.strip()) != 64))
+def test_signing_key_bad_lengths_name_the_length_not_the_content(data) -> None:
+    with pytest.raises(BaseError) as e:
+        parse_signing_key(data, "file x.key")
+    msg = str(e.value)
+    assert "file x.key" in msg and f"got {len(data)} bytes" in msg
+    assert len(data) < 4 or data.hex() not in msg
 
 
 def test_signing_key_sources_and_errors(tmp_path, monkeypatch) -> None:
