@@ -239,8 +239,8 @@ class ArcosBase(Base):
                 )
             return (
                 f"{self.url} sent {st.bytes_in} bytes but no valid ARCOS packet ({st.junk_bytes} junk bytes, "
-                f"{st.bad_checksum} bad checksums) at {self.baudrate} baud: wrong baud rate, or not an "
-                f"ARCOS robot"
+                f"{st.bad_checksum} bad checksums) at {self.baudrate} baud: wrong baud rate (try --baud "
+                f"9600, 38400 or 115200), or not an ARCOS robot"
             )
         ids = ", ".join(f"{i:#04x}" for i in sorted(seen))
         return (

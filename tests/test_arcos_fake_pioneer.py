@@ -137,3 +137,21 @@ def test_switches_to_38400_baud_when_config_offers_autobaud():
             assert base.poll(0.5) and not base.warnings
         finally:
             base.close()
+
+
+def test_vel2_wheel_speeds_agree_with_the_fake():
+    import dataclasses
+
+    cfg = dataclasses.replace(CFG, arcos=dataclasses.replace(CFG.arcos, velocity_command="vel2"))
+    world = _world()
+    with FakePioneer(world, "p3dx", pty=True, log=lambda m: None) as fp:
+        base = ArcosBase(fp.pty_path, cfg)
+        base.connect(timeout=10)
+        loop = DriverLoop(base, cfg.limits)
+        _drive(loop, 1.0, (0.2, 0.4))  # forward and counter-clockwise
+        loop.halt()
+        _drive(loop, 0.8, None)
+        loop.shutdown()
+        o, w = base.odometry, world.odometry()
+    assert o.x > 0.05 and o.theta > 0.1 and o.y > 0.0  # curving to the left
+    assert o.theta == pytest.approx(w.theta, abs=0.01) and o.x == pytest.approx(w.x, abs=0.005)
