@@ -567,7 +567,11 @@ class Scene:
     def _paint_marker(self, m: Marker) -> None:
         name, s, t = self.surface_coordinates(m.point)
         reg = self.regions[name]
-        _paint_disc(reg.image, s / self.texel - 0.5, t / self.texel - 0.5, m.radius / self.texel, m.value)
+        shifts = (-reg.cols, 0, reg.cols) if reg.wrap else (0,)  # a disc across the seam of a wrapping strip
+        for k in shifts:
+            _paint_disc(
+                reg.image, s / self.texel - 0.5 + k, t / self.texel - 0.5, m.radius / self.texel, m.value
+            )
 
     def _pack(self) -> None:
         """Shelf-pack the padded regions into one atlas and build its mip pyramid.

@@ -85,6 +85,33 @@ def _centroid(img, u, v, half=8):
     return (w * jj).sum() / w.sum(), (w * ii).sum() / w.sum(), w.sum(), win
 
 
+def _disc_outline(point, radius, n=720):
+    """Points (n, 3) on the outline of a marker disc painted on its surface (walls, floor, ceiling, the
+    box's faces: planar; the pillar: wrapped around it)."""
+    x, y, z = point
+    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    u, w = radius * np.cos(a), radius * np.sin(a)
+    (cx, cy), cr = CYLS[0]["centre"], CYLS[0]["radius"]
+    if abs(math.hypot(x - cx, y - cy) - cr) < 1e-6:
+        phi = math.atan2(y - cy, x - cx) + u / cr
+        return np.column_stack([cx + cr * np.cos(phi), cy + cr * np.sin(phi), z + w])
+    b = BOXES[0]
+    if z in (0.0, 3.0) or (b["x"][0] <= x <= b["x"][1] and b["y"][0] <= y <= b["y"][1] and z == b["z"][1]):
+        return np.column_stack([x + u, y + w, np.full(n, z)])
+    if x in (4.0, -4.0, *b["x"]):
+        return np.column_stack([np.full(n, x), y + u, z + w])
+    return np.column_stack([x + u, np.full(n, y), z + w])
+
+
+def _polygon_centroid(p):
+    """Area centroid of a closed polygon (n, 2)."""
+    x, y = p[:, 0], p[:, 1]
+    xs, ys = np.roll(x, -1), np.roll(y, -1)
+    cross = x * ys - xs * y
+    area = cross.sum() / 2
+    return np.array([((x + xs) * cross).sum(), ((y + ys) * cross).sum()]) / (6 * area)
+
+
 def _marker_scene(pose):
     """Markers of radius ~ 2.5 % of their distance from ``pose``: blobs of similar size in the image."""
     markers = []
@@ -113,7 +140,7 @@ def marker_scene(marker_scenes):
     return marker_scenes[0]
 
 
-@pytest.mark.parametrize("camera", ["sim_paraboloid_640", "odd"])
+@pytest.mark.parametrize("camera", ["sim_paraboloid_640", "sim_paraboloid_1280", "odd"])
 def test_markers_render_where_the_camera_model_projects_them(marker_scenes, camera, tmp_path):
     if camera == "odd":
         path = tmp_path / "odd.yaml"
@@ -121,7 +148,9 @@ def test_markers_render_where_the_camera_model_projects_them(marker_scenes, came
     else:
         path = CAMERAS / f"{camera}.yaml"
     model = load_calibration(path)
-    errors = []
+    zoom = model.fx / 150.0  # blobs grow with the focal length: so do the windows
+    half = int(round(8 * zoom))
+    errors, centre_errors = [], []
     renderer = OmniRenderer(path, marker_scenes[0])
     for pose, scene in zip(POSES, marker_scenes, strict=True):
         renderer = renderer.for_scene(scene)
@@ -131,22 +160,39 @@ def test_markers_render_where_the_camera_model_projects_them(marker_scenes, came
         _, vis = renderer.project_points(pose, MARKER_POINTS)
         r = np.hypot(px[:, 0] - model.cx, px[:, 1] - model.cy)
         # markers well inside the annulus and not hidden by an object
-        use = ok & vis & (r > model.r_min + 9) & (r < model.r_max - 9)
+        use = ok & vis & (r > model.r_min + half + 1) & (r < model.r_max - half - 1)
         # and not overlapping another marker's window
         for i in np.flatnonzero(use):
             others = np.delete(px[use], np.flatnonzero(np.flatnonzero(use) == i), axis=0)
-            if len(others) and np.min(np.max(np.abs(others - px[i]), axis=1)) < 18:
+            if len(others) and np.min(np.max(np.abs(others - px[i]), axis=1)) < 2 * half + 2:
                 use[i] = False
         assert use.sum() >= 8, f"pose {pose}: only {use.sum()} markers to check"
         for i in np.flatnonzero(use):
-            cu, cv, mass, win = _centroid(img, *px[i])
-            assert mass > 3 * (FG - BG), f"marker {MARKER_POINTS[i]} not visible at {px[i]} from {pose}"
+            cu, cv, mass, win = _centroid(img, *px[i], half=half)
+            assert mass > 3 * zoom**2 * (FG - BG), (
+                f"marker {MARKER_POINTS[i]} not visible at {px[i]} from {pose}"
+            )
             border = np.concatenate([win[0], win[-1], win[:, 0], win[:, -1]])
             assert border.max() < 0.1 * (FG - BG), f"marker {MARKER_POINTS[i]}: blob larger than its window"
-            errors.append(math.hypot(cu - px[i, 0], cv - px[i, 1]))
+            # the blob is the disc's image: its centroid is the area centroid of the projected outline
+            # (the projection of the disc's centre differs from it by the perspective of a finite disc)
+            radius = scene.markers[i].radius
+            out_px, out_ok = model.project_body(
+                _world_to_body(pose, _disc_outline(MARKER_POINTS[i], radius), model.mounting.height)
+            )
+            assert out_ok.all()
+            expected = _polygon_centroid(out_px)
+            errors.append(math.hypot(cu - expected[0], cv - expected[1]))
+            centre_errors.append(math.hypot(cu - px[i, 0], cv - px[i, 1]))
     errors = np.array(errors)
-    assert errors.max() < 0.25, f"max centroid error {errors.max():.3f} px"
-    assert np.median(errors) < 0.1, f"median centroid error {np.median(errors):.3f} px"
+    print(
+        f"{camera}: {len(errors)} markers, centroid error median {np.median(errors):.3f} px, "
+        f"max {errors.max():.3f} px (against the projected centre: max {max(centre_errors):.3f} px)"
+    )
+    # the largest errors are floor markers seen at grazing angles (isotropic mip-map blur)
+    assert errors.max() < 0.1 + 0.1 * zoom, f"max centroid error {errors.max():.3f} px"
+    assert np.median(errors) < 0.03 * zoom, f"median centroid error {np.median(errors):.3f} px"
+    assert max(centre_errors) < 0.5 * zoom
 
 
 @pytest.mark.parametrize("camera", ["sim_paraboloid_640", "sim_paraboloid_1280", "odd"])
