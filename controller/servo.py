@@ -78,18 +78,18 @@ class ServoController:
         if self._last_ns is not None:
             dt = min(max((now_ns - self._last_ns) * 1e-9, 0.0), cfg.max_measurement_age)
         self._last_ns = now_ns
-        if meas is not None and self._last_stamp is not None:
-            p = (meas.stamp_ns - self._last_stamp) * 1e-9
-            if 0.0 < p <= cfg.max_measurement_age:
-                self._period = p
-        if meas is not None:
-            self._last_stamp = meas.stamp_ns
         if self._phase is Phase.DONE:
             return self._zero("done")
         reason = self._check(meas, now_ns)
         if reason is not None:
             return self._zero(reason)
         assert meas is not None
+        stamp = int(meas.stamp_ns)
+        if self._last_stamp is not None:
+            p = (stamp - self._last_stamp) * 1e-9
+            if 0.0 < p <= cfg.max_measurement_age:
+                self._period = p
+        self._last_stamp = stamp
         try:
             if cfg.mode == "paper":
                 u1, u2, d_rate = self._paper(meas)
@@ -125,20 +125,22 @@ class ServoController:
         if meas is None:
             return "no_measurement"
         try:
+            if isinstance(meas.stamp_ns, bool) or not isinstance(meas.stamp_ns, int):
+                return "invalid"
             age = (int(now_ns) - int(meas.stamp_ns)) * 1e-9
         except (TypeError, ValueError, OverflowError):
             return "invalid"
         max_age = self.config.max_measurement_age
         if not math.isfinite(age) or age > max_age or age < -max_age:
             return "stale"
-        if meas.quality in INVALID_QUALITIES:
+        if not isinstance(meas.quality, str) or meas.quality in INVALID_QUALITIES:
             return "invalid"
         if meas.quality not in ("good", "short_baseline"):
             return "invalid"
         try:
             vals = (float(meas.y1), float(meas.y2), float(meas.s), *map(float, meas.e_current),
                     *map(float, meas.e_goal))
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             return "degenerate"
         if len(vals) != 9 or not _finite(*vals):
             return "degenerate"
@@ -172,10 +174,10 @@ class ServoController:
             else:
                 return step1_paper(y1, y2, self.d_hat, cfg.k1, cfg.k2, cfg.beta, cfg.gamma, cfg.sin_min)
         # step 2
-        if m.s < cfg.s_tol:
+        if abs(m.s) < cfg.s_tol:
             self._phase = Phase.DONE
             return 0.0, 0.0, 0.0
-        return step2_paper(m.s, float(m.e_current[0]), cfg.k_t), 0.0, 0.0
+        return step2_paper(abs(m.s), float(m.e_current[0]), cfg.k_t), 0.0, 0.0
 
     # --------------------------------------------------------------- robust
     def _primed(self, m: Measurement) -> tuple[float, float]:
@@ -293,8 +295,11 @@ class ServoController:
                     return 0.0, 0.0, 0.0
                 self._dir = -self._dir
         u1 = self._dir * cfg.k_t * s
-        u2 = cfg.k_heading * wrap(self._heading_target(y2p, use_epi) - phi)
-        return u1, u2, 0.0
+        # heading held (aligned before step 2): a large heading error here is a bad measurement, so the
+        # correction is bounded
+        lim = (cfg.lateral_max_deg + cfg.rotate_tol_deg) * DEG
+        err = max(-lim, min(lim, wrap(self._heading_target(y2p, use_epi) - phi)))
+        return u1, cfg.k_heading * err, 0.0
 
 
 __all__ = ["ServoController", "odd_power"]

@@ -107,7 +107,13 @@ class RunResult:
             "peak_u1": float(self.peak_u1),
             "peak_u2": float(self.peak_u2),
             "refinements": int(self.refinements),
+            "blew_up": bool(self.blew_up),
         }
+
+    @property
+    def blew_up(self) -> bool:
+        """Diverged, or went farther than 10 x its start distance from the goal."""
+        return self.reason == "diverged" or self.max_distance_ratio > 10.0
 
 
 class ExactModel:

@@ -58,7 +58,7 @@ def study_paper(out: Path, measurement: str = "exact", seed: int = 0) -> dict[st
     import matplotlib.pyplot as plt
 
     out.mkdir(parents=True, exist_ok=True)
-    fine = SimConfig(measurement=measurement, meas_rate=1000.0, latency=0.0, dt=0.001, t_max=80.0,
+    fine = SimConfig(measurement=measurement, meas_rate=500.0, latency=0.0, dt=0.002, t_max=80.0,
                      record=True)
     robot = SimConfig(measurement=measurement, t_max=120.0, record=True)
     runs = {
@@ -132,7 +132,13 @@ def study_paper(out: Path, measurement: str = "exact", seed: int = 0) -> dict[st
     return nums
 
 
+_LAST = [0.0]
+
+
 def _progress(i: int, n: int, ok: int, t0: float) -> None:
+    if i < n and time.time() - _LAST[0] < 0.5:
+        return
+    _LAST[0] = time.time()
     w = 30
     f = int(w * i / max(n, 1))
     el = time.time() - t0
@@ -212,6 +218,7 @@ def summarize(recs: list[dict[str, Any]], mode: str, seed: int, noise_px: float,
         "summary": True, "mode": mode, "measurement": measurement, "noise_px": noise_px, "seed": seed,
         "starts": n, "distance_range_m": [d_min, d_max], "success_rate": float(ok.mean()) if n else math.nan,
         "failures": int(n - ok.sum()),
+        "blow_up_rate": float(np.mean([r["blew_up"] for r in recs])) if n else math.nan,
         "final_position_error_m": {"median": q(pos, 50), "p95": q(pos, 95), "max": q(pos, 100)},
         "final_heading_error_deg": {"median": q(head, 50), "p95": q(head, 95), "max": q(head, 100)},
         "time_s": {"median": q(tm, 50), "p95": q(tm, 95), "max": q(tm, 100)},
@@ -225,8 +232,9 @@ def summarize(recs: list[dict[str, Any]], mode: str, seed: int, noise_px: float,
 def summary_table(summ: dict[str, Any]) -> str:
     """A Markdown table of a summary."""
     rows = [
-        ("success", f"{100 * summ['success_rate']:.1f} % "
+        ("success (≤ 1 cm, ≤ 0.5°, done)", f"{100 * summ['success_rate']:.1f} % "
                     f"({summ['starts'] - summ['failures']}/{summ['starts']})"),
+        ("blow-ups (> 10 x start distance)", f"{100 * summ['blow_up_rate']:.1f} %"),
     ]
     for key, label, fmt in (
         ("final_position_error_m", "final position error (m)", "{:.4f}"),

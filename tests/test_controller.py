@@ -1,0 +1,255 @@
+"""The control law, the phase machine and its safety: pure functions and the controller state machine."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import pytest
+import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from controller.config import (
+    ControllerConfig,
+    ControllerConfigError,
+    SpeedLimits,
+    load_controller_config,
+)
+from controller.law import common_scale, odd_power, outputs_from_pose, step1_paper, step2_paper, wrap
+from controller.servo import ServoController
+from controller.types import Command, Measurement, Phase
+
+T0 = 1_700_000_000_000_000_000
+PIONEER = SpeedLimits(0.75, math.radians(100), 1.0, math.radians(300))
+
+
+def meas(y1=0.5, y2=0.3, s=0.1, stamp=T0, quality="good", e_current=None, e_goal=(1.0, 0.0, 0.0)):
+    ec = e_current if e_current is not None else (-math.cos(y1), math.sin(y1), 0.0)
+    return Measurement(stamp_ns=stamp, y1=y1, y2=y2, e_goal=e_goal, e_current=ec, s=s, s_px=150 * s,
+                       inliers=30, quality=quality, latency_s=0.05)
+
+
+# ------------------------------------------------------------------------------ pure law
+def test_wrap_range_and_odd_power_keeps_sign():
+    for a in (-10.0, -math.pi, 0.0, math.pi, 3 * math.pi, 7.5):
+        w = wrap(a)
+        assert -math.pi < w <= math.pi
+        assert math.isclose(math.cos(w), math.cos(a), abs_tol=1e-12)
+    assert wrap(-math.pi) == pytest.approx(math.pi)
+    assert odd_power(-0.5, 17, 19) == pytest.approx(-(0.5 ** (17 / 19)))
+    assert odd_power(0.0, 17, 19) == 0.0
+
+
+def test_outputs_convention_pinned():
+    # robot ahead of the goal on its axis, aligned: both outputs zero
+    assert outputs_from_pose(0.0, 2.0, math.pi / 2) == pytest.approx((0.0, 0.0))
+    # the paper's start (sqrt2, sqrt2, pi/2): y2 = atan2(x, y) = pi/4, y1 = y2 + theta - pi/2 = pi/4
+    assert outputs_from_pose(math.sqrt(2), math.sqrt(2), math.pi / 2) == pytest.approx((math.pi / 4,) * 2)
+
+
+def test_step1_paper_equations():
+    y1, y2, dh, k1, k2 = 0.7, -0.4, 4.0, 0.4, 3.0
+    u1, u2, rate = step1_paper(y1, y2, dh, k1, k2, 17, 19)
+    p = -(0.4 ** (17 / 19))
+    assert u1 == pytest.approx(dh * k2 * p / math.sin(y1))  # eq. (16)
+    assert u2 == pytest.approx(-k1 * y1 + k2 * p)  # eq. (17)
+    assert rate == pytest.approx(dh * k2 * p / math.tan(y1))  # eq. (13)
+    # closed loop (15): dy2/dt = -u1 sin(y1)/d = -(d_hat/d) k2 y2^(b/g) with d = d_hat
+    assert -u1 * math.sin(y1) / dh == pytest.approx(-k2 * p)
+    # no division by zero at y1 = 0
+    u1, u2, rate = step1_paper(0.0, 0.3, 4.0, k1, k2, 17, 19)
+    assert math.isfinite(u1) and math.isfinite(rate)
+
+
+def test_step2_paper_moves_toward_the_goal():
+    # ahead of the goal (y > 0), aligned: e_current points backward (-x body): u1 < 0
+    assert step2_paper(0.1, -1.0, 10.0) == pytest.approx(-1.0)
+    assert step2_paper(0.1, 1.0, 10.0) == pytest.approx(1.0)
+
+
+@given(
+    u1=st.floats(-1e6, 1e6), u2=st.floats(-1e6, 1e6),
+    p1=st.floats(-1, 1), p2=st.floats(-2, 2), dt=st.floats(1e-3, 0.5),
+)
+def test_common_scale_meets_speed_limits(u1, u2, p1, p2, dt):
+    sig = common_scale(u1, u2, PIONEER, (p1, p2), dt)
+    assert 0.0 <= sig <= 1.0
+    assert abs(sig * u1) <= PIONEER.max_v * (1 + 1e-9)
+    assert abs(sig * u2) <= PIONEER.max_w * (1 + 1e-9)
+    iv_ok = abs(sig * u1 - p1) <= PIONEER.max_acc_v * dt * (1 + 1e-9) + 1e-12
+    # when a common factor meeting the acceleration limits exists, it is used
+    if u1 == 0.0 and u2 == 0.0:
+        assert sig in (0.0, 1.0) or iv_ok
+
+
+def test_common_scale_none_is_identity():
+    assert common_scale(100.0, -50.0, None) == 1.0
+
+
+# ------------------------------------------------------------------------------- config
+def test_config_files_load_and_validate(tmp_path):
+    paper = load_controller_config("paper")
+    robust = load_controller_config("robust")
+    assert paper.mode == "paper" and (paper.k1, paper.k2, paper.beta, paper.gamma) == (0.4, 3.0, 17, 19)
+    assert paper.d_hat0 == 4.0 and paper.tau_v_deg == 7.0 and paper.limits is None
+    assert robust.mode == "robust" and robust.limits.max_v == 0.75
+    assert ControllerConfig().mode == "robust"
+    lim = SpeedLimits(0.5, 1.0, 0.5, 2.0)
+    assert load_controller_config("robust", limits=lim).limits == lim
+
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump({"mode": "robust", "beta": 18}))
+    with pytest.raises(ControllerConfigError, match=r"bad\.yaml.*'beta'.*odd"):
+        load_controller_config(bad)
+    bad.write_text(yaml.safe_dump({"k1": -1.0}))
+    with pytest.raises(ControllerConfigError, match=r"bad\.yaml.*'k1'.*> 0"):
+        load_controller_config(bad)
+    bad.write_text(yaml.safe_dump({"gain_k1": 1.0}))
+    with pytest.raises(ControllerConfigError, match=r"bad\.yaml.*unknown field.*gain_k1"):
+        load_controller_config(bad)
+    bad.write_text(yaml.safe_dump({"limits": {"max_v": 1.0}}))
+    with pytest.raises(ControllerConfigError, match=r"limits\.max_w"):
+        load_controller_config(bad)
+    bad.write_text(yaml.safe_dump({"beta": 19, "gamma": 17}))
+    with pytest.raises(ControllerConfigError, match=r"'beta' < 'gamma'"):
+        load_controller_config(bad)
+    bad.write_text(yaml.safe_dump({"mode": "fast"}))
+    with pytest.raises(ControllerConfigError, match=r"'mode'"):
+        load_controller_config(bad)
+    bad.write_text("k1: [1, 2")
+    with pytest.raises(ControllerConfigError, match=r"bad\.yaml: not valid YAML"):
+        load_controller_config(bad)
+    with pytest.raises(FileNotFoundError, match="no controller configuration"):
+        load_controller_config("does_not_exist")
+
+
+# --------------------------------------------------------------------------- the machine
+def test_paper_mode_follows_the_equations_and_switches_at_tau_v():
+    cfg = load_controller_config("paper")
+    c = ServoController(cfg)
+    cmd = c.update(meas(y1=math.pi / 4, y2=math.pi / 4), T0)
+    assert c.phase is Phase.STEP1
+    u1, u2, _ = step1_paper(math.pi / 4, math.pi / 4, 4.0, 0.4, 3.0, 17, 19)
+    assert (cmd.u1, cmd.u2) == pytest.approx((u1, u2))
+    assert cmd.u1 == pytest.approx(13.7, abs=0.05)  # the paper's start: peak u1 about 13.7 m/s
+    cmd = c.update(meas(y1=math.radians(5), y2=math.radians(3), s=0.2), T0 + 10_000_000)
+    assert c.phase is Phase.STEP2 and cmd.u2 == 0.0
+    assert cmd.u1 == pytest.approx(cfg.k_t * 0.2 * -math.cos(math.radians(5)))
+    cmd = c.update(meas(y1=0.01, y2=0.01, s=1e-4), T0 + 20_000_000)
+    assert c.phase is Phase.DONE and cmd.is_zero
+    c.reset()
+    assert c.phase is Phase.START and c.d_hat == cfg.d_hat0
+
+
+def test_paper_mode_preliminary_rotation_when_y1_is_zero():
+    c = ServoController(load_controller_config("paper"))
+    cmd = c.update(meas(y1=0.0, y2=0.5), T0)
+    assert c.phase is Phase.ROTATE and cmd.u1 == 0.0 and cmd.u2 != 0.0
+
+
+def test_saturation_scales_both_inputs_by_one_factor():
+    cfg = load_controller_config("paper").with_limits(SpeedLimits(0.75, math.radians(100)))
+    c = ServoController(cfg)
+    cmd = c.update(meas(y1=math.pi / 4, y2=math.pi / 4), T0)
+    u1, u2, _ = step1_paper(math.pi / 4, math.pi / 4, 4.0, 0.4, 3.0, 17, 19)
+    assert abs(cmd.u1) == pytest.approx(0.75)
+    assert cmd.u2 / cmd.u1 == pytest.approx(u2 / u1)  # same direction in (u1, u2): same path
+    assert cmd.scale == pytest.approx(0.75 / abs(u1))
+
+
+@pytest.mark.parametrize("mode", ["paper", "robust"])
+def test_stale_invalid_and_missing_give_zero_and_hold_the_phase(mode):
+    c = ServoController(load_controller_config(mode))
+    c.update(meas(y1=0.6, y2=0.4), T0)
+    phase = c.phase
+    assert phase is not Phase.START
+    age = int(2 * c.config.max_measurement_age * 1e9)
+    for m, now, why in (
+        (None, T0 + 1, "no_measurement"),
+        (meas(y1=0.6, y2=0.4, stamp=T0), T0 + age, "stale"),
+        (meas(y1=0.6, y2=0.4, stamp=T0 + 2, quality="lost"), T0 + 3, "invalid"),
+        (meas(y1=0.6, y2=0.4, stamp=T0 + 2, quality="too_few_features"), T0 + 3, "invalid"),
+        (meas(y1=math.nan, y2=0.4, stamp=T0 + 2), T0 + 3, "degenerate"),
+        (meas(y1=0.6, y2=0.4, stamp=T0 + 2, e_current=(0.0, 0.0, 0.0)), T0 + 3, "degenerate"),
+    ):
+        cmd = c.update(m, now)
+        assert cmd.is_zero and cmd.reason == why and c.phase is phase
+
+
+finite = st.floats(allow_nan=True, allow_infinity=True)
+anyfloat = st.one_of(finite, st.floats(-10, 10))
+vec = st.tuples(anyfloat, anyfloat, anyfloat)
+measurements = st.builds(
+    Measurement,
+    stamp_ns=st.one_of(st.integers(T0 - 10**10, T0 + 10**10), st.just(T0)),
+    y1=anyfloat, y2=anyfloat, e_goal=vec, e_current=vec, s=anyfloat, s_px=anyfloat,
+    inliers=st.integers(0, 500),
+    quality=st.sampled_from(["good", "short_baseline", "too_few_features", "lost", "bogus"]),
+    latency_s=anyfloat,
+)
+
+
+@settings(max_examples=150)
+@given(mode=st.sampled_from(["paper", "robust"]),
+       seq=st.lists(st.one_of(st.none(), measurements), max_size=25), limited=st.booleans())
+def test_nothing_non_finite_ever_leaves_the_controller(mode, seq, limited):
+    cfg = load_controller_config(mode).with_limits(PIONEER if limited else None)
+    if not limited:
+        cfg = replace(cfg, limits=None)
+    c = ServoController(cfg)
+    now = T0
+    for m in seq:
+        now += 100_000_000
+        if m is not None:
+            m = replace(m, stamp_ns=now - 50_000_000) if m.stamp_ns == T0 else m
+        before = c.phase
+        cmd = c.update(m, now)
+        assert isinstance(cmd, Command)
+        assert math.isfinite(cmd.u1) and math.isfinite(cmd.u2) and math.isfinite(cmd.d_hat)
+        assert math.isfinite(cmd.scale)
+        if cmd.reason in ("no_measurement", "stale", "invalid", "degenerate"):
+            assert cmd.is_zero and c.phase is before
+        if limited:
+            assert abs(cmd.u1) <= PIONEER.max_v * (1 + 1e-9) and abs(cmd.u2) <= PIONEER.max_w * (1 + 1e-9)
+
+
+def _into_step2(c: ServoController, half: int) -> int:
+    """Drive a robust controller into step 2 with exact-looking measurements; returns the time (ns)."""
+    now = T0
+    y2 = 0.0 if half > 0 else math.pi
+    for _ in range(400):
+        now += 100_000_000
+        c.update(meas(y1=y2, y2=y2, s=0.3, stamp=now), now)
+        if c.phase is Phase.STEP2:
+            return now
+    raise AssertionError(f"not in step 2: {c.phase}")
+
+
+@settings(max_examples=60)
+@given(noise=st.lists(st.tuples(st.floats(-math.pi, math.pi), st.floats(-math.pi, math.pi),
+                                st.sampled_from([-1.0, 1.0]), st.floats(0.002, 0.02)),
+                      min_size=5, max_size=30),
+       half=st.sampled_from([1, -1]))
+def test_step2_direction_does_not_flip_with_a_noisy_epipole(noise, half):
+    c = ServoController(load_controller_config("robust"))
+    now = _into_step2(c, half)
+    expected = -half  # ahead of the goal: backward; on the half behind it: forward
+    s = 0.03
+    for y1, y2, sign, ds in noise:
+        now += 100_000_000
+        s = max(s - ds * 0.1, 0.01)  # s decreasing toward the goal, noisy epipoles near it
+        ec = (sign, 0.0, 0.0)
+        cmd = c.update(meas(y1=y1, y2=y2, s=s, stamp=now, quality="short_baseline", e_current=ec), now)
+        assert c.phase is Phase.STEP2
+        assert cmd.u1 * expected > 0.0
+
+
+def test_robust_rotates_first_then_spirals_with_y1_held_away_from_zero():
+    c = ServoController(load_controller_config("robust"))
+    cmd = c.update(meas(y1=0.0, y2=0.6, s=0.3), T0)
+    assert c.phase is Phase.ROTATE and cmd.u1 == 0.0
+    # at the rotation target y1 = -sign(y2) * 45 deg step 1 starts and approaches (d' = u1 cos y1 < 0)
+    cmd = c.update(meas(y1=-math.radians(45), y2=0.6, s=0.3, stamp=T0 + 10**8), T0 + 10**8)
+    assert c.phase is Phase.STEP1
+    assert cmd.u1 * math.cos(-math.radians(45)) < 0.0
