@@ -14,7 +14,13 @@ link (no thread: when the owner stops polling, the heartbeats stop and the vehic
 act), wait for the autopilot's heartbeat (source component 1, autopilot != INVALID), ask for
 LOCAL_POSITION_NED, ATTITUDE, SYS_STATUS and BATTERY_STATUS with MAV_CMD_SET_MESSAGE_INTERVAL
 (DENIED / unsupported / unanswered → the legacy REQUEST_DATA_STREAM of that message's group), set
-GUIDED (custom mode 15) while still disarmed, arm with retries until accepted.
+GUIDED (custom mode 15) while still disarmed, arm with retries until accepted (every refusal's
+STATUSTEXT goes into the error if ``timeout`` runs out). A vehicle that is already armed in another
+mode is someone else's: connect refuses it rather than switching it to GUIDED.
+
+Link loss: no vehicle heartbeat for ``link_timeout`` s, a serial device that vanishes or a TCP link
+that closes → :class:`~robot_driver.base.BaseDisconnected` from :meth:`MavlinkBase.poll` /
+:meth:`MavlinkBase.send_velocity` and ``status.connected`` False; heartbeats coming back clear it.
 
 Commands: SET_POSITION_TARGET_LOCAL_NED, frame 8 (MAV_FRAME_BODY_NED), type mask 1511 (use vx and
 yaw_rate only), ``vx = u1`` (m/s), ``yaw_rate = -u2`` (MAVLink's body frame is FRD: positive yaw rate
@@ -32,7 +38,9 @@ A vehicle that starts facing north gets x = north, y = west.
 Leaving GUIDED (a failsafe switching to HOLD, the pilot taking over) or being disarmed by someone
 else is reported in :attr:`MavlinkBase.status` (``ready=False`` and a fault text) and latched; the
 driver does not try to win the vehicle back, and from then on sends only zero setpoints until
-:meth:`MavlinkBase.resume` is called. :meth:`estop` force-disarms; :meth:`close` stops and disarms.
+:meth:`MavlinkBase.resume` is called. :meth:`stop` is a zero setpoint (the vehicle stays armed in
+GUIDED, ready for the next command); :meth:`estop` force-disarms (latched); :meth:`close` sends zero,
+disarms and closes the link.
 
 Signing (optional): a 32-byte secret key from a file (32 raw bytes or 64 hex digits) or from an
 environment variable (64 hex digits). Every outgoing frame is signed, unsigned or badly signed
