@@ -372,7 +372,7 @@ class FakeRover:
             return
         mask = m.type_mask
         if mask & ACC_IGNORE != ACC_IGNORE:
-            self._text(4, "Ignoring SET_POSITION_TARGET_LOCAL_NED; set ACC_IGNORE in mask")
+            self._text(6, "Ignoring SET_POSITION_TARGET_LOCAL_NED; set ACC_IGNORE in mask")
             return
         body = m.coordinate_frame in BODY_FRAMES
         yaw = self._yaw_ned()
@@ -476,7 +476,7 @@ class FakeRover:
         if cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             msg_id, interval = int(prm[0]), prm[1]
             if msg_id not in STREAMABLE:
-                self._text(3, f"No ap_message for mavlink id ({msg_id})")
+                self._text(6, f"No ap_message for mavlink id ({msg_id})")
                 return MAV_RESULT_DENIED
             if interval < -1 or prm[2] != 0:
                 return MAV_RESULT_FAILED
@@ -494,7 +494,7 @@ class FakeRover:
                 self._send(p, self._autopilot_version(p))
                 return MAV_RESULT_ACCEPTED
             if msg_id not in STREAMABLE:
-                self._text(3, f"No ap_message for mavlink id ({msg_id})")
+                self._text(6, f"No ap_message for mavlink id ({msg_id})")
                 return MAV_RESULT_DENIED
             self._send(p, self._telemetry(p, msg_id, t))
             return MAV_RESULT_ACCEPTED

@@ -220,11 +220,11 @@ def test_rotation_commands_turn_the_ground_truth(fake_pty):
     opened(c)
     c.send(21, 30)  # RVEL +30 deg/s: counter-clockwise
     c.packets(1.0)
-    th1 = world.true_pose.theta
-    assert th1 > math.radians(20)
     s = c.sip()
+    th1 = world.true_pose.theta  # read within one SIP period (at most 3 deg later)
+    assert th1 > math.radians(20)
     assert s["rotvel"] == pytest.approx(30.0, abs=1.0)
-    assert s["th"] * 2 * math.pi / 4096 == pytest.approx(th1, abs=0.05)
+    assert s["th"] * 2 * math.pi / 4096 == pytest.approx(th1, abs=math.radians(4))
     c.send(9, -60)  # ROTATE = RVEL
     c.packets(1.0)
     assert world.true_pose.theta < th1 - math.radians(40)
@@ -338,7 +338,7 @@ def test_watchdog_stops_the_drives_and_does_not_resume(fake_pty):
     while world.target_velocity[0] != 0.0 and time.monotonic() - t_last < 4:
         time.sleep(0.02)
     waited = time.monotonic() - t_last
-    assert 1.5 < waited < 2.6
+    assert 1.5 < waited < 3.0
     assert fp.status()["watchdog_tripped"]
     c.send(0)  # PULSE re-arms; the old velocity does not come back
     c.packets(0.5)

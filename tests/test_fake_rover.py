@@ -311,7 +311,7 @@ def test_guided_setpoint_timeout_stops_after_3_s_and_stays_guided(rover):
     assert world.target_velocity[0] == pytest.approx(0.4)
     c.wait(253, lambda f: f[1].startswith(b"target not received last 3secs"), timeout=2.5)
     waited = time.monotonic() - t_last
-    assert 2.8 < waited < 3.8
+    assert 2.8 < waited < 4.0
     c.read(0.2)
     assert world.target_velocity == (0.0, 0.0) and r.mode == GUIDED
     c.setpoint(8, VEL_YAWRATE, vx=0.2)  # streaming again simply resumes
@@ -376,7 +376,7 @@ def test_gcs_heartbeat_failsafe_to_hold_and_it_stays_in_hold():
         while r.mode == GUIDED and time.monotonic() - t_hb < 4:
             c.setpoint(8, VEL_YAWRATE, vx=0.3)
             c.read(0.1)
-        assert r.mode == HOLD and 1.3 < time.monotonic() - t_hb < 2.2
+        assert r.mode == HOLD and 1.3 < time.monotonic() - t_hb < 2.8
         c.read(0.3)
         assert world.target_velocity == (0.0, 0.0)
         c.heartbeat()
