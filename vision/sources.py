@@ -467,11 +467,14 @@ class DeviceSource(FrameSource):
             return self._buf.popleft()
 
     def close(self) -> None:
+        """Stop the grabber and release the device (a grabber stuck in a hung driver is given up on after
+        a second: it is a daemon thread and cannot keep the process alive)."""
         self._stop.set()
-        self._thread.join(timeout=2.0)
+        self._thread.join(timeout=1.0)
         try:
             self._cap.release()
         finally:
+            self._thread.join(timeout=1.0)
             super().close()
 
 
