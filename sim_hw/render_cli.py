@@ -26,7 +26,8 @@ def register_camera(sim_subparsers: argparse._SubParsersAction) -> argparse.Argu
         nargs=3,
         metavar=("X", "Y", "THETA"),
         required=True,
-        help="robot pose: x (m), y (m), theta (rad; 'pi/2' and the like accepted)",
+        help="robot pose: x (m), y (m), theta (rad; 'pi/2' and the like accepted, a negative expression "
+        "in parentheses: '(-pi/2)')",
     )
     p.add_argument("--out", required=True, help="output image file (PNG; the extension picks the format)")
     p.add_argument(

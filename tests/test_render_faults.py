@@ -170,3 +170,24 @@ def test_sim_camera_command_fails_clearly(tmp_path, capsys):
         args = cli.parse_args(["camera", "--scenario", "close_start", *argv])
         assert args.func(args) == 2
         assert msg in capsys.readouterr().err
+
+
+def test_omniservo_sim_camera_end_to_end(tmp_path, capsys):
+    from omniservo.cli import main
+
+    out = tmp_path / "neg.png"
+    argv = [
+        "sim",
+        "camera",
+        "--pose",
+        "-1.0",
+        "0.5",
+        "(-pi/2)",
+        "--out",
+        str(out),
+        "--scenario",
+        "close_start",
+    ]
+    assert main(argv) == 0
+    assert "theta=-1.5708 rad" in capsys.readouterr().out
+    assert cv2.imread(str(out), cv2.IMREAD_GRAYSCALE).shape == (480, 640)
