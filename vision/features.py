@@ -11,6 +11,7 @@ coordinates follow OpenCV: the centre of the top-left pixel is (0, 0), u to the 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import cv2
@@ -18,6 +19,9 @@ import numpy as np
 
 #: Detectors known by name. "orb" (binary, Hamming), "akaze" (binary MLDB, Hamming), "sift" (float, L2).
 DETECTORS = ("orb", "akaze", "sift")
+
+#: pyramid levels of the patch alignment in :func:`refine_matches`
+PATCH_LEVELS = 0
 
 
 @dataclass(frozen=True)
@@ -240,18 +244,22 @@ def match_features(a: Features, b: Features, config: FeatureConfig | None = None
 
 
 def refine_matches(goal_gray: np.ndarray, goal_pts: np.ndarray, cur_gray: np.ndarray, cur_pts: np.ndarray,
-                   win_size: int = 15, max_shift_px: float = 2.0,
-                   max_residual_px: float = 4.0) -> tuple[np.ndarray, np.ndarray]:
+                   win_size: int = 15, max_shift_px: float = 2.0, max_residual_px: float = math.inf,
+                   max_patch_error: float = math.inf,
+                   max_patch_error_ratio: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Sub-pixel refinement of matched points: the current points that best match the goal points' patches.
 
-    Detector keypoints sit on a pyramid grid (ORB: ±0.5 px at level 0, more at coarser levels), and the
-    error would stay with a track for its whole life. The goal image is warped by the similarity that best
-    maps the goal points onto the current points (on an omni image mostly the rotation about the centre
-    that the heading change causes); where that similarity explains a match to within ``max_residual_px``
-    (little parallax, so the warped goal patch looks like the current one), Lucas-Kanade moves the current
-    point to where the warped goal patch fits best. Returns (points (N, 2) px, status (N,) int8): 1 refined,
-    0 left as detected (too much parallax for a patch comparison), -1 refinement failed or moved the point
-    more than ``max_shift_px`` (then the point is left as detected; such matches are mostly wrong).
+    Detector keypoints sit on a pyramid grid (ORB: ±0.5 px at level 0, more at coarser levels), and KLT
+    tracks drift by about 0.1 px per frame; either error would stay with a track. Around each goal point the
+    goal image is resampled through the similarity that best maps the goal points onto the current points
+    (on an omni image mostly the rotation about the centre that the heading change causes), and
+    Lucas-Kanade aligns the current patch with it (small patches only: the cost does not grow with the
+    image size). Only matches the similarity explains to within ``max_residual_px`` are tried; an alignment
+    whose mean absolute grey-level difference stays above ``max_patch_error`` or above
+    ``max_patch_error_ratio`` times the median (the patch looks different from the goal's: viewpoint,
+    occlusion) is not applied. Returns (points (N, 2) px, status (N,) int8): 1 refined, 0 left as given,
+    -1 alignment failed or moved further than ``max_shift_px`` (left as given; such matches are mostly
+    wrong).
     """
     goal_pts = np.asarray(goal_pts, np.float64).reshape(-1, 2)
     cur_pts = np.asarray(cur_pts, np.float64).reshape(-1, 2)
@@ -268,24 +276,58 @@ def refine_matches(goal_gray: np.ndarray, goal_pts: np.ndarray, cur_gray: np.nda
     near = np.linalg.norm(pred - cur_pts, axis=1) <= max_residual_px
     if not near.any():
         return cur_pts.copy(), status
-    h, w = cur_gray.shape[:2]
-    warped = cv2.warpAffine(goal_gray, M, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-    p0 = pred[near].astype(np.float32).reshape(-1, 1, 2)
-    init = cur_pts[near].astype(np.float32).reshape(-1, 1, 2).copy()
-    p1, st, _ = cv2.calcOpticalFlowPyrLK(
-        warped, cur_gray, p0, init, winSize=(win_size, win_size), maxLevel=1,
+    idx = np.flatnonzero(near)
+    shift, ok, err = _patch_flow(goal_gray, goal_pts[idx], M[:, :2], cur_gray, cur_pts[idx], win_size,
+                                 max_shift_px)
+    # a patch that still differs much after alignment looks different from the goal's (viewpoint, occlusion):
+    # its alignment is not trusted, the point stays where it was
+    similar = err <= max_patch_error
+    if ok.any() and max_patch_error_ratio > 0:  # 0: no relative bound
+        similar &= err <= max_patch_error_ratio * float(np.median(err[ok]))
+    out = cur_pts.copy()
+    use = ok & similar
+    out[idx[use]] += shift[use]
+    status[idx[use]] = 1
+    status[idx[~ok]] = -1
+    return out, status
+
+
+def _patch_flow(goal_gray: np.ndarray, goal_pts: np.ndarray, A: np.ndarray, cur_gray: np.ndarray,
+                cur_pts: np.ndarray, win_size: int, max_shift_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """Lucas-Kanade between small patches only: around each goal point, the goal image resampled through
+    the 2x2 linear map ``A`` (goal → current), and around each current point the current image; the
+    patches are stacked into two strips so that one optical-flow call aligns them all. Cost grows with the
+    number of points, not with the image size. Returns (shift (N, 2) px to add to the current points, ok).
+    """
+    n = goal_pts.shape[0]
+    margin = int(math.ceil(max_shift_px)) + 3
+    half = (win_size // 2) * (2**PATCH_LEVELS) + margin
+    size = 2 * half + 1
+    d = np.arange(-half, half + 1, dtype=np.float64)
+    du, dv = np.meshgrid(d, d)  # (size, size): tile offsets, u to the right, v down
+    offs = np.stack([du.ravel(), dv.ravel()], axis=1)  # (size*size, 2)
+    Ainv = np.linalg.inv(A)
+    g_off = offs @ Ainv.T  # where each offset of the current frame falls in the goal image
+    gx = goal_pts[:, None, 0] + g_off[None, :, 0]
+    gy = goal_pts[:, None, 1] + g_off[None, :, 1]
+    cx = cur_pts[:, None, 0] + offs[None, :, 0]
+    cy = cur_pts[:, None, 1] + offs[None, :, 1]
+    shape = (n * size, size)
+    g_strip = cv2.remap(goal_gray, gx.reshape(shape).astype(np.float32), gy.reshape(shape).astype(np.float32),
+                        cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    c_strip = cv2.remap(cur_gray, cx.reshape(shape).astype(np.float32), cy.reshape(shape).astype(np.float32),
+                        cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    centres = np.stack([np.full(n, float(half)), half + size * np.arange(n, dtype=np.float64)], axis=1)
+    p0 = centres.astype(np.float32).reshape(-1, 1, 2)
+    p1, st, err = cv2.calcOpticalFlowPyrLK(
+        g_strip, c_strip, p0, p0.copy(), winSize=(win_size, win_size), maxLevel=PATCH_LEVELS,
         criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.005),
         flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
     )
-    p1 = p1.reshape(-1, 2).astype(np.float64)
-    ok = st.reshape(-1).astype(bool) & np.isfinite(p1).all(axis=1)
-    ok &= np.linalg.norm(p1 - cur_pts[near], axis=1) <= max_shift_px
-    out = cur_pts.copy()
-    idx = np.flatnonzero(near)
-    out[idx[ok]] = p1[ok]
-    status[idx[ok]] = 1
-    status[idx[~ok]] = -1
-    return out, status
+    shift = p1.reshape(-1, 2).astype(np.float64) - centres
+    ok = st.reshape(-1).astype(bool) & np.isfinite(shift).all(axis=1)
+    ok &= np.linalg.norm(shift, axis=1) <= max_shift_px
+    return np.where(ok[:, None], shift, 0.0), ok, err.reshape(-1).astype(np.float64)
 
 
 def orientation_consistent(angles_a: np.ndarray, angles_b: np.ndarray, tolerance_rad: float) -> np.ndarray:

@@ -51,9 +51,11 @@ class PipelineConfig:
     refine: bool = True  #: sub-pixel refinement of new matches against the (rotated) goal image
     refine_win_px: int = 15  #: its Lucas-Kanade window (px)
     refine_max_shift_px: float = 3.0  #: a refinement moving a point further than this is refused
-    refine_max_residual_px: float = 10.0  #: refine only matches the image similarity explains this well (px)
+    refine_max_residual_px: float = 15.0  #: refine only matches the image similarity explains this well (px)
+    refine_max_patch_error: float = math.inf  #: ... and whose aligned patches differ less (mean grey levels)
+    refine_max_patch_error_ratio: float = 0.0  #: ... and less than this times the median difference (0: off)
     drop_unrefined: bool = True  #: drop the new matches whose refinement failed (mostly outliers)
-    reanchor_every: int = 5  #: refine the tracks against the goal image every this many frames (0: never)
+    reanchor_every: int = 1  #: refine the tracks against the goal image every this many frames (0: never)
     seed: int = 0  #: random seed of the robust estimator (reproducible runs)
 
     def __post_init__(self) -> None:
@@ -378,7 +380,8 @@ class VisionPipeline:
             if c.refine and new_ids.size >= 3:
                 new_pts, status = refine_matches(
                     self.goal.gray, self.goal.features.pts[new_ids], gray, new_pts, c.refine_win_px,
-                    c.refine_max_shift_px, c.refine_max_residual_px)
+                    c.refine_max_shift_px, c.refine_max_residual_px, c.refine_max_patch_error,
+                    c.refine_max_patch_error_ratio)
                 if c.drop_unrefined:
                     keep = status >= 0
                     new_ids, new_pts = new_ids[keep], new_pts[keep]
@@ -395,7 +398,8 @@ class VisionPipeline:
                 # KLT drifts ~0.1 px per frame: pull the tracks back onto the goal features' patches
                 pts, status = refine_matches(
                     self.goal.gray, self.goal.features.pts[ids], gray, pts, c.refine_win_px,
-                    c.refine_max_shift_px, c.refine_max_residual_px)
+                    c.refine_max_shift_px, c.refine_max_residual_px, c.refine_max_patch_error,
+                    c.refine_max_patch_error_ratio)
                 keep = status >= 0
                 self.tracker.replace(pts[keep], ids[keep], ages=self.tracker.ages[keep])
                 pts, ids = self.tracker.pts, self.tracker.ids

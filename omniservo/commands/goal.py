@@ -55,11 +55,14 @@ def _capture(args: argparse.Namespace) -> int:
 
 def _capture_impl(args: argparse.Namespace) -> int:
     import time
+    from pathlib import Path
 
     from omniservo.paths import resolve_config
     from vision.camera import load_calibration
-    from vision.goal import save_goal
+    from vision.goal import GOAL_FILE, GoalError, save_goal
 
+    if (Path(args.out) / GOAL_FILE).exists() and not args.force:
+        raise GoalError(f"{args.out}: a goal is already saved there (use --force to overwrite)")
     cam_path = resolve_config(args.camera, "cameras")
     camera = load_calibration(cam_path)
     src = str(args.source)
