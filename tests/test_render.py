@@ -140,18 +140,25 @@ def marker_scene(marker_scenes):
     return marker_scenes[0]
 
 
+@pytest.fixture(scope="module")
+def cameras(tmp_path_factory, marker_scene):
+    """name -> (camera YAML path, renderer in the first marker scene): the ray tables are built once."""
+    odd = tmp_path_factory.mktemp("cam") / "odd.yaml"
+    odd.write_text(yaml.safe_dump(ODD_CAMERA))
+    out = {}
+    for name in ("sim_paraboloid_640", "sim_paraboloid_1280", "odd"):
+        path = odd if name == "odd" else CAMERAS / f"{name}.yaml"
+        out[name] = (path, OmniRenderer(path, marker_scene))
+    return out
+
+
 @pytest.mark.parametrize("camera", ["sim_paraboloid_640", "sim_paraboloid_1280", "odd"])
-def test_markers_render_where_the_camera_model_projects_them(marker_scenes, camera, tmp_path):
-    if camera == "odd":
-        path = tmp_path / "odd.yaml"
-        path.write_text(yaml.safe_dump(ODD_CAMERA))
-    else:
-        path = CAMERAS / f"{camera}.yaml"
+def test_markers_render_where_the_camera_model_projects_them(marker_scenes, cameras, camera):
+    path, renderer = cameras[camera]
     model = load_calibration(path)
     zoom = model.fx / 150.0  # blobs grow with the focal length: so do the windows
     half = int(round(8 * zoom))
     errors, centre_errors = [], []
-    renderer = OmniRenderer(path, marker_scenes[0])
     for pose, scene in zip(POSES, marker_scenes, strict=True):
         renderer = renderer.for_scene(scene)
         img = renderer.render(pose)
@@ -196,14 +203,9 @@ def test_markers_render_where_the_camera_model_projects_them(marker_scenes, came
 
 
 @pytest.mark.parametrize("camera", ["sim_paraboloid_640", "sim_paraboloid_1280", "odd"])
-def test_project_points_agrees_with_the_camera_model(marker_scene, camera, tmp_path):
-    if camera == "odd":
-        path = tmp_path / "odd.yaml"
-        path.write_text(yaml.safe_dump(ODD_CAMERA))
-    else:
-        path = CAMERAS / f"{camera}.yaml"
+def test_project_points_agrees_with_the_camera_model(cameras, camera):
+    path, renderer = cameras[camera]
     model = load_calibration(path)
-    renderer = OmniRenderer(path, marker_scene)
     rng = np.random.default_rng(4)
     pts = np.column_stack([rng.uniform(-4, 4, 400), rng.uniform(-4, 4, 400), rng.uniform(0, 3, 400)])
     for pose in POSES:
