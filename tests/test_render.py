@@ -332,3 +332,25 @@ def test_pose_outside_the_room_or_in_an_object_is_refused(marker_scene):
     for pose in [(5.0, 0.0, 0.0), (1.9, -2.1, 0.0), (-2.0, 2.0, 1.0), (float("nan"), 0.0, 0.0)]:
         with pytest.raises(ValueError, match="pose"):
             r.render(pose)
+
+
+def test_azimuth_windows_change_nothing():
+    """Objects are intersected only over the rays inside their azimuth window: the image is the same
+    as when every ray is tested against every object."""
+    from sim_hw.scenario import load_scenario
+
+    sc = load_scenario("paper_section6")
+    r = OmniRenderer(CAMERAS / "sim_paraboloid_640.yaml", sc.scene())
+    brute = r.for_scene(r.scene)
+    brute._windows = lambda obj, ox, oy, theta: [(0, brute._n)]
+    # close to a crate's corner, to a pillar, under nothing in particular; then random poses
+    for pose in [(5.55, 4.95, 0.3), (4.0, 6.7, 1.0), (-7.1, -1.6, -2.0)]:
+        assert np.array_equal(r.render(pose), brute.render(pose)), pose
+    rng = np.random.default_rng(1)
+    n = 0
+    while n < 6:
+        pose = (rng.uniform(-7.5, 7.5), rng.uniform(-7.5, 7.5), rng.uniform(-np.pi, np.pi))
+        if not r.scene.contains_free(pose[0], pose[1], 0.05):
+            continue
+        assert np.array_equal(r.render(pose), brute.render(pose)), pose
+        n += 1
