@@ -10,7 +10,8 @@ Behaviour (from the ARCOS/P2OS facts; see ``sim_hw.arcos_server`` for the wire f
 * VEL / RVEL / ROTATE / VEL2 drive the world (clamped to SETV / SETRV and the model's maxima),
   SETA / SETRA set accelerations (negative: deceleration), STOP, E_STOP (maximum deceleration),
   PULSE (keep-alive), ENABLE, SONAR, BUMPSTALL, HOSTBAUD, SETO, CONFIG (answered with a 0x20 packet).
-  MOVE / HEAD / DHEAD / DCHEAD (position modes) are accepted but not carried out (counted).
+  HEAD / DHEAD / DCHEAD turn to an (odometry) heading at up to SETRV, MOVE drives a distance at up
+  to SETV (simple servo loops; VEL cancels MOVE, RVEL / ROTATE / VEL2 cancel a heading).
 * watchdog: with no valid packet for ``watchdog`` s the drives stop (motors stay enabled); the next
   packet re-arms it, the old velocity is not resumed.
 * CLOSE, a TCP client that goes away, or (pty) ``lost_client_timeout`` s of silence: drives stopped,
@@ -116,6 +117,8 @@ class FakePioneer:
         self.watchdog_tripped = False
         self._v = 0.0  #: commanded forward speed, m/s
         self._w = 0.0  #: commanded yaw rate, rad/s
+        self._head: float | None = None  #: heading servo target (odometry frame, rad)
+        self._move: tuple[float, float, float, float] | None = None  #: x0, y0, theta0 (m, rad), distance (m)
         self._sonar_next = 0
         self._bump_stalled = False
         # counters
@@ -184,6 +187,7 @@ class FakePioneer:
             self.stop_button = bool(pressed)
             if pressed:
                 self.motors_enabled = False
+                self._head = self._move = None
                 self._v = self._w = 0.0
                 self.world.emergency_stop()
 
@@ -247,6 +251,7 @@ class FakePioneer:
                 with self._lock:
                     self._check_timers(now)
                     self._check_bumpers()
+                    self._servo()
                     if now >= next_sip:
                         next_sip += self.sip_period
                         if next_sip < now:
@@ -289,12 +294,44 @@ class FakePioneer:
         if quiet > self.watchdog and not self.watchdog_tripped:
             self.watchdog_tripped = True
             self._v = self._w = 0.0
+            self._head = self._move = None
             self.world.stop()
             self.log(f"watchdog: no valid packet for {quiet:.1f} s, drives stopped")
         if (self.lost_client_timeout is not None and isinstance(o.link.inner, PtyLink)
                 and quiet > self.lost_client_timeout):
             self._to_noconn(o, f"no packet for {quiet:.1f} s")
             o.link.inner.drop_client()
+
+    def _servo(self) -> None:
+        """The position modes (HEAD / DHEAD / MOVE): proportional servos under the SETV / SETRV caps."""
+        if self._head is None and self._move is None:
+            return
+        if self._owner is None or not self.motors_enabled or self.stop_button or self._bump_stalled:
+            self._head = self._move = None
+            return
+        ox, oy, oth = self.world.odometry()
+        if self._head is not None:
+            err = math.remainder(self._head - oth, 2.0 * math.pi)
+            if abs(err) < math.radians(0.5):
+                self._w = 0.0
+                self._head = None
+            else:
+                wmax = math.radians(self._max_rv)
+                # slow enough near the target to stop within the deceleration limit
+                reach = math.sqrt(1.4 * self.world.dec_w * abs(err))  # 70 % of the decel: margin
+                self._w = math.copysign(min(wmax, reach, 6.0 * abs(err) + 0.05), err)
+        if self._move is not None:
+            x0, y0, th0, dist = self._move
+            done = (ox - x0) * math.cos(th0) + (oy - y0) * math.sin(th0)
+            rem = dist - done
+            if abs(rem) < 0.003:
+                self._v = 0.0
+                self._move = None
+            else:
+                reach = math.sqrt(1.4 * self.world.dec_v * abs(rem))
+                self._v = math.copysign(min(self._max_v / 1000.0, reach, 5.0 * abs(rem) + 0.02), rem)
+        if self.motors_enabled:
+            self.world.command(self._v, self._w)
 
     def _check_bumpers(self) -> None:
         w = self.world
@@ -308,6 +345,7 @@ class FakePioneer:
 
     def _to_noconn(self, s: _Session, why: str) -> None:
         self._owner = None
+        self._head = self._move = None
         s.sync_stage = 0
         self.motors_enabled = False
         self._v = self._w = 0.0
@@ -391,6 +429,10 @@ class FakePioneer:
                 self._v = self._w = 0.0
                 self.world.stop()
             return
+        if n in (ac.Cmd.VEL, ac.Cmd.VEL2, ac.Cmd.STOP, ac.Cmd.E_STOP, ac.Cmd.ENABLE):
+            self._move = None
+        if n in (ac.Cmd.RVEL, ac.Cmd.ROTATE, ac.Cmd.VEL2, ac.Cmd.STOP, ac.Cmd.E_STOP, ac.Cmd.ENABLE):
+            self._head = None
         if n == ac.Cmd.VEL and a is not None:
             self._v = max(-self._max_v, min(self._max_v, a)) / 1000.0
             self._drive()
@@ -434,7 +476,19 @@ class FakePioneer:
             self.world.reset_odometry()
         elif n == ac.Cmd.CONFIG:
             self._send(s, ac.encode_config(self.config_values))
-        elif n in (ac.Cmd.MOVE, ac.Cmd.HEAD, ac.Cmd.DHEAD, ac.Cmd.DCHEAD):
+        elif n in (ac.Cmd.HEAD, ac.Cmd.DHEAD, ac.Cmd.DCHEAD) and a is not None:
+            if self.motors_enabled:
+                base = 0.0
+                if n == ac.Cmd.DHEAD:
+                    base = self.world.odometry().theta
+                elif n == ac.Cmd.DCHEAD:
+                    base = self._head if self._head is not None else self.world.odometry().theta
+                self._head = math.remainder(base + math.radians(a), 2.0 * math.pi)
+        elif n == ac.Cmd.MOVE and a is not None:
+            if self.motors_enabled:
+                ox, oy, oth = self.world.odometry()
+                self._move = (ox, oy, oth, a / 1000.0)
+        elif n in (ac.Cmd.POLLING, ac.Cmd.SAY, ac.Cmd.SETRVDIR, ac.Cmd.JOYDRIVE, ac.Cmd.E_STALL, ac.Cmd.GYRO):
             self.unsupported[c.name] = self.unsupported.get(c.name, 0) + 1
 
     def _send_sip(self, s: _Session) -> None:

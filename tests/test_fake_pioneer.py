@@ -439,3 +439,26 @@ def test_fake_reader_finds_every_packet_behind_junk_in_any_chunking(cmds, junk, 
     for i in range(0, len(stream), chunk):
         got += r.feed(stream[i : i + chunk])
     assert [arcos_server.decode_command(g) for g in got] == [arcos_server.Command(c, a) for c, a in cmds]
+
+
+def test_head_dhead_and_move_position_modes(fake_pty):
+    fp, world, c = fake_pty
+    opened(c)
+    c.send(10, 90)  # SETRV 90 deg/s
+    c.send(12, 90)  # HEAD 90: absolute heading in the odometry frame
+    c.packets(1.5)
+    assert world.odometry().theta == pytest.approx(math.pi / 2, abs=math.radians(1.0))
+    c.send(13, -45)  # DHEAD -45
+    c.packets(1.0)
+    assert world.odometry().theta == pytest.approx(math.pi / 4, abs=math.radians(1.0))
+    x0, y0, _ = world.odometry()
+    c.send(8, 300)  # MOVE 300 mm along the current heading
+    c.packets(1.2)
+    x1, y1, _ = world.odometry()
+    assert math.hypot(x1 - x0, y1 - y0) == pytest.approx(0.3, abs=0.006)
+    assert world.target_velocity == (0.0, 0.0)
+    c.send(8, 2000)
+    c.packets(0.3)
+    c.send(11, 0)  # VEL cancels MOVE
+    c.packets(0.6)
+    assert world.motor_velocity == (0.0, 0.0)
