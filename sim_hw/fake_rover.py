@@ -19,7 +19,8 @@ vehicle logic is its own, written from the ArduPilot Rover facts:
 * COMMAND_LONG / COMMAND_INT: DO_SET_MODE (176), COMPONENT_ARM_DISARM (400), SET_MESSAGE_INTERVAL
   (511; DENIED with ``No ap_message for mavlink id (N)`` for a message it does not send, such as
   ODOMETRY 331), REQUEST_MESSAGE (512), REQUEST_AUTOPILOT_CAPABILITIES (520); anything else is
-  UNSUPPORTED. SET_MODE is answered with a COMMAND_ACK whose command is 11, as ArduPilot does.
+  UNSUPPORTED. SET_ATTITUDE_TARGET (thrust × WP_SPEED and body yaw rate) is honoured in GUIDED
+  too. SET_MODE is answered with a COMMAND_ACK whose command is 11, as ArduPilot does.
   REQUEST_DATA_STREAM (legacy groups) is honoured.
 * telemetry: SYS_STATUS, ATTITUDE, BATTERY_STATUS streamed by default; LOCAL_POSITION_NED only when
   asked for (as ArduPilot's default stream). The local NED frame is the odometry frame: origin where
@@ -410,6 +411,21 @@ class FakeRover:
             return
         self._last_target = t
 
+    def _attitude_target(self, m: Any, t: float) -> None:
+        """SET_ATTITUDE_TARGET as Rover takes it: thrust in [-1, 1] × WP_SPEED, body yaw rate (FRD,
+        clockwise) unless its ignore bit (4) is set, else the quaternion's yaw as a heading."""
+        if self.mode != GUIDED or m.type_mask & 64:  # THROTTLE_IGNORE
+            return
+        speed = max(-1.0, min(1.0, m.thrust)) * self.wp_speed
+        if m.type_mask & 4:
+            w, x, y, z = m.q
+            heading = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+            self._sub, self._target = "heading_speed", (heading, speed)
+        else:
+            rate = max(-self.max_turn_rate, min(self.max_turn_rate, m.body_yaw_rate))
+            self._sub, self._target = "turn_rate_speed", (speed, rate)
+        self._last_target = t
+
     # ------------------------------------------------------------------ messages in
     def _receive(self, p: _Peer, data: bytes) -> None:
         try:
@@ -441,6 +457,9 @@ class FakeRover:
         elif typ == "SET_POSITION_TARGET_LOCAL_NED":
             if self._for_us(m):
                 self._setpoint(m, t)
+        elif typ == "SET_ATTITUDE_TARGET":
+            if self._for_us(m):
+                self._attitude_target(m, t)
         elif typ in ("COMMAND_LONG", "COMMAND_INT"):
             if not self._for_us(m):
                 return

@@ -25,6 +25,7 @@ MSGS = {
     32: (185, "<Iffffff"),  # LOCAL_POSITION_NED
     76: (152, "<fffffffHBBB"),  # COMMAND_LONG p1..p7 command target_system target_component confirmation
     77: (143, "<HBBiBB"),  # COMMAND_ACK command result progress result_param2 target_system target_component
+    82: (49, "<I4f4fBBB"),  # SET_ATTITUDE_TARGET time q[4] roll/pitch/yaw rates thrust ts tc type_mask
     84: (143, "<IfffffffffffHBBB"),  # SET_POSITION_TARGET_LOCAL_NED
     253: (83, "<B50sHB"),  # STATUSTEXT severity text id chunk_seq
     1: (124, "<IIIHHhHHHHHHbIII"),  # SYS_STATUS
@@ -282,6 +283,10 @@ def test_guided_velocity_and_clockwise_yaw_rate_drive_the_ground_truth(rover):
     c.setpoint(8, 0b0000_0101_1111_1111, yaw_rate=-1.0)
     c.read(0.2)
     assert world.target_velocity == (pytest.approx(0.0), pytest.approx(1.0))
+    # SET_ATTITUDE_TARGET: thrust x WP_SPEED, body yaw rate clockwise positive
+    c.send(c.mav.pack(82, 0, 1, 0, 0, 0, 0, 0, -0.4, 0.5, 1, 1, 0b011))
+    c.read(0.2)
+    assert world.target_velocity == (pytest.approx(0.5), pytest.approx(0.4))
 
 
 def test_setpoints_without_accel_ignore_bits_or_in_other_frames_are_refused(rover):
