@@ -274,11 +274,45 @@ def _planar_minimal(A: np.ndarray, idx: np.ndarray) -> np.ndarray:
     return H[n > 0] / n[n > 0, None]
 
 
+def _normal_matrix(A: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+    """``A^T diag(w) A`` without BLAS threads (tall-matrix LAPACK/BLAS calls are slow under multithreaded
+    OpenBLAS on a loaded machine; these are at most 9 columns)."""
+    return np.einsum("ni,nj->ij", A, A) if w is None else np.einsum("ni,n,nj->ij", A, w, A)
+
+
+def _null_vector(A: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+    """Unit vector minimising ``|diag(sqrt(w)) A v|``: the eigenvector of the smallest eigenvalue of
+    ``A^T diag(w) A``."""
+    _, vec = np.linalg.eigh(_normal_matrix(A, w))
+    return vec[:, 0]
+
+
+def _singular_values(A: np.ndarray) -> np.ndarray:
+    """Singular values of a tall A, largest first (from the eigenvalues of ``A^T A``)."""
+    ev = np.linalg.eigvalsh(_normal_matrix(A))[::-1]
+    return np.sqrt(np.maximum(ev, 0.0))
+
+
+def _planar_scan_psi(phi: float, x1: np.ndarray, x2: np.ndarray, threshold: float,
+                     n: int = 90) -> tuple[float, float]:
+    """Best translation azimuth psi on a grid over [0, pi) (t and -t give the same E) for the rotation phi,
+    by the Cauchy-robust Sampson cost; refined by a parabola through the best grid point and neighbours.
+    """
+    psis = np.arange(n) * (np.pi / n)
+    H = _planar_h(np.full(n, phi), psis)
+    r = _planar_residuals(H, x1, x2)
+    c2 = (0.5 * threshold) ** 2
+    cost = np.sum(np.log1p(r * r / c2), axis=1)
+    j = int(np.argmin(cost))
+    cm, c0, cp = cost[(j - 1) % n], cost[j], cost[(j + 1) % n]
+    den = cm - 2.0 * c0 + cp
+    off = 0.5 * (cm - cp) / den if den > 0 else 0.0
+    return phi, float(psis[j] + np.clip(off, -1.0, 1.0) * (np.pi / n))
+
+
 def _planar_linear(A: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
     """Linear (>= 3 points) planar estimate: weighted least-squares null vector on planar motion."""
-    Aw = A if w is None else A * np.sqrt(w)[:, None]
-    _, _, vt = np.linalg.svd(Aw, full_matrices=False)
-    phi, psi = _planar_decompose(vt[-1][None, :])
+    phi, psi = _planar_decompose(_null_vector(A, w)[None, :])
     return _planar_h(phi, psi)[0]
 
 
@@ -302,9 +336,7 @@ def _general_minimal(A: np.ndarray, idx: np.ndarray) -> np.ndarray:
 
 
 def _general_linear(A: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
-    Aw = A if w is None else A * np.sqrt(w)[:, None]
-    _, _, vt = np.linalg.svd(Aw, full_matrices=False)
-    return _rank2(vt[-1].reshape(1, 3, 3))[0]
+    return _rank2(_null_vector(A, w).reshape(1, 3, 3))[0]
 
 
 def _decompose_essential(E: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -529,6 +561,10 @@ def estimate_relative_pose(
             return (s[0] + float(d[0]), s[1] + float(d[1]))
 
         if refine and np.count_nonzero(inl) >= 3:
+            # At short baselines every direction of t fits the inliers almost equally well, so the sampled
+            # hypothesis says little about t and the cost in psi has several local minima: scan psi globally
+            # (rotation fixed, it is well determined), then refine both jointly.
+            state = _planar_scan_psi(state[0], x1[inl], x2[inl], threshold)
             for _ in range(2):
                 xa, xb = x1[inl], x2[inl]
                 r0 = residual_p(state, xa, xb)
@@ -616,7 +652,7 @@ def _finish(x1: np.ndarray, x2: np.ndarray, R: np.ndarray, t: np.ndarray, inl: n
         quality = Quality.TOO_FEW_INLIERS
     else:
         A = _planar_design(x1[inl], x2[inl]) if method == "planar" else _general_design(x1[inl], x2[inl])
-        s = np.linalg.svd(A, compute_uv=False)
+        s = _singular_values(A)
         if par_med < short_parallax:
             # rotation-compensated rays hardly move: any t fits (a second null direction of the design)
             quality = Quality.SHORT_BASELINE
@@ -644,8 +680,7 @@ def _is_planar_scene(x1: np.ndarray, x2: np.ndarray, threshold: float) -> bool:
     r1 = np.concatenate([z, -x2[:, 2:3] * x1, x2[:, 1:2] * x1], axis=1)
     r2 = np.concatenate([x2[:, 2:3] * x1, z, -x2[:, 0:1] * x1], axis=1)
     r3 = np.concatenate([-x2[:, 1:2] * x1, x2[:, 0:1] * x1, z], axis=1)
-    _, _, vt = np.linalg.svd(np.concatenate([r1, r2, r3]), full_matrices=False)
-    H = vt[-1].reshape(3, 3)
+    H = _null_vector(np.concatenate([r1, r2, r3])).reshape(3, 3)
     hx = x1 @ H.T
     hx /= np.maximum(np.linalg.norm(hx, axis=1, keepdims=True), 1e-300)
     # angle between x2 and the line through +-H x1 (the sign of H is arbitrary)
