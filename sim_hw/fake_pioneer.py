@@ -377,6 +377,12 @@ class FakePioneer:
         self._command(s, c)
 
     def _sync(self, s: _Session, c: ac.Command, now: float) -> None:
+        if c.arg is not None:
+            # SYNC packets carry no argument: OPEN 1 (ARIA) after SYNC2 opens; CLOSE 1 / OPEN 1 sent
+            # "to dislodge" a robot that is not open are ignored.
+            if c.cmd == 1 and s.sync_stage >= 3:
+                self._open(s, now)
+            return
         if c.cmd == 0:
             s.sync_stage = 1
             self._send(s, b"\x00")

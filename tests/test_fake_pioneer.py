@@ -462,3 +462,12 @@ def test_head_dhead_and_move_position_modes(fake_pty):
     c.send(11, 0)  # VEL cancels MOVE
     c.packets(0.6)
     assert world.motor_velocity == (0.0, 0.0)
+
+
+def test_close_1_and_open_1_before_sync_are_not_sync_packets(fake_pty):
+    fp, world, c = fake_pty
+    c.send(2, 1)  # ARIA's CLOSE 1 while not connected: no SYNC2 answer
+    c.send(1, 1)  # OPEN 1 "to dislodge": not connected by itself
+    assert not c.packets(0.4)
+    assert not fp.connected
+    opened(c, enable=False)
