@@ -9,6 +9,10 @@ tracked and inliers per frame, how often the pipeline went back to matching agai
 y1/y2 errors against the true poses. A second table compares the detectors (ORB, AKAZE, SIFT) on single
 frames (detect + match + estimate from scratch) at fixed poses 0.3-4 m from the goal.
 
+Stage times are wall-clock; "total (CPU)" is the CPU time the frame took on its thread, which is what
+one free core would need (the wall times grow when other processes share the machine: the load average
+is printed with the results).
+
 OpenCV and the BLAS run on one thread (cv2.setNumThreads(1), *_NUM_THREADS=1).
 """
 
@@ -86,7 +90,9 @@ def run_sequence(size: int, n: int) -> dict:
     pipe.reset()
     rows = []
     for k, (img, pose) in enumerate(zip(frames, poses, strict=True)):
+        c0 = time.thread_time()
         m = pipe.process(img, k)
+        m.timings_s["total (CPU)"] = time.thread_time() - c0
         y1t, y2t = true_outputs(*pose)
         e = (abs(wrap(m.y1 - y1t)), abs(wrap(m.y2 - y2t))) if math.isfinite(m.y1) else (math.nan, math.nan)
         rows.append((m.timings_s, m.n_tracks, m.inliers, m.redetected, m.quality, e, math.hypot(*pose[:2])))
@@ -98,14 +104,14 @@ def run_sequence(size: int, n: int) -> dict:
 def sequence_table(results: dict[int, dict]) -> str:
     lines = ["| image | stage | median ms | p95 ms | max ms |", "|---|---|---|---|---|"]
     for size, res in results.items():
-        for stage in ("track", "match", "estimate", "total"):
+        for stage in ("track", "match", "estimate", "total", "total (CPU)"):
             v = [r[0][stage] * 1e3 for r in res["rows"]]
             h = f"{size}×{size * 3 // 4}"
             lines.append(f"| {h} | {stage} | {np.median(v):.1f} | {pct(v, 95):.1f} | {max(v):.1f} |")
     lines.append("")
-    lines.append("| image | frames | goal features | tracked / frame (median, min) | inliers / frame (median, min) "
-                 "| goal matching (frames) | good frames | median \\|y1\\|, \\|y2\\| error (deg, good, d ≥ 1 m) "
-                 "| same, 0.3–1 m |")
+    lines.append("| image | frames | goal features | tracked / frame (median, min) "
+                 "| inliers / frame (median, min) | goal matching (frames) | good frames "
+                 "| median \\|y1\\|, \\|y2\\| error (deg, good, d ≥ 1 m) | same, 0.3–1 m |")
     lines.append("|---|---|---|---|---|---|---|---|---|")
     for size, res in results.items():
         rows = res["rows"]
@@ -122,9 +128,9 @@ def sequence_table(results: dict[int, dict]) -> str:
         far = [r for r in good if r[6] >= 1.0]
         near = [r for r in good if 0.3 <= r[6] < 1.0]
         lines.append(
-            f"| {size}×{size * 3 // 4} | {len(rows)} | {res['goal_features']} | {np.median(tr):.0f}, {min(tr)} | "
-            f"{np.median(inl):.0f}, {min(inl)} | {res['redetections']} | {len(good)}/{len(rows)} | {med(far)} | "
-            f"{med(near)} |")
+            f"| {size}×{size * 3 // 4} | {len(rows)} | {res['goal_features']} | "
+            f"{np.median(tr):.0f}, {min(tr)} | {np.median(inl):.0f}, {min(inl)} | {res['redetections']} | "
+            f"{len(good)}/{len(rows)} | {med(far)} | {med(near)} |")
     return "\n".join(lines)
 
 

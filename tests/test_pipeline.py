@@ -195,3 +195,37 @@ def test_general_method_agrees(sim):
     assert m.quality == "good"
     # the general 5-DoF model is noisier than the planar one, but must land on the same answer
     assert abs(wrap(m.y1 - t["y1"])) < math.radians(3) and abs(wrap(m.y2 - t["y2"])) < math.radians(3)
+
+
+def test_few_features_are_flagged(sim):
+    """Only a narrow sector of the image visible: too few features (or lost), never "good"."""
+    camera, renderer, goal = sim
+    img = renderer.render((1.0, 0.5, 1.0))
+    vv, uu = np.mgrid[0: camera.height, 0: camera.width]
+    ang = np.degrees(np.arctan2(vv - camera.cy, uu - camera.cx))
+    for width, expected in ((10, {"lost"}), (30, {"too_few_features"})):
+        im = img.copy()
+        im[~((ang > 0) & (ang < width))] = 0
+        m = VisionPipeline(camera, goal).process(im, 0)
+        assert m.quality in expected, (width, m.quality, m.n_tracks, m.inliers)
+
+
+@pytest.mark.slow
+def test_accuracy_at_1280x960():
+    from omniservo.paths import resolve_config
+    from sim_hw.omnicam import OmniRenderer
+    from sim_hw.scenario import load_scenario
+
+    cam_path = resolve_config("sim_paraboloid_1280", "cameras")
+    camera = load_calibration(cam_path)
+    renderer = OmniRenderer(str(cam_path), load_scenario("paper_section6").scene(), noise_std=2.0, seed=5)
+    goal = GoalImage.from_image(renderer.render(GOAL), camera)
+    errs = {"far": [], "near": []}
+    for d, band in ((0.4, "near"), (0.8, "near"), (1.5, "far"), (3.0, "far")):
+        for pose in poses(d, 3, seed=int(d * 10)):
+            m = VisionPipeline(camera, goal).process(renderer.render(pose), 0)
+            t = truth(*pose)
+            assert m.quality == "good"
+            errs[band].append(max(abs(wrap(m.y1 - t["y1"])), abs(wrap(m.y2 - t["y2"]))))
+    assert math.degrees(np.median(errs["far"])) <= 0.5
+    assert math.degrees(np.median(errs["near"])) <= 1.5
