@@ -173,7 +173,9 @@ class VelocityCommand(Message):
     """Velocity asked of the base (``geometry_msgs/msg/TwistStamped``, frame ``base_link``).
 
     ``u1`` forward speed (m/s, twist.linear.x), ``u2`` yaw rate (rad/s, counter-clockwise positive,
-    twist.angular.z). ``stamp`` = time the command was computed.
+    twist.angular.z). ``stamp`` = the time of the information the command is computed from: the frame
+    time of the measurement the controller used (so the driver can refuse a command computed from an old
+    frame, and frame-to-wire latency is measurable), or the computation time when there was none.
     """
 
     u1: float = 0.0  #: m/s
@@ -442,6 +444,8 @@ class BaseStatus(Message):
     u1_sent: float = 0.0  #: m/s
     u2_sent: float = 0.0  #: rad/s
     commands_sent: int = 0
+    cmd_stamp: int = 0  #: ns, stamp of the velocity command last sent (its frame time, see VelocityCommand)
+    cmd_sent: int = 0  #: ns, when that command's bytes were written to the base (0: never)
     faults: tuple[str, ...] = ()
 
     ros_type: ClassVar[str] = "omniservo/msg/BaseStatus"
@@ -451,7 +455,7 @@ class BaseStatus(Message):
         "bool motors_enabled\n"
         "bool estop_pressed\nbool stall_left\nbool stall_right\nuint8 bumpers_front\nuint8 bumpers_rear\n"
         "float64 battery_v\nstring mode\nstring state\nfloat64 u1_sent\nfloat64 u2_sent\n"
-        "uint64 commands_sent\n"
+        "uint64 commands_sent\nint64 cmd_stamp\nint64 cmd_sent\n"
         "string[] faults\n",
         _CUSTOM_DEPS,
     )
@@ -475,7 +479,9 @@ class GroundTruth(Message):
     """The simulated robot's true pose (``omniservo/msg/GroundTruth``), SIL only.
 
     Pose in the ``goal`` world frame (goal q_d = (0, 0, pi/2)): ``x``, ``y`` in m, ``theta`` rad from
-    the x axis; ``v`` (m/s), ``w`` (rad/s, CCW) the true velocities.
+    the x axis; ``v`` (m/s), ``w`` (rad/s, CCW) the true velocities; ``v_target`` (m/s), ``w_target``
+    (rad/s) the velocity the drives are commanded to (0, 0 = the base has been stopped, even while it
+    still decelerates).
     """
 
     x: float = 0.0  #: m
@@ -483,11 +489,14 @@ class GroundTruth(Message):
     theta: float = 0.0  #: rad
     v: float = 0.0  #: m/s
     w: float = 0.0  #: rad/s
+    v_target: float = 0.0  #: m/s
+    w_target: float = 0.0  #: rad/s
 
     ros_type: ClassVar[str] = "omniservo/msg/GroundTruth"
     schema_text: ClassVar[str] = _schema(
         "# True pose in the goal frame (m, rad) and velocities (m/s, rad/s). SIL only.\n"
-        "std_msgs/Header header\nuint64 seq\nfloat64 x\nfloat64 y\nfloat64 theta\nfloat64 v\nfloat64 w\n",
+        "std_msgs/Header header\nuint64 seq\nfloat64 x\nfloat64 y\nfloat64 theta\nfloat64 v\nfloat64 w\n"
+        "float64 v_target\nfloat64 w_target\n",
         _CUSTOM_DEPS,
     )
 
@@ -500,11 +509,23 @@ class GroundTruth(Message):
             "theta": self.theta,
             "v": self.v,
             "w": self.w,
+            "v_target": self.v_target,
+            "w_target": self.w_target,
         }
 
     @classmethod
     def _from_ros(cls, m: Any, seq: int) -> GroundTruth:
-        return cls(stamp=_stamp_of(m.header), seq=int(m.seq), x=m.x, y=m.y, theta=m.theta, v=m.v, w=m.w)
+        return cls(
+            stamp=_stamp_of(m.header),
+            seq=int(m.seq),
+            x=m.x,
+            y=m.y,
+            theta=m.theta,
+            v=m.v,
+            w=m.w,
+            v_target=m.v_target,
+            w_target=m.w_target,
+        )
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,276 @@
+"""The launcher: starts the processes of a run, watches them, and stops them in a safe order.
+
+Every process is ``python -m omniservo.nodes.<node>`` started with :class:`subprocess.Popen` in its own
+session (a terminal's Ctrl-C reaches only the launcher, which then stops the others in order), with its
+stdout and stderr in ``<run_dir>/<name>.log``. The launcher's own bus session listens on
+``tcp/127.0.0.1:<free port>``; every node connects to it (see :mod:`omniservo.bus`).
+
+Supervision (:meth:`Launcher.check`): a process that exits, or whose heartbeat (published from its main
+loop) is older than ``heartbeat_timeout`` s once running, or that does not report running within
+``startup_timeout`` s, is a failure. :meth:`Launcher.stop` stops the **driver first** (SIGTERM: it sends
+zero velocity and closes the base before it exits; SIGKILL after ``term_timeout``), then the other
+processes in reverse start order, the recorder last so the log holds everyone's last words.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from omniservo import messages as M
+from omniservo.bus import Bus, BusConfig, free_port
+
+DRIVER = "driver"
+RECORDER = "recorder"
+
+
+@dataclass
+class ProcSpec:
+    """One process of a run: ``name`` (also its heartbeat name), ``module`` (``omniservo.nodes.x``), args."""
+
+    name: str
+    module: str
+    args: list[str] = field(default_factory=list)
+
+
+@dataclass
+class ProcState:
+    spec: ProcSpec
+    popen: subprocess.Popen
+    log_path: Path
+    started: float  #: monotonic
+    last_heartbeat: float | None = None  #: monotonic
+    heartbeat: M.Heartbeat | None = None
+    running: bool = False
+    stopped_by_us: bool = False
+    signalled: bool = False
+    t_signal: float = 0.0
+
+
+@dataclass(frozen=True)
+class Failure:
+    """Why a run failed: which process and what happened."""
+
+    process: str
+    reason: str
+    log_tail: str = ""
+
+    def __str__(self) -> str:
+        return f"process {self.process!r} {self.reason}"
+
+
+def _describe_exit(code: int) -> str:
+    if code < 0:
+        try:
+            return f"was killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"was killed by signal {-code}"
+    return f"exited with status {code}"
+
+
+def tail(path: Path, lines: int = 8) -> str:
+    try:
+        text = path.read_text(errors="replace")
+    except OSError:
+        return ""
+    return "\n".join(text.rstrip().splitlines()[-lines:])
+
+
+class Launcher:
+    """Starts and supervises the processes of one run (see the module docstring)."""
+
+    def __init__(
+        self,
+        run_id: str,
+        run_dir: str | os.PathLike[str],
+        *,
+        startup_timeout: float = 40.0,
+        heartbeat_timeout: float = 2.5,
+        term_timeout: float = 5.0,
+        host: str = "127.0.0.1",
+    ):
+        self.run_id = run_id
+        self.run_dir = Path(run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.startup_timeout = startup_timeout
+        self.heartbeat_timeout = heartbeat_timeout
+        self.term_timeout = term_timeout
+        self.port = free_port(host)
+        self.endpoint = f"tcp/{host}:{self.port}"
+        self.bus = Bus(BusConfig(run_id=run_id, listen=(self.endpoint,)))
+        self.procs: dict[str, ProcState] = {}
+        self._lock = threading.Lock()
+        self.failure: Failure | None = None
+        self.stop_log: list[str] = []
+        self.bus.subscribe_messages("heartbeat/**", self._on_heartbeat)
+
+    # -- starting -------------------------------------------------------------------------------
+    def node_args(self) -> list[str]:
+        return BusConfig(run_id=self.run_id, connect=(self.endpoint,)).to_args()
+
+    def start(self, spec: ProcSpec) -> ProcState:
+        log_path = self.run_dir / f"{spec.name}.log"
+        logf = open(log_path, "wb")  # noqa: SIM115 - owned by the child from here on
+        env = dict(os.environ, OMNISERVO_LAUNCHED="1", PYTHONUNBUFFERED="1")
+        cmd = [sys.executable, "-m", spec.module, *self.node_args(), *spec.args]
+        popen = subprocess.Popen(
+            cmd,
+            stdout=logf,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            env=env,
+            start_new_session=True,
+        )
+        logf.close()
+        st = ProcState(spec=spec, popen=popen, log_path=log_path, started=time.monotonic())
+        with self._lock:
+            self.procs[spec.name] = st
+        return st
+
+    def _on_heartbeat(self, _topic: str, msg: M.Message) -> None:
+        assert isinstance(msg, M.Heartbeat)
+        with self._lock:
+            st = self.procs.get(msg.node)
+            if st is None:
+                return
+            st.last_heartbeat = time.monotonic()
+            st.heartbeat = msg
+            if msg.state == "running":
+                st.running = True
+
+    def counter(self, name: str, key: str, default: float = 0.0) -> float:
+        with self._lock:
+            st = self.procs.get(name)
+            hb = st.heartbeat if st else None
+        return hb.counter(key, default) if hb else default
+
+    def all_running(self) -> bool:
+        with self._lock:
+            return all(st.running for st in self.procs.values())
+
+    def wait_running(self, timeout: float | None = None, on_wait=None) -> Failure | None:
+        """Wait until every process reports running; a failure (or the startup timeout) is returned."""
+        deadline = time.monotonic() + (timeout if timeout is not None else self.startup_timeout)
+        while time.monotonic() < deadline:
+            f = self.check()
+            if f is not None:
+                return f
+            if self.all_running():
+                return None
+            if on_wait is not None:
+                on_wait()
+            time.sleep(0.05)
+        with self._lock:
+            late = [n for n, st in self.procs.items() if not st.running]
+        self.failure = Failure(
+            late[0] if late else "?",
+            f"did not report running within {timeout if timeout is not None else self.startup_timeout:g} s",
+            tail(self.procs[late[0]].log_path) if late else "",
+        )
+        return self.failure
+
+    # -- supervision ----------------------------------------------------------------------------
+    def check(self) -> Failure | None:
+        """The first failure seen (a process exited, or its heartbeat stopped), else None."""
+        if self.failure is not None:
+            return self.failure
+        now = time.monotonic()
+        with self._lock:
+            items = list(self.procs.items())
+        for name, st in items:
+            code = st.popen.poll()
+            if code is not None and not st.stopped_by_us:
+                self.failure = Failure(name, _describe_exit(code), tail(st.log_path))
+                return self.failure
+            if (
+                st.running
+                and st.last_heartbeat is not None
+                and now - st.last_heartbeat > self.heartbeat_timeout
+            ):
+                self.failure = Failure(
+                    name,
+                    f"stopped publishing: no heartbeat for {now - st.last_heartbeat:.1f} s",
+                    tail(st.log_path),
+                )
+                return self.failure
+            if not st.running and now - st.started > self.startup_timeout:
+                self.failure = Failure(
+                    name, f"did not report running within {self.startup_timeout:g} s", tail(st.log_path)
+                )
+                return self.failure
+        return None
+
+    # -- stopping -------------------------------------------------------------------------------
+    def _terminate(self, st: ProcState) -> str:
+        st.stopped_by_us = True
+        p = st.popen
+        if p.poll() is not None:
+            return f"{st.spec.name}: already exited ({_describe_exit(p.returncode)})"
+        t0 = time.monotonic()
+        try:
+            if not st.signalled:
+                st.signalled = True
+                st.t_signal = t0
+                p.send_signal(signal.SIGTERM)
+            t0 = st.t_signal
+            p.wait(timeout=self.term_timeout)
+            return (
+                f"{st.spec.name}: stopped in {time.monotonic() - t0:.2f} s ({_describe_exit(p.returncode)})"
+            )
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(timeout=5.0)
+            return f"{st.spec.name}: did not stop within {self.term_timeout:g} s after SIGTERM; killed"
+
+    def stop(self, reason: str = "") -> list[str]:
+        """Driver first (the base is stopped before anything else), then the others in reverse start
+        order, the recorder last. Returns one line per process."""
+        with self._lock:
+            order = list(self.procs.values())
+        first = [st for st in order if st.spec.name == DRIVER]
+        last = [st for st in order if st.spec.name == RECORDER]
+        middle = [st for st in reversed(order) if st not in first and st not in last]
+        if reason:
+            try:
+                self.bus.send("log", M.Log, level=30, node="launcher", text=f"stopping: {reason}")
+            except Exception:
+                pass
+        lines = []
+        for st in first:
+            lines.append(self._terminate(st))
+        for st in middle:
+            st.stopped_by_us = True
+            if st.popen.poll() is None:
+                st.signalled = True
+                st.t_signal = time.monotonic()
+                st.popen.send_signal(signal.SIGTERM)
+        for st in middle:
+            lines.append(self._terminate(st))
+        if last:
+            time.sleep(0.3)  # the recorder gets the others' last messages
+        for st in last:
+            lines.append(self._terminate(st))
+        self.stop_log = lines
+        return lines
+
+    def close(self) -> None:
+        for st in self.procs.values():
+            if st.popen.poll() is None:
+                st.stopped_by_us = True
+                st.popen.kill()
+                st.popen.wait(timeout=5.0)
+        self.bus.close()
+
+    def __enter__(self) -> Launcher:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if any(st.popen.poll() is None for st in self.procs.values()):
+            self.stop("launcher exiting")
+        self.close()

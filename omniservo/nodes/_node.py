@@ -1,0 +1,110 @@
+"""What every node process shares: bus arguments, heartbeat, log lines, orderly stop on signals."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+import threading
+import time
+import traceback
+from collections.abc import Callable
+
+from omniservo import messages as M
+from omniservo.bus import Bus, add_bus_args, config_from_args
+
+HEARTBEAT_PERIOD = 0.2  #: s
+
+
+class Node:
+    """A node's runtime: its bus, a stop flag set by SIGINT/SIGTERM, heartbeat and log helpers.
+
+    ``counters`` are reported in every heartbeat (numbers only). Call :meth:`tick` from the main loop.
+    """
+
+    def __init__(self, name: str, args: argparse.Namespace):
+        self.name = name
+        self.args = args
+        self.stop = threading.Event()
+        self.stop_reason = ""
+        self.counters: dict[str, float] = {}
+        self._last_hb = 0.0
+        self._hb_state = "starting"
+        signal.signal(signal.SIGTERM, self._on_signal)
+        signal.signal(signal.SIGINT, self._on_signal)
+        self.bus: Bus = Bus(config_from_args(args))
+        self.bus.wait_for_peers(1, timeout=10.0)
+        self._parent = os.getppid()
+        threading.Thread(target=self._watch_parent, name="parent-watch", daemon=True).start()
+
+    def _watch_parent(self) -> None:
+        """A node started by a launcher stops when the launcher is gone (killed outright)."""
+        if os.environ.get("OMNISERVO_LAUNCHED") != "1":
+            return
+        while not self.stop.is_set():
+            if os.getppid() != self._parent:
+                self.stop_reason = "launcher gone"
+                self.stop.set()
+                return
+            time.sleep(0.2)
+
+    def _on_signal(self, signum: int, frame: object) -> None:
+        self.stop_reason = signal.Signals(signum).name
+        self.stop.set()
+
+    def log(self, text: str, level: int = 20) -> None:
+        print(f"{self.name}: {text}", file=sys.stderr, flush=True)
+        try:
+            self.bus.send("log", M.Log, level=level, node=self.name, text=text)
+        except Exception:  # the bus may be closing; stderr has the line
+            pass
+
+    def heartbeat(self, state: str | None = None, force: bool = False) -> None:
+        if state is not None:
+            self._hb_state = state
+        now = time.monotonic()
+        if not force and now - self._last_hb < HEARTBEAT_PERIOD:
+            return
+        self._last_hb = now
+        names = tuple(self.counters)
+        try:
+            self.bus.send(
+                f"heartbeat/{self.name}",
+                M.Heartbeat,
+                node=self.name,
+                pid=os.getpid(),
+                state=self._hb_state,
+                period_s=HEARTBEAT_PERIOD,
+                counters=names,
+                values=tuple(float(self.counters[n]) for n in names),
+            )
+        except Exception:
+            pass
+
+    tick = heartbeat
+
+    def close(self) -> None:
+        self.heartbeat("stopped", force=True)
+        time.sleep(0.05)
+        self.bus.close()
+
+
+def parser(name: str, description: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=f"python -m omniservo.nodes.{name}", description=description)
+    add_bus_args(p)
+    return p
+
+
+def main_guard(name: str, body: Callable[[], int]) -> int:
+    """Run ``body``; an exception becomes one clear line on stderr (plus the traceback) and exit 1."""
+    try:
+        return int(body() or 0)
+    except KeyboardInterrupt:
+        return 130
+    except SystemExit:
+        raise
+    except BaseException as e:  # noqa: BLE001 - the process boundary: say what failed
+        traceback.print_exc()
+        print(f"{name}: FAILED: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
+        return 1

@@ -1,0 +1,114 @@
+"""SIL fake omnicamera: renders the scenario's room through the mirror from the latest ground truth.
+
+Subscribes ``sim/ground_truth``; at ``--rate`` Hz (default: the scenario's ``frame_rate``) renders the
+view from the newest true pose, applies the scenario's ``camera_faults`` (dropped, black, frozen
+frames), encodes it losslessly (PNG) and publishes ``camera/image``. The frame's ``stamp`` is the stamp
+of the ground-truth sample it was rendered from: the exposure time of a real camera.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+
+from omniservo import messages as M
+from omniservo.nodes._node import Node, main_guard, parser
+
+NAME = "camera"
+
+
+def build_parser():
+    p = parser(NAME, __doc__.split("\n\n")[0])
+    p.add_argument("--scenario", required=True, help="scenario name or file (config/scenarios/)")
+    p.add_argument("--rate", type=float, help="frame rate, Hz (default: the scenario's frame_rate)")
+    p.add_argument(
+        "--format", choices=("png", "jpeg"), default="png", help="encoding (default png, lossless)"
+    )
+    p.add_argument("--jpeg-quality", type=int, default=90)
+    return p
+
+
+def encode_image(img, fmt: str, jpeg_quality: int = 90) -> bytes:
+    import cv2
+
+    if fmt == "png":
+        ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    else:
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
+    if not ok:
+        raise RuntimeError(f"cannot encode a {img.shape} image as {fmt}")
+    return buf.tobytes()
+
+
+def run(args) -> int:
+    from sim_hw.camera_faults import CameraFaultInjector
+    from sim_hw.omnicam import OmniRenderer
+    from sim_hw.scenario import load_scenario
+
+    sc = load_scenario(args.scenario)
+    renderer = OmniRenderer(sc.camera_path(), sc.scene())
+    faults = CameraFaultInjector(sc.fault_config())
+    rate = args.rate or sc.frame_rate
+    node = Node(NAME, args)
+    latest: list[M.GroundTruth | None] = [None]
+    lock = threading.Lock()
+
+    def on_gt(_topic: str, msg: M.Message) -> None:
+        with lock:
+            latest[0] = msg  # type: ignore[assignment]
+
+    node.bus.subscribe_messages("sim/ground_truth", on_gt)
+    node.log(f"rendering {sc.camera} at {rate:g} Hz ({args.format})")
+    period = 1.0 / rate
+    frames = dropped = errors = 0
+    t0 = None
+    next_t = time.monotonic()
+    node.heartbeat("running", force=True)
+    try:
+        while not node.stop.is_set():
+            with lock:
+                gt = latest[0]
+            if gt is not None:
+                t0 = gt.stamp if t0 is None else t0
+                try:
+                    img = renderer.render((gt.x, gt.y, gt.theta), frames)
+                except ValueError as e:
+                    errors += 1
+                    if errors <= 3:
+                        node.log(f"cannot render from the true pose: {e}", level=30)
+                    img = None
+                if img is not None:
+                    out, _fault = faults.apply(img, (gt.stamp - t0) * 1e-9)
+                    if out is None:
+                        dropped += 1
+                    else:
+                        node.bus.send(
+                            "camera/image",
+                            M.Frame,
+                            stamp=gt.stamp,
+                            format=args.format,
+                            data=encode_image(out, args.format, args.jpeg_quality),
+                        )
+                frames += 1
+            node.counters.update(frames=frames, dropped=dropped, render_errors=errors)
+            node.heartbeat()
+            next_t += period
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                node.stop.wait(delay)
+            else:
+                next_t = time.monotonic()  # late: do not try to catch up with a burst
+    finally:
+        node.log(f"stopping ({node.stop_reason or 'end'}) after {frames} frames, {dropped} dropped")
+        node.close()
+    return 0
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    return main_guard(NAME, lambda: run(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,165 @@
+"""The controller process: ``vision/measurement`` → servo controller → ``controller/cmd_vel``.
+
+One controller update per measurement. The command's stamp is the frame time of the measurement it was
+computed from (the driver refuses commands computed from frames older than its ``cmd_timeout``). When no
+measurement arrives for the controller's ``max_measurement_age``, it is updated with none and publishes
+zero (phase held) every 0.1 s. Every update also publishes ``controller/state``. The controller's speed
+limits are the base's (``--base-config``) when given.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+
+from omniservo import messages as M
+from omniservo.nodes._node import Node, main_guard, parser
+
+NAME = "controller"
+
+
+def build_parser():
+    p = parser(NAME, __doc__.split("\n\n")[0])
+    p.add_argument("--config", default="robust", help="controller configuration (config/controller/)")
+    p.add_argument("--base-config", help="base configuration: its limits replace the controller's")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a controller setting (e.g. heading_tol_deg=0.5)",
+    )
+    return p
+
+
+def load_config(config: str, base_config: str | None, overrides: list[str] | None = None):
+    """The controller configuration: file (or name), ``KEY=VALUE`` overrides, the base's limits."""
+    import yaml
+
+    from controller.config import SpeedLimits, config_from_dict, load_controller_config
+    from omniservo.paths import resolve_config
+
+    limits = None
+    if base_config:
+        from robot_driver.models import load_base_config
+
+        lim = load_base_config(base_config).limits
+        limits = SpeedLimits(
+            max_v=lim.max_v, max_w=lim.max_w, max_acc_v=lim.max_acc_v, max_acc_w=lim.max_acc_w
+        )
+    if not overrides:
+        return load_controller_config(config, limits=limits)
+    path = resolve_config(config, "controller")
+    data = yaml.safe_load(path.read_text()) or {}
+    for item in overrides:
+        if "=" not in item:
+            raise ValueError(f"--set {item!r}: expected KEY=VALUE")
+        k, v = item.split("=", 1)
+        data[k.strip()] = yaml.safe_load(v)
+    cfg = config_from_dict(data, where=f"{path} with {', '.join(overrides)}")
+    return cfg.with_limits(limits) if limits is not None else cfg
+
+
+def to_measurement(m: M.EpipolarMeasurement):
+    from controller.types import Measurement
+
+    return Measurement(
+        stamp_ns=m.stamp,
+        y1=m.y1,
+        y2=m.y2,
+        e_goal=tuple(m.e_goal),
+        e_current=tuple(m.e_current),
+        s=m.s,
+        s_px=m.s_px,
+        inliers=m.inliers,
+        quality=m.quality,
+        latency_s=m.latency_s,
+    )
+
+
+def run(args) -> int:
+    from controller.servo import ServoController
+
+    cfg = load_config(args.config, args.base_config, args.set)
+    ctrl = ServoController(cfg)
+    node = Node(NAME, args)
+    slot: list[M.EpipolarMeasurement | None] = [None]
+    lock = threading.Lock()
+    ready = threading.Event()
+
+    def on_meas(_topic: str, msg: M.Message) -> None:
+        with lock:
+            slot[0] = msg  # type: ignore[assignment]
+        ready.set()
+
+    node.bus.subscribe_messages("vision/measurement", on_meas)
+    node.log(f"mode {cfg.mode}, limits {cfg.limits}" + (f", overrides {args.set}" if args.set else ""))
+    updates = 0
+    last_meas_ns = 0
+    last_update_ns = 0
+    phase = ""
+    node.heartbeat("running", force=True)
+    try:
+        while not node.stop.is_set():
+            got = ready.wait(0.05)
+            now = M.now_ns()
+            meas = None
+            if got:
+                with lock:
+                    meas, slot[0] = slot[0], None
+                    ready.clear()
+            if meas is not None:
+                cmd = ctrl.update(to_measurement(meas), now)
+                last_meas_ns = now
+                stamp = meas.stamp
+            elif (now - last_meas_ns) * 1e-9 > cfg.max_measurement_age and (
+                now - last_update_ns
+            ) > 100_000_000:
+                cmd = ctrl.update(None, now)
+                stamp = now
+            else:
+                node.heartbeat()
+                continue
+            last_update_ns = now
+            u1 = cmd.u1 if math.isfinite(cmd.u1) else 0.0
+            u2 = cmd.u2 if math.isfinite(cmd.u2) else 0.0
+            node.bus.send("controller/cmd_vel", M.VelocityCommand, stamp=stamp, u1=u1, u2=u2)
+            new_phase = str(cmd.phase.value)
+            node.bus.send(
+                "controller/state",
+                M.ControllerState,
+                stamp=now,
+                phase=new_phase,
+                y1=meas.y1 if meas else math.nan,
+                y2=meas.y2 if meas else math.nan,
+                s=meas.s if meas else math.nan,
+                d_hat=float(cmd.d_hat),
+                u1=u1,
+                u2=u2,
+                measurement_stamp=meas.stamp if meas else 0,
+                reason=cmd.reason,
+            )
+            if new_phase != phase:
+                node.log(f"phase {phase or '-'} -> {new_phase}")
+                phase = new_phase
+            updates += 1
+            node.counters.update(
+                updates=updates,
+                done=float(new_phase == "done"),
+                refinements=float(getattr(ctrl, "refinements", 0)),
+            )
+            node.heartbeat()
+    finally:
+        node.log(f"stopping ({node.stop_reason or 'end'}) in phase {phase or '-'} after {updates} updates")
+        node.close()
+    return 0
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    return main_guard(NAME, lambda: run(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,74 @@
+"""The recorder process: every topic of the run → one MCAP file (see :mod:`omniservo.recorder`).
+
+``--attach NAME=FILE`` adds a file (configuration, calibration, goal image) as an attachment;
+``--meta KEY=VALUE`` adds to the ``run`` metadata. SIGINT/SIGTERM: drain, finish the file (summary and
+footer), exit. Killed outright, the file still reads up to its last chunk (closed every second).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from omniservo.nodes._node import Node, main_guard, parser
+
+NAME = "recorder"
+
+
+def build_parser():
+    p = parser(NAME, __doc__.split("\n\n")[0])
+    p.add_argument("--out", required=True, help="the MCAP file to write")
+    p.add_argument("--attach", action="append", default=[], metavar="NAME=FILE")
+    p.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--flush-period", type=float, default=1.0, help="s between chunk flushes (1)")
+    return p
+
+
+def _pairs(items: list[str], what: str) -> dict[str, str]:
+    out = {}
+    for it in items:
+        if "=" not in it:
+            raise ValueError(f"--{what} {it!r}: expected NAME=VALUE")
+        k, v = it.split("=", 1)
+        out[k] = v
+    return out
+
+
+def run(args) -> int:
+    from omniservo.recorder import Recorder
+
+    attachments = {k: Path(v) for k, v in _pairs(args.attach, "attach").items()}
+    for name, p in attachments.items():
+        if not p.is_file():
+            raise FileNotFoundError(f"--attach {name}={p}: no such file")
+    node = Node(NAME, args)
+    rec = Recorder(
+        node.bus,
+        args.out,
+        attachments=attachments,
+        metadata=_pairs(args.meta, "meta"),
+        flush_period=args.flush_period,
+    )
+    node.log(f"recording to {args.out}")
+    node.heartbeat("running", force=True)
+    try:
+        while not node.stop.is_set():
+            node.stop.wait(0.1)
+            node.counters.update(messages=rec.count, bytes=rec.writer.bytes)
+            node.heartbeat()
+    finally:
+        # Let the other processes' last words arrive before closing.
+        node.stop.wait(0.0)
+        rec.stop()
+        node.log(f"log closed: {rec.count} messages, {rec.writer.bytes / 1e6:.1f} MB in {args.out}")
+        node.close()
+    return 0
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    return main_guard(NAME, lambda: run(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

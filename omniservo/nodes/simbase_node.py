@@ -1,0 +1,127 @@
+"""SIL hardware: the world (ground truth) with a fake Pioneer on a pseudo-terminal or a fake rover on UDP.
+
+The fake base advances the world in real time from its own thread and speaks its protocol to the driver
+process exactly like the real robot would. This process publishes ``sim/ground_truth`` (the true pose
+in the goal frame, the true and the commanded velocities) at ``--rate`` Hz; nothing of the world reaches
+the vision, controller or driver processes except through the camera node's images and the base's wire.
+
+``--pioneer-link PATH``: the fake Pioneer serves a pty and makes PATH a symlink to its slave device (the
+driver opens PATH like /dev/ttyUSB0). ``--udp-port P``: the fake rover listens on UDP 127.0.0.1:P (the
+driver uses ``udpout:127.0.0.1:P``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+
+from omniservo import messages as M
+from omniservo.nodes._node import Node, main_guard, parser
+
+NAME = "simbase"
+
+
+def build_parser():
+    p = parser(NAME, __doc__.split("\n\n")[0])
+    p.add_argument("--scenario", required=True, help="scenario name or file (config/scenarios/)")
+    p.add_argument("--base", choices=("pioneer", "mavlink"), default="pioneer")
+    p.add_argument(
+        "--start", type=float, nargs=3, metavar=("X", "Y", "THETA"), help="override the start (m, m, rad)"
+    )
+    p.add_argument("--pioneer-link", help="pioneer: symlink path for the fake's pseudo-terminal")
+    p.add_argument("--udp-port", type=int, help="mavlink: UDP port the fake rover listens on")
+    p.add_argument("--rate", type=float, default=50.0, help="ground-truth rate, Hz (default 50)")
+    p.add_argument("--watchdog", type=float, default=2.0, help="fake Pioneer watchdog, s (default 2)")
+    return p
+
+
+def run(args) -> int:
+    from sim_hw.scenario import load_scenario
+    from sim_hw.world import DiffDriveWorld
+
+    sc = load_scenario(args.scenario)
+    wcfg = sc.world
+    if args.start is not None:
+        wcfg = dataclasses.replace(wcfg, start_pose=tuple(args.start))
+    world = DiffDriveWorld(wcfg)
+    node = Node(NAME, args)
+    log = node.log
+    if args.base == "pioneer":
+        from sim_hw.fake_pioneer import FakePioneer
+
+        if not args.pioneer_link:
+            raise SystemExit(f"{NAME}: --pioneer-link PATH is required with --base pioneer")
+        fake = FakePioneer(
+            world,
+            sc.base,
+            symlink=args.pioneer_link,
+            watchdog=args.watchdog,
+            log=lambda m: log(f"fake pioneer: {m}"),
+        )
+    else:
+        from sim_hw.fake_rover import FakeRover
+
+        if args.udp_port is None:
+            raise SystemExit(f"{NAME}: --udp-port P is required with --base mavlink")
+        fake = FakeRover(
+            world, udp_port=args.udp_port, ready_delay=0.2, log=lambda m: log(f"fake rover: {m}")
+        )
+    fake.start()
+    log(
+        f"{args.base} fake base serving {fake.where() if hasattr(fake, 'where') else args.pioneer_link}; "
+        f"start {tuple(round(v, 4) for v in wcfg.start_pose)}"
+    )
+    period = 1.0 / args.rate
+    n = 0
+    path = 0.0
+    last = None
+    try:
+        next_t = time.monotonic()
+        node.heartbeat("running", force=True)
+        while not node.stop.is_set():
+            with world.lock:
+                x, y, th = world.true_pose
+                v, w = world.true_velocity
+                vt, wt = world.target_velocity
+            stamp = M.now_ns()
+            node.bus.send(
+                "sim/ground_truth",
+                M.GroundTruth,
+                stamp=stamp,
+                x=x,
+                y=y,
+                theta=th,
+                v=v,
+                w=w,
+                v_target=vt,
+                w_target=wt,
+            )
+            if last is not None:
+                path += math.hypot(x - last[0], y - last[1])
+            last = (x, y)
+            n += 1
+            node.counters.update(ground_truth=n, x=x, y=y, theta=th, path_m=path)
+            node.heartbeat()
+            next_t += period
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                node.stop.wait(delay)
+            else:
+                next_t = time.monotonic()
+    finally:
+        fx, fy = last if last else (math.nan, math.nan)
+        log(f"stopping ({node.stop_reason or 'end'}): final true pose x {fx:+.4f} m, y {fy:+.4f} m")
+        fake.stop()
+        node.close()
+    return 0
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    return main_guard(NAME, lambda: run(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,195 @@
+"""The vision process: frames from ``camera/image`` → the vision pipeline → ``vision/measurement``.
+
+Loads the goal folder (goal image + the calibration it was taken with, see :mod:`vision.goal`) and an
+optional pipeline configuration (YAML mapping of :class:`vision.pipeline.PipelineConfig` fields, plus
+``--set key=value`` overrides). Only the newest frame is processed: a frame replaced by a newer one
+before the pipeline got to it counts as dropped. ``latency_s`` of a measurement is from the frame's
+stamp to the end of its processing.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from omniservo import messages as M
+from omniservo.nodes._node import Node, main_guard, parser
+
+NAME = "vision"
+
+
+def build_parser():
+    p = parser(NAME, __doc__.split("\n\n")[0])
+    p.add_argument("--goal", required=True, help="goal folder (goal.yaml, image.png, camera.yaml)")
+    p.add_argument("--config", help="pipeline configuration YAML (PipelineConfig fields)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a pipeline setting (nested: features.max_features=800)",
+    )
+    return p
+
+
+def _parse_value(text: str) -> Any:
+    import yaml
+
+    return yaml.safe_load(text)
+
+
+def pipeline_settings(config: str | Path | None, overrides: list[str]) -> dict:
+    """The pipeline mapping from a YAML file and ``key=value`` overrides (dots for nested keys)."""
+    import yaml
+
+    d: dict = {}
+    if config:
+        p = Path(config)
+        try:
+            loaded = yaml.safe_load(p.read_text()) or {}
+        except (OSError, yaml.YAMLError) as e:
+            raise ValueError(f"{p}: cannot read the vision configuration: {e}") from e
+        if not isinstance(loaded, dict):
+            raise ValueError(f"{p}: expected a mapping of pipeline settings")
+        d = dict(loaded.get("pipeline", loaded))
+    for item in overrides:
+        if "=" not in item:
+            raise ValueError(f"--set {item!r}: expected KEY=VALUE")
+        k, v = item.split("=", 1)
+        parts = k.strip().split(".")
+        cur = d
+        for part in parts[:-1]:
+            cur = cur.setdefault(part, {})
+            if not isinstance(cur, dict):
+                raise ValueError(f"--set {item!r}: {part} is not a section")
+        cur[parts[-1]] = _parse_value(v)
+    return d
+
+
+def build_pipeline(goal_dir: str | Path, settings: dict | None = None):
+    """(pipeline, goal record) for a goal folder and pipeline settings."""
+    from vision.goal import load_goal
+    from vision.pipeline import GoalImage, PipelineConfig, VisionPipeline
+
+    rec = load_goal(goal_dir)
+    try:
+        cfg = PipelineConfig.from_dict(settings or {})
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"vision pipeline settings: {e}") from e
+    goal = GoalImage.from_image(rec.image, rec.camera, cfg)
+    return VisionPipeline(rec.camera, goal, cfg), rec
+
+
+def decode_image(frame: M.Frame) -> np.ndarray:
+    import cv2
+
+    img = cv2.imdecode(np.frombuffer(frame.data, np.uint8), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise ValueError(f"frame seq {frame.seq}: {len(frame.data)} bytes are not a {frame.format} image")
+    return img
+
+
+def _f(x: Any) -> float:
+    return float(x) if x is not None else math.nan
+
+
+def to_message(m, seq: int) -> M.EpipolarMeasurement:
+    """A :class:`vision.pipeline.VisionMeasurement` as the bus message (features flattened, px)."""
+    g = np.asarray(m.goal_px, np.float64).reshape(-1)
+    c = np.asarray(m.current_px, np.float64).reshape(-1)
+    n = min(len(g), len(c)) // 2 * 2
+    return M.EpipolarMeasurement(
+        stamp=int(m.stamp_ns),
+        seq=seq,
+        y1=_f(m.y1),
+        y2=_f(m.y2),
+        e_goal=tuple(float(v) for v in np.asarray(m.e_goal, np.float64).reshape(3)),
+        e_current=tuple(float(v) for v in np.asarray(m.e_current, np.float64).reshape(3)),
+        s=_f(m.s),
+        s_px=_f(m.s_px),
+        inliers=int(m.inliers),
+        quality=str(m.quality),
+        latency_s=_f(m.latency_s),
+        goal_uv=tuple(g[:n].tolist()),
+        current_uv=tuple(c[:n].tolist()),
+        inlier_mask=tuple([1] * (n // 2)),
+    )
+
+
+def run(args) -> int:
+    pipeline, rec = build_pipeline(args.goal, pipeline_settings(args.config, args.set))
+    node = Node(NAME, args)
+    slot: list[M.Frame | None] = [None]
+    lock = threading.Lock()
+    ready = threading.Event()
+    counts = {"received": 0, "dropped": 0}
+
+    def on_frame(_topic: str, msg: M.Message) -> None:
+        with lock:
+            if slot[0] is not None:
+                counts["dropped"] += 1
+            slot[0] = msg  # type: ignore[assignment]
+            counts["received"] += 1
+        ready.set()
+
+    node.bus.subscribe_messages("camera/image", on_frame)
+    node.log(f"goal {rec.folder} ({len(pipeline.goal) if hasattr(pipeline, 'goal') else '?'} features)")
+    processed = 0
+    proc_total = lat_total = 0.0
+    qual: dict[str, int] = {}
+    node.heartbeat("running", force=True)
+    try:
+        while not node.stop.is_set():
+            if not ready.wait(0.05):
+                node.heartbeat()
+                continue
+            with lock:
+                frame, slot[0] = slot[0], None
+                ready.clear()
+            if frame is None:
+                continue
+            try:
+                img = decode_image(frame)
+            except ValueError as e:
+                node.log(str(e), level=30)
+                continue
+            t_proc = time.perf_counter()
+            meas = pipeline.process(img, frame.stamp)
+            proc_total += time.perf_counter() - t_proc
+            lat = (M.now_ns() - frame.stamp) * 1e-9
+            lat_total += lat
+            meas.latency_s = lat
+            node.bus.publish("vision/measurement", to_message(meas, node.bus.next_seq("vision/measurement")))
+            processed += 1
+            qual[meas.quality] = qual.get(meas.quality, 0) + 1
+            node.counters.update(
+                frames_processed=processed,
+                frames_dropped=counts["dropped"],
+                frames_received=counts["received"],
+                latency_s=lat,
+                mean_process_s=proc_total / processed,
+                mean_latency_s=lat_total / processed,
+            )
+            node.heartbeat()
+    finally:
+        node.log(
+            f"stopping ({node.stop_reason or 'end'}): {processed} frames processed, "
+            f"{counts['dropped']} dropped; qualities {qual}"
+        )
+        node.close()
+    return 0
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    return main_guard(NAME, lambda: run(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,422 @@
+"""One software-in-the-loop run end to end: fake base + fake camera + vision + controller + driver + recorder.
+
+:class:`SilRun` prepares the run folder (goal folder rendered at the goal pose, the configuration files),
+starts the processes through the :class:`~omniservo.launcher.Launcher`, follows the run on the bus
+(controller phase, outputs, ground truth) until the controller is done, a process fails, or the time
+runs out, stops everything in order, and sums up from the ground truth. Everything runs in real time on
+the wall clock (the paper's Section VI start takes about 12 s of servoing with the Pioneer limits).
+
+Run folder (``out_dir``)::
+
+    run.mcap           the log (every topic, attachments: scenario, camera, controller, base, goal image)
+    goal/              the goal folder the vision process used
+    <process>.log      each process's stdout and stderr
+    summary.json       the summary
+    report/            the report (PNG figures + index.html), when made
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import signal
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from omniservo import messages as M
+from omniservo.bus import new_run_id
+from omniservo.launcher import Failure, Launcher, ProcSpec
+from omniservo.paths import resolve_config
+
+GOAL = (0.0, 0.0, math.pi / 2)
+BASES = {"pioneer": None, "mavlink": "ardurover"}  #: base kind -> base configuration (pioneer: scenario's)
+_PIONEER_CONFIGS = {
+    "p3dx": "pioneer3dx",
+    "p3at": "pioneer3at",
+    "p2dx": "pioneer2dx",
+    "p2de": "pioneer2de",
+    "p2df": "pioneer2df",
+    "p2ce": "pioneer2ce",
+    "p2d8": "pioneer2d8",
+}
+WATCHDOG = {"pioneer": 2.0, "mavlink": 3.0}  #: s, the fake bases' own watchdogs
+
+
+def wrap(a: float) -> float:
+    return math.atan2(math.sin(a), math.cos(a))
+
+
+@dataclass
+class SilOptions:
+    """What to run. Tolerances decide ``reached``: position (m) and heading (deg) error at the end."""
+
+    scenario: str = "paper_section6"
+    base: str = "pioneer"  #: "pioneer" (ARCOS on a pty) or "mavlink" (UDP)
+    start: tuple[float, float, float] | None = None  #: m, m, rad; None = the scenario's
+    out_dir: str | None = None  #: None = runs/<run_id>
+    controller: str = "robust"
+    #: Controller overrides. The final alignment's yaw rate k_rot·err must stay above the base's command
+    #: resolution (ARCOS RVEL: 1 deg/s), or the last tenths of a degree are never corrected.
+    controller_set: list[str] = field(default_factory=lambda: ["heading_tol_deg=0.5"])
+    vision_config: str | None = None
+    vision_set: list[str] = field(default_factory=list)
+    timeout: float = 120.0  #: s of running before the run counts as failed
+    pos_tol: float = 0.02  #: m
+    heading_tol_deg: float = 1.0  #: deg
+    settle_s: float = 1.0  #: s after "done" before stopping (the robot comes to rest)
+    report: bool = True
+    kill_after: tuple[str, float] | None = None  #: (process, s after running): SIGKILL it (fault tests)
+
+
+@dataclass
+class Progress:
+    """What the run looks like now (for the live line)."""
+
+    t: float = 0.0  #: s since running
+    phase: str = "-"
+    y1: float = math.nan
+    y2: float = math.nan
+    s: float = math.nan
+    d_hat: float = math.nan
+    distance: float = math.nan  #: m, true distance to the goal
+
+
+def format_progress(p: Progress) -> str:
+    def f(v: float, fmt: str) -> str:
+        return format(v, fmt) if math.isfinite(v) else "   -  "
+
+    return (
+        f"[{p.t:6.1f} s] {p.phase:<7} y1 {f(p.y1, '+.3f')}  y2 {f(p.y2, '+.3f')}  s {f(p.s, '+.4f')}  "
+        f"d̂ {f(p.d_hat, '.2f')} m  goal {f(p.distance, '.3f')} m"
+    )
+
+
+class SilRun:
+    """One SIL run (see the module docstring). ``progress(line)`` is called about 5 times a second."""
+
+    def __init__(self, opts: SilOptions, progress: Callable[[str], None] | None = None):
+        self.opts = opts
+        self.progress_cb = progress
+        self.run_id = new_run_id() + f"-{os.urandom(2).hex()}"
+        self.out = Path(opts.out_dir) if opts.out_dir else Path("runs") / self.run_id
+        self.state = Progress()
+        self._lock = threading.Lock()
+        self.gt: M.GroundTruth | None = None
+        self.gt_first: M.GroundTruth | None = None
+        self.path_m = 0.0
+        self.done_at: float | None = None
+        self.first_motion: float | None = None
+        self.kill_ns: int | None = None
+        self.launcher: Launcher | None = None
+
+    # -- preparation ------------------------------------------------------------------------------
+    def prepare(self) -> dict[str, Path]:
+        """Run folder, goal folder (rendered at the goal pose), the configuration files; returns them."""
+        import yaml
+
+        from sim_hw.omnicam import OmniRenderer
+        from sim_hw.scenario import load_scenario
+        from vision.camera import load_calibration
+        from vision.goal import save_goal
+
+        o = self.opts
+        if o.base not in BASES:
+            raise ValueError(f"--base {o.base!r}: expected one of {', '.join(BASES)}")
+        sc = load_scenario(o.scenario)
+        self.scenario = sc
+        self.out.mkdir(parents=True, exist_ok=True)
+        start = tuple(float(v) for v in (o.start if o.start is not None else sc.start))
+        if o.start is not None:
+            probe = sc.scene()
+            if not probe.contains_free(start[0], start[1], 0.3):
+                raise ValueError(f"--start {start}: not free floor at least 0.3 m from the walls and objects")
+        self.start = start
+        cam_path = sc.camera_path()
+        renderer = OmniRenderer(cam_path, sc.scene())
+        goal_img = renderer.render(GOAL)
+        goal_dir = save_goal(
+            self.out / "goal",
+            goal_img,
+            load_calibration(cam_path),
+            pose=GOAL,
+            source=f"sim: {sc.name} rendered at the goal pose",
+            overwrite=True,
+        )
+        base_cfg = BASES[o.base] or _PIONEER_CONFIGS.get(sc.base, "pioneer3dx")
+        files = {
+            "scenario": Path(sc.source),
+            "camera": cam_path,
+            "controller": resolve_config(o.controller, "controller"),
+            "base": resolve_config(base_cfg, "bases"),
+            "goal_dir": goal_dir,
+            "goal_image": goal_dir / "image.png",
+        }
+        run_yaml = self.out / "run.yaml"
+        run_yaml.write_text(
+            yaml.safe_dump(
+                {
+                    "run_id": self.run_id,
+                    "scenario": sc.name,
+                    "base": o.base,
+                    "start": list(start),
+                    "controller": str(files["controller"].name),
+                    "base_config": str(files["base"].name),
+                    "pos_tol_m": o.pos_tol,
+                    "heading_tol_deg": o.heading_tol_deg,
+                },
+                sort_keys=False,
+            )
+        )
+        files["run"] = run_yaml
+        self.files = files
+        return files
+
+    def specs(self) -> list[ProcSpec]:
+        o, f, out = self.opts, self.files, self.out
+        scen = str(f["scenario"])
+        start = [repr(v) for v in self.start]
+        if o.base == "pioneer":
+            link = str(out / "pioneer.tty")
+            base_args = ["--pioneer-link", link]
+            port = link
+        else:
+            import socket
+
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                s.bind(("127.0.0.1", 0))
+                udp = s.getsockname()[1]
+            base_args = ["--udp-port", str(udp)]
+            port = f"udpout:127.0.0.1:{udp}"
+        rec = [
+            "--out",
+            str(out / "run.mcap"),
+            "--meta",
+            f"scenario={self.scenario.name}",
+            "--meta",
+            f"base={o.base}",
+            "--meta",
+            f"start={json.dumps(list(self.start))}",
+        ]
+        for name, key in (
+            ("scenario.yaml", "scenario"),
+            ("camera.yaml", "camera"),
+            ("controller.yaml", "controller"),
+            ("base.yaml", "base"),
+            ("goal.png", "goal_image"),
+            ("run.yaml", "run"),
+        ):
+            rec += ["--attach", f"{name}={f[key]}"]
+        vision = ["--goal", str(f["goal_dir"])]
+        if o.vision_config:
+            vision += ["--config", o.vision_config]
+        for s_ in o.vision_set:
+            vision += ["--set", s_]
+        return [
+            ProcSpec("recorder", "omniservo.nodes.recorder_node", rec),
+            ProcSpec(
+                "simbase",
+                "omniservo.nodes.simbase_node",
+                ["--scenario", scen, "--base", o.base, "--start", *start, *base_args],
+            ),
+            ProcSpec("camera", "omniservo.nodes.camera_node", ["--scenario", scen]),
+            ProcSpec("vision", "omniservo.nodes.vision_node", vision),
+            ProcSpec(
+                "controller",
+                "omniservo.nodes.controller_node",
+                [
+                    "--config",
+                    str(f["controller"]),
+                    "--base-config",
+                    str(f["base"]),
+                    *[a for kv in o.controller_set for a in ("--set", kv)],
+                ],
+            ),
+            ProcSpec("driver", "omniservo.nodes.driver_node", ["--base", str(f["base"]), "--port", port]),
+        ]
+
+    # -- following the run ----------------------------------------------------------------------
+    def _on_state(self, _t: str, m: M.Message) -> None:
+        assert isinstance(m, M.ControllerState)
+        with self._lock:
+            st = self.state
+            st.phase, st.d_hat = m.phase, m.d_hat
+            if math.isfinite(m.y1):
+                st.y1, st.y2, st.s = m.y1, m.y2, m.s
+            if m.phase == "done" and self.done_at is None:
+                self.done_at = time.monotonic()
+            if self.first_motion is None and (m.u1 != 0.0 or m.u2 != 0.0):
+                self.first_motion = time.monotonic()
+
+    def _on_gt(self, _t: str, m: M.Message) -> None:
+        assert isinstance(m, M.GroundTruth)
+        with self._lock:
+            if self.gt is not None:
+                self.path_m += math.hypot(m.x - self.gt.x, m.y - self.gt.y)
+            else:
+                self.gt_first = m
+            self.gt = m
+            self.state.distance = math.hypot(m.x, m.y)
+
+    def _emit(self, t0: float | None) -> None:
+        if self.progress_cb is None:
+            return
+        with self._lock:
+            if t0 is not None:
+                self.state.t = time.monotonic() - t0
+            line = format_progress(self.state)
+        self.progress_cb(line)
+
+    # -- the run --------------------------------------------------------------------------------
+    def run(self) -> dict[str, Any]:
+        """Prepare, launch, follow, stop, sum up (and report). Returns the summary (see :meth:`summary`)."""
+        if not hasattr(self, "files"):
+            self.prepare()
+        o = self.opts
+        failure: Failure | None = None
+        outcome = ""
+        interrupted = False
+        t_run = None
+        lines: list[str] = []
+        with Launcher(self.run_id, self.out) as la:
+            self.launcher = la
+            la.bus.subscribe_messages("controller/state", self._on_state)
+            la.bus.subscribe_messages("sim/ground_truth", self._on_gt)
+            try:
+                for spec in self.specs():
+                    la.start(spec)
+                failure = la.wait_running(on_wait=lambda: None)
+                if failure is None:
+                    t_run = time.monotonic()
+                    last_emit = 0.0
+                    while True:
+                        now = time.monotonic()
+                        failure = la.check()
+                        if failure is not None:
+                            break
+                        if self.done_at is not None and now - self.done_at >= o.settle_s:
+                            outcome = "done"
+                            break
+                        if now - t_run > o.timeout:
+                            outcome = f"timeout after {o.timeout:g} s in phase {self.state.phase}"
+                            break
+                        if o.kill_after and self.kill_ns is None and now - t_run >= o.kill_after[1]:
+                            victim = la.procs[o.kill_after[0]]
+                            self.kill_ns = M.now_ns()
+                            os.kill(victim.popen.pid, signal.SIGKILL)
+                        if now - last_emit >= 0.2:
+                            self._emit(t_run)
+                            last_emit = now
+                        time.sleep(0.02)
+                    self._emit(t_run)
+            except KeyboardInterrupt:
+                interrupted = True
+                outcome = "interrupted (Ctrl-C)"
+            finally:
+                if failure is not None and failure.process == "driver":
+                    # The base is on its own now: leave the fake base running for its watchdog, as a
+                    # real robot would be, so the log shows the watchdog stopping it.
+                    time.sleep(WATCHDOG[o.base] + 1.0)
+                lines = la.stop(str(failure) if failure else outcome)
+                self.final_gt = self.gt
+        self.failure = failure
+        self.outcome = outcome if failure is None else str(failure)
+        self.interrupted = interrupted
+        self.stop_lines = lines
+        summary = self.summary(t_run)
+        if o.report and (self.out / "run.mcap").exists():
+            try:
+                from omniservo.report import make_report
+
+                summary["report"] = str(make_report(self.out / "run.mcap", self.out / "report"))
+            except Exception as e:  # the summary stands without the pictures; say why
+                summary["report"] = None
+                summary["report_error"] = f"{type(e).__name__}: {e}"
+        (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
+        return summary
+
+    def summary(self, t_run: float | None) -> dict[str, Any]:
+        la = self.launcher
+        assert la is not None
+        gt = self.final_gt
+        pos_err = math.hypot(gt.x, gt.y) if gt else math.nan
+        head_err = abs(wrap(gt.theta - math.pi / 2)) if gt else math.nan
+        done = self.done_at is not None
+        end = self.done_at if done else time.monotonic()
+        t0 = self.first_motion if self.first_motion is not None else t_run
+        reached = bool(
+            done
+            and self.failure is None
+            and pos_err <= self.opts.pos_tol
+            and head_err <= math.radians(self.opts.heading_tol_deg)
+        )
+        out: dict[str, Any] = {
+            "reached": reached,
+            "final_position_error_m": pos_err,
+            "final_heading_error_rad": head_err,
+            "final_heading_error_deg": math.degrees(head_err) if gt else math.nan,
+            "time_s": (end - t0) if t0 is not None else math.nan,
+            "path_length_m": self.path_m,
+            "frames_processed": int(la.counter("vision", "frames_processed")),
+            "frames_dropped": int(la.counter("vision", "frames_dropped") + la.counter("camera", "dropped")),
+            "frames_rendered": int(la.counter("camera", "frames")),
+            "commands_sent": int(la.counter("driver", "commands_sent")),
+            "controller_updates": int(la.counter("controller", "updates")),
+            "final_pose": [gt.x, gt.y, gt.theta] if gt else None,
+            "start": list(self.start),
+            "phase": self.state.phase,
+            "outcome": self.outcome,
+            "failure": None
+            if self.failure is None
+            else {
+                "process": self.failure.process,
+                "reason": self.failure.reason,
+                "log_tail": self.failure.log_tail,
+            },
+            "stop": self.stop_lines,
+            "kill_ns": self.kill_ns,
+            "scenario": self.scenario.name,
+            "base": self.opts.base,
+            "run_id": self.run_id,
+            "run_dir": str(self.out),
+            "log": str(self.out / "run.mcap"),
+            "report": None,
+        }
+        return out
+
+
+def summary_table(s: dict[str, Any]) -> str:
+    """The summary as an aligned text table."""
+
+    def num(v, fmt):
+        return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, fmt)
+
+    fp = s.get("final_pose")
+    pe = s["final_position_error_m"]
+    cm = pe * 100 if pe is not None else None
+    rows = [
+        ("result", ("REACHED" if s["reached"] else "NOT REACHED") + f" ({s['outcome'] or s['phase']})"),
+        ("scenario / base", f"{s['scenario']} / {s['base']}"),
+        ("start", "x {:+.3f} m  y {:+.3f} m  θ {:+.3f} rad".format(*s["start"])),
+        ("final pose", "-" if fp is None else "x {:+.4f} m  y {:+.4f} m  θ {:+.4f} rad".format(*fp)),
+        ("position error", f"{num(cm, '.2f')} cm"),
+        ("heading error", f"{num(s['final_heading_error_deg'], '.3f')}°"),
+        ("time", f"{num(s['time_s'], '.1f')} s"),
+        ("path length", f"{num(s['path_length_m'], '.3f')} m"),
+        ("frames", f"{s['frames_processed']} processed, {s['frames_dropped']} dropped "
+                   f"({s['frames_rendered']} rendered)"),
+        ("commands sent", str(s["commands_sent"])),
+        ("log", s["log"]),
+        ("report", str(s.get("report") or s.get("report_error") or "-")),
+    ]
+    w = max(len(k) for k, _ in rows)
+    return "\n".join(f"{k:<{w}}  {v}" for k, v in rows)
+
+
+def options_with(opts: SilOptions, **kw: Any) -> SilOptions:
+    return dataclasses.replace(opts, **kw)
