@@ -65,8 +65,8 @@ class MirrorCamera:
         else:
             src = str(obj)
             try:
-                d = yaml.safe_load(Path(obj).read_text())
-            except (OSError, yaml.YAMLError) as exc:
+                d = yaml.safe_load(Path(obj).read_text(encoding="utf-8"))
+            except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
                 raise CameraConfigError(f"{src}: cannot read the camera YAML: {exc}") from exc
         if not isinstance(d, dict):
             raise CameraConfigError(f"{src}: expected a mapping of camera fields, got {type(d).__name__}")

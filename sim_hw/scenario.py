@@ -72,23 +72,50 @@ def resolve(name_or_path: str | os.PathLike[str], kind: str) -> Path:
     )
 
 
+_MAX_EXPR = 200  #: longest expression accepted (characters)
+
+
+def _short(v: Any, n: int = 60) -> str:
+    """``repr(v)``, shortened to about ``n`` characters for error messages."""
+    try:
+        r = repr(v)
+    except ValueError:  # an int too long to print
+        return f"<an integer of {v.bit_length()} bits>"
+    if len(r) <= n:
+        return r
+    return r[: n - 5] + "...'" if r.startswith("'") else r[:n] + "..."
+
+
 def _eval_number(v: Any, source: str, where: str) -> float:
-    """A number, or a small arithmetic expression of numbers, ``pi`` and ``sqrt(...)``."""
+    """A number, or a small arithmetic expression of numbers, ``pi`` and ``sqrt(...)`` (at most
+    200 characters). Anything else — too long, too deep, not finite — is a :class:`ScenarioError`
+    naming ``source`` and ``where``."""
     if isinstance(v, bool):
-        raise ScenarioError(f"{source}: {where}: expected a number, got {v!r}")
-    if isinstance(v, int | float):
-        out = float(v)
-    elif isinstance(v, str):
-        try:
+        raise ScenarioError(f"{source}: {where}: expected a number, got {_short(v)}")
+    try:
+        if isinstance(v, int | float):
+            out = float(v)
+        elif isinstance(v, str):
+            if len(v) > _MAX_EXPR:
+                raise ValueError("too long")
             out = float(_safe_eval(ast.parse(v.strip(), mode="eval").body))
-        except (SyntaxError, ValueError, TypeError, ZeroDivisionError) as exc:
-            raise ScenarioError(
-                f"{source}: {where}: expected a number or an expression of numbers, pi and sqrt, got {v!r}"
-            ) from exc
-    else:
-        raise ScenarioError(f"{source}: {where}: expected a number, got {v!r}")
+        else:
+            raise ScenarioError(f"{source}: {where}: expected a number, got {_short(v)}")
+    except (
+        SyntaxError,
+        ValueError,
+        TypeError,
+        ZeroDivisionError,
+        OverflowError,
+        RecursionError,
+        MemoryError,
+    ) as exc:
+        raise ScenarioError(
+            f"{source}: {where}: expected a number or an expression of numbers, pi and sqrt "
+            f"(at most {_MAX_EXPR} characters), got {_short(v)}"
+        ) from exc
     if not math.isfinite(out):
-        raise ScenarioError(f"{source}: {where}: expected a finite number, got {v!r}")
+        raise ScenarioError(f"{source}: {where}: expected a finite number, got {_short(v)}")
     return out
 
 
@@ -168,8 +195,8 @@ def load_scenario(path_or_name: str | os.PathLike[str]) -> Scenario:
     path = resolve(path_or_name, "scenarios")
     src = str(path)
     try:
-        data = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
         raise ScenarioError(f"{src}: cannot read the scenario: {exc}") from exc
     return scenario_from_dict(data, source=src)
 
@@ -217,8 +244,9 @@ def scenario_from_dict(data: Any, source: str = "<scenario>") -> Scenario:
         raise ScenarioError(f"{source}: field 'world.start_pose': give the start pose in 'start' instead")
     try:
         world = WorldConfig.from_dict({**wd, "start_pose": start}, source=f"{source}: world")
-    except (TypeError, ValueError) as exc:
-        raise ScenarioError(str(exc)) from exc
+    except (TypeError, ValueError, OverflowError) as exc:
+        msg = str(exc)
+        raise ScenarioError(msg if source in msg else f"{source}: world: {msg}") from exc
     scene_cfg = data["scene"]
     if not isinstance(scene_cfg, dict):
         raise ScenarioError(f"{source}: field 'scene': expected a scene mapping, got {scene_cfg!r}")
@@ -243,11 +271,10 @@ def scenario_from_dict(data: Any, source: str = "<scenario>") -> Scenario:
         if not probe.contains_free(x, y, margin):
             raise ScenarioError(
                 f"{source}: field {label!r}: ({x:.3f}, {y:.3f}) m is not free floor at least {margin} m "
-                "from the "
-                "walls and objects of the scene"
+                "from the walls and objects of the scene"
             )
     desc = data.get("description", "")
-    return Scenario(
+    scenario = Scenario(
         name=name,
         start=start,
         goal=GOAL_POSE,
@@ -260,3 +287,8 @@ def scenario_from_dict(data: Any, source: str = "<scenario>") -> Scenario:
         description=str(desc),
         source=source,
     )
+    try:
+        scenario.camera_path()
+    except FileNotFoundError as exc:
+        raise ScenarioError(f"{source}: field 'camera': {exc}") from exc
+    return scenario

@@ -42,8 +42,27 @@ class SceneConfigError(ValueError):
 # ----------------------------------------------------------------------------- configuration
 
 
+def _short(v: Any, n: int = 60) -> str:
+    try:
+        r = repr(v)
+    except ValueError:  # an int too long to print
+        return "<a very long integer>"
+    return r if len(r) <= n else r[:n] + "..."
+
+
 def _fail(source: str, fieldname: str, expected: str, got: Any) -> SceneConfigError:
-    return SceneConfigError(f"{source}: {fieldname}: expected {expected}, got {got!r}")
+    return SceneConfigError(f"{source}: {fieldname}: expected {expected}, got {_short(got)}")
+
+
+def _finite(e: Any) -> float | None:
+    """``float(e)`` for a finite real number (not a bool), else None."""
+    if isinstance(e, bool) or not isinstance(e, int | float):
+        return None
+    try:
+        f = float(e)
+    except OverflowError:
+        return None
+    return f if math.isfinite(f) else None
 
 
 def _num(d: dict, key: str, source: str, where: str, default: float | None = None) -> float:
@@ -51,34 +70,26 @@ def _num(d: dict, key: str, source: str, where: str, default: float | None = Non
         if default is None:
             raise _fail(source, f"{where}.{key}", "a number (missing)", None)
         return float(default)
-    v = d[key]
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(float(v)):
-        raise _fail(source, f"{where}.{key}", "a finite number", v)
-    return float(v)
+    f = _finite(d[key])
+    if f is None:
+        raise _fail(source, f"{where}.{key}", "a finite number", d[key])
+    return f
 
 
 def _interval(d: dict, key: str, source: str, where: str) -> tuple[float, float]:
     v = d.get(key)
-    if (
-        not isinstance(v, list | tuple)
-        or len(v) != 2
-        or any(isinstance(e, bool) or not isinstance(e, int | float) for e in v)
-        or not float(v[0]) < float(v[1])
-    ):
-        raise _fail(source, f"{where}.{key}", "[min, max] with min < max (m)", v)
-    return float(v[0]), float(v[1])
+    f = [_finite(e) for e in v] if isinstance(v, list | tuple) else []
+    if len(f) != 2 or None in f or not f[0] < f[1]:
+        raise _fail(source, f"{where}.{key}", "[min, max] of finite numbers with min < max (m)", v)
+    return f[0], f[1]
 
 
 def _vec(d: dict, key: str, n: int, source: str, where: str) -> tuple[float, ...]:
     v = d.get(key)
-    if (
-        not isinstance(v, list | tuple)
-        or len(v) != n
-        or any(isinstance(e, bool) or not isinstance(e, int | float) for e in v)
-        or not all(math.isfinite(float(e)) for e in v)
-    ):
-        raise _fail(source, f"{where}.{key}", f"a list of {n} numbers", v)
-    return tuple(float(e) for e in v)
+    f = [_finite(e) for e in v] if isinstance(v, list | tuple) else []
+    if len(f) != n or None in f:
+        raise _fail(source, f"{where}.{key}", f"a list of {n} finite numbers", v)
+    return tuple(f)
 
 
 def _check_keys(d: Any, allowed: set[str], source: str, where: str) -> dict:
@@ -418,8 +429,8 @@ class Scene:
         """From a YAML file holding a scene mapping (or a scenario with a ``scene:`` section)."""
         p = Path(path)
         try:
-            data = yaml.safe_load(p.read_text())
-        except (OSError, yaml.YAMLError) as exc:
+            data = yaml.safe_load(p.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
             raise SceneConfigError(f"{p}: cannot read a scene: {exc}") from exc
         if isinstance(data, dict) and "scene" in data:
             data = data["scene"]

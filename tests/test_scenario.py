@@ -46,6 +46,9 @@ def test_names_resolve_in_the_configured_folder(tmp_path, monkeypatch):
     data = yaml.safe_load((SCENARIOS / "close_start.yaml").read_text())
     data["name"] = "mine"
     (tmp_path / "scenarios" / "mine.yaml").write_text(yaml.safe_dump(data))
+    (tmp_path / "cameras").mkdir()
+    cam = (SCENARIOS.parent / "cameras" / "sim_paraboloid_640.yaml").read_text()
+    (tmp_path / "cameras" / "sim_paraboloid_640.yaml").write_text(cam)
     monkeypatch.setenv("OMNISERVO_CONFIG", str(tmp_path))
     assert load_scenario("mine").name == "mine"
     with pytest.raises(FileNotFoundError, match="known: mine"):
@@ -64,6 +67,7 @@ def base() -> dict:
         ({"start": [1, "__import__('os')", 0]}, "start[1]"),
         ({"goal": [1, 0, "pi/2"]}, "goal"),
         ({"camera": 5}, "camera"),
+        ({"camera": "no_such_camera"}, "field 'camera'"),
         ({"frame_rate": 0}, "frame_rate"),
         ({"frame_rate": "fast"}, "frame_rate"),
         ({"world": {"wheel_base": -1}}, "world"),
