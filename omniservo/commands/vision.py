@@ -144,7 +144,8 @@ def _estimate_impl(args: argparse.Namespace) -> int:
 
 
 def _draw(out: str, goal_img, camera, m) -> None:
-    """Matches (goal: cross, current: circle, joined) and epipolar conics over the goal image."""
+    """Matches (goal: cross; current, rotated into the goal's orientation: circle; joined) and the
+    epipolar conics through the epipole over the goal image (the paper's Fig. 11)."""
     import cv2
     import numpy as np
 
@@ -155,7 +156,7 @@ def _draw(out: str, goal_img, camera, m) -> None:
     good = np.isfinite(m.e_goal).all()
     if good and len(m.goal_px):
         rays, ok = lift_body(camera, m.goal_px)
-        step = max(1, len(rays) // 40)
+        step = max(1, len(rays) // 25)
         for r in rays[ok][::step]:
             try:
                 px, valid = epipolar.epipolar_conic_px(camera, m.e_goal, r)
@@ -170,21 +171,29 @@ def _draw(out: str, goal_img, camera, m) -> None:
                 if run.size >= 2:
                     cv2.polylines(img, [px[run].round().astype(np.int32).reshape(-1, 1, 2)], False,
                                   (200, 120, 0), 1, cv2.LINE_AA)
-        for e, col in ((m.e_goal, (0, 0, 255)), (-np.asarray(m.e_goal), (0, 128, 255))):
-            p, v = camera.project_body(np.asarray(e, float).reshape(1, 3))
-            if v[0]:
-                cv2.drawMarker(img, tuple(int(round(c)) for c in p[0]), col, cv2.MARKER_DIAMOND, 14, 2)
-    for g, c in zip(m.goal_px, m.current_px, strict=True):
+    # current features with the rotation removed (R^T x2, goal orientation): they lie on their conics
+    cur = m.current_px
+    if len(cur) and np.isfinite(m.R).all():
+        rays_c, okc = lift_body(camera, cur)
+        px, okp = camera.project_body(rays_c @ np.asarray(m.R))
+        cur = np.where((okc & okp)[:, None], px, cur)
+    for g, c in zip(m.goal_px, cur, strict=True):
         gi = (int(round(g[0])), int(round(g[1])))
         ci = (int(round(c[0])), int(round(c[1])))
         cv2.line(img, gi, ci, (0, 255, 255), 1, cv2.LINE_AA)
         cv2.circle(img, ci, 3, (0, 255, 0), 1, cv2.LINE_AA)
         cv2.drawMarker(img, gi, (0, 0, 255), cv2.MARKER_CROSS, 6, 1)
+    if good:
+        for e, col in ((m.e_goal, (0, 0, 255)), (-np.asarray(m.e_goal), (255, 0, 255))):
+            p, v = camera.project_body(np.asarray(e, float).reshape(1, 3))
+            if v[0]:
+                cv2.drawMarker(img, tuple(int(round(c)) for c in p[0]), col, cv2.MARKER_DIAMOND, 18, 2)
     label = f"{m.quality}  inliers {m.inliers}"
     if math.isfinite(m.y1):
         label += f"  y1 {math.degrees(m.y1):+.1f}  y2 {math.degrees(m.y2):+.1f} deg"
     cv2.putText(img, label, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
-    cv2.putText(img, "x goal  o current  - epipolar conics  <> epipole", (8, img.shape[0] - 10),
+    cv2.putText(img, "x goal  o current (rotation removed)  - epipolar conics  <> epipole (red) and antipode",
+                (8, img.shape[0] - 10),
                 cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
     if not cv2.imwrite(str(out), img):
         raise OSError(f"{out}: cannot write the picture")
