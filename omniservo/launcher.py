@@ -104,6 +104,7 @@ class Launcher:
         self.port = free_port(host)
         self.endpoint = f"tcp/{host}:{self.port}"
         self.bus = Bus(BusConfig(run_id=run_id, listen=(self.endpoint,)))
+        (self.run_dir / "bus.txt").write_text(f"{self.endpoint} {run_id}\n")  # for `omniservo stop --run-dir`
         self.procs: dict[str, ProcState] = {}
         self._lock = threading.Lock()
         self.failure: Failure | None = None

@@ -408,8 +408,11 @@ def summary_table(s: dict[str, Any]) -> str:
         ("heading error", f"{num(s['final_heading_error_deg'], '.3f')}°"),
         ("time", f"{num(s['time_s'], '.1f')} s"),
         ("path length", f"{num(s['path_length_m'], '.3f')} m"),
-        ("frames", f"{s['frames_processed']} processed, {s['frames_dropped']} dropped "
-                   f"({s['frames_rendered']} rendered)"),
+        (
+            "frames",
+            f"{s['frames_processed']} processed, {s['frames_dropped']} dropped "
+            f"({s['frames_rendered']} rendered)",
+        ),
         ("commands sent", str(s["commands_sent"])),
         ("log", s["log"]),
         ("report", str(s.get("report") or s.get("report_error") or "-")),
@@ -420,3 +423,119 @@ def summary_table(s: dict[str, Any]) -> str:
 
 def options_with(opts: SilOptions, **kw: Any) -> SilOptions:
     return dataclasses.replace(opts, **kw)
+
+
+# ----------------------------------------------------------------------------------------------------
+# ``omniservo sim`` with no sub-command
+# ----------------------------------------------------------------------------------------------------
+
+
+def add_run_arguments(p) -> None:
+    """The options of the main SIL run (``omniservo sim [...]``)."""
+    p.add_argument(
+        "--scenario",
+        default="paper_section6",
+        help="scenario name (config/scenarios/) or file (default paper_section6)",
+    )
+    p.add_argument(
+        "--base",
+        choices=tuple(BASES),
+        default="pioneer",
+        help="fake base: pioneer (ARCOS on a pseudo-terminal) or mavlink (UDP); default pioneer",
+    )
+    p.add_argument(
+        "--start",
+        type=float,
+        nargs=3,
+        metavar=("X", "Y", "THETA"),
+        help="start pose in the paper's frame (m, m, rad), overriding the scenario's",
+    )
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
+    p.add_argument("--viz", action="store_true", help="live view: a Foxglove WebSocket server while it runs")
+    p.add_argument("--out", metavar="DIR", help="run folder (default runs/<run id>)")
+    p.add_argument("--timeout", type=float, default=120.0, help="s of servoing before giving up (120)")
+    p.add_argument("--pos-tol", type=float, default=0.02, help="m, final position error counted as reached")
+    p.add_argument(
+        "--heading-tol-deg", type=float, default=1.0, help="deg, final heading error counted as reached"
+    )
+    p.add_argument("--controller", default="robust", help="controller configuration (default robust)")
+    p.add_argument(
+        "--controller-set",
+        action="append",
+        default=None,
+        metavar="KEY=VALUE",
+        help="controller overrides (default: heading_tol_deg=0.5)",
+    )
+    p.add_argument("--no-report", action="store_true", help="skip the report at the end")
+
+
+def run_command(args) -> int:
+    """``omniservo sim``: one SIL run with a live progress line, a summary table, the log and the report."""
+    import sys
+
+    opts = SilOptions(
+        scenario=args.scenario,
+        base=args.base,
+        start=tuple(args.start) if args.start else None,
+        out_dir=args.out,
+        controller=args.controller,
+        timeout=args.timeout,
+        pos_tol=args.pos_tol,
+        heading_tol_deg=args.heading_tol_deg,
+        report=not args.no_report,
+    )
+    if args.controller_set is not None:
+        opts.controller_set = list(args.controller_set)
+    tty = sys.stderr.isatty()
+    last = [0.0]
+
+    def progress(line: str) -> None:
+        if tty:
+            sys.stderr.write("\r" + line + "\x1b[K")
+            sys.stderr.flush()
+        elif time.monotonic() - last[0] >= 2.0:
+            last[0] = time.monotonic()
+            print(line, file=sys.stderr, flush=True)
+
+    try:
+        run = SilRun(opts, progress=progress)
+        print(
+            f"omniservo sim: {opts.scenario} on the {opts.base} fake, run folder {run.out}", file=sys.stderr
+        )
+        run.prepare()
+        viz = None
+        if args.viz:
+            from omniservo.viz import LiveView
+
+            viz = LiveView(run.run_id)
+            print(f"omniservo sim: live view at {viz.url}", file=sys.stderr)
+        try:
+            summary = run.run()
+        finally:
+            if viz is not None:
+                viz.close()
+    except (FileNotFoundError, ValueError) as e:
+        print(f"omniservo sim: {e}", file=sys.stderr)
+        return 2
+    if tty:
+        sys.stderr.write("\n")
+    if summary.get("failure"):
+        f = summary["failure"]
+        print(f"omniservo sim: FAILED: process {f['process']!r} {f['reason']}", file=sys.stderr)
+        if f.get("log_tail"):
+            print("  " + f["log_tail"].replace("\n", "\n  "), file=sys.stderr)
+    if args.json:
+        print(json.dumps(_jsonable(summary)))
+    else:
+        print(summary_table(summary))
+    return 0 if summary["reached"] else 1
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {k: _jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    return v

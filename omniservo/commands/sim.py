@@ -2,7 +2,8 @@
 
 Sub-commands: ``sim base pioneer|mavlink`` (a fake base on its own, see ``sim_hw.cli``) and, when the
 renderer is installed, ``sim camera`` (one rendered frame, ``sim_hw.render_cli``). With no
-sub-command it prints its help.
+sub-command it runs the whole system in SIL (``omniservo.sil``: fake base, fake camera, vision,
+controller, driver and recorder processes) and reports.
 """
 
 from __future__ import annotations
@@ -25,8 +26,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     if importlib.util.find_spec("sim_hw.render_cli") is not None:
         importlib.import_module("sim_hw.render_cli").register_camera(sim_sub)
 
+    from omniservo.sil import add_run_arguments, run_command
+
+    add_run_arguments(p)  # ``omniservo sim`` with no sub-command: the main SIL run
+
     def run(args: argparse.Namespace) -> int:
-        p.print_help()
-        return 2
+        return run_command(args)
 
     p.set_defaults(func=run)

@@ -20,7 +20,11 @@ NAME = "camera"
 
 def build_parser():
     p = parser(NAME, __doc__.split("\n\n")[0])
-    p.add_argument("--scenario", required=True, help="scenario name or file (config/scenarios/)")
+    p.add_argument("--scenario", help="SIL: scenario name or file (config/scenarios/) to render")
+    p.add_argument(
+        "--source", help="real camera instead: /dev/videoN, an index, a video file or image folder"
+    )
+    p.add_argument("--fps", type=float, default=15.0, help="--source: frame rate for folders (15)")
     p.add_argument("--rate", type=float, help="frame rate, Hz (default: the scenario's frame_rate)")
     p.add_argument(
         "--format", choices=("png", "jpeg"), default="png", help="encoding (default png, lossless)"
@@ -41,7 +45,54 @@ def encode_image(img, fmt: str, jpeg_quality: int = 90) -> bytes:
     return buf.tobytes()
 
 
+def run_source(args) -> int:
+    """A real camera (or a recorded video / image folder): frames as they come, stamped at capture."""
+    from vision.sources import SourceError, SourceStalled, open_source
+
+    src = open_source(args.source, fps=args.fps)
+    node = Node(NAME, args)
+    node.log(f"camera {args.source}")
+    frames = stalls = 0
+    node.heartbeat("running", force=True)
+    try:
+        while not node.stop.is_set():
+            try:
+                f = src.read(0.5)
+            except SourceStalled as e:
+                stalls += 1
+                node.log(f"camera stalled: {e}", level=30)
+                node.heartbeat()
+                continue
+            except SourceError as e:
+                node.log(f"camera failed: {e}", level=40)
+                return 1
+            if f is None:
+                node.log("end of the source")
+                break
+            node.bus.send(
+                "camera/image",
+                M.Frame,
+                stamp=f.stamp_ns,
+                format=args.format,
+                data=encode_image(f.image, args.format, args.jpeg_quality),
+            )
+            frames += 1
+            node.counters.update(
+                frames=frames, dropped=float(getattr(src.stats, "dropped", 0)), stalls=stalls
+            )
+            node.heartbeat()
+    finally:
+        src.close()
+        node.log(f"stopping ({node.stop_reason or 'end'}) after {frames} frames")
+        node.close()
+    return 0
+
+
 def run(args) -> int:
+    if args.source:
+        return run_source(args)
+    if not args.scenario:
+        raise SystemExit(f"{NAME}: give --scenario (SIL rendering) or --source (a real camera)")
     from sim_hw.camera_faults import CameraFaultInjector
     from sim_hw.omnicam import OmniRenderer
     from sim_hw.scenario import load_scenario

@@ -1,0 +1,58 @@
+"""``omniservo stop``: emergency stop of a running run (the ``estop`` topic: ARCOS E_STOP / MAVLink disarm).
+
+The driver process latches the e-stop: zero velocity until it is restarted. Give the run's id and the
+launcher's bus endpoint (printed when the run starts, and in ``<run folder>/bus.txt``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "stop", help="emergency-stop a running run (E_STOP / disarm)", description=__doc__.split("\n\n")[0]
+    )
+    p.add_argument("--run-id", required=True, help="the run's id")
+    p.add_argument("--connect", default=None, help="the launcher's bus endpoint (e.g. tcp/127.0.0.1:7447)")
+    p.add_argument("--run-dir", help="a run folder: read the endpoint and run id from its bus.txt")
+    p.add_argument("--reason", default="omniservo stop", help="why (logged)")
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from omniservo import messages as M
+    from omniservo.bus import BusError, open_bus
+
+    endpoint = args.connect
+    if args.run_dir and not endpoint:
+        f = Path(args.run_dir) / "bus.txt"
+        try:
+            endpoint = f.read_text().split()[0]
+        except (OSError, IndexError):
+            print(f"omniservo stop: cannot read the endpoint from {f}", file=sys.stderr)
+            return 2
+    if not endpoint:
+        print("omniservo stop: give --connect ENDPOINT or --run-dir DIR", file=sys.stderr)
+        return 2
+    try:
+        bus = open_bus(args.run_id, connect=[endpoint])
+    except BusError as e:
+        print(f"omniservo stop: {e}", file=sys.stderr)
+        return 2
+    try:
+        if not bus.wait_for_peers(1, timeout=3.0):
+            print(f"omniservo stop: nobody on {endpoint}", file=sys.stderr)
+            return 1
+        time.sleep(0.3)  # let the subscriptions propagate
+        for _ in range(5):  # a few times: one lost sample must not leave the robot moving
+            bus.send("estop", M.EStop, engage=True, source="omniservo stop", reason=args.reason)
+            time.sleep(0.05)
+        print(f"omniservo stop: e-stop sent to run {args.run_id} on {endpoint}")
+        return 0
+    finally:
+        bus.close()
