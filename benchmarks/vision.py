@@ -9,9 +9,9 @@ tracked and inliers per frame, how often the pipeline went back to matching agai
 y1/y2 errors against the true poses. A second table compares the detectors (ORB, AKAZE, SIFT) on single
 frames (detect + match + estimate from scratch) at fixed poses 0.3-4 m from the goal.
 
-Stage times are wall-clock; "total (CPU)" is the CPU time the frame took on its thread, which is what
-one free core would need (the wall times grow when other processes share the machine: the load average
-is printed with the results).
+Stage times are the CPU time of the pipeline's thread (what one free core needs per frame);
+"total (wall)" is the wall-clock time, which grows when other processes share the machine (the load
+average is printed with the results). The detector table gives CPU times too.
 
 OpenCV and the BLAS run on one thread (cv2.setNumThreads(1), *_NUM_THREADS=1).
 """
@@ -86,13 +86,14 @@ def run_sequence(size: int, n: int) -> dict:
     goal = GoalImage.from_image(goal_img, camera)
     t_goal = time.perf_counter() - t0
     pipe = VisionPipeline(camera, goal)
+    pipe.clock = time.thread_time  # stage times in CPU seconds of this thread
     pipe.process(frames[0], 0)  # warm-up (first call allocates)
     pipe.reset()
     rows = []
     for k, (img, pose) in enumerate(zip(frames, poses, strict=True)):
-        c0 = time.thread_time()
+        w0 = time.perf_counter()
         m = pipe.process(img, k)
-        m.timings_s["total (CPU)"] = time.thread_time() - c0
+        m.timings_s["total (wall)"] = time.perf_counter() - w0
         y1t, y2t = true_outputs(*pose)
         e = (abs(wrap(m.y1 - y1t)), abs(wrap(m.y2 - y2t))) if math.isfinite(m.y1) else (math.nan, math.nan)
         rows.append((m.timings_s, m.n_tracks, m.inliers, m.redetected, m.quality, e, math.hypot(*pose[:2])))
@@ -104,7 +105,7 @@ def run_sequence(size: int, n: int) -> dict:
 def sequence_table(results: dict[int, dict]) -> str:
     lines = ["| image | stage | median ms | p95 ms | max ms |", "|---|---|---|---|---|"]
     for size, res in results.items():
-        for stage in ("track", "match", "estimate", "total", "total (CPU)"):
+        for stage in ("track", "match", "estimate", "total", "total (wall)"):
             v = [r[0][stage] * 1e3 for r in res["rows"]]
             h = f"{size}×{size * 3 // 4}"
             lines.append(f"| {h} | {stage} | {np.median(v):.1f} | {pct(v, 95):.1f} | {max(v):.1f} |")
@@ -150,12 +151,14 @@ def detector_table(n_per_distance: int = 4) -> str:
     for det in ("orb", "akaze", "sift"):
         print(f"  detectors: {det} ...", file=sys.stderr, flush=True)
         cfg = PipelineConfig(features=FeatureConfig(detector=det))
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         goal = GoalImage.from_image(goal_img, camera, cfg)
-        t_goal = time.perf_counter() - t0
+        t_goal = time.thread_time() - t0
         times, matches, ratio, far, near = [], [], [], [], []
         for pose, img in cases:
-            m = VisionPipeline(camera, goal, cfg).process(img, 0)
+            pipe = VisionPipeline(camera, goal, cfg)
+            pipe.clock = time.thread_time
+            m = pipe.process(img, 0)
             times.append(m.timings_s["total"] * 1e3)
             matches.append(m.n_tracks)
             ratio.append(m.inliers / max(m.n_tracks, 1))

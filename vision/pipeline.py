@@ -340,6 +340,8 @@ class VisionPipeline:
         self._frames_since_seed = 0
         self.frames = 0
         self.redetections = 0
+        #: the clock of the stage timings (wall clock; a benchmark may set ``time.thread_time`` for CPU time)
+        self.clock = time.perf_counter
 
     def reset(self) -> None:
         """Forget the tracks: the next frame is matched to the goal afresh."""
@@ -358,7 +360,8 @@ class VisionPipeline:
         """The measurement for one frame (uint8 grey/BGR of the camera's size) taken at ``stamp_ns``."""
         from vision import epipolar as ep
 
-        t0 = time.perf_counter()
+        clock = self.clock
+        t0 = clock()
         gray = to_gray(image)
         _check_size(gray, self.camera, "frame")
         c = self.config
@@ -366,7 +369,7 @@ class VisionPipeline:
 
         # 1. track
         pts, ids = self.tracker.track(gray)
-        t1 = time.perf_counter()
+        t1 = clock()
 
         # 2. match to the goal when the tracks thin out
         redetected = False
@@ -403,7 +406,7 @@ class VisionPipeline:
                 keep = status >= 0
                 self.tracker.replace(pts[keep], ids[keep], ages=self.tracker.ages[keep])
                 pts, ids = self.tracker.pts, self.tracker.ids
-        t2 = time.perf_counter()
+        t2 = clock()
 
         # 3. estimate
         n_tracks = len(ids)
@@ -419,7 +422,7 @@ class VisionPipeline:
                 pose = None
             if pose is not None and pose.n_inliers >= 3 and np.all(np.isfinite(pose.t)):
                 meas = self._measure(stamp_ns, pose, rays_g, rays_c, sel, pts, ids, n_tracks, redetected, ep)
-        t3 = time.perf_counter()
+        t3 = clock()
         meas.timings_s = {"track": t1 - t0, "match": t2 - t1, "estimate": t3 - t2, "total": t3 - t0}
         meas.latency_s = t3 - t0
         return meas
