@@ -67,10 +67,10 @@ class ControllerConfig:
     y2_step: float = 0.3  #: step 1 moves y2 by at most this fraction of itself per measurement period
     y2_tol_deg: float = 0.3  #: step 1 ends when |y2| is below this (then align in place)
     heading_tol_deg: float = 0.1  #: align ends when |y1 - y2| is below this
-    k_heading: float = 1.5  #: 1/s, heading gain in step 2
-    lateral_gain: float = 2.5  #: step 2 steers the heading to -lateral_gain * y2 (> 1 converges)
+    k_heading: float = 3.0  #: 1/s, heading gain in step 2
+    lateral_gain: float = 1.5  #: step 2 steers the heading to -lateral_gain * y2 (> 1 converges)
     lateral_max_deg: float = 8.0  #: bound of that heading offset
-    steer_min_s: float = 0.03  #: rad, below this s the epipoles are not used for steering
+    steer_min_s: float = 0.015  #: rad, below this s the epipoles are not used for steering
     s_flip_margin: float = 3.0e-3  #: rad, s above its minimum by this (+ 30 %) = moving away
     max_flips: int = 2
     done_count: int = 3  #: consecutive measurements below tolerance needed to stop
@@ -100,7 +100,12 @@ _INTS = {"beta", "gamma", "max_flips", "done_count", "max_refinements"}
 def _num(where: str, key: str, v: Any, positive: bool, allow_inf: bool = False) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise ControllerConfigError(f"{where}: field {key!r} must be a number, got {v!r}")
-    f = float(v)
+    try:
+        f = float(v)
+    except OverflowError:
+        raise ControllerConfigError(
+            f"{where}: field {key!r} must be finite, got an integer of {len(str(abs(v)))} digits"
+        ) from None
     if math.isnan(f) or (math.isinf(f) and not allow_inf):
         raise ControllerConfigError(f"{where}: field {key!r} must be finite, got {v!r}")
     if positive and not f > 0:
@@ -197,7 +202,7 @@ def load_controller_config(
             p = _resolve(path_or_dict)
         try:
             data = yaml.safe_load(p.read_text())
-        except yaml.YAMLError as exc:
+        except (yaml.YAMLError, ValueError) as exc:  # ValueError: not UTF-8, or an integer of > 4300 digits
             raise ControllerConfigError(f"{p}: not valid YAML: {exc}") from exc
         cfg = config_from_dict(data if data is not None else {}, where=str(p))
     return cfg.with_limits(limits) if limits is not None else cfg

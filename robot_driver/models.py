@@ -68,8 +68,10 @@ def _get(d: dict, key: str, where: str, kind: type, default: Any = ...) -> Any:
         return default
     v = d[key]
     if kind is float:
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            raise ConfigError(f"{where}: field {key!r} must be a finite number, got {v!r}")
+        if isinstance(v, bool) or not isinstance(v, int | float) or abs(v) > 1e300 or not math.isfinite(v):
+            big = isinstance(v, int) and not isinstance(v, bool) and abs(v) > 1e300
+            shown = f"an integer of {len(str(abs(v)))} digits" if big else repr(v)
+            raise ConfigError(f"{where}: field {key!r} must be a finite number, got {shown}")
         return float(v)
     if kind is int:
         if isinstance(v, bool) or not isinstance(v, int):
@@ -107,7 +109,7 @@ def load_base_config(name_or_path: str | os.PathLike[str]) -> BaseConfig:
     path = resolve_config(name_or_path, "bases")
     try:
         doc = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as e:
+    except (yaml.YAMLError, ValueError) as e:  # ValueError: not UTF-8, or an integer of > 4300 digits
         raise ConfigError(f"{path}: not valid YAML: {e}") from None
     return parse_base_config(doc, path)
 

@@ -319,7 +319,11 @@ class UnifiedCamera:
 def _num(path: Path, where: str, value: Any, *, positive: bool = False, nonneg: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise CalibrationError(f"{path}: field {where!r}: expected a number, got {value!r}")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:
+        raise CalibrationError(f"{path}: field {where!r}: expected a finite number, got an integer of "
+                               f"{len(str(abs(value)))} digits") from None
     if not math.isfinite(v):
         raise CalibrationError(f"{path}: field {where!r}: expected a finite number, got {value!r}")
     if positive and v <= 0:
@@ -330,9 +334,12 @@ def _num(path: Path, where: str, value: Any, *, positive: bool = False, nonneg: 
 
 
 def _int(path: Path, where: str, value: Any) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or float(value) != int(value) \
-            or int(value) < 0:
-        raise CalibrationError(f"{path}: field {where!r}: expected a non-negative integer, got {value!r}")
+    whole = isinstance(value, int) or (isinstance(value, float) and value.is_integer())
+    if isinstance(value, bool) or not whole or not 0 <= value < 2**31:
+        shown = f"an integer of {len(str(abs(value)))} digits" if isinstance(value, int) and value >= 2**31 \
+            else repr(value)
+        raise CalibrationError(f"{path}: field {where!r}: expected a non-negative integer (below 2^31), "
+                               f"got {shown}")
     return int(value)
 
 
@@ -433,7 +440,7 @@ def _from_opencv(path: Path) -> UnifiedCamera:
 
     try:
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except cv2.error as exc:  # pragma: no cover - depends on the parser's message
+    except (cv2.error, SystemError) as exc:  # the parser's error; SystemError on a NUL byte
         raise CalibrationError(f"{path}: not a readable OpenCV FileStorage file: {exc}") from exc
     if not fs.isOpened():
         raise CalibrationError(f"{path}: not a readable OpenCV FileStorage file")
@@ -472,6 +479,8 @@ def _from_opencv(path: Path) -> UnifiedCamera:
             return _int(path, key, node.real())
 
         w, h = size("image_width"), size("image_height")
+    except cv2.error as exc:  # a node of the wrong kind (a sequence where a map is expected, ...)
+        raise CalibrationError(f"{path}: not an OpenCV omnidir calibration: {exc}") from exc
     finally:
         fs.release()
     if K[0, 0] <= 0 or K[1, 1] <= 0:

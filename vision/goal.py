@@ -84,6 +84,24 @@ def save_goal(folder: str | os.PathLike[str], image: np.ndarray, camera, *, stam
     return folder
 
 
+MAX_PIXELS = 1 << 26  #: the largest goal image decoded when the calibration gives no size (64 Mpx)
+
+
+def _check_png_size(img_path: Path, camera) -> None:
+    """Refuse a PNG whose header promises another size than the calibration's (or more than
+    :data:`MAX_PIXELS`) before decoding it: a small compressed file can expand to gigabytes."""
+    with open(img_path, "rb") as f:
+        head = f.read(24)
+    if len(head) < 24 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+        return  # not a PNG: the decoder decides
+    w, h = int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+    cw, ch = int(camera.width), int(camera.height)
+    if cw and ch and (w, h) != (cw, ch):
+        raise GoalError(f"{img_path}: image is {w}x{h} but the calibration is {cw}x{ch}")
+    if w * h > MAX_PIXELS:
+        raise GoalError(f"{img_path}: image header says {w}x{h} pixels, more than {MAX_PIXELS}")
+
+
 def load_goal(folder: str | os.PathLike[str]) -> GoalRecord:
     """Read a goal folder; :class:`GoalError` naming the file and field for anything missing or wrong."""
     import cv2
@@ -102,23 +120,29 @@ def load_goal(folder: str | os.PathLike[str]) -> GoalRecord:
         raise GoalError(f"{meta_path}: missing (not a goal folder? create one with 'omniservo goal capture')")
     try:
         meta = yaml.safe_load(meta_path.read_text(encoding="utf-8"))
-    except (OSError, yaml.YAMLError) as exc:
+    except (OSError, yaml.YAMLError, ValueError) as exc:  # ValueError: not UTF-8
         raise GoalError(f"{meta_path}: not readable YAML: {exc}") from exc
     if not isinstance(meta, dict):
         raise GoalError(f"{meta_path}: expected a mapping")
     if meta.get("format") != FORMAT:
         raise GoalError(f"{meta_path}: field 'format': expected {FORMAT!r}, got {meta.get('format')!r}")
-    img_path = folder / str(meta.get("image", IMAGE_FILE))
-    cam_path = folder / str(meta.get("camera", CAMERA_FILE))
+    for key, default in (("image", IMAGE_FILE), ("camera", CAMERA_FILE)):
+        name = meta.get(key, default)
+        if not isinstance(name, str) or not name or Path(name).name != name or name in (".", ".."):
+            raise GoalError(f"{meta_path}: field {key!r}: expected a file name inside the goal folder, "
+                            f"got {name!r}")
+    img_path = folder / meta.get("image", IMAGE_FILE)
+    cam_path = folder / meta.get("camera", CAMERA_FILE)
     if not img_path.is_file():
         raise GoalError(f"{img_path}: missing goal image")
-    image = cv2.imread(str(img_path), cv2.IMREAD_UNCHANGED)
-    if image is None or image.dtype != np.uint8:
-        raise GoalError(f"{img_path}: not a readable 8-bit image")
     try:
         camera = load_calibration(cam_path)
     except CalibrationError as exc:
         raise GoalError(str(exc)) from exc
+    _check_png_size(img_path, camera)
+    image = cv2.imread(str(img_path), cv2.IMREAD_UNCHANGED)
+    if image is None or image.dtype != np.uint8:
+        raise GoalError(f"{img_path}: not a readable 8-bit image")
     h, w = image.shape[:2]
     if int(camera.width) and int(camera.height) and (w, h) != (int(camera.width), int(camera.height)):
         raise GoalError(f"{img_path}: image is {w}x{h} but {cam_path.name} is "
@@ -132,7 +156,7 @@ def load_goal(folder: str | os.PathLike[str]) -> GoalRecord:
         p = meta["pose"]
         try:
             pose = (float(p["x"]), float(p["y"]), float(p["theta"]))
-        except (TypeError, KeyError, ValueError) as exc:
+        except (TypeError, KeyError, ValueError, OverflowError) as exc:
             raise GoalError(f"{meta_path}: field 'pose': expected x, y, theta numbers, got {p!r}") from exc
         if not all(math.isfinite(v) for v in pose):
             raise GoalError(f"{meta_path}: field 'pose': non-finite value in {pose}")
