@@ -45,6 +45,12 @@ _PIONEER_CONFIGS = {
     "p2ce": "pioneer2ce",
     "p2d8": "pioneer2d8",
 }
+#: Controller settings for SIL runs with real base dynamics (the driver's acceleration limits, ARCOS
+#: quantisation, ~0.1 s frame-to-command latency): a gentler end of step 1 (y2 moves by at most 10 % of
+#: itself per frame: the robot reaches the goal axis slowly enough to stop on it at 0.3 m/s^2), a softer
+#: step 2 gain (k_t 4 m/s per rad: no overshoot of the goal at that deceleration) and a final alignment
+#: tolerance the ARCOS yaw-rate resolution (1 deg/s at k_rot = 2/s) can still correct.
+SIL_CONTROLLER_SET = ("heading_tol_deg=0.5", "y2_step=0.1", "k_t=4")
 WATCHDOG = {"pioneer": 2.0, "mavlink": 3.0}  #: s, the fake bases' own watchdogs
 
 
@@ -63,7 +69,7 @@ class SilOptions:
     controller: str = "robust"
     #: Controller overrides. The final alignment's yaw rate k_rot·err must stay above the base's command
     #: resolution (ARCOS RVEL: 1 deg/s), or the last tenths of a degree are never corrected.
-    controller_set: list[str] = field(default_factory=lambda: ["heading_tol_deg=0.5"])
+    controller_set: list[str] = field(default_factory=lambda: list(SIL_CONTROLLER_SET))
     vision_config: str | None = None
     vision_set: list[str] = field(default_factory=list)
     timeout: float = 120.0  #: s of running before the run counts as failed
@@ -71,6 +77,7 @@ class SilOptions:
     heading_tol_deg: float = 1.0  #: deg
     settle_s: float = 1.0  #: s after "done" before stopping (the robot comes to rest)
     report: bool = True
+    frame_rate: float | None = None  #: Hz; None = the scenario's
     kill_after: tuple[str, float] | None = None  #: (process, s after running): SIGKILL it (fault tests)
 
 
@@ -224,7 +231,8 @@ class SilRun:
                 "omniservo.nodes.simbase_node",
                 ["--scenario", scen, "--base", o.base, "--start", *start, *base_args],
             ),
-            ProcSpec("camera", "omniservo.nodes.camera_node", ["--scenario", scen]),
+            ProcSpec("camera", "omniservo.nodes.camera_node",
+                     ["--scenario", scen] + (["--rate", str(o.frame_rate)] if o.frame_rate else [])),
             ProcSpec("vision", "omniservo.nodes.vision_node", vision),
             ProcSpec(
                 "controller",
@@ -464,7 +472,7 @@ def add_run_arguments(p) -> None:
         action="append",
         default=None,
         metavar="KEY=VALUE",
-        help="controller overrides (default: heading_tol_deg=0.5)",
+        help="controller overrides (default: the SIL set, see omniservo.sil.SIL_CONTROLLER_SET)",
     )
     p.add_argument("--no-report", action="store_true", help="skip the report at the end")
 

@@ -1,0 +1,107 @@
+"""End-to-end loop benchmark in SIL: frame timestamp → command bytes on the serial line.
+
+Runs the whole system (fake Pioneer on a pseudo-terminal, fake camera, vision, controller, driver,
+recorder: real processes on the bus) for ``--seconds`` s of servoing at each frame rate, then reads the
+log: for every new command the driver wrote, ``cmd_sent − cmd_stamp`` (the command's stamp is the frame
+time of the measurement it came from). Also the stages (frame → measurement published, measurement →
+command computed), the loop rate achieved (measurements and commands per second) and the CPU use of every
+process (psutil, % of one core). Prints one table per rate.
+
+    python benchmarks/loop.py [--rates 15 30] [--seconds 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import psutil
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from omniservo.recorder import read_log  # noqa: E402
+from omniservo.sil import SilOptions, SilRun  # noqa: E402
+
+
+def sample_cpu(run: SilRun, stop: threading.Event, out: dict[str, list[float]]) -> None:
+    procs: dict[str, psutil.Process] = {}
+    while not stop.wait(1.0):
+        la = run.launcher
+        if la is None:
+            continue
+        for name, st in list(la.procs.items()):
+            try:
+                if name not in procs:
+                    procs[name] = psutil.Process(st.popen.pid)
+                    procs[name].cpu_percent()
+                else:
+                    out.setdefault(name, []).append(procs[name].cpu_percent())
+            except psutil.Error:
+                pass
+
+
+def pct(a: np.ndarray, q: float) -> float:
+    return float(np.percentile(a, q)) if len(a) else float("nan")
+
+
+def one(rate: float, seconds: float, base: str) -> None:
+    with tempfile.TemporaryDirectory() as td:
+        run = SilRun(SilOptions(base=base, out_dir=td, timeout=seconds, report=False, frame_rate=rate))
+        stop = threading.Event()
+        cpu: dict[str, list[float]] = {}
+        th = threading.Thread(target=sample_cpu, args=(run, stop, cpu), daemon=True)
+        th.start()
+        t0 = time.monotonic()
+        s = run.run()
+        stop.set()
+        wall = time.monotonic() - t0
+        log = read_log(s["log"])
+    status = log.decoded("base/status")
+    seen: dict[int, int] = {}
+    for st in status:
+        if st.cmd_stamp and st.cmd_sent and st.cmd_stamp not in seen:
+            seen[st.cmd_stamp] = st.cmd_sent
+    e2e = np.array([(sent - stamp) * 1e-9 for stamp, sent in seen.items()]) * 1e3
+    meas = log.decoded("vision/measurement")
+    states = log.decoded("controller/state")
+    vis = np.array([m.latency_s for m in meas]) * 1e3
+    ctl = np.array([(c.stamp - c.measurement_stamp) * 1e-9 for c in states if c.measurement_stamp]) * 1e3
+    span = (meas[-1].stamp - meas[0].stamp) * 1e-9 if len(meas) > 1 else float("nan")
+    frames = log.topics.get("camera/image", 0)
+    print(
+        f"\n## {rate:g} Hz frames, 640x480, {base} fake, {seconds:g} s of servoing (wall {wall:.0f} s)"
+    )
+    print(f"{'stage':<40} {'median ms':>10} {'p99 ms':>9} {'n':>6}")
+    for name, a in (
+        ("frame stamp -> command bytes on the wire", e2e),
+        ("frame stamp -> measurement published", vis),
+        ("measurement -> command computed (ctrl)", ctl - 0 if len(ctl) else ctl),
+    ):
+        print(f"{name:<40} {pct(a, 50):>10.1f} {pct(a, 99):>9.1f} {len(a):>6}")
+    print(f"{'frames rendered / s':<40} {frames / span if span else float('nan'):>10.1f}")
+    print(f"{'measurements / s (loop rate)':<40} {len(meas) / span if span else float('nan'):>10.1f}")
+    print(f"{'frames dropped by vision':<40} {s['frames_dropped']:>10d}")
+    print(f"{'process':<40} {'CPU % (median of 1 s samples)':>30}")
+    for name, v in sorted(cpu.items()):
+        print(f"{name:<40} {float(np.median(v[2:] or v)) if v else float('nan'):>10.0f}")
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--rates", type=float, nargs="+", default=[15.0, 30.0], help="frame rates, Hz")
+    p.add_argument("--seconds", type=float, default=20.0, help="s of servoing per rate")
+    p.add_argument("--base", choices=("pioneer", "mavlink"), default="pioneer")
+    a = p.parse_args()
+    print(f"# omniservo loop benchmark ({psutil.cpu_count()} cores, load {psutil.getloadavg()[0]:.1f})")
+    for r in a.rates:
+        one(r, a.seconds, a.base)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

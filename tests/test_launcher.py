@@ -1,0 +1,76 @@
+"""The launcher: real node processes on a real bus; a dead or silent process is named, stop is ordered."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import pytest
+
+from omniservo.launcher import Launcher, ProcSpec
+
+pytestmark = pytest.mark.slow
+
+
+def _specs(tmp_path):
+    return [
+        ProcSpec("recorder", "omniservo.nodes.recorder_node", ["--out", str(tmp_path / "run.mcap")]),
+        ProcSpec("controller", "omniservo.nodes.controller_node", ["--config", "robust"]),
+    ]
+
+
+def _wait_failure(la, timeout):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        f = la.check()
+        if f is not None:
+            return f, time.monotonic()
+        time.sleep(0.02)
+    return None, time.monotonic()
+
+
+def test_a_killed_process_is_named_and_the_rest_stop_in_order(tmp_path):
+    with Launcher("launch-kill", tmp_path, startup_timeout=60) as la:
+        for s in _specs(tmp_path):
+            la.start(s)
+        assert la.wait_running() is None
+        assert (tmp_path / "bus.txt").read_text().split() == [la.endpoint, "launch-kill"]
+        assert la.check() is None
+        os.kill(la.procs["controller"].popen.pid, signal.SIGKILL)
+        t_kill = time.monotonic()
+        failure, t_seen = _wait_failure(la, 5.0)
+        assert failure is not None and failure.process == "controller"
+        assert "SIGKILL" in failure.reason
+        assert t_seen - t_kill < 1.0
+        lines = la.stop(str(failure))
+    assert lines[0].startswith("controller: already exited")
+    assert lines[-1].startswith("recorder: stopped")  # the recorder last, by SIGTERM, cleanly
+    assert la.procs["recorder"].popen.returncode == 0
+
+
+def test_a_process_that_stops_publishing_is_a_failure(tmp_path):
+    with Launcher("launch-stall", tmp_path, startup_timeout=60, heartbeat_timeout=1.0) as la:
+        for s in _specs(tmp_path):
+            la.start(s)
+        assert la.wait_running() is None
+        pid = la.procs["controller"].popen.pid
+        os.kill(pid, signal.SIGSTOP)  # alive, but silent
+        try:
+            failure, _ = _wait_failure(la, 5.0)
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        assert failure is not None and failure.process == "controller"
+        assert "stopped publishing" in failure.reason
+        la.stop(str(failure))
+    assert la.procs["controller"].popen.returncode == 0  # SIGTERM after SIGCONT: an orderly exit
+
+
+def test_a_process_that_cannot_start_is_reported_with_its_log(tmp_path):
+    with Launcher("launch-bad", tmp_path, startup_timeout=30) as la:
+        la.start(ProcSpec("controller", "omniservo.nodes.controller_node", ["--config", "no_such_config"]))
+        failure = la.wait_running()
+        la.stop()
+    assert failure is not None and failure.process == "controller"
+    assert "exited with status 1" in failure.reason
+    assert "no_such_config" in failure.log_tail

@@ -1,0 +1,151 @@
+"""Software-in-the-loop: the whole system as real processes, a real pseudo-terminal / UDP socket, rendered
+images; the paper's Section VI start must reach the goal. Ground truth comes from the fake base's world."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from omniservo.bus import free_port, open_bus
+from omniservo.recorder import read_log
+from omniservo.replay import publish
+from omniservo.sil import SilOptions, SilRun
+
+pytestmark = [pytest.mark.slow, pytest.mark.sil]
+
+POS_TOL = 0.02  #: m (the paper's experiment: about 2 cm)
+HEADING_TOL = math.radians(1.0)
+
+
+@pytest.fixture(scope="module")
+def pioneer_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sil_pioneer")
+    summary = SilRun(SilOptions(base="pioneer", out_dir=str(out), timeout=90.0, report=True)).run()
+    return summary
+
+
+def _assert_reached(s):
+    assert s["failure"] is None, s["failure"]
+    assert s["outcome"] == "done"
+    assert s["final_position_error_m"] <= POS_TOL
+    assert s["final_heading_error_rad"] <= HEADING_TOL
+    assert s["reached"] is True
+    assert s["frames_processed"] > 50 and s["commands_sent"] > 50
+    assert s["path_length_m"] > 2.0  # sqrt(2)^2 away: it really drove
+
+
+def test_paper_start_reaches_the_goal_through_the_pioneer_pty(pioneer_run):
+    _assert_reached(pioneer_run)
+    assert all(
+        ln.split(":")[0] in ("driver", "controller", "vision", "camera", "simbase", "recorder")
+        for ln in pioneer_run["stop"]
+    )
+    assert pioneer_run["stop"][0].startswith("driver:")  # the base is stopped first
+
+
+def test_the_log_opens_and_holds_every_topic(pioneer_run):
+    log = read_log(pioneer_run["log"])
+    assert not log.truncated
+    for topic in (
+        "camera/image",
+        "vision/measurement",
+        "controller/cmd_vel",
+        "controller/state",
+        "base/odom",
+        "base/status",
+        "sim/ground_truth",
+        "heartbeat/driver",
+        "log",
+    ):
+        assert log.topics.get(topic, 0) > 0, topic
+    for name in ("scenario.yaml", "camera.yaml", "controller.yaml", "base.yaml", "goal.png", "run.yaml"):
+        assert name in log.attachments
+    assert log.metadata["run"]["base"] == "pioneer"
+    last = log.decoded("sim/ground_truth")[-1]
+    assert math.hypot(last.x, last.y) == pytest.approx(pioneer_run["final_position_error_m"], abs=0.005)
+
+
+def test_the_log_replays_the_same_bytes(pioneer_run):
+    log = read_log(pioneer_run["log"])
+    topics = ["controller/cmd_vel", "vision/measurement"]
+    expected = [m.data for m in log.messages if m.topic in topics]
+    port = free_port()
+    src = open_bus("replay-test", listen=[f"tcp/127.0.0.1:{port}"])
+    dst = open_bus("replay-test", connect=[f"tcp/127.0.0.1:{port}"])
+    got, lock = [], threading.Lock()
+    try:
+        assert dst.wait_for_peers(1)
+        dst.subscribe("**", lambda r: (lock.acquire(), got.append(r.payload), lock.release()))
+        time.sleep(0.5)
+        n = publish(log, src, speed=0.0, topics=topics)
+        deadline = time.monotonic() + 10
+        while len(got) < n and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        dst.close()
+        src.close()
+    assert n == len(expected)
+    assert got == expected
+
+
+def test_a_report_is_produced(pioneer_run):
+    page = Path(pioneer_run["report"])
+    assert page.name == "index.html" and page.is_file()
+    for png in (
+        "fig6_outputs_trajectory.png",
+        "fig7_velocities.png",
+        "fig8_step2.png",
+        "fig9_experiment.png",
+        "fig11_feature_motion.png",
+    ):
+        f = page.parent / png
+        assert f.is_file() and f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f.stat().st_size > 10_000
+        assert png in page.read_text()
+
+
+def test_paper_start_reaches_the_goal_through_the_mavlink_fake(tmp_path):
+    s = SilRun(SilOptions(base="mavlink", out_dir=str(tmp_path), timeout=90.0, report=False)).run()
+    _assert_reached(s)
+    assert read_log(s["log"]).metadata["run"]["base"] == "mavlink"
+
+
+def _stop_delay(log_path: str, kill_ns: int) -> tuple[bool, float]:
+    """(moving when killed, s from the kill to the first ground-truth sample with the drives at zero)."""
+    gt = read_log(log_path).decoded("sim/ground_truth")
+    before = [g for g in gt if g.stamp <= kill_ns]
+    after = [g for g in gt if g.stamp > kill_ns]
+    moving = bool(before) and (before[-1].v_target != 0.0 or before[-1].w_target != 0.0)
+    stopped = next((g for g in after if g.v_target == 0.0 and g.w_target == 0.0), None)
+    assert stopped is not None, "the drives were never commanded to zero after the kill"
+    assert all(g.v_target == 0.0 and g.w_target == 0.0 for g in after if g.stamp >= stopped.stamp)
+    return moving, (stopped.stamp - kill_ns) * 1e-9
+
+
+def test_killing_the_controller_stops_the_robot_within_half_a_second(tmp_path):
+    s = SilRun(
+        SilOptions(base="pioneer", out_dir=str(tmp_path), report=False, kill_after=("controller", 5.0))
+    ).run()
+    assert s["failure"]["process"] == "controller" and "SIGKILL" in s["failure"]["reason"]
+    assert s["reached"] is False
+    moving, delay = _stop_delay(s["log"], s["kill_ns"])
+    assert moving
+    # driver cmd_timeout 0.5 s + one ARCOS cycle (0.1 s), with margin for a loaded machine
+    assert delay <= 0.5 + 0.1 + 0.3
+    assert not read_log(s["log"]).truncated
+
+
+def test_killing_the_driver_leaves_the_base_watchdog_to_stop_the_robot(tmp_path):
+    s = SilRun(
+        SilOptions(base="pioneer", out_dir=str(tmp_path), report=False, kill_after=("driver", 5.0))
+    ).run()
+    assert s["failure"]["process"] == "driver" and "SIGKILL" in s["failure"]["reason"]
+    moving, delay = _stop_delay(s["log"], s["kill_ns"])
+    assert moving
+    assert (
+        1.5 <= delay <= 2.0 + 0.1 + 0.5
+    )  # the fake Pioneer's 2 s watchdog, nothing earlier, one cycle + margin
+    assert not read_log(s["log"]).truncated
