@@ -46,15 +46,21 @@ def truth(x: float, y: float, th: float) -> dict:
 
 
 @pytest.fixture(scope="module")
-def sim():
-    from omniservo.paths import resolve_config
-    from sim_hw.omnicam import OmniRenderer
+def scene():
+    """The default room of the paper's scenario (built once: its textures take a while)."""
     from sim_hw.scenario import load_scenario
 
-    scenario = load_scenario("paper_section6")
+    return load_scenario("paper_section6").scene()
+
+
+@pytest.fixture(scope="module")
+def sim(scene):
+    from omniservo.paths import resolve_config
+    from sim_hw.omnicam import OmniRenderer
+
     cam_path = resolve_config("sim_paraboloid_640", "cameras")
     camera = load_calibration(cam_path)
-    renderer = OmniRenderer(str(cam_path), scenario.scene(), noise_std=2.0, seed=3)
+    renderer = OmniRenderer(str(cam_path), scene, noise_std=2.0, seed=3)
     goal = GoalImage.from_image(renderer.render(GOAL), camera)
     return camera, renderer, goal
 
@@ -211,14 +217,13 @@ def test_few_features_are_flagged(sim):
 
 
 @pytest.mark.slow
-def test_accuracy_at_1280x960():
+def test_accuracy_at_1280x960(scene):
     from omniservo.paths import resolve_config
     from sim_hw.omnicam import OmniRenderer
-    from sim_hw.scenario import load_scenario
 
     cam_path = resolve_config("sim_paraboloid_1280", "cameras")
     camera = load_calibration(cam_path)
-    renderer = OmniRenderer(str(cam_path), load_scenario("paper_section6").scene(), noise_std=2.0, seed=5)
+    renderer = OmniRenderer(str(cam_path), scene, noise_std=2.0, seed=5)
     goal = GoalImage.from_image(renderer.render(GOAL), camera)
     errs = {"far": [], "near": []}
     for d, band in ((0.4, "near"), (0.8, "near"), (1.5, "far"), (3.0, "far")):
@@ -229,3 +234,28 @@ def test_accuracy_at_1280x960():
             errs[band].append(max(abs(wrap(m.y1 - t["y1"])), abs(wrap(m.y2 - t["y2"]))))
     assert math.degrees(np.median(errs["far"])) <= 0.5
     assert math.degrees(np.median(errs["near"])) <= 1.5
+
+
+@pytest.mark.parametrize("effects", [{}, {"exposure_jitter": 0.05, "blur_sigma": 0.7}])
+def test_step_two_approach_s_falls_smoothly_to_zero(scene, effects):
+    """Step 2: driving along the goal's axis onto the goal, s (tracked) falls monotonically to 0, the flag
+    turns from good to short_baseline near the goal, the tracks are never lost."""
+    from omniservo.paths import resolve_config
+    from sim_hw.omnicam import OmniRenderer
+
+    cam_path = resolve_config("sim_paraboloid_640", "cameras")
+    camera = load_calibration(cam_path)
+    renderer = OmniRenderer(str(cam_path), scene, noise_std=2.0, seed=3, **effects)
+    goal = GoalImage.from_image(renderer.render(GOAL), camera)
+    pipe = VisionPipeline(camera, goal)
+    s, quality = [], []
+    for k in range(30):
+        y = 0.9 * (1 - k / 29)
+        m = pipe.process(renderer.render((0.0, y, math.pi / 2 + 0.01), frame_index=k), k)
+        s.append(m.s)
+        quality.append(m.quality)
+        assert abs(wrap(m.heading_change_rad - 0.01)) < math.radians(0.3)
+    assert quality[0] == "good" and quality[-1] == "short_baseline" and "lost" not in quality
+    assert all(b < a for a, b in zip(s, s[1:], strict=False))
+    assert s[0] > 0.05 and abs(s[-1]) < 0.001
+    assert pipe.redetections == 1
