@@ -39,6 +39,11 @@ PHASE_COLOURS = {
 }
 
 
+def _legend(ax) -> None:
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
+
+
 def _series(msgs: list[M.Message], *names: str) -> dict[str, np.ndarray]:
     out = {n: np.array([getattr(m, n) for m in msgs], dtype=float) for n in names}
     out["stamp"] = np.array([m.stamp for m in msgs], dtype=np.int64)
@@ -144,7 +149,7 @@ def make_report(
         a.plot(tt(s["stamp"]), s["y2"], label="y2")
     _shade(a, states, t0)
     a.set(xlabel="t (s)", ylabel="rad", title="(a) outputs y1, y2")
-    a.legend()
+    _legend(a)
     a.grid(alpha=0.3)
     if gt:
         g = _series(gt, "x", "y")
@@ -158,7 +163,7 @@ def make_report(
         b.plot([start[0]], [start[1]], "go", label="start")
     b.set(xlabel="x (m)", ylabel="y (m)", title="(b) robot trajectory (goal frame)")
     b.axis("equal")
-    b.legend(fontsize=8)
+    _legend(b)
     b.grid(alpha=0.3)
     fig.suptitle("Fig. 6 — outputs and trajectory")
     fig.tight_layout()
@@ -179,7 +184,7 @@ def make_report(
     for ax, title, unit in ((a, "(a) linear velocity u1", "m/s"), (b, "(b) angular velocity u2", "rad/s")):
         _shade(ax, states, t0)
         ax.set(xlabel="t (s)", ylabel=unit, title=title)
-        ax.legend(fontsize=8)
+        _legend(ax)
         ax.grid(alpha=0.3)
     fig.suptitle("Fig. 7 — control inputs")
     fig.tight_layout()
@@ -207,7 +212,7 @@ def make_report(
     b.plot([0], [0], "r+", ms=14, mew=2, label="goal")
     b.set(xlabel="x (m)", ylabel="y (m)", title="(b) trajectory in step 2")
     b.axis("equal")
-    b.legend(fontsize=8)
+    _legend(b)
     b.grid(alpha=0.3)
     fig.suptitle("Fig. 8 — second step")
     fig.tight_layout()
@@ -226,7 +231,7 @@ def make_report(
         _shade(ax, states, t0)
         ax.grid(alpha=0.3)
     a.set(xlabel="t (s)", ylabel="deg", title="(a) outputs y1, y2")
-    a.legend()
+    _legend(a)
     b.set(xlabel="t (s)", ylabel="|s| (px)", title="(b) feature distance on the epipolar conics")
     fig.suptitle("Fig. 9 — outputs and feature distance")
     fig.tight_layout()

@@ -3,7 +3,10 @@ images; the paper's Section VI start must reach the goal. Ground truth comes fro
 
 from __future__ import annotations
 
+import json
 import math
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -17,6 +20,7 @@ from omniservo.sil import SilOptions, SilRun
 
 pytestmark = [pytest.mark.slow, pytest.mark.sil]
 
+ROOT = Path(__file__).resolve().parent.parent
 POS_TOL = 0.02  #: m (the paper's experiment: about 2 cm)
 HEADING_TOL = math.radians(1.0)
 
@@ -107,9 +111,44 @@ def test_a_report_is_produced(pioneer_run):
         assert png in page.read_text()
 
 
-def test_paper_start_reaches_the_goal_through_the_mavlink_fake(tmp_path):
-    s = SilRun(SilOptions(base="mavlink", out_dir=str(tmp_path), timeout=90.0, report=False)).run()
+def test_paper_start_reaches_the_goal_through_the_mavlink_fake_via_the_command(tmp_path):
+    """``omniservo sim --base mavlink --json``: the whole command, its exit status and its JSON summary."""
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "omniservo",
+            "sim",
+            "--base",
+            "mavlink",
+            "--json",
+            "--no-report",
+            "--timeout",
+            "90",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=200,
+    )
+    s = json.loads(p.stdout)
+    for key in (
+        "reached",
+        "final_position_error_m",
+        "final_heading_error_rad",
+        "time_s",
+        "path_length_m",
+        "frames_processed",
+        "frames_dropped",
+        "log",
+        "report",
+    ):
+        assert key in s, key
     _assert_reached(s)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert "goal" in p.stderr  # the progress lines
     assert read_log(s["log"]).metadata["run"]["base"] == "mavlink"
 
 
