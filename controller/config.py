@@ -50,7 +50,7 @@ class ControllerConfig:
     tau_v_deg: float = 7.0  #: step 1 -> step 2 switch when |y1|, |y2| below this
     # --- step 2 (paper eqs. 19-20) ---
     k_t: float = 10.0  #: m/s per rad of arc length s
-    s_tol: float = 7.0e-4  #: rad, stop when s is below this
+    s_tol: float = 5.0e-4  #: rad, stop when s is below this
     # --- safety ---
     max_measurement_age: float = 0.5  #: s, older measurements give a zero command
     sin_min: float = 1.0e-6  #: |sin y1| floor in the paper law (no division by zero)

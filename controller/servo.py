@@ -60,6 +60,7 @@ class ServoController:
         self._dir = 0  # step-2 direction of u1, latched
         self._s_min = math.inf
         self._s_hist: list[float] = []
+        self._y2_f: float | None = None
         self._rising = 0
         self._below = 0
         self._flips = 0
@@ -264,9 +265,10 @@ class ServoController:
             self._dir = -self._half  # ahead of the goal: drive backward; behind it: forward
             self._s_min, self._rising, self._below, self._flips = math.inf, 0, 0, 0
             self._s_hist = []
+            self._y2_f = None
         # step 2: stop and reversal decisions on the median of the last measurements (pixel noise)
-        self._s_hist = (self._s_hist + [s])[-5:]
-        s_f = sorted(self._s_hist)[len(self._s_hist) // 2]
+        self._s_hist = (self._s_hist + [float(m.s)])[-5:]
+        s_f = abs(sorted(self._s_hist)[len(self._s_hist) // 2])  # signed or not, as the producer gives it
         if s_f < cfg.s_tol:
             self._below += 1
             if self._below >= cfg.done_count:
@@ -295,6 +297,10 @@ class ServoController:
                     return 0.0, 0.0, 0.0
                 self._dir = -self._dir
         u1 = self._dir * cfg.k_t * s
+        # lateral steering on a smoothed y2, faded out as the baseline shortens
+        self._y2_f = y2p if self._y2_f is None else 0.7 * self._y2_f + 0.3 * y2p
+        fade = 1.0 if s > cfg.steer_min_s else 0.0
+        y2p = self._y2_f * fade
         # heading held (aligned before step 2): a large heading error here is a bad measurement, so the
         # correction is bounded
         lim = (cfg.lateral_max_deg + cfg.rotate_tol_deg) * DEG

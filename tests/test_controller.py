@@ -236,13 +236,17 @@ def test_step2_direction_does_not_flip_with_a_noisy_epipole(noise, half):
     now = _into_step2(c, half)
     expected = -half  # ahead of the goal: backward; on the half behind it: forward
     s = 0.03
+    moved = 0
     for y1, y2, sign, ds in noise:
         now += 100_000_000
         s = max(s - ds * 0.1, 0.01)  # s decreasing toward the goal, noisy epipoles near it
         ec = (sign, 0.0, 0.0)
         cmd = c.update(meas(y1=y1, y2=y2, s=s, stamp=now, quality="short_baseline", e_current=ec), now)
         assert c.phase is Phase.STEP2
-        assert cmd.u1 * expected > 0.0
+        # never the other way (the common acceleration factor may pause the robot on a yaw reversal)
+        assert cmd.u1 * expected >= 0.0
+        moved += cmd.u1 * expected > 0.0
+    assert moved >= len(noise) // 2
 
 
 def test_robust_rotates_first_then_spirals_with_y1_held_away_from_zero():

@@ -25,6 +25,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     pc.add_argument("--config", default=None, help="controller configuration (default: the mode's file)")
     pc.add_argument("--noise-px", type=float, default=0.5, help="pixel noise sigma (px)")
     pc.add_argument("--measurement", choices=("exact", "vision"), default="vision")
+    pc.add_argument("--landmarks", type=int, default=30, help="number of landmark points in the room")
+    pc.add_argument("--t-max", type=float, default=120.0, help="s, a run not done by then fails")
     pc.add_argument("--jobs", type=int, default=1, help="worker processes")
     pc.add_argument("--out", default="out/study", help="output folder for the outcome map")
     pc.add_argument("--json", action="store_true", help="one JSON object per start, then the summary")
@@ -56,6 +58,7 @@ def _convergence(args: argparse.Namespace) -> int:
     recs, summ = study_convergence(
         args.starts, args.seed, mode=args.mode, d_min=args.min_distance, d_max=args.max_distance,
         noise_px=args.noise_px, measurement=args.measurement, jobs=args.jobs, config=args.config,
+        landmarks=args.landmarks, t_max=args.t_max,
     )
     png = Path(args.out) / f"convergence_{args.mode}.png"
     outcome_map(recs, png, f"{args.mode} mode: {100 * summ['success_rate']:.1f} % of {args.starts} starts")

@@ -157,6 +157,7 @@ class VisionModel:
         self.noise = noise_px
         self.rng = rng
         self.h = float(camera.mounting.height)
+        self.side = 1.0  #: which half of the goal axis the last good epipole was on
         # the goal view: the mean of ``goal_frames`` noisy frames taken at the goal
         obs = [self._observe(GOAL) for _ in range(max(1, goal_frames))]
         rays = np.mean([o[0] for o in obs], axis=0)
@@ -170,6 +171,9 @@ class VisionModel:
         ok &= self.cam.in_annulus(px)
         lifted, ok2 = self.cam.lift_body(np.where(np.isfinite(px), px, 0.0))
         return lifted, ok & ok2
+
+    def reset(self) -> None:
+        self.side = 1.0
 
     def measure(self, pose: tuple[float, float, float], stamp_ns: int, latency: float) -> Measurement:
         from vision.epipolar import arc_lengths, estimate_relative_pose, robust_mean, servo_outputs
@@ -189,15 +193,20 @@ class VisionModel:
                 raise ValueError("no rotation")
             y1, y2 = servo_outputs(rp.e1, rp.e2)
             inl = np.asarray(rp.inliers, dtype=bool)
-            if q != "good" or inl.sum() < 12:
+            toward = np.asarray(rp.e1, dtype=float)  # goal frame, toward the current position
+            if q == "good" and inl.sum() >= 12:
+                self.side = 1.0 if toward[0] >= 0.0 else -1.0
+            else:
                 # short baseline: the epipoles are noise, the rotation is still good; arcs over all
+                # features, signed along the half of the goal's axis last seen (the robot is on it by then)
                 q, inl = "short_baseline", np.ones(len(g), dtype=bool)
-            # signed along the goal's forward axis, so that pixel noise averages out near the goal
-            s_i = arc_lengths(g[inl], c[inl], rp.R, toward=(1.0, 0.0, 0.0))
+                toward = np.array([self.side, 0.0, 0.0])
+            # signed arcs (positive = moved away from ``toward``), so that pixel noise averages out
+            s_i = arc_lengths(g[inl], c[inl], rp.R, toward=toward)
         except ValueError:
             return Measurement(stamp_ns, math.nan, math.nan, nan3, nan3, math.nan, math.nan, n, "lost",
                                latency)
-        s = abs(float(robust_mean(s_i)))
+        s = float(robust_mean(s_i))  # signed: negative once past the goal along the axis
         return Measurement(
             stamp_ns=stamp_ns, y1=float(y1), y2=float(y2), e_goal=tuple(float(v) for v in rp.e1),
             e_current=tuple(float(v) for v in rp.e2), s=s, s_px=s * float(self.cam.fx),
@@ -242,6 +251,8 @@ def run(
 ) -> RunResult:
     """One closed-loop run from ``start`` = (x m, y m, theta rad) to the goal (0, 0, pi/2)."""
     model = model if model is not None else make_model(sim, seed)
+    if hasattr(model, "reset"):
+        model.reset()
     ctrl = ServoController(ctrl_cfg)
     pose = tuple(float(v) for v in start)
     d0 = math.hypot(pose[0], pose[1])

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +34,10 @@ def _key_numbers(r: RunResult) -> dict[str, float]:
     dh = np.asarray(s["d_hat"])
     step2 = np.flatnonzero(ph == "step2")
     i2 = int(step2[0]) if step2.size else len(t) - 1
-    first = np.flatnonzero((np.abs(y2) < 1e-3) | (np.abs(np.abs(y2) - math.pi) < 1e-3))
+    # y2 "reaches 0" (finite time): its first zero crossing, or |y2| < 1e-9 rad (either half of the axis)
+    y2h = np.where(np.abs(y2) > math.pi / 2, y2 - np.sign(y2) * math.pi, y2)
+    cross = np.flatnonzero((np.sign(y2h[1:]) != np.sign(y2h[:-1])) | (np.abs(y2h[1:]) < 1e-9)) + 1
+    first = cross[:1]
     return {
         "t_y2_zero_s": float(t[first[0]]) if first.size else math.nan,
         "d_end_step1_m": float(d[i2]),
@@ -173,10 +177,17 @@ def study_convergence(
     jobs: int = 1,
     progress: bool = True,
     config: str | None = None,
+    landmarks: int = 30,
+    t_max: float = 120.0,
 ) -> tuple[list[dict[str, Any]], dict[str, Any]]:
-    """Run ``starts`` random starts; returns (per-start records, summary)."""
+    """Run ``starts`` random starts (Pioneer limits); returns (per-start records, summary)."""
     cfg = load_controller_config(config or mode, limits=PIONEER)
-    sim = SimConfig(measurement=measurement, noise_px=noise_px)
+    if cfg.mode != mode:
+        raise ValueError(f"--config {config!r} is a {cfg.mode!r} configuration, not {mode!r}")
+    if cfg.d_hat0 <= d_max:
+        # Prop. 1 needs d_hat0 > d0: the paper's 4 m (Sec. VI) is below the farthest starts here
+        cfg = replace(cfg, d_hat0=2.0 * d_max)
+    sim = SimConfig(measurement=measurement, noise_px=noise_px, n_landmarks=landmarks, t_max=t_max)
     pts = random_starts(starts, seed, d_min, d_max)
     work = [(p, cfg, sim, seed) for p in pts]
     recs: list[dict[str, Any]] = []
@@ -255,7 +266,8 @@ def summary_table(summ: dict[str, Any]) -> str:
 
 
 def outcome_map(recs: list[dict[str, Any]], path: Path, title: str) -> None:
-    """PNG map of outcomes over start positions (green success, red failure; arrows = start heading)."""
+    """PNG map of outcomes over start positions; arrows = start heading. Green: success; orange: failed
+    (not within 1 cm / 0.5 deg, or not done in time); red: blew up (> 10 x the start distance)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -265,7 +277,7 @@ def outcome_map(recs: list[dict[str, Any]], path: Path, title: str) -> None:
     fig, ax = plt.subplots(figsize=(7, 7))
     for r in recs:
         x, y, th = r["start"]
-        c = "tab:green" if r["success"] else "tab:red"
+        c = "tab:green" if r["success"] else ("tab:red" if r.get("blew_up") else "tab:orange")
         ax.arrow(x, y, 0.18 * math.cos(th), 0.18 * math.sin(th), color=c, width=0.01, head_width=0.07,
                  length_includes_head=True, alpha=0.8)
     ax.plot([0], [0], "k^", ms=10)
