@@ -5,14 +5,19 @@ Per frame (:meth:`VisionPipeline.process`):
 1. **track**: the previous frame's features are moved into this frame by pyramidal KLT; each track keeps
    the index of its goal feature, so the correspondence with the goal survives without matching again;
 2. **match** (only when the tracks thin out, and on the first frame): features are detected in the
-   valid annulus and matched to the goal's features by descriptor; the matches seed new tracks;
+   valid annulus and matched to the goal's features by descriptor; the matches seed new tracks. On
+   every frame the tracks are re-aligned on their goal patches (sub-pixel, see
+   :func:`vision.features.refine_matches`), so neither detector quantisation nor KLT drift builds up;
 3. **estimate**: the tracked pixels are lifted to unit rays in the robot BODY frame and the relative pose
    goal → current (``x2 = R x1 + t``, view 1 = goal, view 2 = current) is estimated robustly; the
    epipoles give y1, y2; the features' arc lengths on their epipolar great circles give s;
 4. **flag**: the quality says how far the numbers can be trusted: ``good``; ``short_baseline`` (near the
    goal: the epipoles are unreliable, y1/y2 are reported but must not be used for step 1; s and the
-   heading change still are); ``too_few_features`` (an estimate from fewer inliers than configured);
-   ``lost`` (no estimate: y1, y2, e_goal, e_current, s are NaN).
+   heading change still are, both then computed with the rotation fitted to the rays alone);
+   ``too_few_features`` (an estimate from fewer inliers than configured, or from features that do not
+   determine it); ``lost`` (no estimate: y1, y2, e_goal, e_current, s are NaN).
+
+s is signed: positive when the current position is ahead of the goal along the goal's forward axis.
 
 Outlier tracks of a ``good`` estimate are dropped, so the tracks left are the goal's inliers.
 """
