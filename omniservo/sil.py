@@ -78,6 +78,8 @@ class SilOptions:
     settle_s: float = 1.0  #: s after "done" before stopping (the robot comes to rest)
     report: bool = True
     frame_rate: float | None = None  #: Hz; None = the scenario's
+    viz: bool = False  #: a Foxglove WebSocket live view while it runs (omniservo.viz)
+    viz_port: int = 8765
     kill_after: tuple[str, float] | None = None  #: (process, s after running): SIGKILL it (fault tests)
 
 
@@ -295,6 +297,13 @@ class SilRun:
             self.launcher = la
             la.bus.subscribe_messages("controller/state", self._on_state)
             la.bus.subscribe_messages("sim/ground_truth", self._on_gt)
+            viz = None
+            if o.viz:
+                from omniservo.viz import LiveView
+
+                viz = LiveView(self.run_id, la.endpoint, port=o.viz_port)
+                if self.progress_cb is not None:
+                    self.progress_cb(f"live view: connect Foxglove to {viz.url}")
             try:
                 for spec in self.specs():
                     la.start(spec)
@@ -332,6 +341,8 @@ class SilRun:
                     time.sleep(WATCHDOG[o.base] + 1.0)
                 lines = la.stop(str(failure) if failure else outcome)
                 self.final_gt = self.gt
+                if viz is not None:
+                    viz.close()
         self.failure = failure
         self.outcome = outcome if failure is None else str(failure)
         self.interrupted = interrupted
@@ -511,17 +522,7 @@ def run_command(args) -> int:
             f"omniservo sim: {opts.scenario} on the {opts.base} fake, run folder {run.out}", file=sys.stderr
         )
         run.prepare()
-        viz = None
-        if args.viz:
-            from omniservo.viz import LiveView
-
-            viz = LiveView(run.run_id)
-            print(f"omniservo sim: live view at {viz.url}", file=sys.stderr)
-        try:
-            summary = run.run()
-        finally:
-            if viz is not None:
-                viz.close()
+        summary = run.run()
     except (FileNotFoundError, ValueError) as e:
         print(f"omniservo sim: {e}", file=sys.stderr)
         return 2

@@ -90,3 +90,22 @@ def test_closed_bus_refuses_to_publish():
     b.close()
     with pytest.raises(BusError, match="closed"):
         b.send("log", M.Log, text="x")
+
+
+def test_live_view_forwards_bus_topics_to_foxglove_channels():
+    from omniservo.viz import LiveView
+
+    port = free_port()
+    src = open_bus("viz", listen=[f"tcp/127.0.0.1:{port}"])
+    view = LiveView("viz", f"tcp/127.0.0.1:{port}", port=0)
+    try:
+        assert view.url.startswith("ws://127.0.0.1:")
+        assert src.wait_for_peers(1)
+        time.sleep(0.3)
+        src.send("base/odom", M.Odometry, x=1.0)
+        src.send("vision/measurement", M.EpipolarMeasurement, quality="good", goal_uv=(1.0, 2.0),
+                 current_uv=(3.0, 4.0), inlier_mask=(1,))
+        assert _wait(lambda: sorted(view._channels) == ["base/odom", "vision/measurement"])
+    finally:
+        view.close()
+        src.close()

@@ -1,0 +1,84 @@
+"""The live view: a Foxglove WebSocket server (foxglove-sdk) fed with the run's bus traffic.
+
+Every topic of the run is forwarded as it crossed the bus (ROS 2 CDR with its ``ros2msg`` schema), so
+Foxglove shows the camera image (``/camera/image``, CompressedImage), odometry (``/base/odom``), the
+velocity commands, and plots of any field (y1, y2, s, d̂ of ``/controller/state``, ground truth in SIL).
+The features go out as ``/vision/features`` (``foxglove.ImageAnnotations`` in JSON: goal-matched
+current features as points). Connect Foxglove to ``ws://127.0.0.1:<port>``.
+"""
+
+from __future__ import annotations
+
+import threading
+
+from omniservo import messages as M
+from omniservo.bus import Bus, BusConfig
+
+
+class LiveView:
+    """Subscribes to ``omniservo/<run_id>/**`` (connecting to ``endpoint``) and serves it on ``port``."""
+
+    def __init__(self, run_id: str, endpoint: str | None = None, port: int = 8765, host: str = "127.0.0.1"):
+        import foxglove
+
+        self._fg = foxglove
+        self.server = foxglove.start_server(name=f"omniservo {run_id}", host=host, port=port)
+        self.url = f"ws://{host}:{self.server.port}"
+        self._channels: dict[str, object] = {}
+        self._lock = threading.Lock()
+        self._features = foxglove.Channel("/vision/features", schema={"type": "object"})
+        self.bus = Bus(BusConfig(run_id=run_id, connect=(endpoint,) if endpoint else ()))
+        self.bus.subscribe("**", self._forward)
+
+    def attach(self, endpoint: str) -> None:
+        """Connect to a launcher's endpoint once it is known."""
+        old = self.bus
+        self.bus = Bus(BusConfig(run_id=old.run_id, connect=(endpoint,)))
+        self.bus.subscribe("**", self._forward)
+        old.close()
+
+    def _channel(self, topic: str, type_name: str):
+        ch = self._channels.get(topic)
+        if ch is None:
+            cls = M.type_by_name(type_name)
+            ch = self._fg.Channel(
+                "/" + topic,
+                message_encoding="cdr",
+                schema=self._fg.Schema(name=cls.ros_type, encoding="ros2msg", data=cls.schema_text.encode()),
+            )
+            self._channels[topic] = ch
+        return ch
+
+    def _forward(self, r) -> None:
+        try:
+            with self._lock:
+                self._channel(r.topic, r.type_name).log(r.payload, log_time=r.receive_ns)
+            if r.topic == "vision/measurement":
+                m = r.decode()
+                pts = [
+                    {"x": float(m.current_uv[i]), "y": float(m.current_uv[i + 1])}
+                    for i in range(0, len(m.current_uv), 2)
+                ]
+                self._features.log(
+                    {
+                        "timestamp": {"sec": m.stamp // 10**9, "nsec": m.stamp % 10**9},
+                        "points": [
+                            {
+                                "type": 1,
+                                "points": pts,
+                                "outline_color": {"r": 1, "g": 1, "b": 0, "a": 1},
+                                "thickness": 3,
+                            }
+                        ],
+                    },
+                    log_time=r.receive_ns,
+                )
+        except Exception:  # a viewer problem must never disturb the run
+            pass
+
+    def close(self) -> None:
+        self.bus.close()
+        try:
+            self.server.stop()
+        except Exception:
+            pass
