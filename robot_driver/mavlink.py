@@ -763,9 +763,15 @@ class MavlinkBase(Base):
             text = msg.text if isinstance(msg.text, str) else msg.text.decode("utf-8", "replace")
             self._statustext.append(text.rstrip("\x00"))
         elif mtype == "LOCAL_POSITION_NED":
+            if not all(math.isfinite(v) for v in (msg.x, msg.y, msg.vx, msg.vy)):
+                self.rx_errors += 1  # a broken estimate is not odometry
+                return False
             self._lpos = msg
             return self._update_odometry()
         elif mtype == "ATTITUDE":
+            if not (math.isfinite(msg.yaw) and math.isfinite(msg.yawspeed)):
+                self.rx_errors += 1
+                return False
             self._att = msg
             return self._update_odometry()
         elif mtype == "SYS_STATUS":
