@@ -81,7 +81,7 @@ def measure(sim, pose, k=0, config=None) -> VisionMeasurement:
 
 
 @pytest.mark.parametrize("band,distances,limit_deg", [
-    ("far", (1.0, 1.5, 2.0, 3.0, 4.0), 0.5),
+    ("far", (1.0, 1.5, 2.0, 3.0, 4.0, 5.0), 0.5),
     ("near", (0.3, 0.5, 0.7), 1.5),
 ])
 def test_accuracy_on_rendered_poses(sim, band, distances, limit_deg):
