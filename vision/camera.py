@@ -293,6 +293,29 @@ class UnifiedCamera:
         r = _as_rays(rays_body, "rays_body")
         return self.project(r @ self.mounting.R_body_camera)
 
+    def pixels_per_radian(self, rays: Any) -> np.ndarray:
+        """Local image scale (N,) at rays in the CAMERA frame: pixels per radian on the unit sphere, the
+        root of the area magnification of the projection (exact for any direction when xi = 1 without
+        distortion, a conformal map: ``fx / (1 + z)``). NaN where the ray does not project."""
+        r = _as_rays(rays)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            s = r / np.linalg.norm(r, axis=1, keepdims=True)
+            a = np.where(np.abs(s[:, 0:1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+            u = np.cross(s, a)
+            u /= np.linalg.norm(u, axis=1, keepdims=True)
+            v = np.cross(s, u)
+            h = 1e-6
+            p0, _ = self.project(s)
+            pu, _ = self.project(s + h * u)
+            pv, _ = self.project(s + h * v)
+            ju, jv = (pu - p0) / h, (pv - p0) / h
+            det = np.abs(ju[:, 0] * jv[:, 1] - ju[:, 1] * jv[:, 0])
+            return np.sqrt(det)
+
+    def pixels_per_radian_body(self, rays_body: Any) -> np.ndarray:
+        """:meth:`pixels_per_radian` for rays in the robot BODY frame."""
+        return self.pixels_per_radian(_as_rays(rays_body, "rays_body") @ self.mounting.R_body_camera)
+
     def to_dict(self) -> dict[str, Any]:
         """The project's YAML layout (see ``load_calibration``)."""
         d: dict[str, Any] = {

@@ -36,6 +36,7 @@ __all__ = [
     "essential_from_pose",
     "estimate_relative_pose",
     "geometric_outputs",
+    "noise_weights",
     "relative_pose_from_poses",
     "robust_mean",
     "sampson_residuals",
@@ -100,16 +101,32 @@ def _rz(phi: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+#: the generators of so(3): _GENERATORS[k] = [e_k]x
+_GENERATORS = np.array([
+    [[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]],
+    [[0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [-1.0, 0.0, 0.0]],
+    [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]],
+])
+
+
 def _skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
 def _so3_exp(w: np.ndarray) -> np.ndarray:
-    th = float(np.linalg.norm(w))
-    K = _skew(w)
-    if th < 1e-12:
-        return np.eye(3) + K
-    return np.eye(3) + math.sin(th) / th * K + (1.0 - math.cos(th)) / th**2 * (K @ K)
+    x, y, z = float(w[0]), float(w[1]), float(w[2])
+    th2 = x * x + y * y + z * z
+    if th2 < 1e-24:
+        a, b = 1.0, 0.5
+    else:
+        th = math.sqrt(th2)
+        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
+    # Rodrigues: I + a K + b K^2 with K = [w]x, K^2 = w w^T - th2 I
+    return np.array([
+        [1.0 + b * (x * x - th2), -a * z + b * x * y, a * y + b * x * z],
+        [a * z + b * x * y, 1.0 + b * (y * y - th2), -a * x + b * y * z],
+        [-a * y + b * x * z, a * x + b * y * z, 1.0 + b * (z * z - th2)],
+    ])
 
 
 def essential_from_pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -117,6 +134,30 @@ def essential_from_pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     E = _skew(np.asarray(t, dtype=np.float64)) @ np.asarray(R, dtype=np.float64)
     n = np.linalg.norm(E)
     return E / n if n > 0 else E
+
+
+def _check_weights(weights: Any, n: int) -> np.ndarray | None:
+    """Per-correspondence residual scale factors sqrt(w / mean(w)) from weights w (N,) > 0, or None."""
+    if weights is None:
+        return None
+    w = np.asarray(weights, dtype=np.float64)
+    if w.shape != (n,):
+        raise ValueError(f"weights: expected shape ({n},) (one per correspondence), got {w.shape}")
+    if not np.all(np.isfinite(w)) or np.any(w <= 0):
+        raise ValueError("weights: expected finite positive values")
+    return np.sqrt(w / float(np.mean(w)))
+
+
+def noise_weights(pixels_per_radian1: Any, pixels_per_radian2: Any) -> np.ndarray:
+    """Weights for :func:`estimate_relative_pose` from the image scale at each ray of both views.
+
+    ``pixels_per_radian1/2`` (N,): how many pixels one radian on the sphere spans at each ray (see
+    :meth:`vision.camera.UnifiedCamera.pixels_per_radian_body`); with isotropic pixel noise the angular noise
+    of a ray is proportional to its inverse, and a correspondence's Sampson residual then has variance
+    proportional to ``(1/k1^2 + 1/k2^2) / 2``: the weight is its inverse."""
+    k1 = np.asarray(pixels_per_radian1, dtype=np.float64)
+    k2 = np.asarray(pixels_per_radian2, dtype=np.float64)
+    return 2.0 / (1.0 / (k1 * k1) + 1.0 / (k2 * k2))
 
 
 def _check_rays(rays1: Any, rays2: Any, minimal: int) -> tuple[np.ndarray, np.ndarray]:
@@ -154,7 +195,7 @@ def sampson_residuals(E: np.ndarray, rays1: np.ndarray, rays2: np.ndarray) -> np
     Es = E[None] if single else E
     Ex1 = np.matmul(Es, rays1.T)  # (M, 3, N)
     Etx2 = np.matmul(np.swapaxes(Es, 1, 2), rays2.T)  # (M, 3, N)
-    c = np.einsum("mkn,nk->mn", Ex1, rays2)
+    c = np.sum(Ex1 * rays2.T[None, :, :], axis=1)
     den = np.sum(Ex1 * Ex1, axis=1) + np.sum(Etx2 * Etx2, axis=1) - 2.0 * c * c
     r = c / np.sqrt(np.maximum(den, 1e-300))
     return r[0] if single else r
@@ -275,9 +316,9 @@ def _planar_minimal(A: np.ndarray, idx: np.ndarray) -> np.ndarray:
 
 
 def _normal_matrix(A: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
-    """``A^T diag(w) A`` without BLAS threads (tall-matrix LAPACK/BLAS calls are slow under multithreaded
-    OpenBLAS on a loaded machine; these are at most 9 columns)."""
-    return np.einsum("ni,nj->ij", A, A) if w is None else np.einsum("ni,n,nj->ij", A, w, A)
+    """``A^T diag(w) A`` (tall-matrix LAPACK calls such as an SVD of A are slow under multithreaded
+    OpenBLAS on a loaded machine; the normal matrix has at most 9 columns)."""
+    return A.T @ A if w is None else (A.T * w) @ A
 
 
 def _null_vector(A: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
@@ -294,13 +335,15 @@ def _singular_values(A: np.ndarray) -> np.ndarray:
 
 
 def _planar_scan_psi(phi: float, x1: np.ndarray, x2: np.ndarray, threshold: float,
-                     n: int = 90) -> tuple[float, float]:
+                     rw: np.ndarray | None = None, n: int = 90) -> tuple[float, float]:
     """Best translation azimuth psi on a grid over [0, pi) (t and -t give the same E) for the rotation phi,
     by the Cauchy-robust Sampson cost; refined by a parabola through the best grid point and neighbours.
     """
     psis = np.arange(n) * (np.pi / n)
     H = _planar_h(np.full(n, phi), psis)
     r = _planar_residuals(H, x1, x2)
+    if rw is not None:
+        r = r * rw[None, :]
     c2 = (0.5 * threshold) ** 2
     cost = np.sum(np.log1p(r * r / c2), axis=1)
     j = int(np.argmin(cost))
@@ -376,6 +419,7 @@ def _lm(
     x1: np.ndarray,
     x2: np.ndarray,
     scale: float,
+    rw: np.ndarray | None = None,
     iterations: int = 15,
 ) -> Any:
     """Levenberg-Marquardt on the Cauchy-robustified Sampson error (IRLS weights) of E.
@@ -387,8 +431,16 @@ def _lm(
     def cost(r: np.ndarray) -> float:
         return float(np.sum(np.log1p(r * r / c2)))
 
+    def rj(E: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r, dr = _sampson_jac(E, x1, x2)
+        return (r, dr) if rw is None else (r * rw, dr * rw[:, None])
+
+    def r_only(E: np.ndarray) -> np.ndarray:
+        r = sampson_residuals(E, x1, x2)
+        return r if rw is None else r * rw
+
     E, dE = E_of(state)
-    r, dr = _sampson_jac(E, x1, x2)
+    r, dr = rj(E)
     f = cost(r)
     lam = 1e-4
     for _ in range(iterations):
@@ -406,11 +458,13 @@ def _lm(
                 continue
             cand = apply(state, delta)
             Ec, dEc = E_of(cand)
-            rc, drc = _sampson_jac(Ec, x1, x2)
+            rc = r_only(Ec)
             fc = cost(rc)
             if fc <= f:
                 small = float(np.max(np.abs(delta))) < 1e-9 or (f - fc) <= 1e-7 * max(f, 1e-300)
-                state, E, dE, r, dr, f, improved = cand, Ec, dEc, rc, drc, fc, True
+                state, E, dE, f, improved = cand, Ec, dEc, fc, True
+                if not small:
+                    r, dr = rj(E)
                 lam = max(lam / 10, 1e-9)
                 break
             lam *= 10
@@ -448,6 +502,7 @@ def estimate_relative_pose(
     min_inliers: int = 12,
     short_baseline_parallax: float = 0.01,
     refine: bool = True,
+    weights: Any = None,
 ) -> RelativePose:
     """Robust relative pose ``x2 = R x1 + t`` from rays of the same points (view 1 = goal, view 2 = current).
 
@@ -471,6 +526,8 @@ def estimate_relative_pose(
         raise ValueError(f"max_iterations: expected >= 1, got {max_iterations}")
     m = 2 if method == "planar" else 8
     x1, x2 = _check_rays(rays1, rays2, 3 if method == "planar" else 8)
+    rw = _check_weights(weights, x1.shape[0])
+    wl = None if rw is None else rw * rw
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     n = x1.shape[0]
     th2 = threshold * threshold
@@ -482,10 +539,11 @@ def estimate_relative_pose(
             return _planar_minimal(A, idx)
 
         def resid(H: np.ndarray) -> np.ndarray:
-            return _planar_residuals(H, x1, x2, A)
+            r = _planar_residuals(H, x1, x2, A)
+            return r if rw is None else r * rw[None, :]
 
         def linear(w: np.ndarray) -> np.ndarray:
-            return _planar_linear(A, w)[None, :]
+            return _planar_linear(A, w if wl is None else w * wl)[None, :]
     else:
         A = _general_design(x1, x2)
 
@@ -493,10 +551,11 @@ def estimate_relative_pose(
             return _general_minimal(A, idx)
 
         def resid(H: np.ndarray) -> np.ndarray:
-            return sampson_residuals(H, x1, x2)
+            r = sampson_residuals(H, x1, x2)
+            return r if rw is None else r * rw[None, :]
 
         def linear(w: np.ndarray) -> np.ndarray:
-            return _general_linear(A, w)[None]
+            return _general_linear(A, w if wl is None else w * wl)[None]
 
     best_h = None
     best_score = math.inf
@@ -518,7 +577,7 @@ def estimate_relative_pose(
         if scores[j] < best_score:
             h, r2, score = H[j : j + 1], R2[j], float(scores[j])
             # local optimisation: weighted linear re-fit on the inliers, kept while it improves the score
-            for _ in range(4):
+            for _ in range(3):
                 inl = r2 < th2
                 if np.count_nonzero(inl) < m + 2:
                     break
@@ -526,8 +585,11 @@ def estimate_relative_pose(
                 hl = linear(w)
                 r2l = resid(hl)[0] ** 2
                 sl = float(np.minimum(r2l, th2).sum())
-                if sl < score - 1e-12:
+                if sl < score:
+                    gain = score - sl
                     h, r2, score = hl, r2l, sl
+                    if gain < 1e-3 * score:
+                        break
                 else:
                     break
             if score < best_score:
@@ -554,8 +616,10 @@ def estimate_relative_pose(
             dE[2, 1], dE[5, 1], dE[6, 1], dE[7, 1] = cp, sp, -cd, sd
             return E, dE
 
-        def residual_p(s: tuple[float, float], xa: np.ndarray, xb: np.ndarray) -> np.ndarray:
-            return _planar_residuals(_planar_h(np.array([s[0]]), np.array([s[1]])), xa, xb)[0]
+        def residual_p(s: tuple[float, float], xa: np.ndarray, xb: np.ndarray,
+                       wa: np.ndarray | None) -> np.ndarray:
+            r = _planar_residuals(_planar_h(np.array([s[0]]), np.array([s[1]])), xa, xb)[0]
+            return r if wa is None else r * wa
 
         def apply_p(s: tuple[float, float], d: np.ndarray) -> tuple[float, float]:
             return (s[0] + float(d[0]), s[1] + float(d[1]))
@@ -564,14 +628,14 @@ def estimate_relative_pose(
             # At short baselines every direction of t fits the inliers almost equally well, so the sampled
             # hypothesis says little about t and the cost in psi has several local minima: scan psi globally
             # (rotation fixed, it is well determined), then refine both jointly.
-            state = _planar_scan_psi(state[0], x1[inl], x2[inl], threshold)
+            state = _planar_scan_psi(state[0], x1[inl], x2[inl], threshold, None if rw is None else rw[inl])
             for _ in range(2):
-                xa, xb = x1[inl], x2[inl]
-                r0 = residual_p(state, xa, xb)
+                xa, xb, wa = x1[inl], x2[inl], None if rw is None else rw[inl]
+                r0 = residual_p(state, xa, xb, wa)
                 scale = max(2.3849 * 1.4826 * _median(np.abs(r0)), threshold / 20)
-                state = _lm(E_p, apply_p, state, 2, xa, xb, scale)
-                new = residual_p(state, x1, x2) ** 2 < th2
-                same = bool(np.array_equal(new, inl))
+                state = _lm(E_p, apply_p, state, 2, xa, xb, scale, wa)
+                new = residual_p(state, x1, x2, rw) ** 2 < th2
+                same = int(np.count_nonzero(new != inl)) <= n // 200
                 inl = new
                 if same:
                     break
@@ -586,19 +650,16 @@ def estimate_relative_pose(
         scores_c = [_cheirality(Rc, tc, x1[inl], x2[inl]) for Rc, tc in cands]
         R, t = cands[int(np.argmax(scores_c))]
 
-        def residual_g(s: tuple[np.ndarray, np.ndarray], xa: np.ndarray, xb: np.ndarray) -> np.ndarray:
-            return sampson_residuals(_skew(s[1]) @ s[0], xa, xb)
+        def residual_g(s: tuple[np.ndarray, np.ndarray], xa: np.ndarray, xb: np.ndarray,
+                       wa: np.ndarray | None) -> np.ndarray:
+            r = sampson_residuals(_skew(s[1]) @ s[0], xa, xb)
+            return r if wa is None else r * wa
 
         def E_g(s: tuple[np.ndarray, np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-            tx = _skew(s[1])
-            txR = tx @ s[0]
+            txR = _skew(s[1]) @ s[0]
             dE = np.empty((9, 5))
-            for k in range(3):
-                ek = np.zeros(3)
-                ek[k] = 1.0
-                dE[:, k] = (txR @ _skew(ek)).ravel()  # R <- R exp([w]x)
-            dE[:, 3] = (_skew(s[2][0]) @ s[0]).ravel()
-            dE[:, 4] = (_skew(s[2][1]) @ s[0]).ravel()
+            dE[:, :3] = np.matmul(txR, _GENERATORS).reshape(3, 9).T  # R <- R exp([w]x)
+            dE[:, 3:] = np.matmul(np.tensordot(s[2], _GENERATORS, axes=(1, 0)), s[0]).reshape(2, 9).T
             return txR, dE
 
         def apply_g(s: tuple[np.ndarray, np.ndarray, np.ndarray],
@@ -610,28 +671,27 @@ def estimate_relative_pose(
 
         def with_basis(R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             a = np.array([1.0, 0.0, 0.0]) if abs(t[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-            b1 = np.cross(t, a)
-            b1 /= np.linalg.norm(b1)
-            return R, t, np.stack([b1, np.cross(t, b1)])
+            b1 = _skew(t) @ a
+            b1 /= math.sqrt(float(b1 @ b1))
+            return R, t, np.stack([b1, _skew(t) @ b1])
 
         state_g = with_basis(R, t)
         if refine and np.count_nonzero(inl) >= 8:
             for _ in range(2):
                 state_g = with_basis(state_g[0], state_g[1])
-                xa, xb = x1[inl], x2[inl]
-                r0 = residual_g(state_g, xa, xb)
+                xa, xb, wa = x1[inl], x2[inl], None if rw is None else rw[inl]
+                r0 = residual_g(state_g, xa, xb, wa)
                 scale = max(2.3849 * 1.4826 * _median(np.abs(r0)), threshold / 20)
-                state_g = _lm(E_g, apply_g, state_g, 5, xa, xb, scale)
-                new = residual_g(state_g, x1, x2) ** 2 < th2
-                same = bool(np.array_equal(new, inl))
+                state_g = _lm(E_g, apply_g, state_g, 5, xa, xb, scale, wa)
+                new = residual_g(state_g, x1, x2, rw) ** 2 < th2
+                same = int(np.count_nonzero(new != inl)) <= n // 200
                 inl = new
                 if same:
                     break
         R, t = state_g[0], state_g[1]
-        # the sign / twisted-pair choice again on the refined model
-        cands = _decompose_essential(essential_from_pose(R, t))
-        scores_c = [_cheirality(Rc, tc, x1[inl], x2[inl]) for Rc, tc in cands]
-        R, t = cands[int(np.argmax(scores_c))]
+        # the refinement moves continuously from the chosen decomposition; check only the sign of t again
+        if _cheirality(R, t, x1[inl], x2[inl]) < 0:
+            t = -t
     return _finish(x1, x2, R, t, inl, method, drawn, threshold, min_inliers, short_baseline_parallax)
 
 
@@ -656,9 +716,11 @@ def _finish(x1: np.ndarray, x2: np.ndarray, R: np.ndarray, t: np.ndarray, inl: n
         if par_med < short_parallax:
             # rotation-compensated rays hardly move: any t fits (a second null direction of the design)
             quality = Quality.SHORT_BASELINE
-        elif method == "general" and _is_planar_scene(x1[inl], x2[inl], threshold):
+        elif (method == "general" and (s[-3] < 10.0 * s[-1] or s[-3] <= 1e-6 * s[0])
+              and _is_planar_scene(x1[inl], x2[inl], threshold)):
+            # a plane leaves a 3-dimensional (near) null space of the 8-point system; confirm by a homography
             quality = Quality.PLANAR_SCENE
-        elif s[0] <= 1e-12 or s[-2] <= 1e-6 * s[0] or s[-2] < 2.0 * s[-1]:
+        elif s[0] <= 1e-12 or s[-2] <= 1e-6 * s[0] or s[-2] < 1.5 * s[-1]:
             # a second (near-)null direction with parallax: the rays do not pin E down (e.g. all of them in
             # the plane of motion, for the planar model)
             quality = Quality.DEGENERATE
@@ -675,16 +737,21 @@ def _is_planar_scene(x1: np.ndarray, x2: np.ndarray, threshold: float) -> bool:
     n = x1.shape[0]
     if n < 8:
         return False
-    # DLT on the sphere: x2 x (H x1) = 0, two independent rows per point
-    z = np.zeros((n, 3))
-    r1 = np.concatenate([z, -x2[:, 2:3] * x1, x2[:, 1:2] * x1], axis=1)
-    r2 = np.concatenate([x2[:, 2:3] * x1, z, -x2[:, 0:1] * x1], axis=1)
-    r3 = np.concatenate([-x2[:, 1:2] * x1, x2[:, 0:1] * x1, z], axis=1)
-    H = _null_vector(np.concatenate([r1, r2, r3])).reshape(3, 3)
+    # DLT on the sphere: x2 x (H x1) = 0, three rows per point (two independent; all three keep it
+    # isotropic for rays in any direction)
+    M = np.zeros((n, 3, 9))
+    M[:, 0, 3:6] = -x2[:, 2:3] * x1
+    M[:, 0, 6:9] = x2[:, 1:2] * x1
+    M[:, 1, 0:3] = x2[:, 2:3] * x1
+    M[:, 1, 6:9] = -x2[:, 0:1] * x1
+    M[:, 2, 0:3] = -x2[:, 1:2] * x1
+    M[:, 2, 3:6] = x2[:, 0:1] * x1
+    H = _null_vector(M.reshape(-1, 9)).reshape(3, 3)
     hx = x1 @ H.T
     hx /= np.maximum(np.linalg.norm(hx, axis=1, keepdims=True), 1e-300)
     # angle between x2 and the line through +-H x1 (the sign of H is arbitrary)
-    err = np.arctan2(np.linalg.norm(np.cross(hx, x2), axis=1), np.abs(np.sum(hx * x2, axis=1)))
+    c = np.abs(np.sum(hx * x2, axis=1))
+    err = np.arccos(np.minimum(c, 1.0))
     return bool(np.mean(err < threshold) >= 0.9)
 
 
