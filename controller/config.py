@@ -187,6 +187,32 @@ def _resolve(name: str | os.PathLike[str]) -> Path:
     raise FileNotFoundError(f"no controller configuration {str(name)!r}: not a file, and not in {folder}")
 
 
+def limits_from_base(path_or_name: str | os.PathLike[str]) -> SpeedLimits:
+    """The ``limits`` section (max_v, max_w, max_acc_v, max_acc_w; SI) of a base configuration file
+    (``config/bases/<name>.yaml`` or a path)."""
+    p = Path(path_or_name)
+    if not p.is_file():
+        env = os.environ.get("OMNISERVO_CONFIG")
+        folder = (Path(env) if env else Path(__file__).resolve().parent.parent / "config") / "bases"
+        cands = [folder / p.name, folder / f"{p.name}.yaml"]
+        found = [c for c in cands if c.is_file()]
+        if not found:
+            raise FileNotFoundError(
+                f"no base configuration {str(path_or_name)!r}: not a file, and not in {folder}"
+            )
+        p = found[0]
+    try:
+        data = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as exc:
+        raise ControllerConfigError(f"{p}: not valid YAML: {exc}") from exc
+    if not isinstance(data, dict) or "limits" not in data:
+        raise ControllerConfigError(f"{p}: field 'limits' is missing (a base configuration has one)")
+    lim = _limits(str(p), data["limits"])
+    if lim is None:
+        raise ControllerConfigError(f"{p}: field 'limits' must be a mapping, got null")
+    return lim
+
+
 def load_controller_config(
     path_or_dict: str | os.PathLike[str] | dict[str, Any], limits: SpeedLimits | None = None
 ) -> ControllerConfig:

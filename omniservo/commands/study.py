@@ -14,6 +14,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     pp = sub.add_parser("paper", help="reproduce Sec. VI of the paper; figures like Figs. 6-8, both modes")
     pp.add_argument("--out", default="out/study", help="folder for the PNG figures")
     pp.add_argument("--measurement", choices=("exact", "vision"), default="exact")
+    pp.add_argument("--base", default=None, help="base configuration for the robust run's limits "
+                    "(default: Pioneer 3-DX)")
     pp.add_argument("--json", action="store_true", help="print the key numbers as one JSON object")
     pp.set_defaults(func=_paper)
     pc = sub.add_parser("convergence", help="random starts all around the goal; success, errors, paths")
@@ -27,6 +29,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     pc.add_argument("--measurement", choices=("exact", "vision"), default="vision")
     pc.add_argument("--landmarks", type=int, default=30, help="number of landmark points in the room")
     pc.add_argument("--t-max", type=float, default=120.0, help="s, a run not done by then fails")
+    pc.add_argument("--base", default=None, help="base configuration for the limits (default pioneer 3-DX)")
     pc.add_argument("--jobs", type=int, default=1, help="worker processes")
     pc.add_argument("--out", default="out/study", help="output folder for the outcome map")
     pc.add_argument("--json", action="store_true", help="one JSON object per start, then the summary")
@@ -36,7 +39,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _paper(args: argparse.Namespace) -> int:
     from omniservo.study.studies import study_paper
 
-    nums = study_paper(Path(args.out), measurement=args.measurement)
+    nums = study_paper(Path(args.out), measurement=args.measurement, base=args.base)
     if args.json:
         print(json.dumps(nums))
     else:
@@ -58,7 +61,7 @@ def _convergence(args: argparse.Namespace) -> int:
     recs, summ = study_convergence(
         args.starts, args.seed, mode=args.mode, d_min=args.min_distance, d_max=args.max_distance,
         noise_px=args.noise_px, measurement=args.measurement, jobs=args.jobs, config=args.config,
-        landmarks=args.landmarks, t_max=args.t_max,
+        landmarks=args.landmarks, t_max=args.t_max, base=args.base,
     )
     png = Path(args.out) / f"convergence_{args.mode}.png"
     outcome_map(recs, png, f"{args.mode} mode: {100 * summ['success_rate']:.1f} % of {args.starts} starts")

@@ -11,11 +11,16 @@ from typing import Any
 
 import numpy as np
 
-from controller.config import ControllerConfig, SpeedLimits, load_controller_config
+from controller.config import ControllerConfig, SpeedLimits, limits_from_base, load_controller_config
 from omniservo.study.sim import RunResult, SimConfig, make_model, random_starts, run
 
-#: Pioneer 3-DX limits used by the studies: 0.75 m/s, 100 deg/s, 1 m/s^2, 300 deg/s^2
-PIONEER = SpeedLimits(max_v=0.75, max_w=math.radians(100.0), max_acc_v=1.0, max_acc_w=math.radians(300.0))
+#: Pioneer 3-DX limits (config/bases/pioneer3dx.yaml: 0.75 m/s, 100 deg/s, 0.3 m/s^2, 100 deg/s^2)
+PIONEER = SpeedLimits(max_v=0.75, max_w=math.radians(100.0), max_acc_v=0.3, max_acc_w=math.radians(100.0))
+
+
+def base_limits(base: str | None) -> SpeedLimits:
+    """The limits of a base configuration (name or path); PIONEER when ``base`` is None."""
+    return PIONEER if base is None else limits_from_base(base)
 PAPER_START = (math.sqrt(2.0), math.sqrt(2.0), math.pi / 2.0)
 
 
@@ -52,7 +57,8 @@ def _key_numbers(r: RunResult) -> dict[str, float]:
     }
 
 
-def study_paper(out: Path, measurement: str = "exact", seed: int = 0) -> dict[str, dict[str, float]]:
+def study_paper(out: Path, measurement: str = "exact", seed: int = 0,
+                base: str | None = None) -> dict[str, dict[str, float]]:
     """Run the paper's start in ``paper`` mode (no limits) and ``robust`` mode (Pioneer limits); write
     ``paper_outputs.png`` (Fig. 6a), ``paper_trajectory.png`` (Figs. 6b, 8b), ``paper_inputs.png``
     (Fig. 7) and ``paper_s.png`` (Fig. 8a) into ``out``; return the key numbers of both runs."""
@@ -67,7 +73,8 @@ def study_paper(out: Path, measurement: str = "exact", seed: int = 0) -> dict[st
     robot = SimConfig(measurement=measurement, t_max=120.0, record=True)
     runs = {
         "paper": run(PAPER_START, paper_config(), fine, seed=seed),
-        "robust": run(PAPER_START, load_controller_config("robust", limits=PIONEER), robot, seed=seed),
+        "robust": run(PAPER_START, load_controller_config("robust", limits=base_limits(base)), robot,
+                      seed=seed),
     }
     nums = {k: _key_numbers(r) for k, r in runs.items()}
     colors = {"paper": "tab:blue", "robust": "tab:orange"}
@@ -179,9 +186,11 @@ def study_convergence(
     config: str | None = None,
     landmarks: int = 30,
     t_max: float = 120.0,
+    base: str | None = None,
 ) -> tuple[list[dict[str, Any]], dict[str, Any]]:
-    """Run ``starts`` random starts (Pioneer limits); returns (per-start records, summary)."""
-    cfg = load_controller_config(config or mode, limits=PIONEER)
+    """Run ``starts`` random starts with a base's limits (default Pioneer 3-DX); returns (per-start
+    records, summary)."""
+    cfg = load_controller_config(config or mode, limits=base_limits(base))
     if cfg.mode != mode:
         raise ValueError(f"--config {config!r} is a {cfg.mode!r} configuration, not {mode!r}")
     if cfg.d_hat0 <= d_max:
