@@ -742,7 +742,11 @@ def parse_envelope(data: bytes) -> tuple[int, int, str]:
     if len(data) < _ENV.size:
         raise MessageError(f"bus envelope: expected at least {_ENV.size} bytes, got {len(data)}")
     seq, stamp = _ENV.unpack_from(data)
-    return seq, stamp, data[_ENV.size :].decode()
+    try:
+        return seq, stamp, data[_ENV.size :].decode()
+    except UnicodeDecodeError:
+        n = len(data) - _ENV.size
+        raise MessageError(f"bus envelope: the type name is not UTF-8 ({n} bytes)") from None
 
 
 @dataclass
