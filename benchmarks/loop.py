@@ -3,9 +3,9 @@
 Runs the whole system (fake Pioneer on a pseudo-terminal, fake camera, vision, controller, driver,
 recorder: real processes on the bus) for ``--seconds`` s of servoing at each frame rate, then reads the
 log: for every new command the driver wrote, ``cmd_sent − cmd_stamp`` (the command's stamp is the frame
-time of the measurement it came from). Also the stages (frame → measurement published, measurement →
-command computed), the loop rate achieved (measurements and commands per second) and the CPU use of every
-process (psutil, % of one core). Prints one table per rate.
+time of the measurement it came from). Also the cumulative stages (frame on the bus: the recorder's
+receive time; measurement published; command computed), the loop rate achieved (measurements per
+second) and the CPU use of every process (psutil, % of one core). Prints one table per rate.
 
     python benchmarks/loop.py [--rates 15 30] [--seconds 20]
 """
@@ -70,19 +70,19 @@ def one(rate: float, seconds: float, base: str) -> None:
     meas = log.decoded("vision/measurement")
     states = log.decoded("controller/state")
     vis = np.array([m.latency_s for m in meas]) * 1e3
+    cam = np.array([(m.log_time - m.stamp) * 1e-9 for m in log.messages if m.topic == "camera/image"]) * 1e3
     ctl = np.array([(c.stamp - c.measurement_stamp) * 1e-9 for c in states if c.measurement_stamp]) * 1e3
     span = (meas[-1].stamp - meas[0].stamp) * 1e-9 if len(meas) > 1 else float("nan")
     frames = log.topics.get("camera/image", 0)
-    print(
-        f"\n## {rate:g} Hz frames, 640x480, {base} fake, {seconds:g} s of servoing (wall {wall:.0f} s)"
-    )
-    print(f"{'stage':<40} {'median ms':>10} {'p99 ms':>9} {'n':>6}")
+    print(f"\n## {rate:g} Hz frames, 640x480, {base} fake, {seconds:g} s of servoing (wall {wall:.0f} s)")
+    print(f"{'stage (cumulative from the frame stamp)':<42} {'median ms':>10} {'p99 ms':>9} {'n':>6}")
     for name, a in (
-        ("frame stamp -> command bytes on the wire", e2e),
+        ("frame stamp -> frame received (render+PNG)", cam),
         ("frame stamp -> measurement published", vis),
-        ("measurement -> command computed (ctrl)", ctl - 0 if len(ctl) else ctl),
+        ("frame stamp -> command computed", ctl),
+        ("frame stamp -> command bytes on the wire", e2e),
     ):
-        print(f"{name:<40} {pct(a, 50):>10.1f} {pct(a, 99):>9.1f} {len(a):>6}")
+        print(f"{name:<42} {pct(a, 50):>10.1f} {pct(a, 99):>9.1f} {len(a):>6}")
     print(f"{'frames rendered / s':<40} {frames / span if span else float('nan'):>10.1f}")
     print(f"{'measurements / s (loop rate)':<40} {len(meas) / span if span else float('nan'):>10.1f}")
     print(f"{'frames dropped by vision':<40} {s['frames_dropped']:>10d}")

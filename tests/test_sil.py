@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import subprocess
 import sys
 import threading
@@ -188,3 +189,61 @@ def test_killing_the_driver_leaves_the_base_watchdog_to_stop_the_robot(tmp_path)
         1.5 <= delay <= 2.0 + 0.1 + 0.5
     )  # the fake Pioneer's 2 s watchdog, nothing earlier, one cycle + margin
     assert not read_log(s["log"]).truncated
+
+
+def test_omniservo_stop_then_ctrl_c_stop_the_run_in_order(tmp_path):
+    """E-stop from another process mid-run (`omniservo stop`), then Ctrl-C: base stopped, log closed."""
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "omniservo",
+            "sim",
+            "--json",
+            "--no-report",
+            "--timeout",
+            "90",
+            "--out",
+            str(tmp_path),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
+    lines: list[str] = []
+    threading.Thread(target=lambda: lines.extend(iter(p.stderr.readline, "")), daemon=True).start()
+    try:
+        deadline = time.monotonic() + 60
+        while not any("goal" in ln and "[" in ln for ln in lines) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(4.0)  # rotating or driving by now
+        t_stop = time.time_ns()
+        st = subprocess.run(
+            [sys.executable, "-m", "omniservo", "stop", "--run-dir", str(tmp_path)],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+            timeout=60,
+        )
+        assert st.returncode == 0, st.stderr
+        time.sleep(1.5)
+        p.send_signal(signal.SIGINT)
+        out, _ = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 1  # not reached
+    s = json.loads(out)
+    assert s["outcome"] == "interrupted (Ctrl-C)" and s["failure"] is None
+    assert s["stop"][0].startswith("driver: stopped")
+    log = read_log(s["log"])
+    assert not log.truncated
+    estops = log.decoded("estop")
+    assert estops and estops[0].engage and estops[0].source == "omniservo stop"
+    gt = [g for g in log.decoded("sim/ground_truth") if g.stamp > estops[0].stamp]
+    first_zero = next(g for g in gt if g.v_target == 0.0 and g.w_target == 0.0)
+    assert (first_zero.stamp - estops[0].stamp) * 1e-9 <= 0.5
+    assert all(g.v_target == 0.0 and g.w_target == 0.0 for g in gt if g.stamp >= first_zero.stamp)
+    assert estops[0].stamp >= t_stop
+    assert any("E-STOP" in m.decode().text for m in log.messages if m.topic == "log")

@@ -15,7 +15,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "stop", help="emergency-stop a running run (E_STOP / disarm)", description=__doc__.split("\n\n")[0]
     )
-    p.add_argument("--run-id", required=True, help="the run's id")
+    p.add_argument("--run-id", help="the run's id (default: from --run-dir's bus.txt)")
     p.add_argument("--connect", default=None, help="the launcher's bus endpoint (e.g. tcp/127.0.0.1:7447)")
     p.add_argument("--run-dir", help="a run folder: read the endpoint and run id from its bus.txt")
     p.add_argument("--reason", default="omniservo stop", help="why (logged)")
@@ -28,19 +28,21 @@ def _run(args: argparse.Namespace) -> int:
     from omniservo import messages as M
     from omniservo.bus import BusError, open_bus
 
-    endpoint = args.connect
-    if args.run_dir and not endpoint:
+    endpoint, run_id = args.connect, args.run_id
+    if args.run_dir:
         f = Path(args.run_dir) / "bus.txt"
         try:
-            endpoint = f.read_text().split()[0]
+            words = f.read_text().split()
+            endpoint, run_id = endpoint or words[0], run_id or words[1]
         except (OSError, IndexError):
-            print(f"omniservo stop: cannot read the endpoint from {f}", file=sys.stderr)
+            print(f"omniservo stop: cannot read the endpoint and run id from {f}", file=sys.stderr)
             return 2
-    if not endpoint:
-        print("omniservo stop: give --connect ENDPOINT or --run-dir DIR", file=sys.stderr)
+    if not endpoint or not run_id:
+        print("omniservo stop: give --run-dir DIR, or --connect ENDPOINT and --run-id ID", file=sys.stderr)
         return 2
+    args.run_id = run_id
     try:
-        bus = open_bus(args.run_id, connect=[endpoint])
+        bus = open_bus(run_id, connect=[endpoint])
     except BusError as e:
         print(f"omniservo stop: {e}", file=sys.stderr)
         return 2
