@@ -248,3 +248,15 @@ def test_lift_agrees_with_cv2_undistort_points(omni_calibration) -> None:
     re, okr = cam.project(rays)
     assert okr.all()
     np.testing.assert_allclose(re, px.reshape(-1, 2), atol=1e-6)
+
+
+@settings(max_examples=50)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_pixels_per_radian_of_a_parabola(seed: int) -> None:
+    """xi = 1 without distortion is conformal (stereographic): fx / (1 + z) pixels per radian, any way."""
+    cam = UnifiedCamera(xi=1.0, fx=300.0, fy=300.0, cx=639.5, cy=479.5)
+    rays = unit(np.random.default_rng(seed).normal(size=(200, 3)))
+    rays = rays[rays[:, 2] > -0.9]
+    np.testing.assert_allclose(cam.pixels_per_radian(rays), 300.0 / (1.0 + rays[:, 2]), rtol=1e-5)
+    body = rays @ cam.mounting.R_body_camera.T
+    np.testing.assert_allclose(cam.pixels_per_radian_body(body), cam.pixels_per_radian(rays), rtol=1e-12)

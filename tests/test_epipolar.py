@@ -21,6 +21,7 @@ from vision.epipolar import (
     epipolar_great_circle,
     estimate_relative_pose,
     geometric_outputs,
+    noise_weights,
     relative_pose_from_poses,
     robust_mean,
     sampson_residuals,
@@ -412,3 +413,22 @@ def test_epipolar_great_circle_and_conic() -> None:
         assert np.min(np.linalg.norm(px[ok] - gp, axis=1)) < 3.0
     with pytest.raises(ValueError, match="parallel"):
         epipolar_great_circle(e1, -e1)
+
+
+def test_noise_weights() -> None:
+    cam = load_calibration(resolve_config("sim_paraboloid_1280", "cameras"))
+    rng = np.random.default_rng(12)
+    x1, x2, R, t, _ = planar_scene(rng, 0.3)
+    w = noise_weights(cam.pixels_per_radian_body(x1), cam.pixels_per_radian_body(x2))
+    assert w.shape == (len(x1),) and np.all(w > 0)
+    np.testing.assert_allclose(noise_weights([2.0], [2.0]), [4.0])
+    pose = estimate_relative_pose(x1, x2, rng=0, weights=w)
+    assert pose.quality == Quality.GOOD and rot_err_deg(pose.R, R) < 0.1 and ang_deg(pose.t, t) < 1.0
+    # uniform weights are no weights
+    a = estimate_relative_pose(x1, x2, rng=0, weights=np.full(len(x1), 7.0))
+    b = estimate_relative_pose(x1, x2, rng=0)
+    np.testing.assert_allclose(a.E, b.E, atol=1e-12)
+    with pytest.raises(ValueError, match=r"weights: expected shape \(200,\)"):
+        estimate_relative_pose(x1, x2, weights=w[:5])
+    with pytest.raises(ValueError, match="positive"):
+        estimate_relative_pose(x1, x2, weights=-w)

@@ -421,6 +421,7 @@ def _lm(
     scale: float,
     rw: np.ndarray | None = None,
     iterations: int = 15,
+    rtol: float = 1e-6,
 ) -> Any:
     """Levenberg-Marquardt on the Cauchy-robustified Sampson error (IRLS weights) of E.
 
@@ -461,7 +462,7 @@ def _lm(
             rc = r_only(Ec)
             fc = cost(rc)
             if fc <= f:
-                small = float(np.max(np.abs(delta))) < 1e-9 or (f - fc) <= 1e-7 * max(f, 1e-300)
+                small = float(np.max(np.abs(delta))) < 1e-10 or (f - fc) <= rtol * max(f, 1e-300)
                 state, E, dE, f, improved = cand, Ec, dEc, fc, True
                 if not small:
                     r, dr = rj(E)
@@ -557,6 +558,7 @@ def estimate_relative_pose(
         def linear(w: np.ndarray) -> np.ndarray:
             return _general_linear(A, w if wl is None else w * wl)[None]
 
+    lo_steps = 3
     best_h = None
     best_score = math.inf
     best_r = None
@@ -577,7 +579,7 @@ def estimate_relative_pose(
         if scores[j] < best_score:
             h, r2, score = H[j : j + 1], R2[j], float(scores[j])
             # local optimisation: weighted linear re-fit on the inliers, kept while it improves the score
-            for _ in range(3):
+            for _ in range(lo_steps):
                 inl = r2 < th2
                 if np.count_nonzero(inl) < m + 2:
                     break
@@ -633,9 +635,9 @@ def estimate_relative_pose(
                 xa, xb, wa = x1[inl], x2[inl], None if rw is None else rw[inl]
                 r0 = residual_p(state, xa, xb, wa)
                 scale = max(2.3849 * 1.4826 * _median(np.abs(r0)), threshold / 20)
-                state = _lm(E_p, apply_p, state, 2, xa, xb, scale, wa)
+                state = _lm(E_p, apply_p, state, 2, xa, xb, scale, wa, iterations=20, rtol=1e-9)
                 new = residual_p(state, x1, x2, rw) ** 2 < th2
-                same = int(np.count_nonzero(new != inl)) <= n // 200
+                same = bool(np.array_equal(new, inl))
                 inl = new
                 if same:
                     break
