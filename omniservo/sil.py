@@ -356,7 +356,7 @@ class SilRun:
             except Exception as e:  # the summary stands without the pictures; say why
                 summary["report"] = None
                 summary["report_error"] = f"{type(e).__name__}: {e}"
-        (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
+        (self.out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2))
         return summary
 
     def summary(self, t_run: float | None) -> dict[str, Any]:

@@ -74,3 +74,24 @@ def test_a_process_that_cannot_start_is_reported_with_its_log(tmp_path):
     assert failure is not None and failure.process == "controller"
     assert "exited with status 1" in failure.reason
     assert "no_such_config" in failure.log_tail
+
+
+def test_launch_file_errors_name_the_file_and_the_field(tmp_path):
+    from omniservo.commands.run import LaunchError, load_launch
+
+    goal = tmp_path / "goal"
+    goal.mkdir()
+    f = tmp_path / "robot.yaml"
+    f.write_text("base: pioneer3dx\ncamera: /dev/video0\ngoal: goal\nspeed: 3\n")
+    with pytest.raises(LaunchError, match=r"robot\.yaml: unknown field\(s\) speed"):
+        load_launch(f)
+    f.write_text("base: pioneer3dx\ngoal: goal\n")
+    with pytest.raises(LaunchError, match="field 'camera' is missing"):
+        load_launch(f)
+    f.write_text("base: pioneer3dx\ncamera: /dev/video0\ngoal: goal\ncmd_timeout: -1\n")
+    with pytest.raises(LaunchError, match="cmd_timeout"):
+        load_launch(f)
+    f.write_text("base: pioneer3dx\ncamera: /dev/video0\ngoal: goal\nout: runs\n")
+    cfg = load_launch(f)
+    assert cfg["goal"] == str(tmp_path / "goal") and cfg["out"] == str(tmp_path / "runs")
+    assert cfg["controller"] == "robust" and cfg["cmd_timeout"] == 0.5
