@@ -50,12 +50,14 @@ incoming frames are rejected. The key is never logged, printed, or part of any m
 from __future__ import annotations
 
 import collections
+import hashlib
 import logging
 import math
 import os
 import select
 import socket
 import time
+import types
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -257,6 +259,30 @@ def load_signing_key(
         if value.strip():
             return parse_signing_key(value.encode("utf-8", "replace"), f"environment variable {key_env}")
     return None
+
+
+def check_signature_first(mav: Any, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+    """MAVLink 2 signature check in the order of the reference C library: the SHA-256 signature first,
+    then the stream's timestamp (newer than the last accepted one; a new stream at most a minute behind
+    our clock). pymavlink's own check records a stream's timestamp before it checks the signature, so a
+    single forged frame with a far-future timestamp would make every genuine frame after it "old"."""
+    signing = mav.signing
+    h = hashlib.sha256()
+    h.update(signing.secret_key)
+    h.update(msgbuf[:-6])
+    if h.digest()[:6] != bytes(msgbuf[-6:]):
+        return False
+    link_id = msgbuf[-13]
+    timestamp = int.from_bytes(bytes(msgbuf[-12:-6]), "little")
+    stream = (link_id, src_system, src_component)
+    last = signing.stream_timestamps.get(stream)
+    if last is not None and timestamp <= last:
+        return False  # replayed or reordered
+    if last is None and timestamp + 6_000_000 < signing.timestamp:
+        return False  # a new stream more than a minute old
+    signing.stream_timestamps[stream] = timestamp
+    signing.timestamp = max(signing.timestamp, timestamp)
+    return True
 
 
 # --------------------------------------------------------------------------------------------------
@@ -678,6 +704,7 @@ class MavlinkBase(Base):
             mav.signing.link_id = 0
             # 10 us units since 2015-01-01 (MAVLink signing epoch)
             mav.signing.timestamp = int((max(time.time(), 1420070400) - 1420070400) * 100_000)
+            mav.check_signature = types.MethodType(check_signature_first, mav)
         self._mav = mav
 
     def _require_link(self) -> Any:

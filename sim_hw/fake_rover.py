@@ -35,11 +35,13 @@ Run it in a thread: ``with FakeRover(world, udp_port=14551) as r: ...``.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import select
 import sys
 import threading
 import time
+import types
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -88,6 +90,25 @@ DATA_STREAM_GROUPS = {0: (MSG_SYS_STATUS, MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, 
 DEFAULT_RATES = {MSG_HEARTBEAT: 1.0, MSG_SYS_STATUS: 1.0, MSG_ATTITUDE: 4.0, MSG_BATTERY_STATUS: 1.0,
                  MSG_LOCAL_POSITION_NED: 0.0}
 SIGNING_EPOCH = 1420070400  #: 2015-01-01, the MAVLink signing timestamp's origin (s)
+
+
+def _signature_then_timestamp(mav: Any, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+    """ArduPilot's order (the C library's ``mavlink_signature_check``): the signature, then the stream's
+    timestamp. pymavlink checks the timestamp first and records it even for a bad signature, which lets
+    one forged far-future frame lock the real ground station out."""
+    s = mav.signing
+    if hashlib.sha256(bytes(s.secret_key) + bytes(msgbuf[:-6])).digest()[:6] != bytes(msgbuf[-6:]):
+        return False
+    ts = int.from_bytes(bytes(msgbuf[-12:-6]), "little")
+    key = (msgbuf[-13], src_system, src_component)
+    if key in s.stream_timestamps:
+        if ts <= s.stream_timestamps[key]:
+            return False
+    elif ts + 6_000_000 < s.timestamp:  # a new stream at most one minute behind
+        return False
+    s.stream_timestamps[key] = ts
+    s.timestamp = max(s.timestamp, ts)
+    return True
 
 
 @dataclass
@@ -189,6 +210,7 @@ class FakeRover:
             mav.signing.link_id = 0
             mav.signing.timestamp = int((time.time() - SIGNING_EPOCH) * 1e5)
             mav.signing.allow_unsigned_callback = self._allow_unsigned
+            mav.check_signature = types.MethodType(_signature_then_timestamp, mav)
         return _Peer(link, mav)
 
     def _allow_unsigned(self, mav: Any, msg_id: int) -> bool:
