@@ -14,7 +14,6 @@ so it reads both finished logs and logs of killed runs (``truncated`` tells whic
 
 from __future__ import annotations
 
-import io
 import os
 import queue
 import threading
@@ -34,6 +33,11 @@ from omniservo.bus import Bus, Received
 
 class LogError(RuntimeError):
     """A log file that cannot be opened or is not an omniservo MCAP log."""
+
+
+#: The largest chunk a reader decompresses (bytes): ours are 512 kB, or one large frame. A chunk that says
+#: it holds more is refused before any buffer is allocated for it.
+MAX_CHUNK_BYTES = 256 * 1024 * 1024
 
 
 def mcap_topic(topic: str) -> str:
@@ -223,20 +227,53 @@ class LogReader:
 
     def records(self) -> Iterator[object]:
         """Raw MCAP records; chunks are broken up one by one, so a bad chunk ends the stream there."""
-        data = self.path.read_bytes()
-        if not data.startswith(b"\x89MCAP0\r\n"):
-            raise LogError(f"{self.path}: not an MCAP file (bad magic {data[:8]!r})")
-        reader = StreamReader(io.BytesIO(data), emit_chunks=True)
-        for rec in reader.records:
-            if isinstance(rec, Chunk):
-                yield from breakup_chunk(rec, validate_crc=True)
-            else:
-                yield rec
+        with open(self.path, "rb") as f:
+            magic = f.read(8)
+            if magic != b"\x89MCAP0\r\n":
+                raise LogError(f"{self.path}: not an MCAP file (bad magic {magic!r})")
+            f.seek(0)
+            reader = StreamReader(f, emit_chunks=True)
+            for rec in reader.records:
+                if isinstance(rec, Chunk):
+                    if rec.uncompressed_size > MAX_CHUNK_BYTES:
+                        raise LogError(
+                            f"{self.path}: chunk before byte {f.tell()} says it holds "
+                            f"{rec.uncompressed_size} bytes, more than {MAX_CHUNK_BYTES}: not a log of ours, "
+                            "or corrupted"
+                        )
+                    yield from breakup_chunk(rec, validate_crc=True)
+                else:
+                    yield rec
+
+    def _check_channel(self, ch: Channel, schemas: dict[int, Schema]) -> str:
+        """The short type name of a channel's messages; LogError naming the channel if it is not ours."""
+        where = f"{self.path}: channel {ch.topic!r}"
+        if ch.message_encoding != "cdr":
+            raise LogError(f"{where}: message encoding {ch.message_encoding!r}, expected 'cdr'")
+        schema = schemas.get(ch.schema_id)
+        if schema is None:
+            raise LogError(f"{where}: no schema (id {ch.schema_id}); an omniservo log has a ros2msg schema "
+                           "for every channel")
+        if schema.encoding != "ros2msg":
+            raise LogError(f"{where}: schema encoding {schema.encoding!r}, expected 'ros2msg'")
+        tname = ch.metadata.get("type")
+        try:
+            cls = M.type_by_name(tname) if tname else None
+        except M.MessageError:
+            raise LogError(f"{where}: type {tname!r} is not an omniservo message type") from None
+        if cls is None:
+            cls = next((c for c in M.TYPES.values() if c.ros_type == schema.name), None)
+            if cls is None:
+                raise LogError(f"{where}: schema {schema.name!r} is not an omniservo message type")
+        if cls.ros_type != schema.name:
+            raise LogError(f"{where}: type {tname!r} is {cls.ros_type}, but the schema is {schema.name!r}")
+        return cls.__name__
 
     def read(self) -> LogContents:
         out = LogContents(path=self.path)
         channels: dict[int, Channel] = {}
         schemas: dict[int, Schema] = {}
+        types: dict[int, str] = {}
         it = self.records()
         footer = False
         while True:
@@ -254,11 +291,12 @@ class LogReader:
                 schemas[rec.id] = rec
             elif isinstance(rec, Channel):
                 channels[rec.id] = rec
+                types[rec.id] = self._check_channel(rec, schemas)
             elif isinstance(rec, McapMessage):
                 ch = channels.get(rec.channel_id)
                 if ch is None:
                     continue
-                tname = ch.metadata.get("type") or M.type_by_name(schemas[ch.schema_id].name).__name__
+                tname = types[rec.channel_id]
                 out.messages.append(
                     LoggedMessage(
                         topic=ch.topic.lstrip("/"),
