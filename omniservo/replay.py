@@ -156,6 +156,7 @@ def register_arguments(p) -> None:
     p.add_argument("--listen", default="tcp/127.0.0.1:7447", help="zenoh endpoint to listen on")
     p.add_argument("--connect", action="append", default=[], help="zenoh endpoint to connect to")
     p.add_argument("--wait", type=float, default=1.0, help="s to wait for subscribers before publishing")
+    p.add_argument("--viz", action="store_true", help="also serve it to Foxglove (WebSocket, port 8765)")
 
 
 def run_command(args) -> int:
@@ -187,6 +188,12 @@ def run_command(args) -> int:
     except BusError as e:
         print(f"omniservo replay: {e}", file=sys.stderr)
         return 2
+    viz = None
+    if args.viz:
+        from omniservo.viz import LiveView
+
+        viz = LiveView(run_id, args.listen)
+        print(f"omniservo replay: live view at {viz.url}", file=sys.stderr)
     try:
         print(
             f"omniservo replay: {len(log.messages)} messages of run {run_id} on {args.listen} "
@@ -204,5 +211,7 @@ def run_command(args) -> int:
         print("omniservo replay: interrupted", file=sys.stderr)
         return 130
     finally:
+        if viz is not None:
+            viz.close()
         bus.close()
     return 0

@@ -104,10 +104,12 @@ def run(args) -> int:
     node = Node(NAME, args)
     latest: list[M.GroundTruth | None] = [None]
     lock = threading.Lock()
+    fresh = threading.Event()
 
     def on_gt(_topic: str, msg: M.Message) -> None:
         with lock:
             latest[0] = msg  # type: ignore[assignment]
+        fresh.set()
 
     node.bus.subscribe_messages("sim/ground_truth", on_gt)
     node.log(f"rendering {sc.camera} at {rate:g} Hz ({args.format})")
@@ -118,6 +120,10 @@ def run(args) -> int:
     node.heartbeat("running", force=True)
     try:
         while not node.stop.is_set():
+            # expose on the first ground-truth sample after the frame time: the pose is then fresh (~0 ms
+            # old instead of up to one ground-truth period)
+            fresh.clear()
+            fresh.wait(0.1)
             with lock:
                 gt = latest[0]
             if gt is not None:

@@ -32,7 +32,7 @@ def build_parser():
     )
     p.add_argument("--pioneer-link", help="pioneer: symlink path for the fake's pseudo-terminal")
     p.add_argument("--udp-port", type=int, help="mavlink: UDP port the fake rover listens on")
-    p.add_argument("--rate", type=float, default=50.0, help="ground-truth rate, Hz (default 50)")
+    p.add_argument("--rate", type=float, default=100.0, help="ground-truth rate, Hz (default 100)")
     p.add_argument("--watchdog", type=float, default=2.0, help="fake Pioneer watchdog, s (default 2)")
     return p
 
