@@ -3,8 +3,8 @@
 Every topic of the run is forwarded as it crossed the bus (ROS 2 CDR with its ``ros2msg`` schema), so
 Foxglove shows the camera image (``/camera/image``, CompressedImage), odometry (``/base/odom``), the
 velocity commands, and plots of any field (y1, y2, s, d̂ of ``/controller/state``, ground truth in SIL).
-The features go out as ``/vision/features`` (``foxglove.ImageAnnotations`` in JSON: goal-matched
-current features as points). Connect Foxglove to ``ws://127.0.0.1:<port>``.
+The matched features go out as ``/vision/features`` (``foxglove.ImageAnnotations``: the current
+features yellow, their goal positions red), to overlay on the image. Connect Foxglove to ``ws://127.0.0.1:<port>``.
 """
 
 from __future__ import annotations
@@ -26,7 +26,9 @@ class LiveView:
         self.url = f"ws://{host}:{self.server.port}"
         self._channels: dict[str, object] = {}
         self._lock = threading.Lock()
-        self._features = foxglove.Channel("/vision/features", schema={"type": "object"})
+        from foxglove.channels import ImageAnnotationsChannel
+
+        self._features = ImageAnnotationsChannel("/vision/features")
         self.bus = Bus(BusConfig(run_id=run_id, connect=(endpoint,) if endpoint else ()))
         self.bus.subscribe("**", self._forward)
 
@@ -48,6 +50,33 @@ class LiveView:
             )
             self._channels[topic] = ch
         return ch
+
+    def _annotations(self, m: M.EpipolarMeasurement):
+        """The matched features of a measurement as image annotations: current (yellow) and goal (red)."""
+        fm = self._fg.messages
+        ts = fm.Timestamp(sec=m.stamp // 10**9, nsec=m.stamp % 10**9)
+
+        def pts(uv):
+            return [fm.Point2(x=float(uv[i]), y=float(uv[i + 1])) for i in range(0, len(uv) - 1, 2)]
+
+        return fm.ImageAnnotations(
+            points=[
+                fm.PointsAnnotation(
+                    timestamp=ts,
+                    type=fm.PointsAnnotationType.Points,
+                    points=pts(m.current_uv),
+                    outline_color=fm.Color(r=1.0, g=1.0, b=0.0, a=1.0),
+                    thickness=4.0,
+                ),
+                fm.PointsAnnotation(
+                    timestamp=ts,
+                    type=fm.PointsAnnotationType.Points,
+                    points=pts(m.goal_uv),
+                    outline_color=fm.Color(r=1.0, g=0.0, b=0.0, a=1.0),
+                    thickness=3.0,
+                ),
+            ]
+        )
 
     def _forward(self, r) -> None:
         try:
