@@ -15,6 +15,15 @@ from omniservo import messages as M
 from omniservo.bus import Bus, BusConfig
 
 
+def feature_points(m: M.EpipolarMeasurement) -> tuple[list[tuple[float, float]], list[tuple[float, float]]]:
+    """(current, goal) pixel positions (px) of a measurement's matched features, pairwise."""
+
+    def pairs(uv) -> list[tuple[float, float]]:
+        return [(float(uv[i]), float(uv[i + 1])) for i in range(0, len(uv) - 1, 2)]
+
+    return pairs(m.current_uv), pairs(m.goal_uv)
+
+
 class LiveView:
     """Subscribes to ``omniservo/<run_id>/**`` (connecting to ``endpoint``) and serves it on ``port``."""
 
@@ -56,22 +65,24 @@ class LiveView:
         fm = self._fg.messages
         ts = fm.Timestamp(sec=m.stamp // 10**9, nsec=m.stamp % 10**9)
 
-        def pts(uv):
-            return [fm.Point2(x=float(uv[i]), y=float(uv[i + 1])) for i in range(0, len(uv) - 1, 2)]
+        cur, goal = feature_points(m)
+
+        def pts(xy):
+            return [fm.Point2(x=x, y=y) for x, y in xy]
 
         return fm.ImageAnnotations(
             points=[
                 fm.PointsAnnotation(
                     timestamp=ts,
                     type=fm.PointsAnnotationType.Points,
-                    points=pts(m.current_uv),
+                    points=pts(cur),
                     outline_color=fm.Color(r=1.0, g=1.0, b=0.0, a=1.0),
                     thickness=4.0,
                 ),
                 fm.PointsAnnotation(
                     timestamp=ts,
                     type=fm.PointsAnnotationType.Points,
-                    points=pts(m.goal_uv),
+                    points=pts(goal),
                     outline_color=fm.Color(r=1.0, g=0.0, b=0.0, a=1.0),
                     thickness=3.0,
                 ),

@@ -112,16 +112,17 @@ def test_live_view_forwards_bus_topics_to_foxglove_channels():
 
 
 def test_live_view_features_are_image_annotations():
-    from omniservo.viz import LiveView
+    import foxglove.messages
 
+    from omniservo.viz import LiveView, feature_points
+
+    m = M.EpipolarMeasurement(stamp=3_000_000_007, seq=0, quality="good", goal_uv=(1.0, 2.0, 5.0, 6.0),
+                              current_uv=(3.0, 4.0, 7.0, 8.0), inlier_mask=(1, 1))
+    assert feature_points(m) == ([(3.0, 4.0), (7.0, 8.0)], [(1.0, 2.0), (5.0, 6.0)])
     view = LiveView("viz-annot", None, port=0)
     try:
-        m = M.EpipolarMeasurement(stamp=3_000_000_007, seq=0, quality="good", goal_uv=(1.0, 2.0, 5.0, 6.0),
-                                  current_uv=(3.0, 4.0, 7.0, 8.0), inlier_mask=(1, 1))
         a = view._annotations(m)
-        cur, goal = a.points
-        assert [(p.x, p.y) for p in cur.points] == [(3.0, 4.0), (7.0, 8.0)]
-        assert [(p.x, p.y) for p in goal.points] == [(1.0, 2.0), (5.0, 6.0)]
-        assert (cur.timestamp.sec, cur.timestamp.nsec) == (3, 7)
+        assert isinstance(a, foxglove.messages.ImageAnnotations)
+        view._features.log(a)  # the typed channel takes it
     finally:
         view.close()
