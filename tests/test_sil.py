@@ -247,3 +247,58 @@ def test_omniservo_stop_then_ctrl_c_stop_the_run_in_order(tmp_path):
     assert all(g.v_target == 0.0 and g.w_target == 0.0 for g in gt if g.stamp >= first_zero.stamp)
     assert estops[0].stamp >= t_stop
     assert any("E-STOP" in m.decode().text for m in log.messages if m.topic == "log")
+
+
+def test_omniservo_run_supervises_a_real_source_and_stops_the_base_first(tmp_path):
+    """`omniservo run --config`: a recorded image folder as the camera, a fake Pioneer on a pty as the robot.
+    The folder runs out, the camera process exits: the launcher names it and stops the driver first."""
+    import cv2
+
+    from sim_hw.fake_pioneer import FakePioneer
+    from sim_hw.omnicam import OmniRenderer
+    from sim_hw.scenario import load_scenario
+    from sim_hw.world import DiffDriveWorld
+    from vision.camera import load_calibration
+    from vision.goal import save_goal
+
+    sc = load_scenario("paper_section6")
+    ren = OmniRenderer(sc.camera_path(), sc.scene())
+    save_goal(tmp_path / "goal", ren.render((0.0, 0.0, math.pi / 2)), load_calibration(sc.camera_path()))
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for i in range(20):
+        cv2.imwrite(str(frames / f"{i:04d}.png"), ren.render((1.0, 1.0, math.pi / 2), i))
+    link = tmp_path / "robot.tty"
+    (tmp_path / "robot.yaml").write_text(
+        f"base: pioneer3dx\nport: {link}\ncamera: frames\ngoal: goal\nout: runs\ntimeout: 60\n"
+    )
+    fake = FakePioneer(DiffDriveWorld(), "p3dx", symlink=str(link), log=lambda m: None).start()
+    try:
+        p = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "omniservo",
+                "run",
+                "--config",
+                str(tmp_path / "robot.yaml"),
+                "--no-report",
+            ],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+            timeout=120,
+        )
+    finally:
+        fake.stop()
+    assert p.returncode == 1
+    assert "process 'camera' exited with status 0" in p.stderr
+    stop_lines = [ln.strip() for ln in p.stderr.splitlines() if ln.startswith("  ") and ": " in ln]
+    assert stop_lines[0].startswith("driver: stopped")
+    (run_dir,) = list((tmp_path / "runs").iterdir())
+    log = read_log(run_dir / "run.mcap")
+    assert not log.truncated
+    assert 1 <= log.topics.get("camera/image", 0) <= 20
+    assert log.topics.get("vision/measurement", 0) >= 1
+    assert any("connected: arcos" in m.decode().text for m in log.messages if m.topic == "log")
+    assert "launch.yaml" in log.attachments and "goal.png" in log.attachments
