@@ -95,3 +95,27 @@ def test_launch_file_errors_name_the_file_and_the_field(tmp_path):
     cfg = load_launch(f)
     assert cfg["goal"] == str(tmp_path / "goal") and cfg["out"] == str(tmp_path / "runs")
     assert cfg["controller"] == "robust" and cfg["cmd_timeout"] == 0.5
+
+
+def test_sim_refuses_a_start_inside_a_wall(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    p = subprocess.run(
+        [sys.executable, "-m", "omniservo", "sim", "--start", "20", "0", "0", "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        cwd=Path(__file__).resolve().parent.parent,
+        timeout=120,
+    )
+    assert p.returncode == 2
+    assert "--start (20.0, 0.0, 0.0): not free floor" in p.stderr
+    p = subprocess.run(
+        [sys.executable, "-m", "omniservo", "sim", "--scenario", "no_such_scenario"],
+        capture_output=True,
+        text=True,
+        cwd=Path(__file__).resolve().parent.parent,
+        timeout=120,
+    )
+    assert p.returncode == 2 and "no_such_scenario" in p.stderr
