@@ -348,6 +348,8 @@ class SilRun:
         self.interrupted = interrupted
         self.stop_lines = lines
         summary = self.summary(t_run)
+        # written before the report (which shows it) and again after, with the report's path
+        (self.out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2))
         if o.report and (self.out / "run.mcap").exists():
             try:
                 from omniservo.report import make_report
