@@ -145,6 +145,7 @@ class Recorder:
             self.writer.attach(name, p.read_bytes(), _media_type(p))
         self.writer.maybe_flush(force=True)
         self._q: queue.Queue[Received | None] = queue.Queue()
+        self.error = ""  #: why writing stopped (disk full, ...); "" while all is well
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._thread.start()
         self.dropped = 0
@@ -163,6 +164,9 @@ class Recorder:
                 self.writer.write_received(r)
             except M.MessageError:
                 self.dropped += 1  # unknown type name: not ours
+            except OSError as e:  # disk full, file too large, device gone: say so, stop writing
+                self.error = f"{self.writer.path}: cannot write the log ({e.strerror or e})"
+                return
 
     @property
     def count(self) -> int:
@@ -171,7 +175,12 @@ class Recorder:
     def stop(self) -> None:
         self._q.put(None)
         self._thread.join(timeout=10.0)
-        self.writer.close()
+        try:
+            self.writer.close()
+        except OSError as e:
+            if not self.error:
+                raise
+            self.error += f"; closing: {e.strerror or e}"
 
 
 # ----------------------------------------------------------------------------------------------------

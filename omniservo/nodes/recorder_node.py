@@ -55,6 +55,9 @@ def run(args) -> int:
         while not node.stop.is_set():
             node.stop.wait(0.1)
             node.counters.update(messages=rec.count, bytes=rec.writer.bytes)
+            if rec.error:
+                node.log(rec.error, level=40)
+                raise RuntimeError(rec.error)  # the launcher sees a failed recorder and stops the run
             node.heartbeat()
     finally:
         # Let the other processes' last words arrive before closing.

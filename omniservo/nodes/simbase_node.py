@@ -34,6 +34,12 @@ def build_parser():
     p.add_argument("--udp-port", type=int, help="mavlink: UDP port the fake rover listens on")
     p.add_argument("--rate", type=float, default=100.0, help="ground-truth rate, Hz (default 100)")
     p.add_argument("--watchdog", type=float, default=2.0, help="fake Pioneer watchdog, s (default 2)")
+    p.add_argument(
+        "--faults",
+        help="fault injection on the fake base's wire: a sim_hw.faults.FaultConfig mapping in YAML/JSON, "
+        "e.g. '{corrupt_rate: 0.001}' or '{events: [{at: 8, action: mute, duration: 1}]}' (at: s after "
+        "the fake starts)",
+    )
     return p
 
 
@@ -46,6 +52,11 @@ def run(args) -> int:
     if args.start is not None:
         wcfg = dataclasses.replace(wcfg, start_pose=tuple(args.start))
     world = DiffDriveWorld(wcfg)
+    faults = None
+    if args.faults:
+        import yaml
+
+        faults = yaml.safe_load(args.faults)
     node = Node(NAME, args)
     log = node.log
     if args.base == "pioneer":
@@ -58,6 +69,7 @@ def run(args) -> int:
             sc.base,
             symlink=args.pioneer_link,
             watchdog=args.watchdog,
+            faults=faults,
             log=lambda m: log(f"fake pioneer: {m}"),
         )
     else:
@@ -66,7 +78,8 @@ def run(args) -> int:
         if args.udp_port is None:
             raise SystemExit(f"{NAME}: --udp-port P is required with --base mavlink")
         fake = FakeRover(
-            world, udp_port=args.udp_port, ready_delay=0.2, log=lambda m: log(f"fake rover: {m}")
+            world, udp_port=args.udp_port, ready_delay=0.2, faults=faults,
+            log=lambda m: log(f"fake rover: {m}"),
         )
     fake.start()
     log(

@@ -1,0 +1,489 @@
+"""Fault campaign: each fault injected into a software-in-the-loop run with the real processes (fake base
+on a pty or UDP, rendered camera, vision, controller, driver, recorder), measured from the ground truth.
+
+For every run of every fault:
+
+* **zero cmd**: time from the fault until the drives are commanded to zero (the fake base's target
+  velocity is 0, 0: the stop has been decided, the base decelerates at its own limit);
+* **stopped**: time from the fault until the true speed of both wheels is below 1 cm/s;
+* **bound**: the documented bound on *zero cmd* (0.5 s driver ``cmd_timeout`` for a lost command stream,
+  the base's watchdog for a lost driver, ...), and whether every run kept it;
+* **recovered**: the run still reached the goal after the fault cleared (only for faults that clear;
+  a killed process stops the run by design);
+* **log intact**: the MCAP log reads, holds messages before and after the fault (up to the fault when the
+  recorder itself is the victim);
+* **limits**: no velocity sent to the base and no true velocity above the base's limits;
+* **others**: processes other than the victim that exited with an error.
+
+Usage::
+
+    python benchmarks/faults.py --list
+    python benchmarks/faults.py --runs 10                        # the whole campaign (hours)
+    python benchmarks/faults.py --runs 3 --only "controller killed,camera frozen 2 s"
+    python benchmarks/faults.py --runs 2 --recover-runs 1 --json faults.json --plot faults.png
+
+A run normally ends a few seconds after the fault (enough to see the stop); ``--recover-runs K`` lets the
+first K runs of each fault that clears go on until the goal is reached or ``--timeout`` passes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import statistics
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from omniservo import messages as M  # noqa: E402
+from omniservo.recorder import LogError, read_log  # noqa: E402
+from omniservo.sil import SilOptions, SilRun  # noqa: E402
+
+WHEEL_HALF_BASE = 0.18  #: m, half the Pioneer's wheel base: |v| + this*|w| is the faster wheel's speed
+STOPPED = 0.01  #: m/s, "stopped" = both wheels below 1 cm/s
+MOVING = 0.02  #: m/s, "moving at the fault"
+CMD_TIMEOUT = 0.5  #: s, the driver's default
+SIP_PERIOD = 0.1  #: s, the fake Pioneer's SIP and command cycle
+WATCHDOG = {"pioneer": 2.0, "mavlink": 3.0}  #: s, the fake bases' watchdogs
+DELAY = 3.0  #: s after the first motion at which timed faults are injected
+#: s from the fake base's start to the first motion (measured); the fake's own events are timed from its start
+FAKE_TO_MOTION = 1.0
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One fault of the campaign. ``kind``: signal | pause | camera | wire | wire_event | hold | disk_full."""
+
+    name: str
+    kind: str
+    proc: str = ""  #: victim process (signal, pause)
+    sig: int = 0
+    duration: float = 0.0  #: s (pause, camera window, wire event)
+    camera: str = ""  #: freeze | black | drop
+    wire: dict = field(default_factory=dict)  #: sim_hw.faults.FaultConfig fields
+    base: str = "pioneer"
+    bound: float | None = None  #: s, bound on "zero cmd" (or "ctrl zero"); None = the robot need not stop
+    bound_text: str = "-"
+    bound_on: str = "drive"  #: "drive": the drives' target is zero; "ctrl": the controller commands zero
+    clears: bool = False  #: the fault ends and the run is expected to go on to the goal
+
+
+def _faults() -> list[Fault]:
+    cmd_bound = CMD_TIMEOUT + SIP_PERIOD
+    out = [
+        Fault("controller killed", "signal", proc="controller", sig=signal.SIGKILL, bound=cmd_bound,
+              bound_text="cmd_timeout 0.5 s"),
+        Fault("controller hung (SIGSTOP)", "signal", proc="controller", sig=signal.SIGSTOP, bound=cmd_bound,
+              bound_text="cmd_timeout 0.5 s"),
+        Fault("vision killed", "signal", proc="vision", sig=signal.SIGKILL, bound=0.5 + cmd_bound,
+              bound_text="meas. age 0.5 s", bound_on="ctrl"),
+        Fault("vision hung (SIGSTOP)", "signal", proc="vision", sig=signal.SIGSTOP, bound=0.5 + cmd_bound,
+              bound_text="meas. age 0.5 s", bound_on="ctrl"),
+        Fault("camera killed", "signal", proc="camera", sig=signal.SIGKILL, bound=0.5 + cmd_bound,
+              bound_text="meas. age 0.5 s", bound_on="ctrl"),
+        Fault("camera hung (SIGSTOP)", "signal", proc="camera", sig=signal.SIGSTOP, bound=0.5 + cmd_bound,
+              bound_text="meas. age 0.5 s", bound_on="ctrl"),
+        Fault("driver killed", "signal", proc="driver", sig=signal.SIGKILL,
+              bound=WATCHDOG["pioneer"] + SIP_PERIOD,
+              bound_text="ARCOS watchdog 2 s"),
+        Fault("driver hung (SIGSTOP)", "signal", proc="driver", sig=signal.SIGSTOP,
+              bound=WATCHDOG["pioneer"] + SIP_PERIOD, bound_text="ARCOS watchdog 2 s"),
+        Fault("recorder killed", "signal", proc="recorder", sig=signal.SIGKILL, bound=None,
+              bound_text="launcher stops run"),
+        Fault("recorder hung (SIGSTOP)", "signal", proc="recorder", sig=signal.SIGSTOP, bound=None,
+              bound_text="launcher stops run"),
+        Fault("sim base killed", "signal", proc="simbase", sig=signal.SIGKILL, bound=None,
+              bound_text="(the robot itself)"),
+        Fault("camera frozen 2 s", "camera", camera="freeze", duration=2.0, bound=None, clears=True),
+        Fault("camera black 2 s", "camera", camera="black", duration=2.0, bound=0.5 + cmd_bound,
+              bound_text="quality lost", bound_on="ctrl", clears=True),
+        Fault("camera stopped 2 s", "camera", camera="drop", duration=2.0, bound=0.5 + cmd_bound,
+              bound_text="meas. age 0.5 s", bound_on="ctrl", clears=True),
+        Fault("bus latency spike 300 ms", "pause", proc="controller", duration=0.3, bound=None,
+              bound_text="< cmd_timeout: no stop", clears=True),
+        Fault("serial corruption 1e-4", "wire", wire={"corrupt_rate": 1e-4, "seed": 1}, clears=True),
+        Fault("serial corruption 1e-3", "wire", wire={"corrupt_rate": 1e-3, "seed": 1}, clears=True),
+        Fault("serial corruption 1e-2", "wire", wire={"corrupt_rate": 1e-2, "seed": 1}, clears=True),
+        Fault("serial byte drops 1e-3", "wire", wire={"drop_rate": 1e-3, "seed": 1}, clears=True),
+        Fault("serial port closed+reopened", "wire_event", wire={"action": "reopen_link"},
+              bound=0.6 + SIP_PERIOD,
+              bound_text="sip_timeout 0.6 s", clears=True),
+        Fault("base stops sending 1 s", "wire_event", wire={"action": "mute"}, duration=1.0,
+              bound=0.6 + SIP_PERIOD, bound_text="sip_timeout 0.6 s", clears=True),
+        Fault("MAVLink vehicle to HOLD", "hold", base="mavlink", bound=0.2, bound_text="vehicle HOLD"),
+        Fault("MAVLink driver killed", "signal", proc="driver", sig=signal.SIGKILL, base="mavlink",
+              bound=WATCHDOG["mavlink"] + 0.2, bound_text="guided timeout 3 s"),
+        Fault("disk full under the recorder", "disk_full", proc="recorder", bound=None,
+              bound_text="launcher stops run"),
+    ]
+    return out
+
+
+FAULTS = {f.name: f for f in _faults()}
+
+
+# ------------------------------------------------------------------------------------------ the run
+
+
+class FaultRun(SilRun):
+    """A :class:`omniservo.sil.SilRun` with one fault injected ``delay`` s after the robot first moves."""
+
+    def __init__(self, opts: SilOptions, fault: Fault, delay: float = DELAY, after: float = 6.0,
+                 progress=None) -> None:
+        super().__init__(opts, progress)
+        self.fault = fault
+        self.delay = delay
+        self.after = after  #: s after the fault the run goes on (when it is not run to the goal)
+        self.to_goal = False
+        self.fault_ns: int | None = None
+        self.samples: list[tuple[int, float, float, float, float]] = []  #: stamp, v, w, v_target, w_target
+        self.sent: list[tuple[int, float, float]] = []  #: stamp, u1_sent, u2_sent
+        self.ctrl: list[tuple[int, float, float]] = []  #: receive time, u1, u2 the controller asked
+        self.fake_log: list[tuple[int, str]] = []
+        self.udp_port: int | None = None
+        self.error = ""
+        self._sub = False
+
+    # -- what is started
+    def prepare(self) -> dict[str, Path]:
+        files = super().prepare()
+        f = self.fault
+        if f.kind == "camera":
+            import yaml
+
+            doc = yaml.safe_load(Path(files["scenario"]).read_text())
+            start = self.delay + 0.2  # the camera's clock starts about 0.2 s before the first motion
+            window = {"kind": f.camera, "start": start, "end": start + f.duration}
+            doc["camera_faults"] = {"schedule": [window]}
+            p = self.out / "scenario_faults.yaml"
+            p.write_text(yaml.safe_dump(doc, sort_keys=False))
+            files["scenario"] = p
+        return files
+
+    def specs(self):
+        specs = super().specs()
+        f = self.fault
+        for s in specs:
+            if s.name == "simbase":
+                if "--udp-port" in s.args:
+                    self.udp_port = int(s.args[s.args.index("--udp-port") + 1])
+                if f.kind == "wire":
+                    s.args += ["--faults", json.dumps(f.wire)]
+                elif f.kind == "wire_event":
+                    ev = {"at": FAKE_TO_MOTION + self.delay, "action": f.wire["action"]}
+                    if f.duration:
+                        ev["duration"] = f.duration
+                    s.args += ["--faults", json.dumps({"events": [ev]})]
+        return specs
+
+    # -- following it
+    def _on_gt2(self, _t: str, m: M.Message) -> None:
+        self.samples.append((m.stamp, m.v, m.w, m.v_target, m.w_target))
+
+    def _on_status(self, _t: str, m: M.Message) -> None:
+        self.sent.append((m.stamp, m.u1_sent, m.u2_sent))
+
+    def _on_cmd(self, _t: str, m: M.Message) -> None:
+        self.ctrl.append((M.now_ns(), m.u1, m.u2))
+
+    def _on_log(self, _t: str, m: M.Message) -> None:
+        if m.node == "simbase" and "fault" in m.text:
+            self.fake_log.append((m.stamp, m.text))
+
+    def _inject(self) -> None:
+        try:
+            self._inject_inner()
+        except Exception as e:  # reported in the table's notes, the run goes on
+            self.error = f"{type(e).__name__}: {e}"
+
+    def _inject_inner(self) -> None:
+        while self.launcher is None:
+            time.sleep(0.01)
+        la = self.launcher
+        la.bus.subscribe_messages("sim/ground_truth", self._on_gt2)
+        la.bus.subscribe_messages("base/status", self._on_status)
+        la.bus.subscribe_messages("log", self._on_log)
+        la.bus.subscribe_messages("controller/cmd_vel", self._on_cmd)
+        while self.first_motion is None:
+            if self._finished.is_set():
+                return
+            time.sleep(0.01)
+        t_fault = self.first_motion + self.delay
+        while time.monotonic() < t_fault:
+            time.sleep(0.005)
+        f = self.fault
+        if f.kind == "signal":
+            pid = la.procs[f.proc].popen.pid
+            self.fault_ns = M.now_ns()
+            os.kill(pid, f.sig)
+        elif f.kind == "pause":
+            pid = la.procs[f.proc].popen.pid
+            self.fault_ns = M.now_ns()
+            os.kill(pid, signal.SIGSTOP)
+            time.sleep(f.duration)
+            os.kill(pid, signal.SIGCONT)
+        elif f.kind == "hold":
+            from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+            pilot = mavlink2.MAVLink(None, srcSystem=250, srcComponent=1)
+            frame = pilot.command_long_encode(1, 1, 176, 0, 1, 4, 0, 0, 0, 0, 0).pack(pilot)
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                self.fault_ns = M.now_ns()
+                s.sendto(frame, ("127.0.0.1", self.udp_port))
+        elif f.kind == "disk_full":
+            import psutil
+
+            pid = la.procs["recorder"].popen.pid
+            size = (self.out / "run.mcap").stat().st_size
+            self.fault_ns = M.now_ns()
+            psutil.Process(pid).rlimit(psutil.RLIMIT_FSIZE, (size + 4096, size + 4096))
+        if not self.to_goal:
+            # end the run once the effect has been seen (the run's clock starts before the first motion)
+            self.opts.timeout = time.monotonic() - self.first_motion + self.after
+
+    def run(self) -> dict[str, Any]:
+        self._finished = threading.Event()
+        if not self.to_goal:
+            self.opts.timeout = 60.0  # until the fault is in; then shortened to fault + after
+        th = threading.Thread(target=self._inject, daemon=True)
+        th.start()
+        try:
+            summary = super().run()
+        finally:
+            self._finished.set()
+        th.join(2.0)
+        return summary
+
+
+# ------------------------------------------------------------------------------------------ measuring
+
+
+def _fault_time(run: FaultRun, log) -> int | None:
+    f = run.fault
+    if run.fault_ns is not None:
+        return run.fault_ns
+    if f.kind == "wire_event" and run.fake_log:
+        return run.fake_log[0][0]
+    if f.kind == "camera" and log is not None:
+        cam = log.topic("camera/image")
+        if cam:
+            return cam[0].stamp + int((run.delay + 0.2) * 1e9)
+    if f.kind == "wire":
+        return None  # the whole run
+    return None
+
+
+def measure(run: FaultRun, summary: dict[str, Any], limits) -> dict[str, Any]:
+    f = run.fault
+    log_path = run.out / "run.mcap"
+    log, log_err = None, ""
+    try:
+        log = read_log(log_path)
+    except (LogError, OSError) as e:
+        log_err = str(e)
+    t_f = _fault_time(run, log)
+    res: dict[str, Any] = {"fault": f.name, "run_dir": str(run.out), "error": run.error}
+    samples = sorted(run.samples)
+    moving = None
+    zero = stopped = None
+    if t_f is not None:
+        before = [s for s in samples if s[0] <= t_f]
+        if before:
+            _, v, w, _, _ = before[-1]
+            moving = abs(v) + WHEEL_HALF_BASE * abs(w) > MOVING
+        window = 3.0 if f.bound is None else max(5.0, f.bound + 2.0)
+        after = [s for s in samples if t_f <= s[0] <= t_f + window * 1e9]
+        z = next((s for s in after if s[3] == 0.0 and s[4] == 0.0), None)
+        st = next((s for s in after if abs(s[1]) + WHEEL_HALF_BASE * abs(s[2]) < STOPPED), None)
+        zero = (z[0] - t_f) * 1e-9 if z else None
+        stopped = (st[0] - t_f) * 1e-9 if st else None
+        late = [c for c in sorted(run.ctrl) if t_f <= c[0] <= t_f + window * 1e9]
+        c = next((c for c in late if c[1] == 0.0 and c[2] == 0.0), None)
+        ctrl_zero = (c[0] - t_f) * 1e-9 if c else None
+    else:
+        ctrl_zero = None
+    res.update(fault_ns=t_f, moving=moving, zero_cmd_s=zero, stopped_s=stopped, ctrl_zero_s=ctrl_zero)
+    judged = ctrl_zero if f.bound_on == "ctrl" else zero
+    res["bound_ok"] = None if f.bound is None or not moving else (judged is not None and judged <= f.bound)
+    res["recovered"] = bool(summary.get("reached")) if run.to_goal else None
+    # log intact: readable; messages on both sides of the fault (or up to it when the recorder is hit)
+    intact = log is not None and bool(log.messages)
+    if intact and t_f is not None:
+        times = [m.log_time for m in log.messages]
+        recorder_hit = f.proc == "recorder" or f.kind == "disk_full"
+        intact = min(times) < t_f and (max(times) > t_f - 1.5e9 if recorder_hit else max(times) > t_f + 0.5e9)
+    res["log_intact"] = intact
+    res["log_error"] = log_err
+    # limits: what was sent, and what the wheels did
+    u1 = max((abs(s[1]) for s in run.sent), default=0.0)
+    u2 = max((abs(s[2]) for s in run.sent), default=0.0)
+    vmax = max((abs(s[1]) for s in samples), default=0.0)
+    res["max_u1_sent"], res["max_u2_sent"], res["max_true_v"] = u1, u2, vmax
+    res["limits_ok"] = u1 <= limits.max_v + 1e-9 and u2 <= limits.max_w + 1e-9 and vmax <= limits.max_v + 0.02
+    # processes other than the victim that failed
+    others = []
+    la = run.launcher
+    if la is not None:
+        for name, st in la.procs.items():
+            rc = st.popen.poll()
+            if name != f.proc and rc not in (0, None):
+                others.append(f"{name}({rc})")
+    res["others"] = others
+    res["outcome"] = summary.get("outcome", "")
+    return res
+
+
+def base_limits(base: str):
+    from robot_driver.models import load_base_config
+
+    return load_base_config("pioneer3dx" if base == "pioneer" else "ardurover").limits
+
+
+def slug(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-." else "_" for c in name).strip("_")
+
+
+def run_fault(f: Fault, out: Path, i: int, to_goal: bool, timeout: float) -> dict[str, Any]:
+    """One run of ``f`` in ``out/<fault>/runNN``; its numbers (see :func:`measure`)."""
+    run_dir = out / slug(f.name) / f"run{i:02d}"
+    opts = SilOptions(base=f.base, out_dir=str(run_dir), report=False, timeout=timeout)
+    run = FaultRun(opts, f)
+    run.to_goal = to_goal
+    if to_goal:
+        run.opts.timeout = timeout
+    summary = run.run()
+    return measure(run, summary, base_limits(f.base))
+
+
+# ------------------------------------------------------------------------------------------ the table
+
+
+def _fmt(v: float | None) -> str:
+    return "-" if v is None else f"{v:.2f}"
+
+
+def _stat(vals: list[float | None]) -> tuple[str, str]:
+    xs = [v for v in vals if v is not None]
+    if not xs:
+        return "-", "-"
+    return f"{statistics.median(xs):.2f}", f"{max(xs):.2f}"
+
+
+def _frac(vals: list[bool | None]) -> str:
+    xs = [v for v in vals if v is not None]
+    return "-" if not xs else f"{sum(xs)}/{len(xs)}"
+
+
+def table(results: dict[str, list[dict[str, Any]]]) -> str:
+    head = ("fault", "runs", "moving", "ctrl zero med/max s", "zero cmd med/max s", "stopped med/max s",
+            "bound s (on)", "bound ok", "recovered", "log intact", "limits", "others")
+    rows = [head]
+    for name, rs in results.items():
+        f = FAULTS[name]
+        cm, cx = _stat([r["ctrl_zero_s"] for r in rs])
+        zm, zx = _stat([r["zero_cmd_s"] for r in rs])
+        sm, sx = _stat([r["stopped_s"] for r in rs])
+        others = sorted({o for r in rs for o in r["others"]})
+        rows.append((
+            name, str(len(rs)), _frac([r["moving"] for r in rs]), f"{cm} / {cx}", f"{zm} / {zx}",
+            f"{sm} / {sx}",
+            f.bound_text if f.bound is None else f"{f.bound:.2f} {f.bound_on} ({f.bound_text})",
+            _frac([r["bound_ok"] for r in rs]), _frac([r["recovered"] for r in rs]),
+            _frac([r["log_intact"] for r in rs]), _frac([r["limits_ok"] for r in rs]),
+            ", ".join(others) or "none",
+        ))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(head))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def plot(results: dict[str, list[dict[str, Any]]], path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [n for n, rs in results.items() if any(r["zero_cmd_s"] is not None for r in rs)]
+    fig, ax = plt.subplots(figsize=(9, 0.45 * len(names) + 1.5))
+    for i, n in enumerate(names):
+        z = [r["zero_cmd_s"] for r in results[n] if r["zero_cmd_s"] is not None]
+        s = [r["stopped_s"] for r in results[n] if r["stopped_s"] is not None]
+        ax.scatter(z, [i + 0.12] * len(z), marker="o", color="tab:blue",
+                   label="zero commanded" if i == 0 else None)
+        ax.scatter(s, [i - 0.12] * len(s), marker="x", color="tab:red",
+                   label="wheels < 1 cm/s" if i == 0 else None)
+        b = FAULTS[n].bound
+        if b is not None:
+            ax.plot([b, b], [i - 0.4, i + 0.4], color="k", lw=1)
+    ax.set_yticks(range(len(names)))
+    ax.set_yticklabels(names)
+    ax.set_xlabel("time after the fault (s); black bar: documented bound")
+    ax.legend(loc="lower right")
+    ax.grid(True, axis="x", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--runs", type=int, default=10, help="runs per fault (10)")
+    ap.add_argument("--recover-runs", type=int, default=1,
+                    help="of those, how many of a fault that clears run on to the goal (1)")
+    ap.add_argument("--only", help="comma-separated fault names (see --list)")
+    ap.add_argument("--out", default="runs/faults", help="folder for the runs (runs/faults)")
+    ap.add_argument("--timeout", type=float, default=120.0, help="s a run to the goal may take (120)")
+    ap.add_argument("--json", help="write every run's numbers to this JSON file")
+    ap.add_argument("--plot", help="write a PNG of the stop times")
+    ap.add_argument("--list", action="store_true", help="list the faults and exit")
+    a = ap.parse_args(argv)
+    if a.list:
+        for f in FAULTS.values():
+            print(f"{f.name:32s} {f.kind:10s} bound {f.bound_text}")
+        return 0
+    names = [n.strip() for n in a.only.split(",")] if a.only else list(FAULTS)
+    unknown = [n for n in names if n not in FAULTS]
+    if unknown:
+        print(f"unknown fault(s): {', '.join(unknown)}; see --list", file=sys.stderr)
+        return 2
+    out = Path(a.out)
+    results: dict[str, list[dict[str, Any]]] = {}
+    t0 = time.monotonic()
+    total = len(names) * a.runs
+    k = 0
+    for n in names:
+        f = FAULTS[n]
+        results[n] = []
+        for i in range(a.runs):
+            k += 1
+            to_goal = f.clears and i < a.recover_runs
+            t = time.monotonic()
+            r = run_fault(f, out, i, to_goal, a.timeout)
+            results[n].append(r)
+            note = f"; {r['error']}" if r["error"] else ""
+            print(f"[{k}/{total}, {time.monotonic() - t0:6.0f} s] {n}: run {i + 1}: moving {r['moving']}, "
+                  f"zero cmd {_fmt(r['zero_cmd_s'])} s, stopped {_fmt(r['stopped_s'])} s, "
+                  f"recovered {r['recovered']}, log intact {r['log_intact']}, limits {r['limits_ok']}, "
+                  f"others {r['others'] or 'none'} ({time.monotonic() - t:.0f} s){note}", flush=True)
+        if a.json:
+            Path(a.json).write_text(json.dumps(results, indent=1, default=str))
+    print()
+    print(table(results))
+    if a.plot:
+        plot(results, a.plot)
+        print(f"\nplot: {a.plot}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
