@@ -104,7 +104,8 @@ def _faults() -> list[Fault]:
               bound_text="launcher stops run"),
         Fault("sim base killed", "signal", proc="simbase", sig=signal.SIGKILL, bound=None,
               bound_text="(the robot itself)"),
-        Fault("camera frozen 2 s", "camera", camera="freeze", duration=2.0, bound=None, clears=True),
+        Fault("camera frozen 2 s", "camera", camera="freeze", duration=2.0, bound=0.5 + cmd_bound,
+              bound_text="repeated frame: no meas.", bound_on="ctrl", clears=True),
         Fault("camera black 2 s", "camera", camera="black", duration=2.0, bound=0.5 + cmd_bound,
               bound_text="quality lost", bound_on="ctrl", clears=True),
         Fault("camera stopped 2 s", "camera", camera="drop", duration=2.0, bound=0.5 + cmd_bound,
@@ -313,8 +314,7 @@ def measure(run: FaultRun, summary: dict[str, Any], limits) -> dict[str, Any]:
     else:
         ctrl_zero = None
     res.update(fault_ns=t_f, moving=moving, zero_cmd_s=zero, stopped_s=stopped, ctrl_zero_s=ctrl_zero)
-    judged = ctrl_zero if f.bound_on == "ctrl" else zero
-    res["bound_ok"] = None if f.bound is None or not moving else (judged is not None and judged <= f.bound)
+    res["bound_ok"] = bound_ok(f, res)
     res["recovered"] = bool(summary.get("reached")) if run.to_goal else None
     # log intact: readable; messages on both sides of the fault (or up to it when the recorder is hit)
     intact = log is not None and bool(log.messages)
@@ -384,6 +384,15 @@ def _frac(vals: list[bool | None]) -> str:
     return "-" if not xs else f"{sum(xs)}/{len(xs)}"
 
 
+def bound_ok(f: Fault, r: dict[str, Any]) -> bool | None:
+    """Whether run ``r`` kept the fault's bound (None: no bound, or the robot was not moving): the drives
+    commanded to zero within it, or (``bound_on`` "ctrl") the controller asking zero within it."""
+    if f.bound is None or not r["moving"]:
+        return None
+    times = [r["zero_cmd_s"]] + ([r["ctrl_zero_s"]] if f.bound_on == "ctrl" else [])
+    return any(t is not None and t <= f.bound for t in times)
+
+
 def table(results: dict[str, list[dict[str, Any]]]) -> str:
     head = ("fault", "runs", "moving", "ctrl zero med/max s", "zero cmd med/max s", "stopped med/max s",
             "bound s (on)", "bound ok", "recovered", "log intact", "limits", "others")
@@ -398,7 +407,7 @@ def table(results: dict[str, list[dict[str, Any]]]) -> str:
             name, str(len(rs)), _frac([r["moving"] for r in rs]), f"{cm} / {cx}", f"{zm} / {zx}",
             f"{sm} / {sx}",
             f.bound_text if f.bound is None else f"{f.bound:.2f} {f.bound_on} ({f.bound_text})",
-            _frac([r["bound_ok"] for r in rs]), _frac([r["recovered"] for r in rs]),
+            _frac([bound_ok(f, r) for r in rs]), _frac([r["recovered"] for r in rs]),
             _frac([r["log_intact"] for r in rs]), _frac([r["limits_ok"] for r in rs]),
             ", ".join(others) or "none",
         ))
@@ -446,7 +455,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", help="write every run's numbers to this JSON file")
     ap.add_argument("--plot", help="write a PNG of the stop times")
     ap.add_argument("--list", action="store_true", help="list the faults and exit")
+    ap.add_argument("--table", metavar="JSON", help="print the table (and --plot) of a saved --json and exit")
     a = ap.parse_args(argv)
+    if a.table:
+        saved = json.loads(Path(a.table).read_text())
+        print(table({n: rs for n, rs in saved.items() if n in FAULTS}))
+        if a.plot:
+            plot(saved, a.plot)
+        return 0
     if a.list:
         for f in FAULTS.values():
             print(f"{f.name:32s} {f.kind:10s} bound {f.bound_text}")

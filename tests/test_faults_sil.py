@@ -56,3 +56,12 @@ def test_a_stopped_camera_means_zero_and_motion_resumes_when_frames_return(tmp_p
     resumed = [s for s in r.samples if s[0] > t_end and (s[3] != 0.0 or s[4] != 0.0)]
     assert resumed, "no motion after the camera came back"
     assert (resumed[0][0] - t_end) * 1e-9 < 2.0
+
+
+def test_a_frozen_camera_is_not_taken_for_a_live_one(tmp_path):
+    """Frames repeated bit for bit (a frozen camera or driver) give no measurement, so the controller's
+    staleness check stops the robot instead of steering on an old picture; motion resumes after."""
+    r, res = run("camera frozen 2 s", tmp_path)
+    assert res["ctrl_zero_s"] is not None and res["ctrl_zero_s"] <= 0.5 + 0.1 + MARGIN
+    t_end = res["fault_ns"] + int(2.0e9)
+    assert any(s[0] > t_end and (s[3] != 0.0 or s[4] != 0.0) for s in r.samples)

@@ -143,6 +143,8 @@ def run(args) -> int:
     processed = 0
     proc_total = lat_total = 0.0
     qual: dict[str, int] = {}
+    last_data: bytes = b""
+    frozen = frozen_total = 0
     node.heartbeat("running", force=True)
     try:
         while not node.stop.is_set():
@@ -154,6 +156,20 @@ def run(args) -> int:
                 ready.clear()
             if frame is None:
                 continue
+            if frame.data == last_data:
+                # a sensor never repeats a frame bit for bit: the camera (or its driver) is frozen. No
+                # measurement, so the controller's staleness check stops the robot.
+                frozen += 1
+                if frozen == 1:
+                    node.log(f"frame seq {frame.seq} repeats the previous one bit for bit: camera frozen?",
+                             level=30)
+                node.counters.update(frozen_frames=frozen_total + frozen)
+                continue
+            if frozen:
+                frozen_total += frozen
+                node.log(f"camera unfrozen after {frozen} identical frames", level=30)
+                frozen = 0
+            last_data = frame.data
             try:
                 img = decode_image(frame)
             except ValueError as e:
