@@ -79,8 +79,12 @@ class MirrorCamera:
                     raise CameraConfigError(f"{src}: field {name!r} is missing")
                 return float(default)
             v = m[key]
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(float(v)):
-                raise CameraConfigError(f"{src}: field {name!r}: expected a finite number, got {v!r}")
+            try:
+                ok = not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(float(v))
+            except OverflowError:
+                ok = False
+            if not ok:
+                raise CameraConfigError(f"{src}: field {name!r}: expected a finite number, got {str(v)[:40]}")
             return float(v)
 
         model = d.get("model", "unified")
@@ -92,16 +96,22 @@ class MirrorCamera:
                 f"{src}: field 'xi': the renderer traces a parabolic mirror (xi = 1), got {xi!r}"
             )
         dist = d.get("distortion", [0.0, 0.0, 0.0, 0.0])
-        if (
-            not isinstance(dist, list | tuple)
-            or len(dist) != 4
-            or any(isinstance(e, bool) or not isinstance(e, int | float) for e in dist)
-        ):
-            raise CameraConfigError(f"{src}: field 'distortion': expected [k1, k2, p1, p2], got {dist!r}")
+        dist_ok = isinstance(dist, list | tuple) and len(dist) == 4
+        for e in dist if dist_ok else ():
+            try:
+                dist_ok &= not isinstance(e, bool) and isinstance(e, int | float) and math.isfinite(float(e))
+            except OverflowError:
+                dist_ok = False
+        if not dist_ok:
+            raise CameraConfigError(
+                f"{src}: field 'distortion': expected [k1, k2, p1, p2] (finite numbers), got {str(dist)[:80]}"
+            )
         w, h = d.get("width"), d.get("height")
         for key, v in (("width", w), ("height", h)):
-            if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
-                raise CameraConfigError(f"{src}: field {key!r}: expected a positive integer (px), got {v!r}")
+            if isinstance(v, bool) or not isinstance(v, int) or not 0 < v <= 16384:
+                raise CameraConfigError(
+                    f"{src}: field {key!r}: expected a positive integer up to 16384 (px), got {str(v)[:40]}"
+                )
         ann = d.get("valid_annulus")
         if not isinstance(ann, dict):
             raise CameraConfigError(
@@ -206,6 +216,10 @@ class OmniRenderer:
         seed: int = 0,
     ) -> None:
         self.camera = camera if isinstance(camera, MirrorCamera) else MirrorCamera.from_yaml(camera)
+        if scene.mip_atlas is None:
+            raise ValueError(
+                f"OmniRenderer: scene {scene.source} was built without textures (textures=False)"
+            )
         self.scene = scene
         for name, v in (
             ("noise_std", noise_std),
@@ -239,6 +253,10 @@ class OmniRenderer:
         """The same camera and image effects in another scene, reusing the per-pixel rays."""
         import copy
 
+        if scene.mip_atlas is None:
+            raise ValueError(
+                f"OmniRenderer: scene {scene.source} was built without textures (textures=False)"
+            )
         other = copy.copy(self)
         other.scene = scene
         other._precompute_static()

@@ -261,9 +261,7 @@ def scenario_from_dict(data: Any, source: str = "<scenario>") -> Scenario:
         raise ScenarioError(str(exc)) from exc
     # geometry checks without painting textures: the start and the goal must be free floor with margin
     try:
-        probe = Scene.from_config(
-            {**scene_cfg, "texture": "flat", "markers": [], "landmarks": {}}, source=f"{source}: scene"
-        )
+        probe = Scene.from_config(scene_cfg, source=f"{source}: scene", textures=False)
     except SceneConfigError as exc:
         raise ScenarioError(str(exc)) from exc
     margin = 0.3

@@ -283,6 +283,7 @@ class Scene:
         landmark_count: int = 0,
         landmark_points: np.ndarray | None = None,
         source: str = "<scene>",
+        textures: bool = True,
     ) -> None:
         self.room = room
         self.boxes = list(boxes)
@@ -297,8 +298,21 @@ class Scene:
         self._validate()
         self.regions: dict[str, Region] = {}
         self._build_regions()
-        self._paint()
-        self._pack()
+        area = sum((r.rows + 2 * self.PAD) * (r.cols + 2 * self.PAD) for r in self.regions.values())
+        too_big = [
+            r.name
+            for r in self.regions.values()
+            if r.rows + 2 * self.PAD > 16000 or r.cols + 2 * self.PAD > 32000
+        ]
+        if too_big or area > 60e6:
+            raise SceneConfigError(
+                f"{self.source}: scene.texel: {self.texel} m makes the textures too large "
+                f"({area / 1e6:.0f} M texels{', ' + ', '.join(too_big) if too_big else ''}); increase it"
+            )
+        self.atlas = self.mip_atlas = None
+        if textures:
+            self._paint()
+            self._pack()
         if landmark_points is not None:
             self.landmarks = np.asarray(landmark_points, np.float64).reshape(-1, 3)
         else:
@@ -307,8 +321,9 @@ class Scene:
     # -- construction ---------------------------------------------------------------------
 
     @classmethod
-    def from_config(cls, cfg: dict, source: str = "<scene>") -> Scene:
-        """From a mapping (see the module docstring); errors name ``source`` and the field."""
+    def from_config(cls, cfg: dict, source: str = "<scene>", *, textures: bool = True) -> Scene:
+        """From a mapping (see the module docstring); errors name ``source`` and the field.
+        ``textures=False`` checks and keeps the geometry only (no atlas: nothing to render)."""
         allowed = {
             "seed",
             "texel",
@@ -399,6 +414,8 @@ class Scene:
         count = lm.get("count", 0)
         if isinstance(count, bool) or not isinstance(count, int) or count < 0:
             raise _fail(source, "scene.landmarks.count", "a non-negative integer", count)
+        if count > 100_000:
+            raise _fail(source, "scene.landmarks.count", "at most 100000 landmarks", count)
         points = None
         if "points" in lm:
             try:
@@ -422,6 +439,7 @@ class Scene:
             landmark_count=count,
             landmark_points=points,
             source=source,
+            textures=textures,
         )
 
     @classmethod
@@ -642,50 +660,47 @@ class Scene:
     # -- queries --------------------------------------------------------------------------
 
     def sample_surface_points(self, count: int, seed: int = 0) -> np.ndarray:
-        """``count`` points (m, world frame) spread over walls, box sides/tops and pillar sides,
-        deterministic in ``seed``; (0, 3) if ``count`` is 0."""
+        """``count`` points (m, world frame) spread over the walls (area-uniform, 0.1 m from floor and
+        ceiling), the boxes' sides and tops and the pillars' sides, deterministic in ``seed``; none
+        inside an object; (0, 3) if ``count`` is 0."""
         if count <= 0:
             return np.zeros((0, 3))
         rng = np.random.default_rng(seed)
         rm = self.room
-        cands = []
-        # walls: weight by area, keep a margin from corners, floor and ceiling
-        n_over = count * 4
-        s = rng.uniform(0, rm.perimeter, n_over)
-        z = rng.uniform(0.1, rm.height - 0.1, n_over)
         w, d = rm.x1 - rm.x0, rm.y1 - rm.y0
-        for si, zi in zip(s, z, strict=True):
-            if si < w:
-                p = (rm.x0 + si, rm.y0, zi)
-            elif si < w + d:
-                p = (rm.x1, rm.y0 + si - w, zi)
-            elif si < 2 * w + d:
-                p = (rm.x1 - (si - w - d), rm.y1, zi)
-            else:
-                p = (rm.x0, rm.y1 - (si - 2 * w - d), zi)
-            cands.append(p)
+        n = count * 4
+        s = rng.uniform(0, rm.perimeter, n)
+        z = rng.uniform(0.1, rm.height - 0.1, n)
+        conds = [s < w, s < w + d, s < 2 * w + d]
+        x = np.select(conds, [rm.x0 + s, np.full(n, rm.x1), rm.x1 - (s - w - d)], rm.x0)
+        y = np.select(conds, [np.full(n, rm.y0), rm.y0 + s - w, np.full(n, rm.y1)], rm.y1 - (s - 2 * w - d))
+        parts = [np.column_stack([x, y, z])]
+        m = max(4, count // 10)
         for b in self.boxes:
-            for _ in range(max(4, count // 10)):
-                face = rng.integers(0, 5)
-                u, v = rng.random(2)
-                if face == 0:
-                    cands.append((b.x0 + u * (b.x1 - b.x0), b.y0, b.z0 + v * (b.z1 - b.z0)))
-                elif face == 1:
-                    cands.append((b.x1, b.y0 + u * (b.y1 - b.y0), b.z0 + v * (b.z1 - b.z0)))
-                elif face == 2:
-                    cands.append((b.x0 + u * (b.x1 - b.x0), b.y1, b.z0 + v * (b.z1 - b.z0)))
-                elif face == 3:
-                    cands.append((b.x0, b.y0 + u * (b.y1 - b.y0), b.z0 + v * (b.z1 - b.z0)))
-                else:
-                    cands.append((b.x0 + u * (b.x1 - b.x0), b.y0 + v * (b.y1 - b.y0), b.z1))
+            face = rng.integers(0, 5, m)
+            u, v = rng.random(m), rng.random(m)
+            px = b.x0 + u * (b.x1 - b.x0)
+            py = b.y0 + u * (b.y1 - b.y0)
+            pz = b.z0 + v * (b.z1 - b.z0)
+            fx = np.select(
+                [face == 0, face == 1, face == 2, face == 3], [px, np.full(m, b.x1), px, np.full(m, b.x0)], px
+            )
+            fy = np.select(
+                [face == 0, face == 1, face == 2, face == 3],
+                [np.full(m, b.y0), py, np.full(m, b.y1), py],
+                b.y0 + v * (b.y1 - b.y0),
+            )
+            fz = np.where(face == 4, b.z1, pz)
+            parts.append(np.column_stack([fx, fy, fz]))
         for c in self.cylinders:
-            for _ in range(max(4, count // 10)):
-                phi = rng.uniform(0, 2 * np.pi)
-                cands.append(
-                    (c.cx + c.r * math.cos(phi), c.cy + c.r * math.sin(phi), rng.uniform(c.z0, c.z1))
+            phi = rng.uniform(0, 2 * np.pi, m)
+            parts.append(
+                np.column_stack(
+                    [c.cx + c.r * np.cos(phi), c.cy + c.r * np.sin(phi), rng.uniform(c.z0, c.z1, m)]
                 )
-        pts = np.asarray(cands, np.float64)
-        # drop wall points hidden inside objects' footprints
+            )
+        pts = np.concatenate(parts)
+        # drop points hidden inside objects (walls behind a box, a box's face inside another box)
         keep = np.ones(len(pts), bool)
         for b in self.boxes:
             keep &= ~(
@@ -693,8 +708,12 @@ class Scene:
                 & (pts[:, 0] < b.x1 - 1e-9)
                 & (pts[:, 1] > b.y0 + 1e-9)
                 & (pts[:, 1] < b.y1 - 1e-9)
+                & (pts[:, 2] > b.z0 + 1e-9)
                 & (pts[:, 2] < b.z1 - 1e-9)
             )
+        for c in self.cylinders:
+            inside = np.hypot(pts[:, 0] - c.cx, pts[:, 1] - c.cy) < c.r - 1e-9
+            keep &= ~(inside & (pts[:, 2] > c.z0 + 1e-9) & (pts[:, 2] < c.z1 - 1e-9))
         pts = pts[keep]
         idx = rng.choice(len(pts), size=min(count, len(pts)), replace=False)
         return pts[np.sort(idx)]

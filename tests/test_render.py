@@ -354,3 +354,24 @@ def test_azimuth_windows_change_nothing():
             continue
         assert np.array_equal(r.render(pose), brute.render(pose)), pose
         n += 1
+
+
+def test_camera_yaml_with_huge_or_non_finite_numbers_is_refused(tmp_path):
+    base = yaml.safe_load((CAMERAS / "sim_paraboloid_640.yaml").read_text())
+    for i, (key, value) in enumerate(
+        [
+            ("fx", 10**400),
+            ("cy", float("inf")),
+            ("width", 10**9),
+            ("distortion", [0, 0, 10**400, 0]),
+            ("distortion", [0, float("nan"), 0, 0]),
+        ]
+    ):
+        p = tmp_path / f"c{i}.yaml"
+        p.write_text(yaml.safe_dump({**base, key: value}))
+        with pytest.raises(CameraConfigError, match=f"{p}: field '{key}'"):
+            MirrorCamera.from_yaml(p)
+    p = tmp_path / "bytes.yaml"
+    p.write_bytes(b"\x80\xff" + (CAMERAS / "sim_paraboloid_640.yaml").read_bytes())
+    with pytest.raises(CameraConfigError, match="cannot read"):
+        MirrorCamera.from_yaml(p)

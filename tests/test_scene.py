@@ -134,3 +134,15 @@ def test_free_floor():
     assert not sc.contains_free(1.3, -0.7)  # in the box
     assert not sc.contains_free(-1.5, 1.35)  # in the pillar
     assert not sc.contains_free(2.9, 0.0, 0.2)  # too close to the wall
+
+
+def test_huge_or_non_finite_numbers_are_refused():
+    for patch, field in [
+        ({"room": {"x": [-(10**400), 3], "y": [-2, 2], "height": 2.8}}, "scene.room.x"),
+        ({"room": {"x": [-3, float("inf")], "y": [-2, 2], "height": 2.8}}, "scene.room.x"),
+        ({"room": {"x": [-3, 3], "y": [-2, 2], "height": float("nan")}}, "scene.room.height"),
+        ({"room": {"x": [-500, 500], "y": [-2, 2], "height": 2.8}}, "too large"),
+        ({"cylinders": [{"centre": [0, 10**400], "radius": 0.2, "z": [0, 1]}]}, "scene.cylinders[0].centre"),
+    ]:
+        with pytest.raises(SceneConfigError, match=field.replace("[", r"\[")):
+            Scene.from_config(small(**patch), source="s.yaml")
