@@ -146,3 +146,11 @@ def test_huge_or_non_finite_numbers_are_refused():
     ]:
         with pytest.raises(SceneConfigError, match=field.replace("[", r"\[")):
             Scene.from_config(small(**patch), source="s.yaml")
+
+
+def test_geometry_only_scene_has_no_textures_and_cannot_be_rendered():
+    geo = Scene.from_config(small(landmarks={"count": 50}), textures=False)
+    assert geo.atlas is None and geo.landmarks.shape == (50, 3)
+    assert geo.contains_free(0.0, 0.0) and not geo.contains_free(1.3, -0.7)
+    with pytest.raises(ValueError, match="without textures"):
+        OmniRenderer(CAMERAS / "sim_paraboloid_640.yaml", geo)
