@@ -230,6 +230,8 @@ class OmniRenderer:
                 raise ValueError(f"OmniRenderer: {name} must be a finite number >= 0, got {v!r}")
         if not (math.isfinite(exposure) and exposure > 0):
             raise ValueError(f"OmniRenderer: exposure must be > 0, got {exposure!r}")
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+            raise ValueError(f"OmniRenderer: seed must be a non-negative integer, got {seed!r}")
         self.noise_std, self.blur_sigma = float(noise_std), float(blur_sigma)
         self.exposure, self.exposure_jitter, self.seed = float(exposure), float(exposure_jitter), int(seed)
         cam = self.camera

@@ -119,7 +119,7 @@ def test_noise_blur_exposure_are_what_was_asked_and_deterministic(textured):
 
 
 def test_bad_effect_parameters_are_refused(textured):
-    for kw in ({"noise_std": -1.0}, {"blur_sigma": float("nan")}, {"exposure": 0.0}):
+    for kw in ({"noise_std": -1.0}, {"blur_sigma": float("nan")}, {"exposure": 0.0}, {"seed": -3}):
         with pytest.raises(ValueError, match=next(iter(kw))):
             OmniRenderer(textured.camera, textured.scene, **kw)
 
