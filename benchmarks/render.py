@@ -1,6 +1,6 @@
 """Frames per second of the fake omnicamera on ONE core, at 640×480 and 1280×960.
 
-Usage: ``python benchmarks/render.py [--frames N] [--scenario NAME ...]``
+Usage: ``python benchmarks/render.py [--frames N] [--scenario NAME ...] [--save DIR]``
 
 Renders N frames along a path through each scenario (the pose changes every frame, so nothing is
 cached between frames) for each camera, clean and with the image effects on (noise σ = 2, blur
@@ -84,6 +84,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=60, help="frames per row (default 60)")
     ap.add_argument("--scenario", nargs="+", default=["paper_section6", "far_corner"])
+    ap.add_argument("--save", metavar="DIR", help="also write the first frame of each row as a PNG into DIR")
     args = ap.parse_args(argv)
     cv2.setNumThreads(1)
     print(
@@ -113,6 +114,11 @@ def main(argv=None):
             for label, r in (("clean", clean), ("effects", fx)):
                 print(f"  {cam} {label}: {args.frames} frames ...", flush=True)
                 w, c, ft, fs = measure(r, poses)
+                if args.save:
+                    Path(args.save).mkdir(parents=True, exist_ok=True)
+                    out = Path(args.save) / f"{name}_{r.camera.width}x{r.camera.height}_{label}.png"
+                    cv2.imwrite(str(out), r.render(poses[0], frame_index=0))
+                    print(f"    wrote {out}", flush=True)
                 rows.append(
                     (name, f"{r.camera.width}x{r.camera.height}", label, t_init, w, c, ft, fs, target)
                 )
