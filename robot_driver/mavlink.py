@@ -357,6 +357,7 @@ class _UdpLink(_Link):
         self._listen = listen
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._peer: tuple[str, int] | None = None
+        self._last_addr: tuple[str, int] | None = None
         try:
             if listen:
                 self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -380,8 +381,14 @@ class _UdpLink(_Link):
         except OSError as e:
             raise BaseDisconnected(f"UDP link {self.url}: receive failed ({e})") from None
         if self._listen:
-            self._peer = addr
+            self._last_addr = addr  # becomes the peer only if it holds a frame from the vehicle
         return data
+
+    def confirm_peer(self) -> None:
+        """The datagram just read held a good frame from the vehicle: reply to its sender from now on.
+        (Replying to whoever sent the last datagram would let any stray packet take the setpoints.)"""
+        if self._listen and self._last_addr is not None:
+            self._peer = self._last_addr
 
     def write(self, buf: bytes) -> None:
         if self._peer is None:
@@ -780,6 +787,9 @@ class MavlinkBase(Base):
                 self._others.add((msg.get_srcSystem(), msg.get_srcComponent()))
             return False
         self.rx_frames += 1
+        confirm = getattr(self._link, "confirm_peer", None)
+        if confirm is not None:
+            confirm()
         if mtype == "HEARTBEAT":
             if msg.autopilot != MAV_AUTOPILOT_INVALID:
                 self._on_heartbeat(msg)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import socket
 import struct
 import time
 
@@ -161,3 +162,40 @@ def test_a_forged_far_future_signature_does_not_lock_the_driver_out(rig):
     rig.drive(0.0, 1.5)
     assert rig.base.rx_frames > before + 5  # the vehicle's own frames still count
     assert rig.base.status.connected and rig.base.status.ready
+
+
+def test_a_stray_datagram_does_not_take_the_setpoints_of_a_listening_driver():
+    """``udpin:`` (the driver listens, as behind a telemetry radio or a router): replies go to the vehicle
+    that sent a good frame, not to whoever sent the last datagram (another ground station, a scanner)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    world = DiffDriveWorld(WorldConfig(slip_std=0.0, encoder_noise_std=0.0))
+    fake = FakeRover(world, udp_out=("127.0.0.1", port), ready_delay=0.0, log=lambda m: None).start()
+    base = MavlinkBase(f"udpin:127.0.0.1:{port}", arm_retry_period=0.1, ack_timeout=0.5)
+    stray = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    stray.bind(("127.0.0.1", 0))
+    stray.settimeout(0.0)
+    try:
+        base.connect(timeout=8.0)
+        other = mavlink2.MAVLink(None, srcSystem=7, srcComponent=1)
+        junk = [b"\x00" * 20, other.heartbeat_encode(6, 8, 0, 0, 4, 3).pack(other)]
+        got = b""
+        end = time.monotonic() + 1.5
+        while time.monotonic() < end:
+            base.poll(base.keepalive_period)
+            for j in junk:
+                stray.sendto(j, ("127.0.0.1", port))
+            time.sleep(0.003)
+            base.poll(0.0)  # the stray datagrams are the last ones read before the setpoint goes out
+            base.send_velocity(0.3, 0.0)
+            try:
+                got += stray.recv(65536)
+            except BlockingIOError:
+                pass
+        assert got == b""  # nothing of the driver's went to the stray sender
+        assert world.target_velocity[0] > 0.2  # the setpoints kept reaching the vehicle
+    finally:
+        base.close()
+        stray.close()
+        fake.stop()
