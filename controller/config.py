@@ -70,10 +70,12 @@ class ControllerConfig:
     k_heading: float = 3.0  #: 1/s, heading gain in step 2
     lateral_gain: float = 1.5  #: step 2 steers the heading to -lateral_gain * y2 (> 1 converges)
     lateral_max_deg: float = 8.0  #: bound of that heading offset
+    lateral_smoothing: float = 0.15  #: weight of a new y2 in its exponential average (0-1] for steering
     steer_min_s: float = 0.015  #: rad, below this s the epipoles are not used for steering
     s_flip_margin: float = 3.0e-3  #: rad, s above its minimum by this (+ 30 %) = moving away
     max_flips: int = 2
     done_count: int = 3  #: consecutive measurements below tolerance needed to stop
+    s_window: int = 5  #: step 2 decides on the trimmed mean of the last this many s
     max_refinements: int = 2  #: restarts from step 1 when step 2 ends above tolerance
 
     @property
@@ -94,7 +96,8 @@ _POSITIVE = {
     "s_flip_margin",
 }
 _NONNEG = {"lateral_gain"}
-_INTS = {"beta", "gamma", "max_flips", "done_count", "max_refinements"}
+_UNIT = {"lateral_smoothing"}
+_INTS = {"beta", "gamma", "max_flips", "done_count", "max_refinements", "s_window"}
 
 
 def _num(where: str, key: str, v: Any, positive: bool, allow_inf: bool = False) -> float:
@@ -161,6 +164,10 @@ def config_from_dict(data: dict[str, Any], where: str = "<dict>") -> ControllerC
             if v < 0:
                 raise ControllerConfigError(f"{where}: field {key!r} must be >= 0, got {v}")
             kw[key] = v
+        elif key in _UNIT:
+            kw[key] = _num(where, key, v, positive=True)
+            if kw[key] > 1.0:
+                raise ControllerConfigError(f"{where}: field {key!r} must be in (0, 1], got {v!r}")
         else:
             kw[key] = _num(where, key, v, positive=key in _POSITIVE)
             if key not in _POSITIVE and key not in _NONNEG:  # pragma: no cover - table completeness
@@ -173,6 +180,8 @@ def config_from_dict(data: dict[str, Any], where: str = "<dict>") -> ControllerC
         )
     if cfg.done_count < 1:
         raise ControllerConfigError(f"{where}: field 'done_count' must be >= 1, got {cfg.done_count}")
+    if cfg.s_window < 1:
+        raise ControllerConfigError(f"{where}: field 's_window' must be >= 1, got {cfg.s_window}")
     return cfg
 
 

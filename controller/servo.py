@@ -267,8 +267,11 @@ class ServoController:
             self._s_hist = []
             self._y2_f = None
         # step 2: stop and reversal decisions on the median of the last measurements (pixel noise)
-        self._s_hist = (self._s_hist + [float(m.s)])[-5:]
-        s_f = abs(sorted(self._s_hist)[len(self._s_hist) // 2])  # signed or not, as the producer gives it
+        self._s_hist = (self._s_hist + [float(m.s)])[-cfg.s_window:]
+        h = sorted(self._s_hist)  # signed or not, as the producer gives it
+        if len(h) >= 5:
+            h = h[1:-1]  # trimmed mean: one outlier each side
+        s_f = abs(sum(h) / len(h))
         if s_f < cfg.s_tol:
             self._below += 1
             if self._below >= cfg.done_count:
@@ -298,7 +301,8 @@ class ServoController:
                 self._dir = -self._dir
         u1 = self._dir * cfg.k_t * s
         # lateral steering on a smoothed y2, faded out as the baseline shortens
-        self._y2_f = y2p if self._y2_f is None else 0.7 * self._y2_f + 0.3 * y2p
+        a = cfg.lateral_smoothing
+        self._y2_f = y2p if self._y2_f is None else (1.0 - a) * self._y2_f + a * y2p
         fade = 1.0 if s > cfg.steer_min_s else 0.0
         y2p = self._y2_f * fade
         # heading held (aligned before step 2): a large heading error here is a bad measurement, so the

@@ -14,6 +14,7 @@ from controller.config import (
     ControllerConfig,
     ControllerConfigError,
     SpeedLimits,
+    limits_from_base,
     load_controller_config,
 )
 from controller.law import common_scale, odd_power, outputs_from_pose, step1_paper, step2_paper, wrap
@@ -257,3 +258,20 @@ def test_robust_rotates_first_then_spirals_with_y1_held_away_from_zero():
     cmd = c.update(meas(y1=-math.radians(45), y2=0.6, s=0.3, stamp=T0 + 10**8), T0 + 10**8)
     assert c.phase is Phase.STEP1
     assert cmd.u1 * math.cos(-math.radians(45)) < 0.0
+
+
+def test_limits_come_from_the_base_configuration(tmp_path):
+    lim = limits_from_base("pioneer3dx")
+    assert lim.max_v == pytest.approx(0.75) and lim.max_w == pytest.approx(math.radians(100), rel=1e-4)
+    assert lim.max_acc_v > 0 and lim.max_acc_w > 0
+    base = tmp_path / "base.yaml"
+    base.write_text(yaml.safe_dump({"protocol": "arcos"}))
+    with pytest.raises(ControllerConfigError, match=r"base\.yaml: field 'limits' is missing"):
+        limits_from_base(base)
+    base.write_text(yaml.safe_dump({"limits": {"max_v": -1.0, "max_w": 1.0}}))
+    with pytest.raises(ControllerConfigError, match=r"base\.yaml: field 'limits\.max_v' must be > 0"):
+        limits_from_base(base)
+    bad = tmp_path / "c.yaml"
+    bad.write_text(yaml.safe_dump({"lateral_smoothing": 1.5}))
+    with pytest.raises(ControllerConfigError, match=r"c\.yaml: field 'lateral_smoothing' must be in"):
+        load_controller_config(bad)

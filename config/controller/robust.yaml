@@ -21,3 +21,4 @@ limits: {max_v: 0.75, max_w: 1.7453, max_acc_v: 1.0, max_acc_w: 5.236}
 k_heading: 3.0       # 1/s
 lateral_gain: 1.5    # heading target -lateral_gain * y2 (> 1: the lateral offset shrinks faster than d)
 steer_min_s: 0.015   # rad (about 11 cm)
+lateral_smoothing: 0.15   # weight of a new y2 in the exponential average used for steering
