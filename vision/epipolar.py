@@ -565,7 +565,10 @@ def estimate_relative_pose(
     drawn = 0
     needed = float(max_iterations)
     while drawn < min(needed, max_iterations) or drawn < min_iterations:
-        k = min(batch, max_iterations - drawn) if drawn < max_iterations else 0
+        # after the first batch, draw what the stopping rule still asks for (up to 8 batches at once): fewer,
+        # larger vectorised batches when the inlier ratio is low
+        want = batch if drawn == 0 or not math.isfinite(needed) else int(needed) - drawn
+        k = min(max(batch, min(want, 8 * batch)), max_iterations - drawn) if drawn < max_iterations else 0
         if k <= 0:
             break
         idx = _sample(gen, n, k, m)
