@@ -62,7 +62,8 @@ FAKE_TO_MOTION = 1.0
 
 @dataclass(frozen=True)
 class Fault:
-    """One fault of the campaign. ``kind``: signal | pause | camera | wire | wire_event | hold | disk_full."""
+    """One fault of the campaign. ``kind``: none | signal | pause | camera | wire | wire_event | hold |
+    disk_full."""
 
     name: str
     kind: str
@@ -81,6 +82,7 @@ class Fault:
 def _faults() -> list[Fault]:
     cmd_bound = CMD_TIMEOUT + SIP_PERIOD
     out = [
+        Fault("no fault (baseline)", "none", clears=True),
         Fault("controller killed", "signal", proc="controller", sig=signal.SIGKILL, bound=cmd_bound,
               bound_text="cmd_timeout 0.5 s"),
         Fault("controller hung (SIGSTOP)", "signal", proc="controller", sig=signal.SIGSTOP, bound=cmd_bound,
@@ -284,6 +286,26 @@ def _fault_time(run: FaultRun, log) -> int | None:
     return None
 
 
+def log_intact(f: Fault, log, t_f: int | None, err: str = "") -> tuple[bool, str]:
+    """The log reads; it has its footer (unless the recorder was the victim) and messages from before
+    the fault to after it (to within 1.5 s of it when the recorder was the victim)."""
+    if log is None:
+        return False, err or "unreadable"
+    if not log.messages:
+        return False, "no messages"
+    recorder_hit = f.proc == "recorder"
+    if log.truncated and not recorder_hit:
+        return False, f"truncated: {log.truncation_error}"
+    if t_f is None:
+        return True, ""
+    times = [m.log_time for m in log.messages]
+    if min(times) >= t_f:
+        return False, "nothing before the fault"
+    if max(times) < (t_f - 1.5e9 if recorder_hit else t_f):
+        return False, f"ends {(t_f - max(times)) * 1e-9:.2f} s before the fault"
+    return True, ""
+
+
 def measure(run: FaultRun, summary: dict[str, Any], limits) -> dict[str, Any]:
     f = run.fault
     log_path = run.out / "run.mcap"
@@ -316,14 +338,7 @@ def measure(run: FaultRun, summary: dict[str, Any], limits) -> dict[str, Any]:
     res.update(fault_ns=t_f, moving=moving, zero_cmd_s=zero, stopped_s=stopped, ctrl_zero_s=ctrl_zero)
     res["bound_ok"] = bound_ok(f, res)
     res["recovered"] = bool(summary.get("reached")) if run.to_goal else None
-    # log intact: readable; messages on both sides of the fault (or up to it when the recorder is hit)
-    intact = log is not None and bool(log.messages)
-    if intact and t_f is not None:
-        times = [m.log_time for m in log.messages]
-        recorder_hit = f.proc == "recorder" or f.kind == "disk_full"
-        intact = min(times) < t_f and (max(times) > t_f - 1.5e9 if recorder_hit else max(times) > t_f + 0.5e9)
-    res["log_intact"] = intact
-    res["log_error"] = log_err
+    res["log_intact"], res["log_error"] = log_intact(f, log, t_f, log_err)
     # limits: what was sent, and what the wheels did
     u1 = max((abs(s[1]) for s in run.sent), default=0.0)
     u2 = max((abs(s[2]) for s in run.sent), default=0.0)
@@ -459,6 +474,15 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     if a.table:
         saved = json.loads(Path(a.table).read_text())
+        for n, rs in saved.items():  # the log check again, from the run folders when they are still there
+            for r in rs:
+                p = Path(r["run_dir"]) / "run.mcap"
+                if n in FAULTS and p.exists():
+                    try:
+                        lg, err = read_log(p), ""
+                    except (LogError, OSError) as e:
+                        lg, err = None, str(e)
+                    r["log_intact"], r["log_error"] = log_intact(FAULTS[n], lg, r["fault_ns"], err)
         print(table({n: rs for n, rs in saved.items() if n in FAULTS}))
         if a.plot:
             plot(saved, a.plot)
