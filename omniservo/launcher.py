@@ -119,6 +119,10 @@ class Launcher:
         log_path = self.run_dir / f"{spec.name}.log"
         logf = open(log_path, "wb")  # noqa: SIM115 - owned by the child from here on
         env = dict(os.environ, OMNISERVO_LAUNCHED="1", PYTHONUNBUFFERED="1")
+        # One process per stage already spreads the load over the cores: a multithreaded BLAS in each
+        # of them only fights the others (a tall SVD measured 10-20x slower on 2 loaded cores).
+        for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+            env.setdefault(var, "1")
         cmd = [sys.executable, "-m", spec.module, *self.node_args(), *spec.args]
         popen = subprocess.Popen(
             cmd,
