@@ -36,7 +36,7 @@ PACKAGES = ("omniservo", "vision", "controller", "robot_driver", "sim_hw", "benc
 FORBIDDEN_CALLS = {
     "os.system", "os.popen", "os.execl", "os.execlp", "os.spawnl", "pickle.load", "pickle.loads", "yaml.load",
     "yaml.unsafe_load", "yaml.full_load", "marshal.loads", "subprocess.getoutput",
-    "subprocess.getstatusoutput",
+    "subprocess.getstatusoutput", "asyncio.create_subprocess_shell",
 }
 
 
@@ -44,44 +44,50 @@ def _python_files() -> list[Path]:
     return sorted(p for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py"))
 
 
+def unsafe_constructs(source: str, name: str = "<sample>") -> list[str]:
+    """``file:line: what`` for each construct that could hand a string to a shell or an interpreter."""
+    found = []
+    for node in ast.walk(ast.parse(source, filename=name)):
+        where = f"{name}:{getattr(node, 'lineno', '?')}"
+        if isinstance(node, ast.keyword) and node.arg == "shell":
+            if not (isinstance(node.value, ast.Constant) and node.value.value is False):
+                found.append(f"{where}: shell=")
+        elif isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name):
+            dotted = f"{node.value.id}.{node.attr}"
+            if dotted in FORBIDDEN_CALLS:
+                found.append(f"{where}: {dotted}")
+        elif isinstance(node, ast.Call) and isinstance(node.func, ast.Name):
+            if node.func.id in ("eval", "exec", "compile", "__import__"):
+                found.append(f"{where}: {node.func.id}()")
+        elif isinstance(node, ast.ImportFrom):
+            names = {a.name for a in node.names}
+            if node.module in ("pickle", "marshal", "shelve") or any(
+                f"{node.module}.{n}" in FORBIDDEN_CALLS for n in names
+            ):
+                found.append(f"{where}: from {node.module} import {', '.join(sorted(names))}")
+    return found
+
+
 def test_no_configuration_value_can_reach_a_shell():
     """No ``shell=True``, ``os.system``, ``os.popen``, ``eval``/``exec``, pickle or unsafe YAML in the
     project's code: processes are started with argument lists, files are parsed by safe loaders."""
     files = _python_files()
     assert len(files) > 30
-    found = []
-    for p in files:
-        tree = ast.parse(p.read_text(), filename=str(p))
-        for node in ast.walk(tree):
-            where = f"{p.relative_to(ROOT)}:{getattr(node, 'lineno', '?')}"
-            if isinstance(node, ast.keyword) and node.arg == "shell":
-                if not (isinstance(node.value, ast.Constant) and node.value.value is False):
-                    found.append(f"{where}: shell=")
-            elif isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name):
-                name = f"{node.value.id}.{node.attr}"
-                if name in FORBIDDEN_CALLS:
-                    found.append(f"{where}: {name}")
-            elif isinstance(node, ast.Call) and isinstance(node.func, ast.Name):
-                if node.func.id in ("eval", "exec", "compile", "__import__"):
-                    found.append(f"{where}: {node.func.id}()")
-            elif isinstance(node, ast.ImportFrom) and node.module in ("pickle", "marshal", "shelve"):
-                found.append(f"{where}: from {node.module} import")
+    found = [f for p in files for f in unsafe_constructs(p.read_text(), str(p.relative_to(ROOT)))]
     assert found == []
 
 
-def test_the_scan_would_see_a_shell_call(tmp_path):
-    """The scanner above is not blind: the same walk flags each construct in a sample."""
-    sample = "import os, subprocess\nos.system('x')\nsubprocess.run('x', shell=True)\neval('1')\n"
-    tree = ast.parse(sample)
-    kinds = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.keyword) and node.arg == "shell":
-            kinds.add("shell")
-        elif isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.attr == "system":
-            kinds.add("system")
-        elif isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "eval":
-            kinds.add("eval")
-    assert kinds == {"shell", "system", "eval"}
+def test_the_scan_is_not_blind():
+    sample = (
+        "import os, subprocess, asyncio\nfrom os import system\nos.system('x')\nos.popen('x')\n"
+        "subprocess.run('x', shell=True)\nsubprocess.run(['x'], shell=False)\neval('1')\n"
+        "asyncio.create_subprocess_shell('x')\nimport yaml\nyaml.load('a')\nyaml.safe_load('a')\n"
+    )
+    found = unsafe_constructs(sample)
+    assert sorted(f.split(": ", 1)[1] for f in found) == sorted([
+        "from os import system", "os.system", "os.popen", "shell=", "eval()",
+        "asyncio.create_subprocess_shell", "yaml.load",
+    ])
 
 
 # ------------------------------------------------------------------------------------ loopback
