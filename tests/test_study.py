@@ -81,10 +81,10 @@ def test_robust_mode_through_the_vision_geometry():
     """30 landmarks, 0.5 px noise, through the camera model and the planar estimator (fixed seeds)."""
     recs, summ = study_convergence(24, seed=4, mode="robust", measurement="vision", progress=False)
     assert summ["starts"] == 24
-    assert summ["success_rate"] >= 0.9
+    assert summ["success_rate"] == 1.0
     assert summ["max_distance_ratio"]["max"] <= 3.0
     assert summ["path_ratio"]["median"] <= 2.0
-    assert summ["final_position_error_m"]["median"] <= 0.01
+    assert summ["final_position_error_m"]["max"] <= 0.01
     assert summ["final_heading_error_deg"]["max"] <= 0.5
     assert all(not r["blew_up"] for r in recs)
 
