@@ -9,8 +9,10 @@ Modes:
   eq. (19) with the live epipole, a fixed preliminary rotation only when y1 is about 0 at the start.
 * ``robust`` (the default) — the same laws with: the goal's axis taken modulo pi (a robot behind the goal
   converges to the other half of the axis, u1 sign flipped, and finishes step 2 forward); a preliminary
-  rotation putting y1 at -sign(y2)·90° (the robot then approaches the axis instead of leaving it);
-  a rotation in place once y2 reaches 0 (no division by a vanishing sin y1); step 2 with its direction
+  rotation putting y1 at -sign(y2)·alpha (45°), then step 1 with u1 and d_hat' of eqs. (16), (13) while
+  the heading holds y1 there (|sin y1| stays >= sin alpha and the robot spirals toward the axis, d
+  decreasing), time-scaled so that y2 moves by a bounded fraction of itself per measurement; a rotation
+  in place once y2 reaches 0 (no division by a vanishing sin y1); step 2 with its direction
   fixed by the half of the axis (never by a noisy epipole sign), heading held from the relative rotation
   y1 - y2, lateral steering while the baseline is long, reversal if s grows, a final heading alignment,
   and restarts (iterative refinement) when step 2 ends above tolerance.
@@ -266,7 +268,7 @@ class ServoController:
             self._s_min, self._rising, self._below, self._flips = math.inf, 0, 0, 0
             self._s_hist = []
             self._y2_f = None
-        # step 2: stop and reversal decisions on the median of the last measurements (pixel noise)
+        # step 2: stop and reversal decisions on the trimmed mean of the last measurements (pixel noise)
         self._s_hist = (self._s_hist + [float(m.s)])[-cfg.s_window:]
         h = sorted(self._s_hist)  # signed or not, as the producer gives it
         if len(h) >= 5:
@@ -301,10 +303,10 @@ class ServoController:
                 self._dir = -self._dir
         u1 = self._dir * cfg.k_t * s
         # lateral steering on a smoothed y2, faded out as the baseline shortens
-        a = cfg.lateral_smoothing
-        self._y2_f = y2p if self._y2_f is None else (1.0 - a) * self._y2_f + a * y2p
-        fade = 1.0 if s > cfg.steer_min_s else 0.0
-        y2p = self._y2_f * fade
+        if use_epi:
+            a = cfg.lateral_smoothing
+            self._y2_f = y2p if self._y2_f is None else (1.0 - a) * self._y2_f + a * y2p
+        y2p = self._y2_f if (use_epi and self._y2_f is not None) else 0.0
         # heading held (aligned before step 2): a large heading error here is a bad measurement, so the
         # correction is bounded
         lim = (cfg.lateral_max_deg + cfg.rotate_tol_deg) * DEG
