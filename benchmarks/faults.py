@@ -286,6 +286,17 @@ def _fault_time(run: FaultRun, log) -> int | None:
     return None
 
 
+POS_TOL = 0.02  #: m, the paper's experiment: about 2 cm
+HEADING_TOL_DEG = 1.0
+
+
+def recovered(summary: dict[str, Any]) -> bool:
+    """The robot ended the run at the goal pose (within 2 cm and 1 deg, from the ground truth), whether or
+    not the controller had declared itself done by then."""
+    e, h = summary.get("final_position_error_m"), summary.get("final_heading_error_deg")
+    return e is not None and h is not None and e <= POS_TOL and h <= HEADING_TOL_DEG
+
+
 def log_intact(f: Fault, log, t_f: int | None, err: str = "") -> tuple[bool, str]:
     """The log reads; it has its footer (unless the recorder was the victim) and messages from before
     the fault to after it (to within 1.5 s of it when the recorder was the victim)."""
@@ -337,7 +348,9 @@ def measure(run: FaultRun, summary: dict[str, Any], limits) -> dict[str, Any]:
         ctrl_zero = None
     res.update(fault_ns=t_f, moving=moving, zero_cmd_s=zero, stopped_s=stopped, ctrl_zero_s=ctrl_zero)
     res["bound_ok"] = bound_ok(f, res)
-    res["recovered"] = bool(summary.get("reached")) if run.to_goal else None
+    res["recovered"] = recovered(summary) if run.to_goal else None
+    res["final_error_m"] = summary.get("final_position_error_m")
+    res["final_heading_deg"] = summary.get("final_heading_error_deg")
     res["log_intact"], res["log_error"] = log_intact(f, log, t_f, log_err)
     # limits: what was sent, and what the wheels did
     u1 = max((abs(s[1]) for s in run.sent), default=0.0)
@@ -466,7 +479,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="of those, how many of a fault that clears run on to the goal (1)")
     ap.add_argument("--only", help="comma-separated fault names (see --list)")
     ap.add_argument("--out", default="runs/faults", help="folder for the runs (runs/faults)")
-    ap.add_argument("--timeout", type=float, default=120.0, help="s a run to the goal may take (120)")
+    ap.add_argument("--timeout", type=float, default=80.0, help="s a run to the goal may take (80)")
     ap.add_argument("--json", help="write every run's numbers to this JSON file")
     ap.add_argument("--plot", help="write a PNG of the stop times")
     ap.add_argument("--list", action="store_true", help="list the faults and exit")
@@ -483,6 +496,9 @@ def main(argv: list[str] | None = None) -> int:
                     except (LogError, OSError) as e:
                         lg, err = None, str(e)
                     r["log_intact"], r["log_error"] = log_intact(FAULTS[n], lg, r["fault_ns"], err)
+                sp = Path(r["run_dir"]) / "summary.json"
+                if r.get("recovered") is not None and sp.exists():
+                    r["recovered"] = recovered(json.loads(sp.read_text()))
         print(table({n: rs for n, rs in saved.items() if n in FAULTS}))
         if a.plot:
             plot(saved, a.plot)
