@@ -24,12 +24,19 @@ class ControllerConfigError(ValueError):
 
 @dataclass(frozen=True)
 class SpeedLimits:
-    """Speed and acceleration limits (m/s, rad/s, m/s^2, rad/s^2), usually those of the base."""
+    """Speed and acceleration limits (m/s, rad/s, m/s^2, rad/s^2), usually those of the base.
+
+    ``v_quantum`` (m/s) and ``w_quantum`` (rad/s) are the base's command resolution: a command below one
+    quantum is sent as zero (ARCOS VEL / RVEL are integers in mm/s and deg/s: 0.001 m/s, 0.01745 rad/s;
+    MAVLink setpoints are floats: 0). The robust controller never asks a motion it needs below them.
+    """
 
     max_v: float
     max_w: float
     max_acc_v: float = math.inf
     max_acc_w: float = math.inf
+    v_quantum: float = 0.0
+    w_quantum: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -77,6 +84,10 @@ class ControllerConfig:
     done_count: int = 3  #: consecutive measurements below tolerance needed to stop
     s_window: int = 5  #: step 2 decides on the trimmed mean of the last this many s
     max_refinements: int = 2  #: restarts from step 1 when step 2 ends above tolerance
+    #: (0, 1]: the stopping bounds plan with a = stop_margin * limits.max_acc_v (m/s^2): step 1 slows so
+    #: that braking at a moves y2 by less than the remaining |y2|, step 2 keeps |u1| <= sqrt(2 a d_low)
+    #: with d_low = |s| / s_per_metre (a lower bound of d); the margin covers the law's own deceleration
+    stop_margin: float = 0.5
 
     @property
     def power(self) -> float:
@@ -96,7 +107,8 @@ _POSITIVE = {
     "s_flip_margin",
 }
 _NONNEG = {"lateral_gain"}
-_UNIT = {"lateral_smoothing"}
+_UNIT = {"lateral_smoothing", "stop_margin"}
+_QUANTA = {"v_quantum", "w_quantum"}  #: limits fields that may be 0 (continuous command)
 _INTS = {"beta", "gamma", "max_flips", "done_count", "max_refinements", "s_window"}
 
 
@@ -133,7 +145,9 @@ def _limits(where: str, v: Any) -> SpeedLimits | None:
     for req in ("max_v", "max_w"):
         if req not in v:
             raise ControllerConfigError(f"{where}: field 'limits.{req}' is missing")
-    vals = {k: _num(where, f"limits.{k}", v[k], positive=True, allow_inf=True) for k in v}
+    vals = {
+        k: _num(where, f"limits.{k}", v[k], positive=k not in _QUANTA, allow_inf=k not in _QUANTA) for k in v
+    }
     return SpeedLimits(**vals)
 
 
@@ -197,8 +211,8 @@ def _resolve(name: str | os.PathLike[str]) -> Path:
 
 
 def limits_from_base(path_or_name: str | os.PathLike[str]) -> SpeedLimits:
-    """The ``limits`` section (max_v, max_w, max_acc_v, max_acc_w; SI) of a base configuration file
-    (``config/bases/<name>.yaml`` or a path)."""
+    """The ``limits`` section (max_v, max_w, max_acc_v, max_acc_w, and the command resolution v_quantum,
+    w_quantum when given; SI) of a base configuration file (``config/bases/<name>.yaml`` or a path)."""
     p = Path(path_or_name)
     if not p.is_file():
         env = os.environ.get("OMNISERVO_CONFIG")

@@ -68,6 +68,8 @@ class ServoController:
         self._flips = 0
         self.refinements = 0
         self._final_align = False
+        self._s_sign = 1.0  # sign of s at the start of step 2 (s * this > 0 on the side it started from)
+        self._floor = (0.0, 0.0)  # |u1|, |u2| the current command must not fall below (base resolution)
 
     @property
     def phase(self) -> Phase:
@@ -93,6 +95,7 @@ class ServoController:
             if 0.0 < p <= cfg.max_measurement_age:
                 self._period = p
         self._last_stamp = stamp
+        self._floor = (0.0, 0.0)
         try:
             if cfg.mode == "paper":
                 u1, u2, d_rate = self._paper(meas)
@@ -108,6 +111,11 @@ class ServoController:
         if not _finite(sigma) or sigma < 0.0:
             return self._zero("degenerate")
         u1, u2 = sigma * u1, sigma * u2
+        # a motion the law needs but the base would quantise to zero is raised to the base's resolution
+        if 0.0 < abs(u1) < self._floor[0]:
+            u1 = math.copysign(self._floor[0], u1)
+        if 0.0 < abs(u2) < self._floor[1]:
+            u2 = math.copysign(self._floor[1], u2)
         if d_rate != 0.0 and dt > 0.0 and self.d_hat > 0.0:
             step = max(-_MAX_LOG_STEP, min(_MAX_LOG_STEP, sigma * d_rate / self.d_hat * dt))
             d_new = self.d_hat * math.exp(step)
@@ -199,6 +207,26 @@ class ServoController:
             self._rot_target = -math.copysign(cfg.rotate_target_deg * DEG, y2p)
             self._phase = Phase.ROTATE
 
+    def _quanta(self) -> tuple[float, float]:
+        """The smallest |u1| (m/s), |u2| (rad/s) the base executes: its resolution with a 5 % margin."""
+        lim = self.config.limits
+        if lim is None:
+            return 0.0, 0.0
+        return 1.05 * lim.v_quantum, 1.05 * lim.w_quantum
+
+    def _rotate(self, err: float) -> tuple[float, float, float]:
+        """Rotation in place toward ``err`` (rad): k_rot err, at least the base's yaw-rate resolution."""
+        if err != 0.0:
+            self._floor = (0.0, self._quanta()[1])
+        return 0.0, self.config.k_rot * err, 0.0
+
+    def _decel(self) -> float:
+        """m/s^2, the deceleration the stopping bounds plan with (inf without limits)."""
+        lim = self.config.limits
+        if lim is None or math.isinf(lim.max_acc_v):
+            return math.inf
+        return self.config.stop_margin * lim.max_acc_v
+
     def _heading_target(self, y2p: float, use_epipoles: bool) -> float:
         cfg = self.config
         if not use_epipoles:
@@ -217,7 +245,7 @@ class ServoController:
         if self._phase is Phase.ROTATE:
             err = wrap(self._rot_target - y1p)
             if abs(err) > cfg.rotate_tol_deg * DEG:
-                return 0.0, cfg.k_rot * err, 0.0
+                return self._rotate(err)
             self._phase = Phase.STEP1
         if self._phase is Phase.STEP1:
             crossed = (
@@ -230,8 +258,7 @@ class ServoController:
                 self._phase = Phase.ALIGN
             elif abs(math.sin(y1p)) < math.sin(cfg.sin_guard_deg * DEG):
                 self._begin(y1p, y2p)  # y1 reached 0 before y2: rotate again (d_hat kept)
-                err = wrap(self._rot_target - y1p)
-                return 0.0, cfg.k_rot * err, 0.0
+                return self._rotate(wrap(self._rot_target - y1p))
             else:
                 # u1 and d_hat' as the paper (eqs. 16, 13); the heading holds y1 at -sign(y2)·alpha, so
                 # |sin y1| >= sin(alpha) and the robot approaches the axis on a spiral (d decreasing)
@@ -252,6 +279,16 @@ class ServoController:
                 if y2dot * period > cfg.y2_step * abs(y2p):
                     k = cfg.y2_step * abs(y2p) / (y2dot * period)
                     u1, u2, d_rate = k * u1, k * u2, k * d_rate
+                # stopping bound: braking from |u1| at the planned deceleration a moves y2 by about
+                # u1^2 |sin y1| / (2 a d); keep that within |y2| (d >= d_low), so the robot can stop on
+                # the goal axis instead of crossing it
+                a = self._decel()
+                sin1 = abs(math.sin(y1p))
+                if math.isfinite(a) and u1 != 0.0 and sin1 > 0.0:
+                    v_stop = math.sqrt(2.0 * a * abs(y2p) * max(d_low, 1e-9) / sin1)
+                    if abs(u1) > v_stop:
+                        k = v_stop / abs(u1)
+                        u1, u2, d_rate = k * u1, k * u2, k * d_rate
                 return self._half * u1, u2, d_rate
         use_epi = m.quality == "good" and s > cfg.steer_min_s
         if self._phase is Phase.ALIGN:
@@ -259,7 +296,7 @@ class ServoController:
             err = wrap(target - phi)
             tol = cfg.heading_tol_deg * DEG if self._final_align else max(cfg.heading_tol_deg, 1.0) * DEG
             if abs(err) > tol:
-                return 0.0, cfg.k_rot * err, 0.0
+                return self._rotate(err)
             if self._final_align:
                 self._phase = Phase.DONE
                 return 0.0, 0.0, 0.0
@@ -268,6 +305,10 @@ class ServoController:
             self._s_min, self._rising, self._below, self._flips = math.inf, 0, 0, 0
             self._s_hist = []
             self._y2_f = None
+            # the side s starts on: a signed s (the vision pipeline's: > 0 ahead of the goal along its
+            # forward axis) changes sign when the robot passes the goal along the axis, an unsigned one
+            # never does; s * _s_sign is the remaining arc toward the goal, negative once past it
+            self._s_sign = -1.0 if m.s < 0.0 else 1.0
         # step 2: stop and reversal decisions on the trimmed mean of the last measurements (pixel noise)
         self._s_hist = (self._s_hist + [float(m.s)])[-cfg.s_window:]
         h = sorted(self._s_hist)  # signed or not, as the producer gives it
@@ -280,12 +321,16 @@ class ServoController:
                 if abs(phi) > cfg.heading_tol_deg * DEG:
                     self._final_align = True
                     self._phase = Phase.ALIGN
-                    return 0.0, cfg.k_rot * wrap(-phi), 0.0
+                    return self._rotate(wrap(-phi))
                 self._phase = Phase.DONE
                 return 0.0, 0.0, 0.0
-            return 0.0, 0.0, 0.0
-        self._below = 0
-        if s_f < self._s_min:
+            # still on the law (not a halt) while counting: a robot at rest in front of a noise-free
+            # camera gives identical frames, and a stop that waits for new measurements would never end
+        else:
+            self._below = 0
+        if self._below:
+            pass
+        elif s_f < self._s_min:
             self._s_min, self._rising = s_f, 0
         elif s_f > 1.3 * self._s_min + cfg.s_flip_margin:
             self._rising += 1
@@ -301,7 +346,15 @@ class ServoController:
                     self._phase = Phase.DONE
                     return 0.0, 0.0, 0.0
                 self._dir = -self._dir
-        u1 = self._dir * cfg.k_t * s
+        # toward the goal along the axis: the direction of the half, reversed once s has changed sign
+        # (passed the goal); |u1| <= sqrt(2 a d_low), so the base can stop on the goal (d >= d_low)
+        s_rem = self._s_sign * float(m.s)
+        u1 = self._dir * cfg.k_t * s_rem
+        a = self._decel()
+        if math.isfinite(a):
+            v_stop = math.sqrt(2.0 * a * abs(s_rem) / cfg.s_per_metre)
+            u1 = max(-v_stop, min(v_stop, u1))
+        self._floor = (self._quanta()[0], 0.0)
         # lateral steering on a smoothed y2, faded out as the baseline shortens
         if use_epi:
             a = cfg.lateral_smoothing

@@ -45,12 +45,10 @@ _PIONEER_CONFIGS = {
     "p2ce": "pioneer2ce",
     "p2d8": "pioneer2d8",
 }
-#: Controller settings for SIL runs with real base dynamics (the driver's acceleration limits, ARCOS
-#: quantisation, ~0.1 s frame-to-command latency): a gentler end of step 1 (y2 moves by at most 10 % of
-#: itself per frame: the robot reaches the goal axis slowly enough to stop on it at 0.3 m/s^2), a softer
-#: step 2 gain (k_t 4 m/s per rad: no overshoot of the goal at that deceleration) and a final alignment
-#: tolerance the ARCOS yaw-rate resolution (1 deg/s at k_rot = 2/s) can still correct.
-SIL_CONTROLLER_SET = ("heading_tol_deg=0.5", "y2_step=0.1", "k_t=4")
+#: Controller overrides for every SIL run (``--set KEY=VALUE`` of the controller process). Empty: SIL runs
+#: the controller configuration as it ships; the controller takes the base's speed, acceleration and
+#: command-resolution limits from the base configuration itself.
+SIL_CONTROLLER_SET: tuple[str, ...] = ()
 WATCHDOG = {"pioneer": 2.0, "mavlink": 3.0}  #: s, the fake bases' own watchdogs
 
 
@@ -67,8 +65,7 @@ class SilOptions:
     start: tuple[float, float, float] | None = None  #: m, m, rad; None = the scenario's
     out_dir: str | None = None  #: None = runs/<run_id>
     controller: str = "robust"
-    #: Controller overrides. The final alignment's yaw rate k_rot·err must stay above the base's command
-    #: resolution (ARCOS RVEL: 1 deg/s), or the last tenths of a degree are never corrected.
+    #: Controller overrides (KEY=VALUE), none by default.
     controller_set: list[str] = field(default_factory=lambda: list(SIL_CONTROLLER_SET))
     vision_config: str | None = None
     vision_set: list[str] = field(default_factory=list)
@@ -485,7 +482,7 @@ def add_run_arguments(p) -> None:
         action="append",
         default=None,
         metavar="KEY=VALUE",
-        help="controller overrides (default: the SIL set, see omniservo.sil.SIL_CONTROLLER_SET)",
+        help="override a controller setting (repeatable; default none: the configuration as it ships)",
     )
     p.add_argument("--no-report", action="store_true", help="skip the report at the end")
 

@@ -1,7 +1,9 @@
 """Base configuration files (``config/bases/*.yaml``): protocol, model parameters, limits.
 
 Every file has ``protocol:`` (``arcos`` or ``mavlink``) and a ``limits:`` block in SI units
-(``max_v`` m/s, ``max_w`` rad/s, ``max_acc_v`` m/s², ``max_acc_w`` rad/s²). ARCOS files also carry the
+(``max_v`` m/s, ``max_w`` rad/s, ``max_acc_v`` m/s², ``max_acc_w`` rad/s², and optionally the command
+resolution ``v_quantum`` m/s and ``w_quantum`` rad/s, 0 when absent: ARCOS VEL/RVEL are integers in mm/s
+and deg/s, so 0.001 and 0.017453; MAVLink setpoints are floats, 0). ARCOS files also carry the
 ARIA conversion factors (protocol units: mm per encoder unit, rad per angle unit, ...), the firmware's
 absolute caps and link timing; see ``config/bases/pioneer3dx.yaml``. Other protocols' own fields are
 kept in :attr:`BaseConfig.raw` for their module to read.
@@ -59,6 +61,8 @@ class BaseConfig:
     limits: Limits
     arcos: ArcosParams | None = None
     raw: dict[str, Any] = field(default_factory=dict)
+    v_quantum: float = 0.0  #: m/s, forward-speed command resolution (0 = continuous)
+    w_quantum: float = 0.0  #: rad/s, yaw-rate command resolution (0 = continuous)
 
 
 def _get(d: dict, key: str, where: str, kind: type, default: Any = ...) -> Any:
@@ -99,6 +103,19 @@ def parse_limits(d: Any, where: str) -> Limits:
     return Limits(**vals)
 
 
+def parse_quanta(d: Any, where: str) -> tuple[float, float]:
+    """``(v_quantum m/s, w_quantum rad/s)`` from a ``limits:`` mapping; absent = 0, else finite and >= 0."""
+    if not isinstance(d, dict):
+        raise ConfigError(f"{where}: 'limits' must be a mapping with max_v, max_w, max_acc_v, max_acc_w")
+    out = []
+    for k in ("v_quantum", "w_quantum"):
+        v = _get(d, k, f"{where}: limits", float, 0.0)
+        if v < 0:
+            raise ConfigError(f"{where}: limits.{k} must be >= 0 (0 = continuous), got {v}")
+        out.append(v)
+    return out[0], out[1]
+
+
 def load_base_config(name_or_path: str | os.PathLike[str]) -> BaseConfig:
     """Load a base configuration by file path or by name in ``config/bases/``.
 
@@ -124,6 +141,7 @@ def parse_base_config(doc: Any, path: Path | str = "<config>") -> BaseConfig:
     if protocol not in PROTOCOLS:
         raise ConfigError(f"{where}: protocol {protocol!r} unknown, expected one of {', '.join(PROTOCOLS)}")
     limits = parse_limits(doc.get("limits"), where)
+    v_quantum, w_quantum = parse_quanta(doc.get("limits"), where)
     model = str(doc.get("model", path.stem))
     arcos = None
     if protocol == "arcos":
@@ -173,4 +191,4 @@ def parse_base_config(doc: Any, path: Path | str = "<config>") -> BaseConfig:
                 f"(v {arcos.absolute_max_v}, w {arcos.absolute_max_w})"
             )
     return BaseConfig(path=path, name=path.stem, protocol=protocol, model=model, limits=limits,
-                      arcos=arcos, raw=dict(doc))
+                      arcos=arcos, raw=dict(doc), v_quantum=v_quantum, w_quantum=w_quantum)

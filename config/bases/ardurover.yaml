@@ -21,6 +21,8 @@ limits:
   max_w: 1.5              # rad/s
   max_acc_v: 1.0          # m/s^2
   max_acc_w: 3.0          # rad/s^2
+  v_quantum: 0.0          # m/s, command resolution (float setpoints: continuous)
+  w_quantum: 0.0          # rad/s
 # MAVLink 2 signing (optional). key_file: 32 raw bytes or 64 hex digits, relative to this file's
 # folder unless absolute or ~/...; otherwise key_env names an environment variable holding 64 hex
 # digits. Neither set (or the variable empty) = no signing.

@@ -22,6 +22,8 @@ limits:                         # applied by the driver, last, to every command 
   max_w: 1.7453                 # rad/s (100 deg/s)
   max_acc_v: 0.3                # m/s^2
   max_acc_w: 1.7453             # rad/s^2 (100 deg/s^2)
+  v_quantum: 0.001              # m/s, command resolution (VEL is an integer in mm/s)
+  w_quantum: 0.017453           # rad/s, command resolution (RVEL is an integer in deg/s)
 link:
   keepalive: 0.5                # s, longest gap between two commands to the base (watchdog is 2 s)
   sip_timeout: 0.6              # s without a SIP before the link counts as lost

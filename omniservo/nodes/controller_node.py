@@ -4,7 +4,7 @@ One controller update per measurement. The command's stamp is the frame time of 
 computed from (the driver refuses commands computed from frames older than its ``cmd_timeout``). When no
 measurement arrives for the controller's ``max_measurement_age``, it is updated with none and publishes
 zero (phase held) every 0.1 s. Every update also publishes ``controller/state``. The controller's speed
-limits are the base's (``--base-config``) when given.
+limits (speeds, accelerations and command resolution) are the base's (``--base-config``) when given.
 """
 
 from __future__ import annotations
@@ -44,9 +44,11 @@ def load_config(config: str, base_config: str | None, overrides: list[str] | Non
     if base_config:
         from robot_driver.models import load_base_config
 
-        lim = load_base_config(base_config).limits
+        base = load_base_config(base_config)
+        lim = base.limits
         limits = SpeedLimits(
-            max_v=lim.max_v, max_w=lim.max_w, max_acc_v=lim.max_acc_v, max_acc_w=lim.max_acc_w
+            max_v=lim.max_v, max_w=lim.max_w, max_acc_v=lim.max_acc_v, max_acc_w=lim.max_acc_w,
+            v_quantum=base.v_quantum, w_quantum=base.w_quantum,
         )
     if not overrides:
         return load_controller_config(config, limits=limits)
