@@ -22,6 +22,11 @@ from omniservo import messages as M
 from omniservo.nodes._node import Node, main_guard, parser
 
 NAME = "vision"
+#: A frame repeated bit for bit while the base's odometry says the robot moved this much (m, rad) since
+#: the picture last changed is a frozen camera: it gives no measurement (the controller then stops on a
+#: stale measurement). A repeated frame with the robot still is fine (a noiseless simulated camera).
+FROZEN_MOVE_M = 0.02
+FROZEN_TURN_RAD = math.radians(2.0)
 
 
 def build_parser():
@@ -139,12 +144,19 @@ def run(args) -> int:
         ready.set()
 
     node.bus.subscribe_messages("camera/image", on_frame)
+    odom: list[M.Odometry | None] = [None]
+
+    def on_odom(_topic: str, msg: M.Message) -> None:
+        odom[0] = msg  # type: ignore[assignment]
+
+    node.bus.subscribe_messages("base/odom", on_odom)
+    last_data = b""
+    pose_at_change: M.Odometry | None = None
+    frozen = frozen_total = 0
     node.log(f"goal {rec.folder} ({len(pipeline.goal) if hasattr(pipeline, 'goal') else '?'} features)")
     processed = 0
     proc_total = lat_total = 0.0
     qual: dict[str, int] = {}
-    last_data: bytes = b""
-    frozen = frozen_total = 0
     node.heartbeat("running", force=True)
     try:
         while not node.stop.is_set():
@@ -156,20 +168,26 @@ def run(args) -> int:
                 ready.clear()
             if frame is None:
                 continue
+            o = odom[0]
             if frame.data == last_data:
-                # a sensor never repeats a frame bit for bit: the camera (or its driver) is frozen. No
-                # measurement, so the controller's staleness check stops the robot.
-                frozen += 1
-                if frozen == 1:
-                    node.log(f"frame seq {frame.seq} repeats the previous one bit for bit: camera frozen?",
-                             level=30)
-                node.counters.update(frozen_frames=frozen_total + frozen)
-                continue
-            if frozen:
-                frozen_total += frozen
-                node.log(f"camera unfrozen after {frozen} identical frames", level=30)
-                frozen = 0
-            last_data = frame.data
+                p = pose_at_change
+                moved = o is not None and p is not None and (
+                    math.hypot(o.x - p.x, o.y - p.y) > FROZEN_MOVE_M
+                    or abs(math.remainder(o.theta - p.theta, 2 * math.pi)) > FROZEN_TURN_RAD
+                )
+                if moved:
+                    frozen += 1
+                    if frozen == 1:
+                        node.log(f"frame seq {frame.seq} repeats the last picture bit for bit while the "
+                                 "robot moved: camera frozen, no measurement", level=30)
+                    node.counters.update(frozen_frames=frozen_total + frozen)
+                    continue
+            else:
+                last_data, pose_at_change = frame.data, o
+                if frozen:
+                    frozen_total += frozen
+                    node.log(f"camera live again after {frozen} frozen frames", level=30)
+                    frozen = 0
             try:
                 img = decode_image(frame)
             except ValueError as e:
