@@ -17,6 +17,20 @@ Modes:
   y1 - y2, lateral steering while the baseline is long, reversal if s grows, a final heading alignment,
   and restarts (iterative refinement) when step 2 ends above tolerance.
 
+  Actuation of the base (``config.limits``, normally the base configuration's): rotations in place
+  never ask a yaw rate below the base's resolution ``w_quantum`` (ARCOS RVEL is an integer in deg/s,
+  so k_rot·err below 1 °/s would be sent as 0 and the final alignment would never end), step 2 never a
+  non-zero speed below ``v_quantum``; step 1 slows near the goal axis so that braking at
+  ``stop_margin·max_acc_v`` moves y2 by less than what is left of it, and step 2 keeps
+  |u1| <= sqrt(2·stop_margin·max_acc_v·|s|/s_per_metre) (|s|/s_per_metre is a lower bound of the
+  distance), so the robot can stop on the axis and on the goal instead of overshooting them.
+
+  s may be signed (the vision pipeline's s is > 0 ahead of the goal along its forward axis, < 0 behind
+  it) or not: step 2 latches the sign s has when it starts, drives toward the goal while s keeps it and
+  back as soon as it changes (passed the goal along the axis); with the robot facing the goal's forward
+  axis that is u1 = -k_t·s for the signed s. The stop uses the trimmed mean of s, and while it counts
+  the measurements below tolerance the law keeps running (no halt before done).
+
 In both modes (u1, u2, d_hat') are scaled by one common positive factor to meet the speed and
 acceleration limits (the path is unchanged), and a missing, stale, invalid or degenerate measurement gives
 a zero command with the phase held. Nothing non-finite ever leaves :meth:`ServoController.update`.

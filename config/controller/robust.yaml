@@ -15,8 +15,10 @@ y2_tol_deg: 0.3
 heading_tol_deg: 0.1
 done_count: 3
 max_refinements: 2
-# Pioneer 3-DX limits (the base's configuration overrides these when given)
+# Pioneer 3-DX limits (the base's configuration overrides these when given, with its command resolution
+# v_quantum m/s and w_quantum rad/s: ARCOS 0.001 and 0.017453, MAVLink 0)
 limits: {max_v: 0.75, max_w: 1.7453, max_acc_v: 1.0, max_acc_w: 5.236}
+stop_margin: 0.5     # the stopping bounds of steps 1 and 2 plan with this fraction of limits.max_acc_v
 # step 2: heading held from the relative rotation, lateral steering on a smoothed y2 while s > steer_min_s
 k_heading: 3.0       # 1/s
 lateral_gain: 1.5    # heading target -lateral_gain * y2 (> 1: the lateral offset shrinks faster than d)
