@@ -1040,12 +1040,14 @@ class MavlinkBase(Base):
                     f"(last answer {_said(last)}){self._last_text()}"
                 )
             sent = self._command(MAV_CMD_COMPONENT_ARM_DISARM, 1.0, confirmation=min(refused, 255))
-            last = self._wait_ack(
+            answer = self._wait_ack(
                 MAV_CMD_COMPONENT_ARM_DISARM, sent, min(self.ack_timeout, self._left(deadline))
             )
-            if last == MAV_RESULT_ACCEPTED:
+            if answer == MAV_RESULT_ACCEPTED:
                 self._wait_until(lambda: self._armed, min(1.5, self._left(deadline)))
-            elif last is not None:
+            elif answer is not None:
+                # keep the last real answer: an attempt cut short by the deadline says nothing new
+                last = answer
                 refused += 1
                 log.info("MAVLink %s: arming refused (%s)%s", self.url, _said(last), self._last_text())
                 self._pump(min(self.arm_retry_period, self._left(deadline)))
