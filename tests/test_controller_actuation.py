@@ -231,7 +231,6 @@ def test_step2_follows_the_sign_of_s():
 
 
 # ------------------------------------------------------------------------------ closed loop
-@pytest.mark.slow
 @pytest.mark.parametrize(
     "start",
     [
