@@ -18,8 +18,9 @@ Sources:
   frames are dropped when the consumer falls behind, and the drops are counted;
 * :class:`ListSource`: a list of ``(stamp_ns, image)``.
 
-Frames of an MCAP log are read by the runtime package (it owns the log format) and fed through a
-:class:`QueueSource` or a :class:`ListSource`. Timestamps are int ns since the Unix epoch.
+Frames of an MCAP log are read by the runtime package (it owns the log format): it registers that kind
+of source with :func:`register_source_kind`, and :func:`open_source` then opens ``LOG.mcap``.
+Timestamps are int ns since the Unix epoch.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import hashlib
 import os
 import threading
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -481,10 +482,27 @@ class DeviceSource(FrameSource):
 # ---------------------------------------------------------------------------------------------- factory
 
 
+#: Extra source kinds registered by other packages: (kind name, matches(spec) -> bool, factory(spec, **kw)).
+_EXTRA_KINDS: list[tuple[str, Callable[[str], bool], Callable[..., FrameSource]]] = []
+
+
+def register_source_kind(kind: str, matches: Callable[[str], bool],
+                         factory: Callable[..., FrameSource]) -> None:
+    """Let :func:`open_source` open one more kind of source: a spec for which ``matches(spec)`` is true is
+    opened as ``factory(spec, fps=..., **kw)``. Registering a kind name again replaces it."""
+    _EXTRA_KINDS[:] = [k for k in _EXTRA_KINDS if k[0] != kind]
+    _EXTRA_KINDS.append((kind, matches, factory))
+
+
 def open_source(spec: str | int, *, fps: float = 10.0, device: DeviceConfig | None = None,
                 **kw) -> FrameSource:
     """A source from a short description: an integer or ``/dev/video*`` (camera), a folder (images), an
-    image file (one frame), a video file. Raises :class:`SourceError` for anything else."""
+    image file (one frame), a video file, or a kind registered with :func:`register_source_kind`. Raises
+    :class:`SourceError` for anything else."""
+    if isinstance(spec, str):
+        for _kind, matches, factory in _EXTRA_KINDS:
+            if matches(spec):
+                return factory(spec, fps=fps, **kw)
     if isinstance(spec, int) or (isinstance(spec, str) and spec.isdigit()):
         cfg = device or DeviceConfig()
         return DeviceSource(DeviceConfig(**{**cfg.__dict__, "device": int(spec)}), **kw)

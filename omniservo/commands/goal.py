@@ -23,8 +23,9 @@ def register(subparsers) -> None:
     c.add_argument("--out", required=True, help="the goal folder to write")
     c.add_argument("--source", default="0",
                    help="where the image comes from: a device index or /dev/videoN, an image or video "
-                        "file, a folder of images (the last one), or sim:SCENARIO (the fake camera at the "
-                        "goal pose); default: 0")
+                        "file, a folder of images (the last one), the frames of a run log "
+                        "LOG.mcap[#topic] (the last one), or sim:SCENARIO (the fake camera at the goal "
+                        "pose); default: 0")
     c.add_argument("--skip", type=int, default=5,
                    help="frames to discard first from a live camera (auto exposure settles); default 5")
     c.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for a frame; default 5")
@@ -77,13 +78,14 @@ def _capture_impl(args: argparse.Namespace) -> int:
         image = renderer.render(pose)
         stamp = time.time_ns()
     else:
+        from omniservo.logsource import LogFrameSource  # registers LOG.mcap[#topic] as a source
         from vision.sources import DeviceSource, ImageFolderSource, open_source
 
         source = open_source(src, timeout_s=args.timeout)
         try:
             frame = None
-            if isinstance(source, ImageFolderSource):
-                for f in source:  # the last image of the folder
+            if isinstance(source, ImageFolderSource | LogFrameSource):
+                for f in source:  # the last image of the folder, the last frame of the log
                     frame = f
             else:
                 n = args.skip if isinstance(source, DeviceSource) else 0
