@@ -489,6 +489,11 @@ def _sample(rng: np.random.Generator, n: int, k: int, m: int) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------------------------- estimator
+#: the final refinement of the general method uses the correspondences whose residual is under this many
+#: thresholds (outside it a Cauchy weight is below 20 % anyway)
+_FINAL_GATE = 2.0
+_FINAL_SCALE = 1.0  # the Cauchy scale of the final refinement, in thresholds
+
 def estimate_relative_pose(
     rays1: Any,
     rays2: Any,
@@ -682,17 +687,21 @@ def estimate_relative_pose(
 
         state_g = with_basis(R, t)
         if refine and np.count_nonzero(inl) >= 8:
-            for _ in range(2):
-                state_g = with_basis(state_g[0], state_g[1])
-                xa, xb, wa = x1[inl], x2[inl], None if rw is None else rw[inl]
-                r0 = residual_g(state_g, xa, xb, wa)
-                scale = max(2.3849 * 1.4826 * _median(np.abs(r0)), threshold / 20)
-                state_g = _lm(E_g, apply_g, state_g, 5, xa, xb, scale, wa)
-                new = residual_g(state_g, x1, x2, rw) ** 2 < th2
-                same = int(np.count_nonzero(new != inl)) <= n // 200
-                inl = new
-                if same:
+            # M-estimate with a fixed loss: Cauchy with the inlier bound as its scale (``_FINAL_SCALE``), over
+            # every correspondence within a wide gate (``_FINAL_GATE`` thresholds), re-gated until the gate
+            # settles. A loss that depends neither on the winning sample's inlier set nor on a data-driven
+            # scale converges to one optimum whatever the seed.
+            gate = None
+            for _ in range(3):
+                r_all = residual_g(state_g, x1, x2, rw)
+                new_gate = r_all * r_all < _FINAL_GATE**2 * th2
+                if np.count_nonzero(new_gate) < 8 or (gate is not None and np.array_equal(new_gate, gate)):
                     break
+                gate = new_gate
+                state_g = with_basis(state_g[0], state_g[1])
+                state_g = _lm(E_g, apply_g, state_g, 5, x1[gate], x2[gate], _FINAL_SCALE * threshold,
+                              None if rw is None else rw[gate], iterations=20, rtol=1e-9)
+            inl = residual_g(state_g, x1, x2, rw) ** 2 < th2
         R, t = state_g[0], state_g[1]
         # the refinement moves continuously from the chosen decomposition; check only the sign of t again
         if _cheirality(R, t, x1[inl], x2[inl]) < 0:
