@@ -5,14 +5,16 @@ recorder: real processes on the bus) for ``--seconds`` s of servoing at each fra
 log: for every new command the driver wrote, ``cmd_sent − cmd_stamp`` (the command's stamp is the frame
 time of the measurement it came from). Also the cumulative stages (frame on the bus: the recorder's
 receive time; measurement published; command computed), the loop rate achieved (measurements per
-second) and the CPU use of every process (psutil, % of one core). Prints one table per rate.
+second), the CPU use of every process (psutil, % of one core) and the size of the log. Prints one
+table per rate; the machine's load (1-minute average) before and after each run goes with it.
 
-    python benchmarks/loop.py [--rates 15 30] [--seconds 20]
+    python benchmarks/loop.py [--rates 15 30] [--seconds 20] [--format jpeg|png] [--jpeg-quality 90]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import threading
@@ -49,9 +51,11 @@ def pct(a: np.ndarray, q: float) -> float:
     return float(np.percentile(a, q)) if len(a) else float("nan")
 
 
-def one(rate: float, seconds: float, base: str) -> None:
+def one(rate: float, seconds: float, base: str, fmt: str, quality: int) -> None:
+    load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as td:
-        run = SilRun(SilOptions(base=base, out_dir=td, timeout=seconds, report=False, frame_rate=rate))
+        run = SilRun(SilOptions(base=base, out_dir=td, timeout=seconds, report=False, frame_rate=rate,
+                                frame_format=fmt, jpeg_quality=quality))
         stop = threading.Event()
         cpu: dict[str, list[float]] = {}
         th = threading.Thread(target=sample_cpu, args=(run, stop, cpu), daemon=True)
@@ -61,6 +65,8 @@ def one(rate: float, seconds: float, base: str) -> None:
         stop.set()
         wall = time.monotonic() - t0
         log = read_log(s["log"])
+        log_mb = Path(s["log"]).stat().st_size / 1e6
+    load1 = os.getloadavg()[0]
     status = log.decoded("base/status")
     seen: dict[int, int] = {}
     for st in status:
@@ -74,18 +80,36 @@ def one(rate: float, seconds: float, base: str) -> None:
     ctl = np.array([(c.stamp - c.measurement_stamp) * 1e-9 for c in states if c.measurement_stamp]) * 1e3
     span = (meas[-1].stamp - meas[0].stamp) * 1e-9 if len(meas) > 1 else float("nan")
     frames = log.topics.get("camera/image", 0)
-    print(f"\n## {rate:g} Hz frames, 640x480, {base} fake, {seconds:g} s of servoing (wall {wall:.0f} s)")
+    fsize = np.array([len(m.data) for m in log.messages if m.topic == "camera/image"]) / 1e3
+    what = fmt + (f" q{quality}" if fmt == "jpeg" else "")
+    print(f"\n## {rate:g} Hz frames, 640x480 {what}, {base} fake, {seconds:g} s of servoing "
+          f"(wall {wall:.0f} s, load {load0:.1f} -> {load1:.1f})")
     print(f"{'stage (cumulative from the frame stamp)':<42} {'median ms':>10} {'p99 ms':>9} {'n':>6}")
     for name, a in (
-        ("frame stamp -> frame received (render+PNG)", cam),
+        ("frame stamp -> frame received (render+enc)", cam),
         ("frame stamp -> measurement published", vis),
         ("frame stamp -> command computed", ctl),
         ("frame stamp -> command bytes on the wire", e2e),
     ):
         print(f"{name:<42} {pct(a, 50):>10.1f} {pct(a, 99):>9.1f} {len(a):>6}")
+    hb = [h for h in log.decoded("heartbeat/vision") if "mean_process_s" in h.counters]
+    if hb:
+        c = dict(zip(hb[-1].counters, hb[-1].values, strict=True))
+        print(f"{'vision process, mean over the run':<42} {'ms':>10}")
+        for key, label in (
+            ("mean_age_at_start_s", "  frame stamp -> processing starts"),
+            ("mean_decode_s", "  decode"),
+            ("mean_process_s", "  pipeline (wall)"),
+            ("mean_process_cpu_s", "  pipeline (CPU of its thread)"),
+        ):
+            if key in c:
+                print(f"{label:<42} {c[key] * 1e3:>10.1f}")
     print(f"{'frames rendered / s':<40} {frames / span if span else float('nan'):>10.1f}")
     print(f"{'measurements / s (loop rate)':<40} {len(meas) / span if span else float('nan'):>10.1f}")
-    print(f"{'frames dropped by vision':<40} {s['frames_dropped']:>10d}")
+    print(f"{'frames dropped (camera + vision)':<40} {s['frames_dropped']:>10d}")
+    print(f"{'frame size, median kB':<40} {float(np.median(fsize)) if len(fsize) else float('nan'):>10.0f}")
+    logged_s = (log.messages[-1].log_time - log.messages[0].log_time) * 1e-9 if log.messages else float("nan")
+    print(f"{'log size MB (MB per 40 s logged)':<40} {log_mb:>10.1f} ({log_mb * 40 / logged_s:.0f})")
     print(f"{'process':<40} {'CPU % (median of 1 s samples)':>30}")
     for name, v in sorted(cpu.items()):
         print(f"{name:<40} {float(np.median(v[2:] or v)) if v else float('nan'):>10.0f}")
@@ -96,10 +120,12 @@ def main() -> int:
     p.add_argument("--rates", type=float, nargs="+", default=[15.0, 30.0], help="frame rates, Hz")
     p.add_argument("--seconds", type=float, default=20.0, help="s of servoing per rate")
     p.add_argument("--base", choices=("pioneer", "mavlink"), default="pioneer")
+    p.add_argument("--format", choices=("jpeg", "png"), default="jpeg", help="camera frames (jpeg)")
+    p.add_argument("--jpeg-quality", type=int, default=90, help="1-100 (90)")
     a = p.parse_args()
     print(f"# omniservo loop benchmark ({psutil.cpu_count()} cores, load {psutil.getloadavg()[0]:.1f})")
     for r in a.rates:
-        one(r, a.seconds, a.base)
+        one(r, a.seconds, a.base, a.format, a.jpeg_quality)
     return 0
 
 

@@ -75,6 +75,8 @@ class SilOptions:
     settle_s: float = 1.0  #: s after "done" before stopping (the robot comes to rest)
     report: bool = True
     frame_rate: float | None = None  #: Hz; None = the scenario's
+    frame_format: str = "jpeg"  #: camera frames on the bus and in the log: "jpeg" or "png" (lossless)
+    jpeg_quality: int = 90  #: 1-100, for frame_format "jpeg"
     viz: bool = False  #: a Foxglove WebSocket live view while it runs (omniservo.viz)
     viz_port: int = 8765
     kill_after: tuple[str, float] | None = None  #: (process, s after running): SIGKILL it (fault tests)
@@ -231,7 +233,8 @@ class SilRun:
                 ["--scenario", scen, "--base", o.base, "--start", *start, *base_args],
             ),
             ProcSpec("camera", "omniservo.nodes.camera_node",
-                     ["--scenario", scen] + (["--rate", str(o.frame_rate)] if o.frame_rate else [])),
+                     ["--scenario", scen, "--format", o.frame_format, "--jpeg-quality", str(o.jpeg_quality)]
+                     + (["--rate", str(o.frame_rate)] if o.frame_rate else [])),
             ProcSpec("vision", "omniservo.nodes.vision_node", vision),
             ProcSpec(
                 "controller",

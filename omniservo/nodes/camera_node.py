@@ -2,8 +2,12 @@
 
 Subscribes ``sim/ground_truth``; at ``--rate`` Hz (default: the scenario's ``frame_rate``) renders the
 view from the newest true pose, applies the scenario's ``camera_faults`` (dropped, black, frozen
-frames), encodes it losslessly (PNG) and publishes ``camera/image``. The frame's ``stamp`` is the stamp
-of the ground-truth sample it was rendered from: the exposure time of a real camera.
+frames), encodes it (``--format``: JPEG by default, quality ``--jpeg-quality``; PNG for lossless frames)
+and publishes ``camera/image`` (``CompressedImage``, ``format`` "jpeg" or "png"). The frame's ``stamp`` is
+the stamp of the ground-truth sample it was rendered from: the exposure time of a real camera.
+
+OpenCV runs on one thread here (``cv2.setNumThreads(1)``): the renderer's remap shares the cores with
+the vision process, and two processes each spreading over both cores wait on each other.
 """
 
 from __future__ import annotations
@@ -16,26 +20,36 @@ from omniservo import messages as M
 from omniservo.nodes._node import Node, main_guard, parser
 
 NAME = "camera"
+FORMATS = ("jpeg", "png")
+#: JPEG quality of the frames by default: the vision accuracy on rendered frames matches PNG's at it.
+JPEG_QUALITY = 90
 
 
 def build_parser():
     p = parser(NAME, __doc__.split("\n\n")[0])
     p.add_argument("--scenario", help="SIL: scenario name or file (config/scenarios/) to render")
     p.add_argument(
-        "--source", help="real camera instead: /dev/videoN, an index, a video file or image folder"
+        "--source",
+        help="real camera instead: /dev/videoN, an index, a video file, an image folder, or the frames of a "
+        "log (LOG.mcap[#topic], at the recorded rate)",
     )
     p.add_argument("--fps", type=float, default=15.0, help="--source: frame rate for folders (15)")
     p.add_argument("--rate", type=float, help="frame rate, Hz (default: the scenario's frame_rate)")
     p.add_argument(
-        "--format", choices=("png", "jpeg"), default="png", help="encoding (default png, lossless)"
+        "--format", choices=FORMATS, default="jpeg", help="frame encoding: jpeg (default) or png (lossless)"
     )
-    p.add_argument("--jpeg-quality", type=int, default=90)
+    p.add_argument("--jpeg-quality", type=int, default=JPEG_QUALITY, help=f"1-100 ({JPEG_QUALITY})")
     return p
 
 
-def encode_image(img, fmt: str, jpeg_quality: int = 90) -> bytes:
+def encode_image(img, fmt: str, jpeg_quality: int = JPEG_QUALITY) -> bytes:
+    """``img`` (uint8 H x W or H x W x 3) as ``fmt`` ("png": fastest zlib level; "jpeg": ``jpeg_quality``)."""
     import cv2
 
+    if fmt not in FORMATS:
+        raise ValueError(f"frame format {fmt!r}: expected one of {', '.join(FORMATS)}")
+    if not 1 <= int(jpeg_quality) <= 100:
+        raise ValueError(f"JPEG quality {jpeg_quality}: expected 1-100")
     if fmt == "png":
         ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
     else:
@@ -47,9 +61,10 @@ def encode_image(img, fmt: str, jpeg_quality: int = 90) -> bytes:
 
 def run_source(args) -> int:
     """A real camera (or a recorded video / image folder): frames as they come, stamped at capture."""
+    from omniservo.logsource import live_options  # registers LOG.mcap[#topic] as a source
     from vision.sources import SourceError, SourceStalled, open_source
 
-    src = open_source(args.source, fps=args.fps)
+    src = open_source(args.source, fps=args.fps, **live_options(args.source))
     node = Node(NAME, args)
     node.log(f"camera {args.source}")
     frames = stalls = 0
@@ -69,13 +84,12 @@ def run_source(args) -> int:
             if f is None:
                 node.log("end of the source")
                 break
-            node.bus.send(
-                "camera/image",
-                M.Frame,
-                stamp=f.stamp_ns,
-                format=args.format,
-                data=encode_image(f.image, args.format, args.jpeg_quality),
-            )
+            logged = getattr(src, "last_encoded", None)  # a log's frame, already encoded: sent as it is
+            if logged is not None and logged[0] == args.format:
+                data = logged[1]
+            else:
+                data = encode_image(f.image, args.format, args.jpeg_quality)
+            node.bus.send("camera/image", M.Frame, stamp=f.stamp_ns, format=args.format, data=data)
             frames += 1
             node.counters.update(
                 frames=frames, dropped=float(getattr(src.stats, "dropped", 0)), stalls=stalls
@@ -89,6 +103,9 @@ def run_source(args) -> int:
 
 
 def run(args) -> int:
+    import cv2
+
+    cv2.setNumThreads(1)
     if args.source:
         return run_source(args)
     if not args.scenario:

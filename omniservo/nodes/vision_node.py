@@ -4,7 +4,12 @@ Loads the goal folder (goal image + the calibration it was taken with, see :mod:
 optional pipeline configuration (YAML mapping of :class:`vision.pipeline.PipelineConfig` fields, plus
 ``--set key=value`` overrides). Only the newest frame is processed: a frame replaced by a newer one
 before the pipeline got to it counts as dropped. ``latency_s`` of a measurement is from the frame's
-stamp to the end of its processing.
+stamp to the end of its processing. Frames come from ``camera/image`` or, with ``--source``, straight
+from a frame source (a camera, a video, an image folder, a run log ``LOG.mcap[#topic]``).
+
+Heartbeat counters (means over the processed frames, s): ``mean_age_at_start_s`` (frame stamp → its
+processing starts: transport and waiting), ``mean_decode_s``, ``mean_process_s`` (the pipeline, wall)
+and ``mean_process_cpu_s`` (its CPU time: the difference is time spent waiting for a core).
 """
 
 from __future__ import annotations
@@ -40,6 +45,12 @@ def build_parser():
         metavar="KEY=VALUE",
         help="override a pipeline setting (nested: features.max_features=800)",
     )
+    p.add_argument(
+        "--source",
+        help="read frames from a source instead of camera/image: /dev/videoN, an index, a video file, an "
+        "image folder, or the frames of a log (LOG.mcap[#topic], at the recorded rate)",
+    )
+    p.add_argument("--fps", type=float, default=15.0, help="--source: frame rate for folders (15)")
     return p
 
 
@@ -127,7 +138,65 @@ def to_message(m, seq: int) -> M.EpipolarMeasurement:
     )
 
 
+class SourceFrame:
+    """A frame from ``--source``: the image (uint8), its stamp (ns) and bytes to compare for repeats."""
+
+    __slots__ = ("image", "stamp", "seq", "data")
+
+    def __init__(self, image: np.ndarray, stamp: int, seq: int, data: bytes):
+        self.image, self.stamp, self.seq, self.data = image, stamp, seq, data
+
+
+def _read_source(args, node: Node, slot: list, lock: threading.Lock, ready: threading.Event,
+                 counts: dict[str, int]) -> None:
+    """The --source thread: frames into the one-frame slot (a frame not yet taken is replaced and counts
+    as dropped); the end of the source or its failure stops the process."""
+    from omniservo.logsource import live_options  # registers LOG.mcap[#topic] as a source
+    from vision.sources import SourceError, SourceStalled, open_source
+
+    try:
+        src = open_source(args.source, fps=args.fps, **live_options(args.source))
+    except SourceError as e:
+        node.log(f"cannot open the source: {e}", level=40)
+        node.stop_reason = node.stop_reason or "source failed"
+        node.stop.set()
+        return
+    node.log(f"frames from {args.source}")
+    try:
+        while not node.stop.is_set():
+            try:
+                f = src.read(0.5)
+            except SourceStalled as e:
+                node.log(f"source stalled: {e}", level=30)
+                continue
+            except SourceError as e:
+                node.log(f"source failed: {e}", level=40)
+                node.stop_reason = node.stop_reason or "source failed"
+                break
+            if f is None:
+                node.log("end of the source")
+                node.stop_reason = node.stop_reason or "end of the source"
+                break
+            logged = getattr(src, "last_encoded", None)
+            data = logged[1] if logged is not None else f.image.tobytes()
+            with lock:
+                if slot[0] is not None:
+                    counts["dropped"] += 1
+                slot[0] = SourceFrame(f.image, f.stamp_ns, f.seq, data)
+                counts["received"] += 1
+            ready.set()
+    finally:
+        src.close()
+    deadline = time.monotonic() + 5.0  # let the main loop take the last frame
+    while slot[0] is not None and time.monotonic() < deadline and not node.stop.is_set():
+        node.stop.wait(0.01)
+    node.stop.set()
+
+
 def run(args) -> int:
+    import cv2
+
+    cv2.setNumThreads(1)  # one frame at a time on one core: no thread pool contending with the camera
     pipeline, rec = build_pipeline(args.goal, pipeline_settings(args.config, args.set))
     node = Node(NAME, args)
     slot: list[M.Frame | None] = [None]
@@ -143,7 +212,13 @@ def run(args) -> int:
             counts["received"] += 1
         ready.set()
 
-    node.bus.subscribe_messages("camera/image", on_frame)
+    reader = None
+    if args.source:
+        reader = threading.Thread(
+            target=_read_source, args=(args, node, slot, lock, ready, counts), name="source", daemon=True
+        )
+    else:
+        node.bus.subscribe_messages("camera/image", on_frame)
     odom: list[M.Odometry | None] = [None]
 
     def on_odom(_topic: str, msg: M.Message) -> None:
@@ -155,9 +230,11 @@ def run(args) -> int:
     frozen = frozen_total = 0
     node.log(f"goal {rec.folder} ({len(pipeline.goal) if hasattr(pipeline, 'goal') else '?'} features)")
     processed = 0
-    proc_total = lat_total = 0.0
+    proc_total = lat_total = cpu_total = dec_total = age_total = 0.0
     qual: dict[str, int] = {}
     node.heartbeat("running", force=True)
+    if reader is not None:
+        reader.start()
     try:
         while not node.stop.is_set():
             if not ready.wait(0.05):
@@ -168,8 +245,12 @@ def run(args) -> int:
                 ready.clear()
             if frame is None:
                 continue
+            if isinstance(frame, SourceFrame):  # from --source: decoded already
+                img, data, stamp = frame.image, frame.data, frame.stamp
+            else:
+                img, data, stamp = None, frame.data, frame.stamp
             o = odom[0]
-            if frame.data == last_data:
+            if data == last_data:
                 p = pose_at_change
                 moved = o is not None and p is not None and (
                     math.hypot(o.x - p.x, o.y - p.y) > FROZEN_MOVE_M
@@ -183,20 +264,27 @@ def run(args) -> int:
                     node.counters.update(frozen_frames=frozen_total + frozen)
                     continue
             else:
-                last_data, pose_at_change = frame.data, o
+                last_data, pose_at_change = data, o
                 if frozen:
                     frozen_total += frozen
                     node.log(f"camera live again after {frozen} frozen frames", level=30)
                     frozen = 0
-            try:
-                img = decode_image(frame)
-            except ValueError as e:
-                node.log(str(e), level=30)
-                continue
+            age = (M.now_ns() - stamp) * 1e-9  # s from the frame stamp to the start of its processing
+            t_dec = time.perf_counter()
+            if img is None:
+                try:
+                    img = decode_image(frame)
+                except ValueError as e:
+                    node.log(str(e), level=30)
+                    continue
             t_proc = time.perf_counter()
-            meas = pipeline.process(img, frame.stamp)
+            c_proc = time.thread_time()
+            meas = pipeline.process(img, stamp)
             proc_total += time.perf_counter() - t_proc
-            lat = (M.now_ns() - frame.stamp) * 1e-9
+            cpu_total += time.thread_time() - c_proc
+            dec_total += t_proc - t_dec
+            age_total += age
+            lat = (M.now_ns() - stamp) * 1e-9
             lat_total += lat
             meas.latency_s = lat
             node.bus.publish("vision/measurement", to_message(meas, node.bus.next_seq("vision/measurement")))
@@ -208,6 +296,9 @@ def run(args) -> int:
                 frames_received=counts["received"],
                 latency_s=lat,
                 mean_process_s=proc_total / processed,
+                mean_process_cpu_s=cpu_total / processed,
+                mean_decode_s=dec_total / processed,
+                mean_age_at_start_s=age_total / processed,
                 mean_latency_s=lat_total / processed,
             )
             node.heartbeat()
