@@ -191,3 +191,16 @@ def test_goal_capture_takes_the_last_frame_of_a_log(tmp_path, capsys):
     assert code in (0, None), capsys.readouterr()
     saved = cv2.imread(str(tmp_path / "goal" / "image.png"), cv2.IMREAD_UNCHANGED)
     assert np.array_equal(saved if saved.ndim == 2 else cv2.cvtColor(saved, cv2.COLOR_BGR2GRAY), imgs[-1])
+
+
+def test_a_launch_files_camera_field_takes_a_log_relative_to_the_launch_file(tmp_path):
+    from omniservo.commands.run import load_launch
+
+    write_log(tmp_path / "run.mcap")
+    (tmp_path / "goal").mkdir()
+    launch = tmp_path / "robot.yaml"
+    launch.write_text("base: pioneer\ncamera: run.mcap#camera/image\ngoal: goal\n")
+    cfg = load_launch(launch)
+    assert cfg["camera"] == f"{tmp_path / 'run.mcap'}#camera/image"
+    src = open_source(cfg["camera"])
+    assert isinstance(src, LogFrameSource) and len(list(src)) == N
