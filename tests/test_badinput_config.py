@@ -307,7 +307,8 @@ def controller_ok(cfg) -> bool:
     ok = all(isinstance(v, int) or (isinstance(v, float) and math.isfinite(v)) for v in nums)
     if lim is not None:
         ok = ok and math.isfinite(lim["max_v"]) and math.isfinite(lim["max_w"])
-        ok = ok and all(v > 0 for v in lim.values())
+        ok = ok and lim["max_v"] > 0 and lim["max_w"] > 0
+        ok = ok and all(v >= 0 for v in lim.values())  # accelerations > 0, command quanta >= 0
     return ok and cfg.beta < cfg.gamma and cfg.beta % 2 == 1 and cfg.gamma % 2 == 1
 
 
