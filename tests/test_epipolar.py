@@ -15,10 +15,13 @@ from omniservo.paths import resolve_config
 from vision.camera import UnifiedCamera, load_calibration
 from vision.epipolar import (
     Quality,
+    _general_minimal,
+    _sample_fast,
     arc_lengths,
     arc_lengths_px,
     epipolar_conic_px,
     epipolar_great_circle,
+    essential_from_pose,
     estimate_relative_pose,
     geometric_outputs,
     noise_weights,
@@ -206,6 +209,61 @@ def test_planar_sign_never_wrong(baseline: float) -> None:
         assert pose.t @ t > 0, (baseline, trial)
 
 
+def test_general_refinement_is_seed_independent() -> None:
+    """Different seeds, different winning samples: the same final pose at 0, 20 and 50 % outliers (to 1e-4,
+    0.006 deg, a tenth of the noise-driven error; a leaked outlier near the gate may differ between seeds)."""
+    rng = np.random.default_rng(13)
+    for outl in (0.0, 0.2, 0.5):
+        d = unit(rng.normal(size=(300, 3)))
+        P = d * rng.uniform(2, 10, 300)[:, None]
+        R, _ = cv2.Rodrigues(unit(rng.normal(size=3)) * 0.4)
+        t = unit(rng.normal(size=3))
+        x1 = unit(unit(P) + 1.7e-3 * rng.normal(size=P.shape))
+        x2 = unit(unit(P @ R.T + t) + 1.7e-3 * rng.normal(size=P.shape))
+        k = int(outl * 300)
+        x2[:k] = unit(rng.normal(size=(k, 3)))
+        poses = [estimate_relative_pose(x1, x2, method="general", rng=s) for s in range(4)]
+        for pose in poses:
+            assert pose.quality == Quality.GOOD
+            assert np.max(np.abs(pose.R - poses[0].R)) < 1e-4 and np.max(np.abs(pose.t - poses[0].t)) < 1e-4
+            assert rot_err_deg(pose.R, R) < 0.1 and ang_deg(pose.t, t) < 0.5
+
+
+def test_fast_sampler_draws_distinct_indices() -> None:
+    rng = np.random.default_rng(14)
+    for n, m in ((300, 8), (40, 8), (9, 8), (1680, 8)):
+        idx = _sample_fast(rng, n, 500, m)
+        assert idx.shape == (500, m) and idx.min() >= 0 and idx.max() < n
+        srt = np.sort(idx, axis=1)
+        assert np.all(srt[:, 1:] != srt[:, :-1])
+    # every index is drawn, about equally often
+    counts = np.bincount(_sample_fast(rng, 300, 4000, 8).ravel(), minlength=300)
+    assert counts.min() > 0.6 * counts.mean() and counts.max() < 1.4 * counts.mean()
+
+
+def test_pivoted_eight_point_solver_agrees_with_eigen_decomposition() -> None:
+    rng = np.random.default_rng(15)
+    d = unit(rng.normal(size=(40, 3)))
+    P = d * rng.uniform(2, 10, 40)[:, None]
+    R, _ = cv2.Rodrigues(np.array([0.1, -0.2, 0.3]))
+    t = unit(np.array([0.3, 1.0, -0.4]))
+    x1, x2 = unit(P), unit(P @ R.T + t)
+    A = (x2[:, :, None] * x1[:, None, :]).reshape(-1, 9)
+    idx = _sample_fast(rng, 40, 50, 8)
+    ref = _general_minimal(A, idx)
+    E_true = essential_from_pose(R, t)
+    for pivot in (0, 4, int(np.argmax(np.abs(E_true.ravel())))):
+        for project in (True, False):
+            got = _general_minimal(A, idx, pivot, project=project)
+            assert got.shape == (50, 3, 3)
+            # noise-free minimal samples: every hypothesis is the true E up to sign and scale
+            s = np.sign(np.sum(got * E_true[None], axis=(1, 2)))[:, None, None]
+            G = s * got / np.linalg.norm(got, axis=(1, 2), keepdims=True)
+            np.testing.assert_allclose(G, np.broadcast_to(E_true, G.shape), atol=1e-6)
+    s = np.sign(np.sum(ref * E_true[None], axis=(1, 2)))[:, None, None]
+    np.testing.assert_allclose(s * ref, np.broadcast_to(E_true, ref.shape), atol=1e-6)
+
+
 def test_deterministic_with_seed() -> None:
     x1, x2, *_ = planar_scene(np.random.default_rng(6), 0.3)
     for method in ("planar", "general"):
@@ -342,6 +400,25 @@ def test_real_stereo_rig_against_stereo_calibrate(stereo_rig) -> None:
     assert rot_err_deg(pose.R, R) < 0.05
     assert ang_deg(pose.t, T) < 0.05
     assert pose.n_inliers > 0.85 * len(r1)
+
+
+def az_err_deg(a: np.ndarray, b: np.ndarray) -> float:
+    return math.degrees(abs(wrap_angle(math.atan2(a[1], a[0]) - math.atan2(b[1], b[0]))))
+
+
+@pytest.mark.slow
+def test_real_stereo_rig_refinement_is_seed_independent(stereo_rig) -> None:
+    """The general method's last refinement has a fixed loss: whatever sample wins, the same pose (the rig has
+    no gross outliers, and a tenth of its corners lie past the 2e-3 rad threshold)."""
+    c1, c2, p1, p2, R, T = stereo_rig
+    r1, _ = c1.lift(p1)
+    r2, _ = c2.lift(p2)
+    poses = [estimate_relative_pose(r1, r2, method="general", rng=s, threshold=2e-3) for s in range(3)]
+    for pose in poses:
+        assert np.max(np.abs(pose.R - poses[0].R)) < 1e-5 and np.max(np.abs(pose.t - poses[0].t)) < 1e-5
+        assert rot_err_deg(pose.R, R) < 0.05 and ang_deg(pose.t, T) < 0.05
+        e1, e1_true = -pose.R.T @ pose.t, -R.T @ unit(T)
+        assert max(az_err_deg(pose.t, T), az_err_deg(e1, e1_true)) < 0.02
 
 
 # -------------------------------------------------------------------------------------- arcs and conics

@@ -371,11 +371,31 @@ def _general_design(x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
     return (x2[:, :, None] * x1[:, None, :]).reshape(-1, 9)
 
 
-def _general_minimal(A: np.ndarray, idx: np.ndarray) -> np.ndarray:
+def _general_minimal(A: np.ndarray, idx: np.ndarray, pivot: int | None = None,
+                     project: bool = True) -> np.ndarray:
+    """8-point hypotheses (K, 3, 3) for the samples idx (K, 8); ``project``: onto rank 2 (else the raw null
+    vectors, for a first cheap ranking). ``pivot`` (an entry of E, 0..8, that is far from zero in the
+    current best model): solve the 8x8 system with that entry set to 1, ten times cheaper than the
+    eigen-decomposition used without it (or when a sample's system is singular)."""
     As = A[idx]  # (K, 8, 9)
-    # null vector of the 8x9 system = eigenvector of the smallest eigenvalue of A^T A (half an SVD's cost)
-    _, vec = np.linalg.eigh(np.matmul(np.swapaxes(As, 1, 2), As))
-    return _rank2(vec[:, :, 0].reshape(-1, 3, 3))
+    v = None
+    if pivot is not None:
+        cols = [c for c in range(9) if c != pivot]
+        try:
+            sol = np.linalg.solve(As[:, :, cols], -As[:, :, pivot : pivot + 1])[:, :, 0]
+        except np.linalg.LinAlgError:
+            sol = None
+        if sol is not None and np.all(np.isfinite(sol)):
+            v = np.empty((As.shape[0], 9))
+            v[:, cols] = sol
+            v[:, pivot] = 1.0
+            v /= np.linalg.norm(v, axis=1, keepdims=True)
+    if v is None:
+        # null vector of the 8x9 system = eigenvector of the smallest eigenvalue of A^T A
+        _, vec = np.linalg.eigh(np.matmul(np.swapaxes(As, 1, 2), As))
+        v = vec[:, :, 0]
+    E = v.reshape(-1, 3, 3)
+    return _rank2(E) if project else E
 
 
 def _general_linear(A: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
@@ -488,11 +508,37 @@ def _sample(rng: np.random.Generator, n: int, k: int, m: int) -> np.ndarray:
     return np.argpartition(rng.random((k, n)), m, axis=1)[:, :m] if n > m else np.tile(np.arange(n), (k, 1))
 
 
+def _sample_fast(rng: np.random.Generator, n: int, k: int, m: int) -> np.ndarray:
+    """As :func:`_sample` (K, m), by integer draws with the rows that repeat an index drawn again (far
+    cheaper than ordering k x n random keys when n >> m)."""
+    if n < 4 * m:
+        return _sample(rng, n, k, m)
+    idx = rng.integers(0, n, (k, m))
+    for _ in range(8):
+        srt = np.sort(idx, axis=1)
+        bad = np.flatnonzero(np.any(srt[:, 1:] == srt[:, :-1], axis=1))
+        if bad.size == 0:
+            return idx
+        idx[bad] = rng.integers(0, n, (bad.size, m))
+    srt = np.sort(idx, axis=1)
+    bad = np.flatnonzero(np.any(srt[:, 1:] == srt[:, :-1], axis=1))
+    if bad.size:
+        idx[bad] = _sample(rng, n, bad.size, m)
+    return idx
+
+
 # --------------------------------------------------------------------------------------------- estimator
 #: the final refinement of the general method uses the correspondences whose residual is under this many
 #: thresholds (outside it a Cauchy weight is below 20 % anyway)
 _FINAL_GATE = 2.0
 _FINAL_SCALE = 1.0  # the Cauchy scale of the final refinement, in thresholds
+_GATE_SIGMAS = 4.0
+#: preemptive ranking of the general method's hypotheses (batches of more than _PRE_KEEP, N >= _PRE_MIN_N):
+#: all are scored on _PRE_SUBSET random correspondences, the best 1/_PRE_FRACTION (at least _PRE_KEEP) on all
+_PRE_MIN_N = 120
+_PRE_SUBSET = 40
+_PRE_FRACTION = 8
+_PRE_KEEP = 8
 
 def estimate_relative_pose(
     rays1: Any,
@@ -554,7 +600,21 @@ def estimate_relative_pose(
         A = _general_design(x1, x2)
 
         def minimal(idx: np.ndarray) -> np.ndarray:
-            return _general_minimal(A, idx)
+            # the first batch by eigen-decomposition, later ones by the cheaper pivoted solve (an entry that
+            # is large in the best model so far is set to 1)
+            pivot = None if best_h is None else int(np.argmax(np.abs(best_h[0].ravel())))
+            if n < _PRE_MIN_N or idx.shape[0] <= _PRE_KEEP:
+                return _general_minimal(A, idx, pivot)
+            # preemptive ranking: the raw hypotheses are scored on a random subset of the correspondences, and
+            # only the best ones are projected on rank 2 and scored on all of them
+            Hr = _general_minimal(A, idx, pivot, project=False)
+            sub = gen.choice(n, _PRE_SUBSET, replace=False)
+            rs = sampson_residuals(Hr, x1[sub], x2[sub])
+            if rw is not None:
+                rs = rs * rw[sub][None, :]
+            keep_n = max(_PRE_KEEP, idx.shape[0] // _PRE_FRACTION)
+            keep = np.argpartition(np.minimum(rs * rs, th2).sum(axis=1), keep_n - 1)[:keep_n]
+            return _rank2(Hr[keep])
 
         def resid(H: np.ndarray) -> np.ndarray:
             r = sampson_residuals(H, x1, x2)
@@ -576,7 +636,7 @@ def estimate_relative_pose(
         k = min(max(batch, min(want, 8 * batch)), max_iterations - drawn) if drawn < max_iterations else 0
         if k <= 0:
             break
-        idx = _sample(gen, n, k, m)
+        idx = _sample(gen, n, k, m) if method == "planar" else _sample_fast(gen, n, k, m)
         drawn += k
         H = minimal(idx)
         if H.shape[0] == 0:
@@ -694,7 +754,11 @@ def estimate_relative_pose(
             gate = None
             for _ in range(3):
                 r_all = residual_g(state_g, x1, x2, rw)
-                new_gate = r_all * r_all < _FINAL_GATE**2 * th2
+                r2_all = r_all * r_all
+                # the gate: 4 robust sigmas of the inliers' residuals, between 1 and _FINAL_GATE thresholds
+                sig = 1.4826 * math.sqrt(_median(r2_all[r2_all < th2])) if np.any(r2_all < th2) else threshold
+                g = min(_FINAL_GATE * threshold, max(threshold, _GATE_SIGMAS * sig))
+                new_gate = r2_all < g * g
                 if np.count_nonzero(new_gate) < 8 or (gate is not None and np.array_equal(new_gate, gate)):
                     break
                 gate = new_gate
