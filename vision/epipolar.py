@@ -717,7 +717,10 @@ def estimate_relative_pose(
     else:
         E0 = best_h[0]
         cands = _decompose_essential(E0)
-        scores_c = [_cheirality(Rc, tc, x1[inl], x2[inl]) for Rc, tc in cands]
+        xi1, xi2 = x1[inl], x2[inl]
+        # (R, -t) flips every depth: its score is minus that of (R, t)
+        s0, s2 = _cheirality(*cands[0], xi1, xi2), _cheirality(*cands[2], xi1, xi2)
+        scores_c = [s0, -s0, s2, -s2]
         R, t = cands[int(np.argmax(scores_c))]
 
         def residual_g(s: tuple[np.ndarray, np.ndarray], xa: np.ndarray, xb: np.ndarray,
@@ -729,7 +732,7 @@ def estimate_relative_pose(
             txR = _skew(s[1]) @ s[0]
             dE = np.empty((9, 5))
             dE[:, :3] = np.matmul(txR, _GENERATORS).reshape(3, 9).T  # R <- R exp([w]x)
-            dE[:, 3:] = np.matmul(np.tensordot(s[2], _GENERATORS, axes=(1, 0)), s[0]).reshape(2, 9).T
+            dE[:, 3:] = np.matmul((s[2] @ _GENERATORS.reshape(3, 9)).reshape(2, 3, 3), s[0]).reshape(2, 9).T
             return txR, dE
 
         def apply_g(s: tuple[np.ndarray, np.ndarray, np.ndarray],
