@@ -29,6 +29,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from omniservo.recorder import read_log  # noqa: E402
 from omniservo.sil import SilOptions, SilRun  # noqa: E402
 
+#: The first commands of a run come from the first frames, matched to the goal from scratch (no tracks
+#: yet): the steady-state row leaves them out (ns after the first command's frame stamp).
+WARMUP_NS = 2_000_000_000
+
 
 def sample_cpu(run: SilRun, stop: threading.Event, out: dict[str, list[float]]) -> None:
     procs: dict[str, psutil.Process] = {}
@@ -73,6 +77,8 @@ def one(rate: float, seconds: float, base: str, fmt: str, quality: int) -> None:
         if st.cmd_stamp and st.cmd_sent and st.cmd_stamp not in seen:
             seen[st.cmd_stamp] = st.cmd_sent
     e2e = np.array([(sent - stamp) * 1e-9 for stamp, sent in seen.items()]) * 1e3
+    first = min(seen) if seen else 0
+    steady = np.array([(sent - st) * 1e-9 for st, sent in seen.items() if st - first > WARMUP_NS]) * 1e3
     meas = log.decoded("vision/measurement")
     states = log.decoded("controller/state")
     vis = np.array([m.latency_s for m in meas]) * 1e3
@@ -90,6 +96,7 @@ def one(rate: float, seconds: float, base: str, fmt: str, quality: int) -> None:
         ("frame stamp -> measurement published", vis),
         ("frame stamp -> command computed", ctl),
         ("frame stamp -> command bytes on the wire", e2e),
+        (f"  the same after the first {WARMUP_NS * 1e-9:g} s", steady),
     ):
         print(f"{name:<42} {pct(a, 50):>10.1f} {pct(a, 99):>9.1f} {len(a):>6}")
     hb = [h for h in log.decoded("heartbeat/vision") if "mean_process_s" in h.counters]
