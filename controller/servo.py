@@ -26,9 +26,10 @@ Modes:
   distance), so the robot can stop on the axis and on the goal instead of overshooting them.
 
   s may be signed (the vision pipeline's s is > 0 ahead of the goal along its forward axis, < 0 behind
-  it) or not: step 2 latches the sign s has when it starts, drives toward the goal while s keeps it and
-  back as soon as it changes (passed the goal along the axis); with the robot facing the goal's forward
-  axis that is u1 = -k_t·s for the signed s. The stop uses the trimmed mean of s, and while it counts
+  it) or not: step 2 latches the sign s has when it starts, drives toward the goal while the trimmed
+  mean of s keeps it and back as soon as it changes (passed the goal along the axis), at k_t·|s|; with
+  the robot facing the goal's forward axis that is u1 = -k_t·s for the signed s, without the reversals
+  the noise of a single s near the goal would cause. The stop uses the trimmed mean of s, and while it counts
   the measurements below tolerance the law keeps running (no halt before done).
 
 In both modes (u1, u2, d_hat') are scaled by one common positive factor to meet the speed and
@@ -328,7 +329,8 @@ class ServoController:
         h = sorted(self._s_hist)  # signed or not, as the producer gives it
         if len(h) >= 5:
             h = h[1:-1]  # trimmed mean: one outlier each side
-        s_f = abs(sum(h) / len(h))
+        s_mean = sum(h) / len(h)
+        s_f = abs(s_mean)
         if s_f < cfg.s_tol:
             self._below += 1
             if self._below >= cfg.done_count:
@@ -362,11 +364,12 @@ class ServoController:
                 self._dir = -self._dir
         # toward the goal along the axis: the direction of the half, reversed once s has changed sign
         # (passed the goal); |u1| <= sqrt(2 a d_low), so the base can stop on the goal (d >= d_low)
-        s_rem = self._s_sign * float(m.s)
-        u1 = self._dir * cfg.k_t * s_rem
+        # (the side from the trimmed mean, so that the noise of one s near the goal does not reverse it)
+        toward = -1.0 if self._s_sign * s_mean < 0.0 else 1.0
+        u1 = self._dir * cfg.k_t * s * toward
         a = self._decel()
         if math.isfinite(a):
-            v_stop = math.sqrt(2.0 * a * abs(s_rem) / cfg.s_per_metre)
+            v_stop = math.sqrt(2.0 * a * s / cfg.s_per_metre)
             u1 = max(-v_stop, min(v_stop, u1))
         self._floor = (self._quanta()[0], 0.0)
         # lateral steering on a smoothed y2, faded out as the baseline shortens

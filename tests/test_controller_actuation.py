@@ -220,13 +220,15 @@ def test_step2_follows_the_sign_of_s():
             if c.phase is Phase.STEP2:
                 break
         signs = []
-        for s in (s0, s0 / 2, s0 / 4, -s0 / 4, -s0 / 4):  # passes the goal along the axis
+        # passes the goal along the axis and stays past it
+        for s in (s0, s0 / 2, s0 / 4, -s0 / 4, -s0 / 4, -s0 / 4, -s0 / 4):
             now += 100_000_000
             cmd = c.update(_meas(y2, y2, s, now), now)
             signs.append(math.copysign(1.0, cmd.u1) if cmd.u1 else 0.0)
         expected = -math.copysign(1.0, s0)  # u1 = -k_t s: ahead -> backward, behind -> forward
         assert signs[0] == signs[1] == signs[2] == expected
-        assert signs[-1] == -expected  # past the goal: back toward it, without a restart
+        # once the trimmed mean of s has changed sign (past the goal): back toward it, without a restart
+        assert signs[-1] == -expected
         assert c.phase is Phase.STEP2 and c.refinements == 0
 
 
