@@ -562,9 +562,14 @@ def estimate_relative_pose(
     here). ``method``: ``"planar"`` (R = Rz(phi), t in the xy plane: 2-point minimal solver, 2 DoF) or
     ``"general"`` (normalised linear 8-point with projection on rank 2). Either runs inside MSAC with local
     optimisation (linear re-fit on the inliers) and a Sampson error on the sphere; ``threshold`` (rad) is the
-    inlier bound of that error. The best model is then refined on its inliers by Levenberg-Marquardt with
-    Cauchy M-estimator weights (``refine``). The sign of t (and, for the general method, the choice among the
-    four decompositions of E) is decided by positive depths along the rays.
+    inlier bound of that error. The best model is then refined by Levenberg-Marquardt with Cauchy M-estimator
+    weights (``refine``): for the planar method on its inliers, after a global scan of t's azimuth; for the
+    general method over R on SO(3) and t on S^2 with a fixed loss (Cauchy scale = ``threshold``) on the
+    correspondences within a gate of 4 robust sigmas of the inliers' residuals (1-2 thresholds), so that the
+    result does not depend on which sample won. The general method ranks large batches of hypotheses on 40
+    random correspondences first and scores only the best eighth on all of them. The sign of t (and, for the
+    general method, the choice among the four decompositions of E) is decided by positive depths along the
+    rays.
 
     ``rng``: a ``numpy.random.Generator`` or a seed (the result is deterministic for a given seed).
     Raises ``ValueError`` for fewer correspondences than the minimal set, non-finite values, zero rays or
