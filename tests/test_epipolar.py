@@ -17,6 +17,7 @@ from vision.epipolar import (
     Quality,
     _general_minimal,
     _sample_fast,
+    _scan_translation,
     arc_lengths,
     arc_lengths_px,
     epipolar_conic_px,
@@ -51,6 +52,10 @@ def rot_err_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
 
 def ang_deg(a: np.ndarray, b: np.ndarray) -> float:
     return math.degrees(math.acos(max(-1.0, min(1.0, float(unit(a) @ unit(b))))))
+
+
+def az_err_deg(a: np.ndarray, b: np.ndarray) -> float:
+    return math.degrees(abs(wrap_angle(math.atan2(a[1], a[0]) - math.atan2(b[1], b[0]))))
 
 
 def world_points(rng: np.random.Generator, n: int, near: float = 3.0, far: float = 6.0) -> np.ndarray:
@@ -229,6 +234,33 @@ def test_general_refinement_is_seed_independent() -> None:
             assert rot_err_deg(pose.R, R) < 0.1 and ang_deg(pose.t, t) < 0.5
 
 
+def test_general_short_baseline_scans_translation() -> None:
+    """At 3 cm the cost in t is flat with several minima: the general method scans t's direction globally
+    (without the scan, on these seeds: median 6.1 deg, 90th percentile 51 deg)."""
+    rng = np.random.default_rng(16)
+    err = []
+    for trial in range(20):
+        x1, x2, R, t, _ = planar_scene(rng, 0.03)
+        pose = estimate_relative_pose(x1, x2, method="general", rng=trial)
+        assert pose.quality == Quality.SHORT_BASELINE
+        e1, e1_true = -pose.R.T @ pose.t, -R.T @ t
+        err.append(max(az_err_deg(pose.t, t), az_err_deg(e1, e1_true)))
+    assert np.median(err) < 5.0 and np.percentile(err, 90) < 20.0
+
+
+def test_scan_translation_finds_the_baseline() -> None:
+    rng = np.random.default_rng(17)
+    for _ in range(10):
+        d = unit(rng.normal(size=(100, 3)))
+        P = d * rng.uniform(2, 10, 100)[:, None]
+        R, _ = cv2.Rodrigues(rng.normal(size=3) * 0.3)
+        t = unit(rng.normal(size=3))
+        x1, x2 = unit(P), unit(P @ R.T + 0.05 * t)
+        ts = _scan_translation(R, x1, x2, 5e-3)
+        assert abs(np.linalg.norm(ts) - 1.0) < 1e-12 and ts[2] >= 0.0
+        assert ang_deg(ts, np.sign(ts @ t) * t) < 10.0  # the grid is about 10 deg apart
+
+
 def test_fast_sampler_draws_distinct_indices() -> None:
     rng = np.random.default_rng(14)
     for n, m in ((300, 8), (40, 8), (9, 8), (1680, 8)):
@@ -400,10 +432,6 @@ def test_real_stereo_rig_against_stereo_calibrate(stereo_rig) -> None:
     assert rot_err_deg(pose.R, R) < 0.05
     assert ang_deg(pose.t, T) < 0.05
     assert pose.n_inliers > 0.85 * len(r1)
-
-
-def az_err_deg(a: np.ndarray, b: np.ndarray) -> float:
-    return math.degrees(abs(wrap_angle(math.atan2(a[1], a[0]) - math.atan2(b[1], b[0]))))
 
 
 @pytest.mark.slow

@@ -533,6 +533,44 @@ def _sample_fast(rng: np.random.Generator, n: int, k: int, m: int) -> np.ndarray
 _FINAL_GATE = 2.0
 _FINAL_SCALE = 1.0  # the Cauchy scale of the final refinement, in thresholds
 _GATE_SIGMAS = 4.0
+#: below this median parallax (rad, sine of the angle between R x1 and x2 over the inliers) the general method
+#: also scans t's direction globally before its final refinement
+_SCAN_PARALLAX = 0.05
+_SCAN_GRID = 200  # directions on the half sphere (about 10 deg apart)
+_SCAN_SAME = math.cos(math.radians(15.0))  # a scanned t this close to the refined one is in the same basin
+
+
+def _half_sphere_grid(n: int) -> np.ndarray:
+    """About n unit vectors (M, 3) with z >= 0, evenly spread (a Fibonacci lattice)."""
+    k = np.arange(2 * n) + 0.5
+    z = 1.0 - k / n
+    keep = z >= 0
+    z, k = z[keep], k[keep]
+    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    a = k * (math.pi * (3.0 - math.sqrt(5.0)))
+    return np.stack([r * np.cos(a), r * np.sin(a), z], axis=1)
+
+
+_T_GRID = _half_sphere_grid(_SCAN_GRID)
+
+
+def _scan_translation(R: np.ndarray, x1: np.ndarray, x2: np.ndarray, threshold: float,
+                      rw: np.ndarray | None = None) -> np.ndarray:
+    """The direction t (unit, up to sign) on a grid of the half sphere with the lowest Cauchy-robust Sampson
+    cost for the rotation R: for E = [t]x R, ``x2^T E x1 = t . (R x1 x x2)`` and the Sampson denominator is
+    ``1 - (t . R x1)^2 + 1 - (t . x2)^2 - 2 c^2``."""
+    a = x1 @ R.T
+    m = np.cross(a, x2)
+    T = _T_GRID
+    c = T @ m.T
+    ta = T @ a.T
+    tb = T @ x2.T
+    den = 2.0 - ta * ta - tb * tb - 2.0 * c * c
+    r = c / np.sqrt(np.maximum(den, 1e-300))
+    if rw is not None:
+        r = r * rw[None, :]
+    cost = np.sum(np.log1p(r * r / (0.25 * threshold * threshold)), axis=1)
+    return T[int(np.argmin(cost))].copy()
 #: preemptive ranking of the general method's hypotheses (batches of more than _PRE_KEEP, N >= _PRE_MIN_N):
 #: all are scored on _PRE_SUBSET random correspondences, the best 1/_PRE_FRACTION (at least _PRE_KEEP) on all
 _PRE_MIN_N = 120
@@ -755,24 +793,43 @@ def estimate_relative_pose(
 
         state_g = with_basis(R, t)
         if refine and np.count_nonzero(inl) >= 8:
-            # M-estimate with a fixed loss: Cauchy with the inlier bound as its scale (``_FINAL_SCALE``), over
-            # every correspondence within a wide gate (``_FINAL_GATE`` thresholds), re-gated until the gate
-            # settles. A loss that depends neither on the winning sample's inlier set nor on a data-driven
-            # scale converges to one optimum whatever the seed.
-            gate = None
-            for _ in range(3):
-                r_all = residual_g(state_g, x1, x2, rw)
-                r2_all = r_all * r_all
-                # the gate: 4 robust sigmas of the inliers' residuals, between 1 and _FINAL_GATE thresholds
-                sig = 1.4826 * math.sqrt(_median(r2_all[r2_all < th2])) if np.any(r2_all < th2) else threshold
-                g = min(_FINAL_GATE * threshold, max(threshold, _GATE_SIGMAS * sig))
-                new_gate = r2_all < g * g
-                if np.count_nonzero(new_gate) < 8 or (gate is not None and np.array_equal(new_gate, gate)):
-                    break
-                gate = new_gate
-                state_g = with_basis(state_g[0], state_g[1])
-                state_g = _lm(E_g, apply_g, state_g, 5, x1[gate], x2[gate], _FINAL_SCALE * threshold,
-                              None if rw is None else rw[gate], iterations=20, rtol=1e-9)
+
+            def final(st: tuple[np.ndarray, np.ndarray, np.ndarray]) -> tuple[tuple, float]:
+                # M-estimate with a fixed loss: Cauchy with the inlier bound as its scale (``_FINAL_SCALE``),
+                # over every correspondence within a gate (4 robust sigmas of the inliers' residuals, 1 to
+                # ``_FINAL_GATE`` thresholds), re-gated until the gate settles. A loss that depends neither on
+                # the winning sample's inlier set nor on a data-driven scale converges to one optimum
+                # whatever the seed. Returns the state and its cost (Cauchy, truncated at the widest gate).
+                gate = None
+                for _ in range(3):
+                    r2_all = residual_g(st, x1, x2, rw) ** 2
+                    r2_in = r2_all[r2_all < th2]
+                    sig = 1.4826 * math.sqrt(_median(r2_in)) if r2_in.size else threshold
+                    g = min(_FINAL_GATE * threshold, max(threshold, _GATE_SIGMAS * sig))
+                    new_gate = r2_all < g * g
+                    if np.count_nonzero(new_gate) < 8 or (gate is not None and np.array_equal(new_gate,
+                                                                                              gate)):
+                        break
+                    gate = new_gate
+                    st = with_basis(st[0], st[1])
+                    st = _lm(E_g, apply_g, st, 5, x1[gate], x2[gate], _FINAL_SCALE * threshold,
+                             None if rw is None else rw[gate], iterations=20, rtol=1e-9)
+                r2_all = np.minimum(residual_g(st, x1, x2, rw) ** 2, _FINAL_GATE**2 * th2)
+                return st, float(np.sum(np.log1p(r2_all / (_FINAL_SCALE * threshold) ** 2)))
+
+            state_g, cost_g = final(state_g)
+            xr = x1[inl] @ state_g[0].T
+            par = np.linalg.norm(np.cross(xr, x2[inl]), axis=1)
+            if _median(par) < _SCAN_PARALLAX:
+                # short baseline: the cost in t is flat with several local minima, the sample says little
+                # about t. Scan t over a grid of the half sphere (R fixed, it is well determined) and refine
+                # from the best direction too; keep the lower cost.
+                t_scan = _scan_translation(state_g[0], x1[inl], x2[inl], threshold,
+                                           None if rw is None else rw[inl])
+                if abs(float(t_scan @ state_g[1])) < _SCAN_SAME:
+                    cand, cost_c = final(with_basis(state_g[0], t_scan))
+                    if cost_c < cost_g:
+                        state_g, cost_g = cand, cost_c
             inl = residual_g(state_g, x1, x2, rw) ** 2 < th2
         R, t = state_g[0], state_g[1]
         # the refinement moves continuously from the chosen decomposition; check only the sign of t again
