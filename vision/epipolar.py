@@ -604,10 +604,11 @@ def estimate_relative_pose(
     weights (``refine``): for the planar method on its inliers, after a global scan of t's azimuth; for the
     general method over R on SO(3) and t on S^2 with a fixed loss (Cauchy scale = ``threshold``) on the
     correspondences within a gate of 4 robust sigmas of the inliers' residuals (1-2 thresholds), so that the
-    result does not depend on which sample won. The general method ranks large batches of hypotheses on 40
-    random correspondences first and scores only the best eighth on all of them. The sign of t (and, for the
-    general method, the choice among the four decompositions of E) is decided by positive depths along the
-    rays.
+    result does not depend on which sample won; at short baselines (median parallax under 0.05 rad) it also
+    scans t's direction on a grid of the half sphere and refines from there, keeping the lower cost. It ranks
+    large batches of hypotheses on 40 random correspondences first and scores only the best eighth on all of
+    them. The sign of t (and, for the general method, the choice among the four decompositions of E) is
+    decided by positive depths along the rays.
 
     ``rng``: a ``numpy.random.Generator`` or a seed (the result is deterministic for a given seed).
     Raises ``ValueError`` for fewer correspondences than the minimal set, non-finite values, zero rays or
