@@ -32,14 +32,18 @@ from omniservo.sil import SilOptions, SilRun  # noqa: E402
 #: The first commands of a run come from the first frames, matched to the goal from scratch (no tracks
 #: yet): the steady-state row leaves them out (ns after the first command's frame stamp).
 WARMUP_NS = 2_000_000_000
+MACHINE = "(machine)"
 
 
 def sample_cpu(run: SilRun, stop: threading.Event, out: dict[str, list[float]]) -> None:
     procs: dict[str, psutil.Process] = {}
+    psutil.cpu_percent()
     while not stop.wait(1.0):
         la = run.launcher
         if la is None:
             continue
+        # the whole machine, % of one core (all cores: up to 100 x cores)
+        out.setdefault(MACHINE, []).append(psutil.cpu_percent() * psutil.cpu_count())
         for name, st in list(la.procs.items()):
             try:
                 if name not in procs:
@@ -118,8 +122,15 @@ def one(rate: float, seconds: float, base: str, fmt: str, quality: int) -> None:
     logged_s = (log.messages[-1].log_time - log.messages[0].log_time) * 1e-9 if log.messages else float("nan")
     print(f"{'log size MB (MB per 40 s logged)':<40} {log_mb:>10.1f} ({log_mb * 40 / logged_s:.0f})")
     print(f"{'process':<40} {'CPU % (median of 1 s samples)':>30}")
-    for name, v in sorted(cpu.items()):
-        print(f"{name:<40} {float(np.median(v[2:] or v)) if v else float('nan'):>10.0f}")
+    med = {name: float(np.median(v[2:] or v)) if v else float("nan") for name, v in cpu.items()}
+    for name in sorted(med):
+        if name != MACHINE:
+            print(f"{name:<40} {med[name]:>10.0f}")
+    if MACHINE in med:
+        ours = sum(v for k, v in med.items() if k != MACHINE)
+        print(f"{'this run, all processes':<40} {ours:>10.0f}")
+        print(f"{'other work on the machine':<40} {med[MACHINE] - ours:>10.0f}  "
+              f"(of {100 * psutil.cpu_count()} for {psutil.cpu_count()} cores)")
 
 
 def main() -> int:
