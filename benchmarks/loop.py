@@ -9,6 +9,7 @@ second), the CPU use of every process (psutil, % of one core) and the size of th
 table per rate; the machine's load (1-minute average) before and after each run goes with it.
 
     python benchmarks/loop.py [--rates 15 30] [--seconds 20] [--format jpeg|png] [--jpeg-quality 90]
+    python benchmarks/loop.py --accuracy [Q ...]   # vision accuracy through PNG / JPEG frames
 """
 
 from __future__ import annotations
@@ -133,6 +134,61 @@ def one(rate: float, seconds: float, base: str, fmt: str, quality: int) -> None:
               f"(of {100 * psutil.cpu_count()} for {psutil.cpu_count()} cores)")
 
 
+def accuracy(qualities: list[int], n_poses: int = 24, seed: int = 3) -> None:
+    """The vision pipeline's |y1|, |y2| error (deg, max of the two) on frames through each encoding: lossless
+    and JPEG at ``qualities``, at ``n_poses`` random poses 0.3-5 m from the goal, any heading (one
+    measurement from scratch per pose, the goal image through the same encoding)."""
+    import math
+
+    import cv2
+
+    from sim_hw.omnicam import OmniRenderer
+    from sim_hw.scenario import GOAL_POSE, load_scenario
+    from vision.camera import load_calibration
+    from vision.pipeline import GoalImage, PipelineConfig, VisionPipeline
+
+    cv2.setNumThreads(1)
+    sc = load_scenario("paper_section6")
+    r = OmniRenderer(sc.camera_path(), sc.scene())
+    cam, cfg = load_calibration(sc.camera_path()), PipelineConfig()
+    rng = np.random.default_rng(seed)
+    poses = []
+    for _ in range(n_poses):
+        d, a, th = rng.uniform(0.3, 5.0), rng.uniform(-math.pi, math.pi), rng.uniform(-math.pi, math.pi)
+        poses.append((d * math.cos(a), d * math.sin(a), th))
+    goal_img = r.render(tuple(GOAL_POSE))
+    imgs = [r.render(q, i) for i, q in enumerate(poses)]
+
+    def through(img, q):
+        if q is None:
+            return img
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, q])
+        return cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
+
+    print(f"\n## vision accuracy through the frame encoding ({n_poses} poses, seed {seed})")
+    print(f"{'encoding':<12} {'d>=1 m median':>14} {'max':>6} {'n':>4} "
+          f"{'d<1 m median':>13} {'max':>6} {'n':>4} {'not good':>9}")
+    for q in [None, *qualities]:
+        goal = GoalImage.from_image(through(goal_img, q), cam, cfg)
+        far, near, bad = [], [], 0
+        for (x, y, th), img in zip(poses, imgs, strict=True):
+            m = VisionPipeline(cam, goal, cfg).process(through(img, q), 1)
+            if m.quality != "good" or m.y1 is None or not math.isfinite(m.y1):
+                bad += 1
+                continue
+            y2 = math.atan2(x, y)
+            y1 = math.remainder(y2 + th - math.pi / 2, 2 * math.pi)
+            e = math.degrees(max(abs(math.remainder(m.y1 - y1, 2 * math.pi)),
+                                 abs(math.remainder(m.y2 - y2, 2 * math.pi))))
+            (far if math.hypot(x, y) >= 1.0 else near).append(e)
+        cells = []
+        for a in (far, near):
+            cells += [pct(np.array(a), 50), float(np.max(a)) if a else float("nan"), len(a)]
+        name = "png" if q is None else f"jpeg q{q}"
+        print(f"{name:<12} {cells[0]:>14.2f} {cells[1]:>6.2f} {cells[2]:>4d} "
+              f"{cells[3]:>13.2f} {cells[4]:>6.2f} {cells[5]:>4d} {bad:>9d}")
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--rates", type=float, nargs="+", default=[15.0, 30.0], help="frame rates, Hz")
@@ -140,7 +196,13 @@ def main() -> int:
     p.add_argument("--base", choices=("pioneer", "mavlink"), default="pioneer")
     p.add_argument("--format", choices=("jpeg", "png"), default="jpeg", help="camera frames (jpeg)")
     p.add_argument("--jpeg-quality", type=int, default=90, help="1-100 (90)")
+    p.add_argument("--accuracy", type=int, nargs="*", metavar="Q",
+                   help="instead: the vision accuracy on rendered frames, lossless and through JPEG at "
+                   "these qualities (default 95 90 80)")
     a = p.parse_args()
+    if a.accuracy is not None:
+        accuracy(a.accuracy or [95, 90, 80])
+        return 0
     print(f"# omniservo loop benchmark ({psutil.cpu_count()} cores, load {psutil.getloadavg()[0]:.1f})")
     for r in a.rates:
         one(r, a.seconds, a.base, a.format, a.jpeg_quality)
