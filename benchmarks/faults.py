@@ -427,9 +427,10 @@ def table(results: dict[str, list[dict[str, Any]]]) -> str:
     rows = [head]
     for name, rs in results.items():
         f = FAULTS[name]
-        cm, cx = _stat([r["ctrl_zero_s"] for r in rs])
-        zm, zx = _stat([r["zero_cmd_s"] for r in rs])
-        sm, sx = _stat([r["stopped_s"] for r in rs])
+        mv = [r for r in rs if r["moving"]]  # stop times only where the robot was moving at the fault
+        cm, cx = _stat([r["ctrl_zero_s"] for r in mv])
+        zm, zx = _stat([r["zero_cmd_s"] for r in mv])
+        sm, sx = _stat([r["stopped_s"] for r in mv])
         others = sorted({o for r in rs for o in r["others"]})
         rows.append((
             name, str(len(rs)), _frac([r["moving"] for r in rs]), f"{cm} / {cx}", f"{zm} / {zx}",
@@ -451,14 +452,21 @@ def plot(results: dict[str, list[dict[str, Any]]], path: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    names = [n for n, rs in results.items() if any(r["zero_cmd_s"] is not None for r in rs)]
+    def moving(n: str) -> list[dict[str, Any]]:
+        return [r for r in results[n] if r["moving"]]
+
+    names = [n for n in results if n in FAULTS and any(r["zero_cmd_s"] is not None for r in moving(n))]
     fig, ax = plt.subplots(figsize=(9, 0.45 * len(names) + 1.5))
     for i, n in enumerate(names):
-        z = [r["zero_cmd_s"] for r in results[n] if r["zero_cmd_s"] is not None]
-        s = [r["stopped_s"] for r in results[n] if r["stopped_s"] is not None]
-        ax.scatter(z, [i + 0.12] * len(z), marker="o", color="tab:blue",
-                   label="zero commanded" if i == 0 else None)
-        ax.scatter(s, [i - 0.12] * len(s), marker="x", color="tab:red",
+        rs = moving(n)
+        c = [r["ctrl_zero_s"] for r in rs if r.get("ctrl_zero_s") is not None]
+        z = [r["zero_cmd_s"] for r in rs if r["zero_cmd_s"] is not None]
+        s = [r["stopped_s"] for r in rs if r["stopped_s"] is not None]
+        ax.scatter(c, [i + 0.24] * len(c), marker="^", color="tab:green",
+                   label="controller asks zero" if i == 0 else None)
+        ax.scatter(z, [i] * len(z), marker="o", color="tab:blue",
+                   label="drives commanded zero" if i == 0 else None)
+        ax.scatter(s, [i - 0.24] * len(s), marker="x", color="tab:red",
                    label="wheels < 1 cm/s" if i == 0 else None)
         b = FAULTS[n].bound
         if b is not None:
