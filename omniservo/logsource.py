@@ -98,7 +98,8 @@ def decode_frame(frame: M.Frame, where: str) -> np.ndarray:
     """The image of a ``Frame`` message (uint8, H x W for grey frames, H x W x 3 BGR for colour)."""
     import cv2
 
-    if frame.format not in ("jpeg", "png") and not frame.format.startswith(("jpeg", "png", "8UC", "mono8")):
+    fmt = frame.format.lower()
+    if not any(k in fmt for k in ("jpeg", "jpg", "png")):  # "jpeg", "png", "bgr8; jpeg compressed bgr8"
         raise SourceError(f"{where}: frame format {frame.format!r}, expected jpeg or png")
     img = cv2.imdecode(np.frombuffer(frame.data, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:
@@ -165,8 +166,6 @@ class LogFrameSource(FrameSource):
                 schemas[rec.id] = rec
             elif isinstance(rec, Channel):
                 topic = rec.topic.lstrip("/")
-                if topic in self.topics_seen and rec.id in wanted:
-                    continue
                 try:
                     tname = self._reader._check_channel(rec, schemas)
                 except LogError as e:
@@ -231,7 +230,10 @@ class LogFrameSource(FrameSource):
     def close(self) -> None:
         super().close()
         self._wake.set()
-        self._it.close()
+        try:
+            self._it.close()
+        except ValueError:  # being read on another thread: that read ends at its next frame
+            pass
 
 
 def open_log_source(spec: str, fps: float | None = None, **kw) -> LogFrameSource:

@@ -125,6 +125,19 @@ def test_bad_specs_name_the_item(tmp_path, frag, words):
         open_source(f"{tmp_path / 'a.mcap'}#{frag}")
 
 
+def test_a_frame_that_is_not_an_image_is_named(tmp_path):
+    w = McapLogWriter(tmp_path / "a.mcap")
+    for i, (fmt, data) in enumerate([("rgb8", png(picture(0))), ("png", b"not a png")]):
+        f = M.Frame(stamp=T0 + i, seq=i, format=fmt, data=data)
+        w.write("camera/image", M.encode(f), "Frame", i, f.stamp, f.stamp)
+    w.close()
+    src = open_source(str(tmp_path / "a.mcap"))
+    with pytest.raises(SourceError, match="frame seq 0: frame format 'rgb8', expected jpeg or png"):
+        src.read()
+    with pytest.raises(SourceError, match="frame seq 1: 9 bytes are not a png image"):
+        src.read()
+
+
 def test_wrong_topics_and_files_are_named(tmp_path):
     write_log(tmp_path / "a.mcap")
     no_frames = r"no frames on topic 'camera/right'.*topics: base/odom, camera/image"
