@@ -17,6 +17,10 @@ File layout::
     world: {wheel_base: 0.357, ...}      # sim_hw.world.WorldConfig fields (start_pose is set from start)
     scene: {...}                         # sim_hw.scene.Scene configuration
     camera_faults: {...}                 # optional, sim_hw.camera_faults.CameraFaultConfig fields
+    camera_sensor: {noise_std: 1.0, seed: 0}   # optional: the fake camera's sensor (OmniRenderer options:
+                                         # noise_std and blur_sigma in grey levels / px, exposure,
+                                         # exposure_jitter, seed). A real sensor never repeats a frame bit
+                                         # for bit, so the vision process can tell a frozen camera.
 """
 
 from __future__ import annotations
@@ -43,7 +47,11 @@ _KEYS = {
     "world",
     "scene",
     "camera_faults",
+    "camera_sensor",
 }
+
+#: The fields of ``camera_sensor`` and their checks (all are OmniRenderer keyword arguments).
+_SENSOR_KEYS = ("noise_std", "blur_sigma", "exposure", "exposure_jitter", "seed")
 
 
 class ScenarioError(ValueError):
@@ -166,6 +174,7 @@ class Scenario:
     world: Any  #: sim_hw.world.WorldConfig
     scene_config: dict = field(repr=False)
     camera_faults: dict = field(default_factory=dict, repr=False)
+    camera_sensor: dict = field(default_factory=dict)  #: OmniRenderer keyword arguments (sensor model)
     description: str = ""
     source: str = ""
 
@@ -259,6 +268,31 @@ def scenario_from_dict(data: Any, source: str = "<scenario>") -> Scenario:
         CameraFaultConfig.from_dict(faults, source=f"{source}: camera_faults")
     except (TypeError, ValueError) as exc:
         raise ScenarioError(str(exc)) from exc
+    sensor = data.get("camera_sensor") or {}
+    if not isinstance(sensor, dict):
+        raise ScenarioError(f"{source}: field 'camera_sensor': expected a mapping, got {sensor!r}")
+    unknown = sorted(set(sensor) - set(_SENSOR_KEYS))
+    if unknown:
+        raise ScenarioError(
+            f"{source}: field 'camera_sensor': unknown field(s) {', '.join(map(str, unknown))}; "
+            f"known: {', '.join(_SENSOR_KEYS)}"
+        )
+    sensor_checked: dict = {}
+    for key, value in sensor.items():
+        if key == "seed":
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ScenarioError(
+                    f"{source}: field 'camera_sensor.seed': expected a non-negative integer, got {value!r}"
+                )
+            sensor_checked[key] = value
+            continue
+        v = _eval_number(value, source, f"camera_sensor.{key}")
+        if not (math.isfinite(v) and 0.0 <= v <= 255.0) or (key == "exposure" and v == 0.0):
+            raise ScenarioError(
+                f"{source}: field 'camera_sensor.{key}': expected a finite number in "
+                f"{'(0' if key == 'exposure' else '[0'}, 255], got {value!r}"
+            )
+        sensor_checked[key] = v
     # geometry checks without painting textures: the start and the goal must be free floor with margin
     try:
         probe = Scene.from_config(scene_cfg, source=f"{source}: scene", textures=False)
@@ -282,6 +316,7 @@ def scenario_from_dict(data: Any, source: str = "<scenario>") -> Scenario:
         world=world,
         scene_config=scene_cfg,
         camera_faults=faults,
+        camera_sensor=sensor_checked,
         description=str(desc),
         source=source,
     )

@@ -77,6 +77,11 @@ def base() -> dict:
         ({"start": [3.9, 0.0, 0]}, "start"),  # against the wall
         ({"scene": {"room": {"x": [-1, 1], "y": [-1, 1]}}}, "scene.room.height"),
         ({"camera_faults": {"drop_rate": 2}}, "camera_faults"),
+        ({"camera_sensor": {"noise": 1.0}}, "camera_sensor': unknown field(s) noise"),
+        ({"camera_sensor": {"noise_std": -1.0}}, "camera_sensor.noise_std"),
+        ({"camera_sensor": {"exposure": 0}}, "camera_sensor.exposure"),
+        ({"camera_sensor": {"seed": -3}}, "camera_sensor.seed"),
+        ({"camera_sensor": [1.0]}, "camera_sensor"),
         ({"speed": 3}, "unknown field"),
     ],
 )
@@ -108,3 +113,19 @@ def test_expressions_for_angles_and_lengths():
     d = {**base(), "start": ["sqrt(2)/2", "-sqrt(2) / 2 + 1", "3*pi/4"]}
     sc = scenario_from_dict(d, source="expr")
     assert sc.start == pytest.approx((math.sqrt(2) / 2, 1 - math.sqrt(2) / 2, 3 * math.pi / 4), abs=1e-15)
+
+
+def test_the_sil_camera_has_sensor_noise_so_a_repeated_frame_means_a_frozen_camera():
+    """Every shipped scenario gives its fake camera sensor noise: two frames of the same pose differ, as
+    on a real sensor, so the vision process's frozen-camera check (a frame repeated bit for bit) never
+    fires on a robot at rest."""
+    from sim_hw.omnicam import OmniRenderer
+
+    for name in ("paper_section6", "behind_goal", "close_start", "far_corner"):
+        sc = load_scenario(name)
+        assert sc.camera_sensor.get("noise_std", 0.0) > 0.0, name
+    sc = load_scenario("close_start")
+    r = OmniRenderer(sc.camera_path(), sc.scene(), **sc.camera_sensor)
+    a, b = r.render(sc.start, 0), r.render(sc.start, 1)
+    assert a.shape == b.shape and (a != b).any()
+    assert abs(float(a.mean()) - float(b.mean())) < 0.5  # noise, not a different picture

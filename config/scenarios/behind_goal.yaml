@@ -4,6 +4,7 @@ description: start 2 m behind the goal, slightly to the right, same heading
 start: [0.25, -2.0, pi/2]
 camera: sim_paraboloid_640
 base: p3dx
+camera_sensor: {noise_std: 1.0, seed: 0}   # grey levels: a real sensor never repeats a frame bit for bit
 frame_rate: 15.0
 world: {seed: 2}
 scene:

@@ -4,6 +4,7 @@ description: start 0.5 m from the goal, heading off by 0.4 rad
 start: [0.3, 0.4, pi/2 + 0.4]
 camera: sim_paraboloid_640
 base: p3dx
+camera_sensor: {noise_std: 1.0, seed: 0}   # grey levels: a real sensor never repeats a frame bit for bit
 frame_rate: 15.0
 world: {seed: 3}
 scene:

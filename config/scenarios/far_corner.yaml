@@ -4,6 +4,7 @@ description: start in the room's corner, 4.5 m from the goal, facing away
 start: [3.2, 3.2, pi/4]
 camera: sim_paraboloid_640
 base: p3dx
+camera_sensor: {noise_std: 1.0, seed: 0}   # grey levels: a real sensor never repeats a frame bit for bit
 frame_rate: 15.0
 world: {seed: 4}
 scene:

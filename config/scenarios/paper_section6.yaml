@@ -7,6 +7,7 @@ start: [sqrt(2), sqrt(2), pi/2]     # m, m, rad (world frame = goal frame)
 goal: [0, 0, pi/2]
 camera: sim_paraboloid_640
 base: p3dx
+camera_sensor: {noise_std: 1.0, seed: 0}   # grey levels: a real sensor never repeats a frame bit for bit
 frame_rate: 15.0                    # Hz
 world:
   wheel_base: 0.357                 # m (P3-DX)

@@ -115,7 +115,7 @@ def run(args) -> int:
     from sim_hw.scenario import load_scenario
 
     sc = load_scenario(args.scenario)
-    renderer = OmniRenderer(sc.camera_path(), sc.scene())
+    renderer = OmniRenderer(sc.camera_path(), sc.scene(), **sc.camera_sensor)
     faults = CameraFaultInjector(sc.fault_config())
     rate = args.rate or sc.frame_rate
     node = Node(NAME, args)
