@@ -48,6 +48,7 @@ class ProcState:
     last_heartbeat: float | None = None  #: monotonic
     heartbeat: M.Heartbeat | None = None
     running: bool = False
+    running_at: float | None = None  #: monotonic, the first heartbeat that said "running"
     stopped_by_us: bool = False
     signalled: bool = False
     t_signal: float = 0.0
@@ -138,6 +139,22 @@ class Launcher:
             self.procs[spec.name] = st
         return st
 
+    def start_all(self, specs: list[ProcSpec], first: tuple[str, ...] = ("recorder",)) -> Failure | None:
+        """Start every process, those named in ``first`` before the others: they must report running
+        (the recorder: subscribed to every topic) before anything that publishes starts, so the log holds
+        a run from its first frame. Returns the first failure, or None when all of them run."""
+        early = [s for s in specs if s.name in first]
+        for spec in early:
+            self.start(spec)
+        if early:
+            failure = self.wait_running()
+            if failure is not None:
+                return failure
+        for spec in specs:
+            if spec.name not in first:
+                self.start(spec)
+        return self.wait_running()
+
     def _on_heartbeat(self, _topic: str, msg: M.Message) -> None:
         assert isinstance(msg, M.Heartbeat)
         with self._lock:
@@ -146,8 +163,9 @@ class Launcher:
                 return
             st.last_heartbeat = time.monotonic()
             st.heartbeat = msg
-            if msg.state == "running":
+            if msg.state == "running" and not st.running:
                 st.running = True
+                st.running_at = st.last_heartbeat
 
     def counter(self, name: str, key: str, default: float = 0.0) -> float:
         with self._lock:

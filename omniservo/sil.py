@@ -305,9 +305,7 @@ class SilRun:
                 if self.progress_cb is not None:
                     self.progress_cb(f"live view: connect Foxglove to {viz.url}")
             try:
-                for spec in self.specs():
-                    la.start(spec)
-                failure = la.wait_running(on_wait=lambda: None)
+                failure = la.start_all(self.specs())
                 if failure is None:
                     t_run = time.monotonic()
                     last_emit = 0.0

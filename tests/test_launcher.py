@@ -119,3 +119,17 @@ def test_sim_refuses_a_start_inside_a_wall(tmp_path):
         timeout=120,
     )
     assert p.returncode == 2 and "no_such_scenario" in p.stderr
+
+
+def test_the_recorder_runs_before_anything_that_publishes_starts(tmp_path):
+    """``start_all`` starts the recorder first and waits until it has subscribed: the log of a run begins
+    with the run, even when a camera streams from its first moment."""
+    with Launcher("launch-order", tmp_path, startup_timeout=60) as la:
+        specs = list(reversed(_specs(tmp_path)))  # the controller listed first on purpose
+        assert la.start_all(specs) is None
+        rec, ctrl = la.procs["recorder"], la.procs["controller"]
+        assert rec.started < ctrl.started
+        # the recorder said "running" (it had subscribed) before the controller was even started
+        assert rec.running and ctrl.running
+        assert rec.running_at is not None and rec.running_at <= ctrl.started
+        la.stop()

@@ -162,9 +162,7 @@ def _run(args: argparse.Namespace) -> int:
     with Launcher(run_id, run_dir) as la:
         la.bus.subscribe_messages("controller/state", on_state)
         try:
-            for s in specs:
-                la.start(s)
-            failure = la.wait_running()
+            failure = la.start_all(specs)
             while failure is None:
                 failure = la.check()
                 if state["done"] is not None and time.monotonic() - state["done"] > 1.0:
