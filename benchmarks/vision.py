@@ -11,7 +11,10 @@ frames (detect + match + estimate from scratch) at fixed poses 0.3-4 m from the 
 
 Stage times are the CPU time of the pipeline's thread (what one free core needs per frame);
 "total (wall)" is the wall-clock time, which grows when other processes share the machine (the load
-average is printed with the results). The detector table gives CPU times too.
+average is printed with the results). A re-match against the goal that the pipeline defers (it has
+enough tracks to measure the frame) runs between frames on its worker thread, as in the vision process:
+its wall time is the "deferred re-match" row, outside every frame's latency. The detector table gives
+CPU times too.
 
 OpenCV and the BLAS run on one thread (cv2.setNumThreads(1), *_NUM_THREADS=1).
 """
@@ -90,16 +93,23 @@ def run_sequence(size: int, n: int) -> dict:
     pipe.process(frames[0], 0)  # warm-up (first call allocates)
     pipe.reset()
     rows = []
+    deferred: list[float] = []
     for k, (img, pose) in enumerate(zip(frames, poses, strict=True)):
         w0 = time.perf_counter()
         m = pipe.process(img, k)
         m.timings_s["total (wall)"] = time.perf_counter() - w0
+        w1 = time.perf_counter()
+        if pipe.start_background():  # as the vision process does: between frames, on a worker thread
+            pipe.wait_background()
+            deferred.append(time.perf_counter() - w1)
         y1t, y2t = true_outputs(*pose)
         e = (abs(wrap(m.y1 - y1t)), abs(wrap(m.y2 - y2t))) if math.isfinite(m.y1) else (math.nan, math.nan)
         rows.append((m.timings_s, m.n_tracks, m.inliers, m.redetected, m.quality, e, math.hypot(*pose[:2])))
         if (k + 1) % 50 == 0:
             print(f"  {size}: {k + 1}/{n} frames", file=sys.stderr, flush=True)
-    return {"rows": rows, "goal_features": len(goal), "t_goal": t_goal, "redetections": pipe.redetections}
+    pipe.close()
+    return {"rows": rows, "goal_features": len(goal), "t_goal": t_goal, "redetections": pipe.redetections,
+            "deferred": deferred}
 
 
 def sequence_table(results: dict[int, dict]) -> str:
@@ -109,6 +119,10 @@ def sequence_table(results: dict[int, dict]) -> str:
             v = [r[0][stage] * 1e3 for r in res["rows"]]
             h = f"{size}×{size * 3 // 4}"
             lines.append(f"| {h} | {stage} | {np.median(v):.1f} | {pct(v, 95):.1f} | {max(v):.1f} |")
+        v = [x * 1e3 for x in res["deferred"]]
+        if v:
+            lines.append(f"| {h} | deferred re-match (worker, wall; {len(v)} frames) | {np.median(v):.1f} "
+                         f"| {pct(v, 95):.1f} | {max(v):.1f} |")
     lines.append("")
     lines.append("| image | frames | goal features | tracked / frame (median, min) "
                  "| inliers / frame (median, min) | goal matching (frames) | good frames "

@@ -89,9 +89,11 @@ def rerun_vision(log: LogContents, overrides: list[str] | None = None) -> RerunR
     frames = [m.decode() for m in log.messages if m.topic == "camera/image"]
     t0 = time.perf_counter()
     new: list[M.EpipolarMeasurement] = []
-    for i, f in enumerate(frames):
-        meas = pipeline.process(decode_image(f), f.stamp)  # type: ignore[arg-type]
-        new.append(to_message(meas, i))
+    with pipeline:
+        for i, f in enumerate(frames):
+            meas = pipeline.process(decode_image(f), f.stamp)  # type: ignore[arg-type]
+            new.append(to_message(meas, i))
+            pipeline.start_background()
     secs = time.perf_counter() - t0
     diffs: dict[str, list[float]] = {k: [] for k in ("y1", "y2", "s", "s_px", "inliers")}
     for n in new:

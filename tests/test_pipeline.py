@@ -259,3 +259,96 @@ def test_step_two_approach_s_falls_smoothly_to_zero(scene, effects):
     assert all(b < a for a, b in zip(s, s[1:], strict=False))
     assert s[0] > 0.05 and abs(s[-1]) < 0.001
     assert pipe.redetections == 1
+
+
+def _drive(k: int) -> tuple[float, float, float]:
+    u = k / 39
+    return (1.6 - 0.9 * u, 1.2 - 0.5 * u, 0.3 + 1.2 * u)  # 0.8-2 m from the goal, turning
+
+
+def test_a_deferred_rematch_runs_after_the_measurement_and_joins_at_the_next_frame(sim):
+    """When enough tracks are left, a frame that needs a re-match is measured on its tracks, the matching
+    runs after it (worker thread) and its matches join at the next frame; the first frame, which has no
+    tracks, matches at once."""
+    import threading
+
+    camera, renderer, goal = sim
+    # re-match whenever fewer than 95 % of the seeded tracks survive: several re-matches in 40 frames
+    pipe = VisionPipeline(camera, goal, PipelineConfig(redetect_fraction=0.95))
+    calls: list[tuple[int, str]] = []
+    detect = pipe.detector.detect
+
+    def spy(*a, **kw):
+        calls.append((pipe.frames, threading.current_thread().name))
+        return detect(*a, **kw)
+
+    pipe.detector.detect = spy  # type: ignore[method-assign]
+    with pipe:
+        m0 = pipe.process(renderer.render(_drive(0), frame_index=0), 1)
+        assert m0.redetected and calls == [(1, threading.current_thread().name)]  # no tracks: at once
+        deferred = joined = 0
+        for k in range(1, 40):
+            before = len(calls)
+            m = pipe.process(renderer.render(_drive(k), frame_index=k), 1 + k)
+            assert len(calls) == before, "no matching inside a frame that has tracks to measure"
+            assert m.quality == "good", (k, m.quality)
+            joined += m.redetected
+            if pipe.start_background():
+                deferred += 1
+                pipe.wait_background(timeout=30)
+                assert calls[-1][1].startswith("goal-match")  # on the worker thread
+                n_before = len(pipe.tracker)
+                nxt = pipe.process(renderer.render(_drive(k), frame_index=100 + k), 1 + k)
+                assert nxt.redetected and len(pipe.tracker) >= n_before  # the matches joined
+                joined += 1
+    assert deferred >= 2 and joined >= deferred
+    assert pipe._executor is None  # closed by the with block
+
+
+def test_deferred_rematch_gives_the_same_numbers_with_or_without_the_worker(sim):
+    """Determinism: the matches of frame k join at frame k + 1 whether a worker thread or the next call
+    did the matching, so a re-run of a log repeats the live measurements."""
+    camera, renderer, goal = sim
+    frames = [renderer.render(_drive(k), frame_index=k) for k in range(0, 40, 2)]
+    out = {}
+    for bg in (True, False):
+        cfg = PipelineConfig(redetect_fraction=0.95, match_in_background=bg)
+        with VisionPipeline(camera, goal, cfg) as pipe:
+            ms = []
+            for k, img in enumerate(frames):
+                ms.append(pipe.process(img, k))
+                started = pipe.start_background()
+                assert started == (bg and pipe._pending is not None)
+            out[bg] = (ms, pipe.redetections)
+    (a, ra), (b, rb) = out[True], out[False]
+    assert ra == rb >= 2
+    for x, y in zip(a, b, strict=True):
+        assert (x.quality, x.inliers, x.n_tracks, x.redetected) == (y.quality, y.inliers, y.n_tracks,
+                                                                    y.redetected)
+        assert x.y1 == y.y1 and x.y2 == y.y2 and x.s == y.s
+
+
+def test_reset_forgets_a_deferred_rematch(sim):
+    camera, renderer, goal = sim
+    pipe = VisionPipeline(camera, goal, PipelineConfig(redetect_fraction=0.999, match_in_background=False))
+    pipe.process(renderer.render(_drive(0), frame_index=0), 0)
+    for k in range(1, 10):
+        pipe.process(renderer.render(_drive(k), frame_index=k), k)
+        if pipe._deferred is not None:
+            break
+    assert pipe._deferred is not None, "no re-match was deferred"
+    pipe.reset()
+    assert pipe._deferred is None and pipe._pending is None and len(pipe.tracker) == 0
+    m = pipe.process(renderer.render(_drive(k + 1), frame_index=50), 99)
+    assert m.redetected and m.quality == "good"  # matched afresh at once
+
+
+def test_without_deferral_the_rematch_happens_in_the_frame(sim):
+    camera, renderer, goal = sim
+    pipe = VisionPipeline(camera, goal, PipelineConfig(redetect_fraction=0.95, deferred_match=False))
+    seen = []
+    for k in range(20):
+        m = pipe.process(renderer.render(_drive(k), frame_index=k), k)
+        assert not pipe.start_background()
+        seen.append(m.redetected)
+    assert sum(seen) >= 2 and pipe.redetections == sum(seen)

@@ -7,7 +7,15 @@ Per frame (:meth:`VisionPipeline.process`):
 2. **match** (only when the tracks thin out, and on the first frame): features are detected in the
    valid annulus and matched to the goal's features by descriptor; the matches seed new tracks. On
    every frame the tracks are re-aligned on their goal patches (sub-pixel, see
-   :func:`vision.features.refine_matches`), so neither detector quantisation nor KLT drift builds up;
+   :func:`vision.features.refine_matches`), so neither detector quantisation nor KLT drift builds up.
+   When enough tracks are left to measure this frame (``deferred_match``), the matching is *deferred*:
+   it runs on this frame's image after this frame's measurement is out, and its matches join the tracks
+   at the next frame, moved into it by KLT like every other track. A process calls
+   :meth:`VisionPipeline.start_background` once it has published the measurement: the matching then
+   runs on a worker thread while the process waits for the next frame (``match_in_background``);
+   without that call the next :meth:`~VisionPipeline.process` does it first. A re-match then costs no
+   frame its latency (it took about 3x a tracked frame's time). The numbers do not depend on the
+   thread's timing: the matches of frame k always join at frame k + 1;
 3. **estimate**: the tracked pixels are lifted to unit rays in the robot BODY frame and the relative pose
    goal → current (``x2 = R x1 + t``, view 1 = goal, view 2 = current) is estimated robustly; the
    epipoles give y1, y2; the features' arc lengths on their epipolar great circles give s;
@@ -26,6 +34,7 @@ from __future__ import annotations
 
 import math
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import cv2
@@ -61,6 +70,8 @@ class PipelineConfig:
     refine_max_patch_error_ratio: float = 0.0  #: ... and less than this times the median difference (0: off)
     drop_unrefined: bool = True  #: drop the new matches whose refinement failed (mostly outliers)
     reanchor_every: int = 1  #: refine the tracks against the goal image every this many frames (0: never)
+    deferred_match: bool = True  #: re-match after the measurement, joining at the next frame (see above)
+    match_in_background: bool = True  #: ... on a worker thread, see start_background (same numbers)
     seed: int = 0  #: random seed of the robust estimator (reproducible runs)
 
     def __post_init__(self) -> None:
@@ -345,14 +356,106 @@ class VisionPipeline:
         self._frames_since_seed = 0
         self.frames = 0
         self.redetections = 0
+        self._pending: Future | None = None  #: a deferred re-match of the previous frame, started
+        self._deferred: np.ndarray | None = None  #: the frame of a deferred re-match not started yet
+        self._executor: ThreadPoolExecutor | None = None
         #: the clock of the stage timings (wall clock; a benchmark may set ``time.thread_time`` for CPU time)
         self.clock = time.perf_counter
 
     def reset(self) -> None:
         """Forget the tracks: the next frame is matched to the goal afresh."""
+        self._drop_pending()
         self.tracker.reset()
         self._n_seeded = 0
         self._frames_since_seed = 0
+
+    def close(self) -> None:
+        """Stop the worker thread of the deferred re-match (a later frame starts it again)."""
+        self._drop_pending()
+        if self._executor is not None:
+            self._executor.shutdown(wait=True)
+            self._executor = None
+
+    def __enter__(self) -> VisionPipeline:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _drop_pending(self) -> None:
+        self._deferred = None
+        if self._pending is not None:
+            self._pending.cancel()
+            try:
+                self._pending.result()
+            except Exception:  # noqa: BLE001 - a result being thrown away
+                pass
+            self._pending = None
+
+    def _match_goal(self, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Goal matches in ``gray``: (goal feature indices (M,), their pixels (M, 2)), refined.
+
+        Reads only the goal, the detector and the configuration, so it may run on a worker thread while
+        the tracker moves on.
+        """
+        c = self.config
+        feats = self.detector.detect(gray, self.mask)
+        m = self.detector.match(self.goal.features, feats)
+        new_ids = m.idx_a
+        new_pts = feats.pts[m.idx_b]
+        if c.refine and new_ids.size >= 3:
+            new_pts, status = refine_matches(
+                self.goal.gray, self.goal.features.pts[new_ids], gray, new_pts, c.refine_win_px,
+                c.refine_max_shift_px, c.refine_max_residual_px, c.refine_max_patch_error,
+                c.refine_max_patch_error_ratio)
+            if c.drop_unrefined:
+                keep = status >= 0
+                new_ids, new_pts = new_ids[keep], new_pts[keep]
+        return new_ids, new_pts
+
+    def _seed(self, new_ids: np.ndarray, new_pts: np.ndarray) -> None:
+        """Join goal matches (pixels in the tracker's current image) with the surviving tracks."""
+        pts, ids = self.tracker.pts, self.tracker.ids
+        # keep the surviving tracks of goal features that were not re-matched
+        old = ~np.isin(ids, new_ids)
+        pts = np.concatenate([np.asarray(new_pts, np.float64).reshape(-1, 2), pts[old]], axis=0)
+        ids = np.concatenate([np.asarray(new_ids, ids.dtype), ids[old]], axis=0)
+        self.tracker.replace(pts, ids)
+        self._n_seeded = len(ids)
+        self._frames_since_seed = 0
+
+    def _join_pending(self) -> bool:
+        """Join the previous frame's deferred re-match, if there is one (waits for it). True if joined."""
+        if self._pending is not None:
+            fut, self._pending = self._pending, None
+            new_ids, new_pts = fut.result()
+        elif self._deferred is not None:
+            gray, self._deferred = self._deferred, None
+            new_ids, new_pts = self._match_goal(gray)
+        else:
+            return False
+        self._seed(new_ids, new_pts)
+        return True
+
+    def start_background(self) -> bool:
+        """Start the deferred re-match of the last frame on the worker thread, if there is one.
+
+        Call it when the last measurement has been used (published): the matching then overlaps the wait
+        for the next frame. True if it started. Without ``match_in_background`` it does nothing and the
+        next :meth:`process` does the matching first; the measurements are the same either way.
+        """
+        if self._deferred is None or not self.config.match_in_background:
+            return False
+        gray, self._deferred = self._deferred, None
+        if self._executor is None:
+            self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="goal-match")
+        self._pending = self._executor.submit(self._match_goal, gray)
+        return True
+
+    def wait_background(self, timeout: float | None = None) -> None:
+        """Wait until a re-match started by :meth:`start_background` has finished (benchmarks, tests)."""
+        if self._pending is not None:
+            self._pending.exception(timeout=timeout)
 
     def _need_redetect(self) -> bool:
         c = self.config
@@ -372,35 +475,23 @@ class VisionPipeline:
         c = self.config
         self.frames += 1
 
-        # 1. track
+        # 1. track (the previous frame's deferred matches join first: they are pixels of that frame)
+        joined = self._join_pending()
         pts, ids = self.tracker.track(gray)
         t1 = clock()
 
-        # 2. match to the goal when the tracks thin out
-        redetected = False
-        if self._need_redetect():
-            redetected = True
+        # 2. match to the goal when the tracks thin out (now, or deferred until after the measurement)
+        redetected = joined
+        defer = matched_now = False
+        if not joined and self._need_redetect():
             self.redetections += 1
-            feats = self.detector.detect(gray, self.mask)
-            m = self.detector.match(self.goal.features, feats)
-            new_ids = m.idx_a
-            new_pts = feats.pts[m.idx_b]
-            if c.refine and new_ids.size >= 3:
-                new_pts, status = refine_matches(
-                    self.goal.gray, self.goal.features.pts[new_ids], gray, new_pts, c.refine_win_px,
-                    c.refine_max_shift_px, c.refine_max_residual_px, c.refine_max_patch_error,
-                    c.refine_max_patch_error_ratio)
-                if c.drop_unrefined:
-                    keep = status >= 0
-                    new_ids, new_pts = new_ids[keep], new_pts[keep]
-            # keep the surviving tracks of goal features that were not re-matched
-            old = ~np.isin(ids, new_ids)
-            pts = np.concatenate([new_pts, pts[old]], axis=0)
-            ids = np.concatenate([new_ids, ids[old]], axis=0)
-            self.tracker.replace(pts, ids)
-            self._n_seeded = len(ids)
-            self._frames_since_seed = 0
-        else:
+            if c.deferred_match and self._n_seeded > 0 and len(ids) >= c.min_inliers:
+                defer = True  # enough tracks to measure this frame: match after it
+            else:
+                redetected = matched_now = True
+                self._seed(*self._match_goal(gray))  # new matches are refined already
+                pts, ids = self.tracker.pts, self.tracker.ids
+        if not matched_now:
             self._frames_since_seed += 1
             if c.reanchor_every > 0 and self._frames_since_seed % c.reanchor_every == 0 and len(ids) >= 3:
                 # KLT drifts ~0.1 px per frame: pull the tracks back onto the goal features' patches
@@ -430,6 +521,8 @@ class VisionPipeline:
         t3 = clock()
         meas.timings_s = {"track": t1 - t0, "match": t2 - t1, "estimate": t3 - t2, "total": t3 - t0}
         meas.latency_s = t3 - t0
+        if defer:
+            self._deferred = gray  # matched after this measurement (start_background), joins at the next
         return meas
 
     def _lost(self, stamp_ns: int, n_tracks: int, redetected: bool) -> VisionMeasurement:

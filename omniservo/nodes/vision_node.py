@@ -55,20 +55,22 @@ def build_parser():
 
 
 def _parse_value(text: str) -> Any:
-    import yaml
+    from robot_driver.safe_yaml import load_yaml
 
-    return yaml.safe_load(text)
+    return load_yaml("--set value", text=text)
 
 
 def pipeline_settings(config: str | Path | None, overrides: list[str]) -> dict:
     """The pipeline mapping from a YAML file and ``key=value`` overrides (dots for nested keys)."""
     import yaml
 
+    from robot_driver.safe_yaml import load_yaml
+
     d: dict = {}
     if config:
         p = Path(config)
         try:
-            loaded = yaml.safe_load(p.read_text()) or {}
+            loaded = load_yaml(p) or {}
         except (OSError, yaml.YAMLError) as e:
             raise ValueError(f"{p}: cannot read the vision configuration: {e}") from e
         if not isinstance(loaded, dict):
@@ -288,6 +290,7 @@ def run(args) -> int:
             lat_total += lat
             meas.latency_s = lat
             node.bus.publish("vision/measurement", to_message(meas, node.bus.next_seq("vision/measurement")))
+            pipeline.start_background()  # a deferred goal re-match runs while we wait for the next frame
             processed += 1
             qual[meas.quality] = qual.get(meas.quality, 0) + 1
             node.counters.update(
@@ -307,6 +310,7 @@ def run(args) -> int:
             f"stopping ({node.stop_reason or 'end'}): {processed} frames processed, "
             f"{counts['dropped']} dropped; qualities {qual}"
         )
+        pipeline.close()
         node.close()
     return 0
 
