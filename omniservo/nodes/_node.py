@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import signal
 import sys
@@ -61,6 +62,12 @@ class Node:
             pass
 
     def heartbeat(self, state: str | None = None, force: bool = False) -> None:
+        if state == "running" and self._hb_state != "running":
+            # set-up is done: what exists now lives as long as the process, so the cyclic garbage
+            # collector stops walking it (a full collection of the start-up heap took 5-17 ms, a pause
+            # in the middle of a frame or a command)
+            gc.collect()
+            gc.freeze()
         if state is not None:
             self._hb_state = state
         now = time.monotonic()

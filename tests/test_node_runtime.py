@@ -1,0 +1,45 @@
+"""The node runtime shared by every process (omniservo/nodes/_node.py), without a bus."""
+
+from __future__ import annotations
+
+import gc
+import threading
+
+from omniservo.nodes._node import Node
+
+
+class _Bus:
+    def __init__(self) -> None:
+        self.sent: list[tuple[str, dict]] = []
+
+    def send(self, topic, _cls, **fields) -> None:
+        self.sent.append((topic, fields))
+
+
+def _node() -> Node:
+    n = object.__new__(Node)  # the runtime's state without opening a zenoh session
+    n.name, n.stop, n.stop_reason, n.counters = "x", threading.Event(), "", {"frames": 3.0}
+    n._last_hb, n._hb_state, n.bus = 0.0, "starting", _Bus()
+    return n
+
+
+def test_going_running_freezes_the_start_up_heap_once():
+    """Once set up, a node's start-up objects leave the garbage collector's walk (no full-collection
+    pauses over them in the loop); only the first "running" heartbeat does it."""
+    gc.unfreeze()
+    try:
+        n = _node()
+        n.heartbeat(force=True)
+        assert gc.get_freeze_count() == 0  # still starting
+        n.heartbeat("running", force=True)
+        frozen = gc.get_freeze_count()
+        assert frozen > 1000
+        junk = [[i] for i in range(2000)]
+        n.heartbeat("running", force=True)
+        assert gc.get_freeze_count() == frozen  # not again: later objects stay collectable
+        del junk
+        assert [t for t, _ in n.bus.sent] == ["heartbeat/x"] * 3
+        assert [f["state"] for _, f in n.bus.sent] == ["starting", "running", "running"]
+        assert n.bus.sent[-1][1]["counters"] == ("frames",) and n.bus.sent[-1][1]["values"] == (3.0,)
+    finally:
+        gc.unfreeze()
