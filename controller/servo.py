@@ -1,7 +1,8 @@
 """The servo controller: the phase machine around the two-step law, with saturation and safety.
 
 ``ServoController(config).update(measurement, now_ns) -> Command`` is a pure state machine (no clocks,
-no I/O): the caller passes the time. Phases: start -> (rotate) -> step1 -> (align) -> step2 -> done.
+no I/O): the caller passes the time. Phases: start -> (rotate) -> step1 -> (align) -> step2 -> done;
+``restart()`` begins again from start (a new run toward the same goal, in the same process).
 
 Modes:
 
@@ -58,6 +59,7 @@ class ServoController:
 
     def __init__(self, config: ControllerConfig):
         self.config = config
+        self.restarts = 0  #: how many times :meth:`restart` was called
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -85,6 +87,15 @@ class ServoController:
         self._final_align = False
         self._s_sign = 1.0  # sign of s at the start of step 2 (s * this > 0 on the side it started from)
         self._floor = (0.0, 0.0)  # |u1|, |u2| the current command must not fall below (base resolution)
+
+    def restart(self) -> Phase:
+        """Go again toward the same goal from the start phase ("go again", or a new attempt after a
+        run that got stuck): everything of the run so far is forgotten as by :meth:`reset` (phase,
+        d_hat, latches, refinements). Returns the phase it was in; counts the call in ``restarts``."""
+        was = self._phase
+        self.reset()
+        self.restarts += 1
+        return was
 
     @property
     def phase(self) -> Phase:

@@ -637,6 +637,91 @@ class Heartbeat(Message):
         return dict(zip(self.counters, self.values, strict=False)).get(name, default)
 
 
+#: s: a request (:class:`ServoRestart`, :class:`SimTeleport`) stamped further than this from the receiving
+#: process's clock is refused, so a log replayed on the bus cannot restart a run or move the robot.
+REQUEST_MAX_AGE_S = 1.0
+
+
+def request_age_s(msg: Message, now: int) -> float:
+    """s between a request's stamp and ``now`` (ns); compare its absolute value with REQUEST_MAX_AGE_S."""
+    return (int(now) - int(msg.stamp)) * 1e-9
+
+
+@dataclass(frozen=True)
+class ServoRestart(Message):
+    """Ask the controller to go again toward the same goal (``omniservo/msg/ServoRestart``).
+
+    The controller's phase machine starts afresh (phase ``start``, ``d_hat`` = ``d_hat0``), whatever phase
+    it is in: "go again" after a run finished, or a new attempt after one got stuck. ``stamp`` is when it
+    was asked (ns); a request stamped more than a second away from the controller's clock (a replayed log,
+    a late message) is refused. ``source`` names who asked and ``reason`` why.
+    """
+
+    source: str = ""
+    reason: str = ""
+
+    ros_type: ClassVar[str] = "omniservo/msg/ServoRestart"
+    schema_text: ClassVar[str] = _schema(
+        "# Start the servo afresh toward the same goal.\n"
+        "std_msgs/Header header\nuint64 seq\nstring source\nstring reason\n",
+        _CUSTOM_DEPS,
+    )
+
+    def _to_ros(self) -> dict[str, Any]:
+        return {
+            "header": _header(self.stamp, ""),
+            "seq": self.seq,
+            "source": self.source,
+            "reason": self.reason,
+        }
+
+    @classmethod
+    def _from_ros(cls, m: Any, seq: int) -> ServoRestart:
+        return cls(stamp=_stamp_of(m.header), seq=int(m.seq), source=m.source, reason=m.reason)
+
+
+@dataclass(frozen=True)
+class SimTeleport(Message):
+    """Put the simulated robot at a pose (``omniservo/msg/SimTeleport``), SIL only.
+
+    The simulator's equivalent of carrying the robot to a new start: the true pose becomes ``x``, ``y``
+    (m) and ``theta`` (rad from the x axis) in the ``goal`` world frame (goal q_d = (0, 0, pi/2)); the
+    wheels do not turn, so the base's odometry does not move. Only the SIL base process listens; it
+    refuses a pose that is not free floor and a request stamped more than a second away from its clock.
+    ``source`` names who asked and ``reason`` why.
+    """
+
+    x: float = 0.0  #: m
+    y: float = 0.0  #: m
+    theta: float = 0.0  #: rad
+    source: str = ""
+    reason: str = ""
+
+    ros_type: ClassVar[str] = "omniservo/msg/SimTeleport"
+    schema_text: ClassVar[str] = _schema(
+        "# Place the simulated robot at a pose in the goal frame (m, rad). SIL only.\n"
+        "std_msgs/Header header\nuint64 seq\nfloat64 x\nfloat64 y\nfloat64 theta\nstring source\n"
+        "string reason\n",
+        _CUSTOM_DEPS,
+    )
+
+    def _to_ros(self) -> dict[str, Any]:
+        return {
+            "header": _header(self.stamp, "goal"),
+            "seq": self.seq,
+            "x": self.x,
+            "y": self.y,
+            "theta": self.theta,
+            "source": self.source,
+            "reason": self.reason,
+        }
+
+    @classmethod
+    def _from_ros(cls, m: Any, seq: int) -> SimTeleport:
+        return cls(stamp=_stamp_of(m.header), seq=int(m.seq), x=m.x, y=m.y, theta=m.theta, source=m.source,
+                   reason=m.reason)
+
+
 #: Every message type by its short name.
 TYPES: dict[str, type[Message]] = {
     c.__name__: c
@@ -651,6 +736,8 @@ TYPES: dict[str, type[Message]] = {
         EStop,
         Log,
         Heartbeat,
+        ServoRestart,
+        SimTeleport,
     )
 }
 _BY_ROS = {c.ros_type: c for c in TYPES.values()}
@@ -667,6 +754,8 @@ TOPICS: dict[str, str] = {
     "estop": "EStop",
     "log": "Log",
     "heartbeat": "Heartbeat",  # heartbeat/<node>
+    "controller/restart": "ServoRestart",
+    "sim/teleport": "SimTeleport",
 }
 
 

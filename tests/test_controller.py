@@ -275,3 +275,57 @@ def test_limits_come_from_the_base_configuration(tmp_path):
     bad.write_text(yaml.safe_dump({"lateral_smoothing": 1.5}))
     with pytest.raises(ControllerConfigError, match=r"c\.yaml: field 'lateral_smoothing' must be in"):
         load_controller_config(bad)
+
+
+def _to_done(c: ServoController) -> int:
+    """Drive a controller to done with exact-looking measurements; returns the time (ns)."""
+    now = T0
+    for i in range(600):
+        now += 100_000_000
+        if c.phase in (Phase.START, Phase.ROTATE, Phase.STEP1) and i < 3:
+            m = meas(y1=-math.radians(45), y2=0.4, s=0.3, stamp=now)  # at the robust rotation target
+        elif c.phase in (Phase.START, Phase.ROTATE, Phase.STEP1, Phase.ALIGN):
+            m = meas(y1=0.0, y2=0.0, s=0.3, stamp=now)
+        else:
+            m = meas(y1=0.0, y2=0.0, s=1e-6, stamp=now, quality="short_baseline")
+        c.update(m, now)
+        if c.phase is Phase.DONE:
+            return now
+    raise AssertionError(f"not done: {c.phase}")
+
+
+@pytest.mark.parametrize("mode", ["paper", "robust"])
+def test_restart_after_done_goes_again_exactly_as_a_fresh_controller(mode):
+    c = ServoController(load_controller_config(mode).with_limits(PIONEER))
+    now = _to_done(c)
+    now += 100_000_000
+    assert c.update(meas(y1=0.6, y2=0.4, s=0.3, stamp=now), now).reason == "done"  # done holds still
+    d_before = c.d_hat
+    assert c.restart() is Phase.DONE
+    assert c.restarts == 1 and c.phase is Phase.START
+    assert c.d_hat == c.config.d_hat0 and c.refinements == 0
+    assert d_before != c.d_hat  # step 1 had adapted d_hat; the new run starts from d_hat0
+    fresh = ServoController(c.config)
+    moved = 0
+    for k in range(1, 40):
+        t = now + k * 100_000_000
+        m = meas(y1=0.6 - 0.005 * k, y2=0.4 - 0.005 * k, s=0.3, stamp=t)
+        a, b = c.update(m, t), fresh.update(m, t)
+        assert a == b  # the same commands, phases and d_hat as a controller that never ran
+        moved += not a.is_zero
+    assert moved > 30 and c.phase is not Phase.DONE
+
+
+def test_restart_in_the_middle_of_a_run_starts_from_the_start_phase():
+    c = ServoController(load_controller_config("robust").with_limits(PIONEER))
+    now = _into_step2(c, 1)
+    was = c.restart()
+    assert was is Phase.STEP2 and c.phase is Phase.START and c.restarts == 1
+    # the first measurement of the new run decides the first phase again (here: rotate toward y1*)
+    now += 100_000_000
+    cmd = c.update(meas(y1=0.0, y2=0.6, s=0.3, stamp=now), now)
+    assert c.phase is Phase.ROTATE and cmd.u1 == 0.0 and cmd.u2 != 0.0
+    # refused measurements hold the start phase after a restart, as at boot
+    c.restart()
+    cmd = c.update(meas(y1=0.0, y2=0.6, s=0.3, stamp=now, quality="lost"), now)
+    assert cmd.is_zero and cmd.reason == "invalid" and c.phase is Phase.START and c.restarts == 2

@@ -112,3 +112,26 @@ def test_topics_and_envelope():
     assert M.parse_envelope(M.envelope(3, 99, "Odometry")) == (3, 99, "Odometry")
     with pytest.raises(M.MessageError, match="envelope"):
         M.parse_envelope(b"\x01")
+
+
+@given(stamps, seqs, finite, finite, st.floats(min_value=-3.14, max_value=3.14), st.text(max_size=40))
+def test_teleport_and_restart_round_trip(stamp, seq, x, y, theta, text):
+    tp = M.SimTeleport(stamp=stamp, seq=seq, x=x, y=y, theta=theta, source="soak", reason=text)
+    assert M.decode("SimTeleport", M.encode(tp)) == tp
+    rs = M.ServoRestart(stamp=stamp, seq=seq, source=text, reason="next goal")
+    assert M.decode("ServoRestart", M.encode(rs)) == rs
+
+
+def test_teleport_and_restart_topics_ros_fields_and_age():
+    assert M.topic_type("sim/teleport") is M.SimTeleport
+    assert M.topic_type("controller/restart") is M.ServoRestart
+    tp = M.SimTeleport(stamp=1_500_000_000_250_000_000, seq=4, x=1.5, y=-2.0, theta=0.25)
+    ros = generate_dynamic(tp.ros_type, tp.schema_text)[tp.ros_type](M.encode(tp))
+    assert (ros.x, ros.y, ros.theta, ros.seq) == (1.5, -2.0, 0.25, 4)
+    assert ros.header.frame_id == "goal"  # a pose in the paper's goal (world) frame
+    assert (ros.header.stamp.sec, ros.header.stamp.nanosec) == (1_500_000_000, 250_000_000)
+    # a request is judged by its stamp against the receiver's clock
+    assert M.request_age_s(tp, tp.stamp + 2_000_000_000) == pytest.approx(2.0)
+    assert M.request_age_s(tp, tp.stamp - 500_000_000) == pytest.approx(-0.5)
+    with pytest.raises(M.MessageError, match="ServoRestart"):
+        M.decode("ServoRestart", M.encode(M.ServoRestart(stamp=1, seq=0, source="x"))[:9])

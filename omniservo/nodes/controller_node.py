@@ -5,6 +5,11 @@ computed from (the driver refuses commands computed from frames older than its `
 measurement arrives for the controller's ``max_measurement_age``, it is updated with none and publishes
 zero (phase held) every 0.1 s. Every update also publishes ``controller/state``. The controller's speed
 limits (speeds, accelerations and command resolution) are the base's (``--base-config``) when given.
+
+A ``controller/restart`` request (:class:`~omniservo.messages.ServoRestart`) starts the phase machine
+afresh toward the same goal, in whatever phase it is ("go again" after done); a request stamped more
+than ``REQUEST_MAX_AGE_S`` away from this process's clock is refused with a log line. The ``restarts``
+counter of the heartbeat counts the accepted ones.
 """
 
 from __future__ import annotations
@@ -35,10 +40,9 @@ def build_parser():
 
 def load_config(config: str, base_config: str | None, overrides: list[str] | None = None):
     """The controller configuration: file (or name), ``KEY=VALUE`` overrides, the base's limits."""
-    import yaml
-
     from controller.config import SpeedLimits, config_from_dict, load_controller_config
     from omniservo.paths import resolve_config
+    from robot_driver.safe_yaml import load_yaml
 
     limits = None
     if base_config:
@@ -53,12 +57,12 @@ def load_config(config: str, base_config: str | None, overrides: list[str] | Non
     if not overrides:
         return load_controller_config(config, limits=limits)
     path = resolve_config(config, "controller")
-    data = yaml.safe_load(path.read_text()) or {}
+    data = load_yaml(path) or {}
     for item in overrides:
         if "=" not in item:
             raise ValueError(f"--set {item!r}: expected KEY=VALUE")
         k, v = item.split("=", 1)
-        data[k.strip()] = yaml.safe_load(v)
+        data[k.strip()] = load_yaml(f"--set {k.strip()}", text=v)
     cfg = config_from_dict(data, where=f"{path} with {', '.join(overrides)}")
     return cfg.with_limits(limits) if limits is not None else cfg
 
@@ -96,11 +100,21 @@ def run(args) -> int:
         ready.set()
 
     node.bus.subscribe_messages("vision/measurement", on_meas)
+    restarts: list[M.ServoRestart] = []
+
+    def on_restart(_topic: str, msg: M.Message) -> None:
+        if isinstance(msg, M.ServoRestart):
+            with lock:
+                restarts.append(msg)
+            ready.set()
+
+    node.bus.subscribe_messages("controller/restart", on_restart)
     node.log(f"mode {cfg.mode}, limits {cfg.limits}" + (f", overrides {args.set}" if args.set else ""))
     updates = 0
     last_meas_ns = 0
     last_update_ns = 0
     phase = ""
+    node.counters.update(restarts=0.0)
     node.heartbeat("running", force=True)
     try:
         while not node.stop.is_set():
@@ -110,7 +124,19 @@ def run(args) -> int:
             if got:
                 with lock:
                     meas, slot[0] = slot[0], None
+                    asked, restarts[:] = list(restarts), []
                     ready.clear()
+                for req in asked:
+                    age = M.request_age_s(req, now)
+                    who = f"{req.source or '?'}" + (f" ({req.reason})" if req.reason else "")
+                    if abs(age) > M.REQUEST_MAX_AGE_S:
+                        node.log(f"restart from {who} refused: stamped {age:+.1f} s from now "
+                                 f"(more than {M.REQUEST_MAX_AGE_S:g} s)", level=30)
+                        continue
+                    was = ctrl.restart()
+                    node.log(f"restart from {who}: phase {was.value} -> {ctrl.phase.value} "
+                             f"(run {ctrl.restarts + 1})")
+                    node.counters.update(restarts=float(ctrl.restarts), done=0.0)
             if meas is not None:
                 cmd = ctrl.update(to_measurement(meas), now)
                 last_meas_ns = now
