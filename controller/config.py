@@ -15,6 +15,8 @@ from typing import Any
 
 import yaml
 
+from robot_driver.safe_yaml import load_yaml
+
 MODES = ("paper", "robust")
 
 
@@ -225,7 +227,7 @@ def limits_from_base(path_or_name: str | os.PathLike[str]) -> SpeedLimits:
             )
         p = found[0]
     try:
-        data = yaml.safe_load(p.read_text())
+        data = load_yaml(p)
     except yaml.YAMLError as exc:
         raise ControllerConfigError(f"{p}: not valid YAML: {exc}") from exc
     if not isinstance(data, dict) or "limits" not in data:
@@ -250,7 +252,7 @@ def load_controller_config(
         if not p.is_file():
             p = _resolve(path_or_dict)
         try:
-            data = yaml.safe_load(p.read_text())
+            data = load_yaml(p)
         except (yaml.YAMLError, ValueError) as exc:  # ValueError: not UTF-8, or an integer of > 4300 digits
             raise ControllerConfigError(f"{p}: not valid YAML: {exc}") from exc
         cfg = config_from_dict(data if data is not None else {}, where=str(p))

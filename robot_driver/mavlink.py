@@ -553,9 +553,11 @@ class MavlinkBase(Base):
         if not isinstance(config, Mapping):
             import yaml
 
+            from robot_driver.safe_yaml import load_yaml
+
             path = Path(config)
             try:
-                loaded = yaml.safe_load(path.read_text())
+                loaded = load_yaml(path)
             except (OSError, yaml.YAMLError) as e:
                 raise BaseError(f"base configuration {path}: cannot read ({e})") from None
             if not isinstance(loaded, Mapping):

@@ -20,6 +20,7 @@ from typing import Any
 import yaml
 
 from robot_driver.base import Limits
+from robot_driver.safe_yaml import load_yaml
 
 PROTOCOLS = ("arcos", "mavlink")
 
@@ -125,7 +126,7 @@ def load_base_config(name_or_path: str | os.PathLike[str]) -> BaseConfig:
 
     path = resolve_config(name_or_path, "bases")
     try:
-        doc = yaml.safe_load(path.read_text())
+        doc = load_yaml(path)
     except (yaml.YAMLError, ValueError) as e:  # ValueError: not UTF-8, or an integer of > 4300 digits
         raise ConfigError(f"{path}: not valid YAML: {e}") from None
     return parse_base_config(doc, path)

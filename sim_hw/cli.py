@@ -97,9 +97,11 @@ def register_base(sim_subparsers: argparse._SubParsersAction) -> argparse.Argume
 def _section(path: str, key: str) -> dict:
     import yaml
 
+    from robot_driver.safe_yaml import load_yaml
+
     p = Path(path)
     try:
-        data = yaml.safe_load(p.read_text())
+        data = load_yaml(p)
     except OSError as exc:
         raise SystemExit(f"{p}: cannot read: {exc.strerror}") from exc
     except yaml.YAMLError as exc:

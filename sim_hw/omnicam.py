@@ -29,6 +29,7 @@ import cv2
 import numpy as np
 import yaml
 
+from robot_driver.safe_yaml import load_yaml
 from sim_hw.scene import Box, Cylinder, Scene
 
 _F = np.float32
@@ -65,7 +66,7 @@ class MirrorCamera:
         else:
             src = str(obj)
             try:
-                d = yaml.safe_load(Path(obj).read_text(encoding="utf-8"))
+                d = load_yaml(Path(obj))
             except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
                 raise CameraConfigError(f"{src}: cannot read the camera YAML: {exc}") from exc
         if not isinstance(d, dict):

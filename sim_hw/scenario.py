@@ -34,6 +34,8 @@ from typing import Any
 
 import yaml
 
+from robot_driver.safe_yaml import load_yaml
+
 GOAL_POSE = (0.0, 0.0, math.pi / 2)  #: the paper's q_d (m, m, rad)
 
 _KEYS = {
@@ -204,7 +206,7 @@ def load_scenario(path_or_name: str | os.PathLike[str]) -> Scenario:
     path = resolve(path_or_name, "scenarios")
     src = str(path)
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+        data = load_yaml(path)
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
         raise ScenarioError(f"{src}: cannot read the scenario: {exc}") from exc
     return scenario_from_dict(data, source=src)

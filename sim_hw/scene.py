@@ -32,6 +32,8 @@ import cv2
 import numpy as np
 import yaml
 
+from robot_driver.safe_yaml import load_yaml
+
 WALLS = ("south", "east", "north", "west")  #: y = y0, x = x1, y = y1, x = x0 (counter-clockwise)
 
 
@@ -447,7 +449,7 @@ class Scene:
         """From a YAML file holding a scene mapping (or a scenario with a ``scene:`` section)."""
         p = Path(path)
         try:
-            data = yaml.safe_load(p.read_text(encoding="utf-8"))
+            data = load_yaml(p)
         except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
             raise SceneConfigError(f"{p}: cannot read a scene: {exc}") from exc
         if isinstance(data, dict) and "scene" in data:

@@ -28,6 +28,8 @@ from typing import Any, NamedTuple
 import numpy as np
 import yaml
 
+from robot_driver.safe_yaml import load_yaml
+
 __all__ = ["DiffDriveWorld", "Pose2D", "WorldConfig", "wrap_angle"]
 
 
@@ -131,7 +133,7 @@ class WorldConfig:
         """From a YAML file; ``section`` picks a top-level key (e.g. ``"world"``) if given."""
         p = Path(path)
         try:
-            data = yaml.safe_load(p.read_text())
+            data = load_yaml(p)
         except yaml.YAMLError as exc:
             raise ValueError(f"{p}: not valid YAML: {exc}") from exc
         if section is not None:

@@ -533,17 +533,20 @@ def load_calibration(path: str | os.PathLike[str], *, camera: str | None = None)
     p = Path(path)
     if not p.is_file():
         raise CalibrationError(f"{p}: no such calibration file")
-    try:
-        text = p.read_text(encoding="utf-8", errors="replace")
-    except OSError as exc:
-        raise CalibrationError(f"{p}: cannot read: {exc}") from exc
-    head = text.lstrip()[:64]
-    if head.startswith("%YAML") or head.startswith("<?xml") or head.startswith("<opencv_storage"):
-        return _from_opencv(p)
     import yaml
 
+    from robot_driver.safe_yaml import MAX_BYTES, load_yaml
+
     try:
-        d = yaml.safe_load(text)
+        with open(p, "rb") as f:
+            raw = f.read(MAX_BYTES + 1)  # no more than the YAML loader accepts
+    except OSError as exc:
+        raise CalibrationError(f"{p}: cannot read: {exc}") from exc
+    head = raw.decode("utf-8", errors="replace").lstrip()[:64]
+    if head.startswith("%YAML") or head.startswith("<?xml") or head.startswith("<opencv_storage"):
+        return _from_opencv(p)
+    try:
+        d = load_yaml(p, text=raw)
     except yaml.YAMLError as exc:
         raise CalibrationError(f"{p}: not valid YAML: {exc}") from exc
     if not isinstance(d, dict):

@@ -107,6 +107,7 @@ def load_goal(folder: str | os.PathLike[str]) -> GoalRecord:
     import cv2
     import yaml
 
+    from robot_driver.safe_yaml import load_yaml
     from vision.camera import CalibrationError, load_calibration
 
     folder = Path(folder)
@@ -119,7 +120,7 @@ def load_goal(folder: str | os.PathLike[str]) -> GoalRecord:
     if not meta_path.is_file():
         raise GoalError(f"{meta_path}: missing (not a goal folder? create one with 'omniservo goal capture')")
     try:
-        meta = yaml.safe_load(meta_path.read_text(encoding="utf-8"))
+        meta = load_yaml(meta_path)
     except (OSError, yaml.YAMLError, ValueError) as exc:  # ValueError: not UTF-8
         raise GoalError(f"{meta_path}: not readable YAML: {exc}") from exc
     if not isinstance(meta, dict):

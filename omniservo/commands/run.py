@@ -36,9 +36,11 @@ class LaunchError(ValueError):
 def load_launch(path: str | Path) -> dict:
     import yaml
 
+    from robot_driver.safe_yaml import load_yaml
+
     p = Path(path)
     try:
-        data = yaml.safe_load(p.read_text())
+        data = load_yaml(p)
     except OSError as e:
         raise LaunchError(f"{p}: cannot read: {e.strerror}") from e
     except yaml.YAMLError as e:
