@@ -164,7 +164,9 @@ class FaultRun(SilRun):
         if f.kind == "camera":
             import yaml
 
-            doc = yaml.safe_load(Path(files["scenario"]).read_text())
+            from robot_driver.safe_yaml import load_yaml
+
+            doc = load_yaml(Path(files["scenario"]))
             start = self.delay + 0.2  # the camera's clock starts about 0.2 s before the first motion
             window = {"kind": f.camera, "start": start, "end": start + f.duration}
             doc["camera_faults"] = {"schedule": [window]}

@@ -54,9 +54,9 @@ def run(args) -> int:
     world = DiffDriveWorld(wcfg)
     faults = None
     if args.faults:
-        import yaml
+        from robot_driver.safe_yaml import load_yaml
 
-        faults = yaml.safe_load(args.faults)
+        faults = load_yaml("--faults", text=args.faults)
     node = Node(NAME, args)
     log = node.log
     if args.base == "pioneer":
