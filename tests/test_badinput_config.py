@@ -1,5 +1,6 @@
 """Bad input to the configuration and calibration loaders: camera YAML (the project's, Kalibr, OpenCV
-omnidir), base configurations, controller configurations and scenarios.
+omnidir), base configurations, controller configurations and scenarios; and the one YAML loader they all
+go through (``robot_driver.safe_yaml``), fed anchors, aliases, merge keys, deep nesting and huge files.
 
 Each loader is fed valid files with one field deleted, replaced by a value of the wrong kind (null,
 bool, text, lists, mappings, NaN, infinities, integers too large for a float) or joined by an unknown
@@ -10,9 +11,11 @@ never a hang.
 
 from __future__ import annotations
 
+import ast
 import copy
 import math
 import tempfile
+import tracemalloc
 from pathlib import Path
 from typing import Any
 
@@ -21,10 +24,20 @@ import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.config import ControllerConfigError, load_controller_config
+from controller.config import ControllerConfigError, limits_from_base, load_controller_config
+from omniservo.commands.run import LaunchError, load_launch
+from omniservo.nodes import controller_node, vision_node
+from robot_driver.base import BaseError
+from robot_driver.mavlink import MavlinkBase
 from robot_driver.models import ConfigError, load_base_config
+from robot_driver.safe_yaml import MAX_BYTES, MAX_DEPTH, MAX_NODES, RefusedYAMLError, load_yaml
+from sim_hw import cli as sim_cli
+from sim_hw.omnicam import CameraConfigError, MirrorCamera
 from sim_hw.scenario import ScenarioError, _eval_number, load_scenario
+from sim_hw.scene import Scene, SceneConfigError
+from sim_hw.world import WorldConfig
 from vision.camera import CalibrationError, load_calibration
+from vision.goal import GoalError, load_goal
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "config"
@@ -396,3 +409,228 @@ def test_scenario_expression_any_text(text):
         assert "s.yaml: w:" in str(e)
     else:
         assert math.isfinite(v)
+
+
+# ------------------------------------------------- anchors, aliases, merge keys, depth and size
+
+LAUGHS = "".join(
+    [f'a: &a [{", ".join(["lol"] * 9)}]\n']
+    + [f"{c}: &{c} [{', '.join(['*' + p] * 9)}]\n" for p, c in zip("abcdefgh", "bcdefghi", strict=True)]
+)  # 9 levels of 9: ~3.9e8 strings once the aliases are expanded, from < 1 KiB
+ALIAS = "protocol: arcos\nlimits:\n  max_v: *v\n"  # an alias to an anchor that is nowhere
+ANCHOR = "protocol: arcos\nlimits: &lim\n  max_v: 0.5\n"
+MERGE = "protocol: arcos\nlimits: {max_v: 0.5}\nother:\n  <<: *lim\n"
+DEEP_FLOW = "[" * 500 + "]" * 500
+DEEP_BLOCK = "".join(" " * i + f"k{i}:\n" for i in range(MAX_DEPTH + 1)) + " " * (MAX_DEPTH + 1) + "1\n"
+MANY = "[" + "0," * MAX_NODES + "0]"  # one list and MAX_NODES + 1 numbers
+
+#: (document, what the message must say)
+BAD_DOCS = {
+    "billion laughs": (LAUGHS, "line 1, column 4: field 'a': anchor '&a' refused; expected a plain value"),
+    "an alias": (ALIAS, "line 3, column 10: field 'limits.max_v': alias '*v' refused; expected the value"),
+    "an anchor alone": (ANCHOR, "line 2, column 9: field 'limits': anchor '&lim' refused"),
+    "a merge key": (MERGE, "line 4, column 7: field 'other.<<': merge key '<<: *lim' refused; expected the "
+                           "merged fields written out"),
+    "deep flow lists": (DEEP_FLOW, f"line 1, column {MAX_DEPTH + 1}: field '[0][0]"),
+    "deep block mappings": (DEEP_BLOCK, "field 'k0.k1.k2.k3.k4.k5.k6.k7.k8.k9.k10.k11.k12.k13.k14.k15.k16."),
+    "too many values": (MANY, f"more than {MAX_NODES} values; expected at most {MAX_NODES} values"),
+}
+DEPTH_MSG = f"nested more than {MAX_DEPTH} deep; expected at most {MAX_DEPTH} nested mappings/lists"
+HUGE_FILE = 256 * 1024 * 1024  # bytes, a sparse file: nothing is written to disk
+HUGE_MSG = f"more than {MAX_BYTES} bytes; expected a YAML file of at most {MAX_BYTES} bytes"
+
+
+def write_text(folder: Path, name: str, text: str) -> Path:
+    p = folder / name
+    p.write_text(text, encoding="utf-8")
+    return p
+
+
+def write_huge(folder: Path, name: str) -> Path:
+    p = folder / name
+    with open(p, "wb") as f:
+        f.truncate(HUGE_FILE)
+    return p
+
+
+@pytest.mark.parametrize("kind", sorted(BAD_DOCS))
+def test_the_yaml_loader_refuses_anchors_aliases_and_absurd_documents(kind, tmp_path):
+    text, expect = BAD_DOCS[kind]
+    p = write_text(tmp_path, "doc.yaml", text)
+    tracemalloc.start()
+    try:
+        with pytest.raises(RefusedYAMLError) as e:
+            load_yaml(p)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    msg = str(e.value)
+    assert msg.startswith(f"{p}, line "), msg
+    assert expect in msg, msg
+    if kind.startswith("deep"):
+        assert DEPTH_MSG in msg
+    assert len(msg) < 400
+    assert e.value.where == str(p) and e.value.line >= 1 and e.value.column >= 1
+    assert isinstance(e.value, yaml.YAMLError)  # every loader's `except yaml.YAMLError` catches it
+    assert peak < 16 * len(text) + 2**20, peak  # nothing expanded: a few times the text at most
+
+
+def test_the_same_text_given_directly_is_refused_and_named():
+    with pytest.raises(RefusedYAMLError, match=r"^--set k1, line 1, column 1: the top level: alias '\*x'"):
+        load_yaml("--set k1", text="*x")
+    with pytest.raises(RefusedYAMLError, match=r"^cam\.yaml, line 2, column 4: field 'b': anchor '&y'"):
+        load_yaml("cam.yaml", text=b"a: 1\nb: &y 2\n")
+    with pytest.raises(RefusedYAMLError, match=f"^t: more than {MAX_BYTES} characters"):
+        load_yaml("t", text="#" * (MAX_BYTES + 1))
+    # deeper than libyaml's own limit (1000 flow levels): refused by the parser, still naming the file
+    with pytest.raises(yaml.YAMLError, match=r'in "d\.yaml", line 1, column'):
+        load_yaml("d.yaml", text="[" * 100_000 + "]" * 100_000)
+
+
+def test_a_huge_file_is_refused_without_reading_it(tmp_path):
+    p = write_huge(tmp_path, "huge.yaml")
+    tracemalloc.start()
+    try:
+        with pytest.raises(RefusedYAMLError, match=f"^{p}: {HUGE_MSG}"):
+            load_yaml(p)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 2 * MAX_BYTES, peak  # at most the limit + 1 byte was read
+
+
+def test_documents_at_the_limits_load(tmp_path):
+    deep = "[" * MAX_DEPTH + "1" + "]" * MAX_DEPTH
+    v = load_yaml(write_text(tmp_path, "deep.yaml", deep))
+    for _ in range(MAX_DEPTH):
+        (v,) = v
+    assert v == 1
+    many = load_yaml(write_text(tmp_path, "many.yaml", "[" + "0," * (MAX_NODES - 2) + "0]"))
+    assert len(many) == MAX_NODES - 1
+    assert load_yaml(write_text(tmp_path, "big.yaml", "#" * (MAX_BYTES - 1) + "\n")) is None
+    # '<<' merges a mapping written in place (no alias): harmless, and YAML 1.1 as before
+    assert load_yaml("m.yaml", text="a: 1\n<<: {b: 2}\n") == {"a": 1, "b": 2}
+    # '&', '*' and '<<' inside quoted or plain text are text
+    assert load_yaml("q.yaml", text="a: '*x'\nb: \"&y\"\nc: a&b*c\nd: ['<<']\n") == {
+        "a": "*x", "b": "&y", "c": "a&b*c", "d": ["<<"]}
+
+
+@pytest.mark.parametrize(
+    "text, expect",
+    [
+        ("k1: " + "9" * 5000, "Exceeds the limit (4300 digits)"),
+        ("k1: !!float abc", "could not convert string to float"),
+        ("when: 2001-13-01", "month must be in 1..12"),
+    ],
+)
+def test_values_that_do_not_convert_are_yaml_errors_at_their_line(text, expect):
+    with pytest.raises(yaml.YAMLError) as e:
+        load_yaml("c.yaml", text=text)
+    assert expect in str(e.value) and 'in "c.yaml", line 1, column' in str(e.value)
+
+
+def test_bytes_that_are_not_utf8_are_a_yaml_error_naming_the_position(tmp_path):
+    p = tmp_path / "b.yaml"
+    p.write_bytes(b"a: 1\nb: \xff\n")
+    with pytest.raises(yaml.YAMLError, match=rf'in "{p}", position 8'):
+        load_yaml(p)
+
+
+def test_every_shipped_yaml_file_loads_as_with_the_plain_safe_loader():
+    files = sorted(CONFIG.rglob("*.yaml"))
+    assert len(files) >= 15
+    for p in files:
+        assert load_yaml(p) == yaml.safe_load(p.read_text()), p
+
+
+def test_every_shipped_configuration_loads_through_its_loader(tmp_path):
+    for p in sorted((CONFIG / "cameras").glob("*.yaml")):
+        assert camera_ok(load_calibration(p))
+        assert MirrorCamera.from_yaml(p).a > 0
+    for p in sorted((CONFIG / "controller").glob("*.yaml")):
+        assert controller_ok(load_controller_config(p))
+    for p in sorted((CONFIG / "bases").glob("*.yaml")):
+        assert base_ok(load_base_config(p))
+        assert limits_from_base(p).max_v > 0
+    for p in sorted((CONFIG / "scenarios").glob("*.yaml")):
+        assert scenario_ok(load_scenario(p))
+        assert WorldConfig.from_yaml(p, section="world") is not None
+    launch = tmp_path / "config" / "launch"  # its goal folder is relative to it: ../../goals/lab
+    launch.mkdir(parents=True)
+    (tmp_path / "goals" / "lab").mkdir(parents=True)
+    (launch / "robot.yaml").write_bytes((CONFIG / "launch" / "robot.yaml").read_bytes())
+    assert load_launch(launch / "robot.yaml")["base"] == "pioneer3dx"
+
+
+#: Every loader of a YAML file: (name, load(path), its error class); the goal's file is goal.yaml
+YAML_LOADERS = [
+    ("base", load_base_config, ConfigError),
+    ("base limits (controller)", limits_from_base, ControllerConfigError),
+    ("mavlink base", MavlinkBase.from_config, BaseError),
+    ("controller", load_controller_config, ControllerConfigError),
+    ("controller with --set", lambda p: controller_node.load_config(str(p), None, ["k1=2"]), yaml.YAMLError),
+    ("camera calibration", load_calibration, CalibrationError),
+    ("sim camera", MirrorCamera.from_yaml, CameraConfigError),
+    ("scenario", load_scenario, ScenarioError),
+    ("scene", Scene.from_yaml, SceneConfigError),
+    ("world", lambda p: WorldConfig.from_yaml(p, section="world"), ValueError),
+    ("sim_hw command section", lambda p: sim_cli._section(str(p), "world"), SystemExit),
+    ("goal", lambda p: load_goal(p.parent), GoalError),
+    ("launch", load_launch, LaunchError),
+    ("vision settings", lambda p: vision_node.pipeline_settings(p, []), ValueError),
+]
+
+
+@pytest.mark.parametrize("kind", sorted(BAD_DOCS) + ["a huge file"])
+@pytest.mark.parametrize("name, load, error", YAML_LOADERS, ids=[x[0] for x in YAML_LOADERS])
+def test_every_yaml_loader_refuses_them_with_its_own_error(name, load, error, kind, tmp_path):
+    fname = "goal.yaml" if name == "goal" else "bad.yaml"
+    if kind == "a huge file":
+        p, expect = write_huge(tmp_path, fname), HUGE_MSG
+    else:
+        text, expect = BAD_DOCS[kind]
+        p = write_text(tmp_path, fname, text)
+    tracemalloc.start()
+    try:
+        with pytest.raises(error) as e:
+            load(p)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    msg = str(e.value)
+    assert f"{p}, line " in msg or f"{p}: more than" in msg, msg  # the file, and the line if there is one
+    assert expect in msg, msg
+    assert peak < 2 * MAX_BYTES + 2**20, peak
+
+
+def test_command_line_values_are_refused_the_same_way():
+    with pytest.raises(RefusedYAMLError, match=r"^--set k1, line 1, column 1: the top level: alias '\*x'"):
+        controller_node.load_config("robust", None, ["k1=*x"])
+    with pytest.raises(RefusedYAMLError, match=r"^--set value, line 1, column 1: the top level: anchor '&a'"):
+        vision_node.pipeline_settings(None, ["max_features=&a 3"])
+    assert controller_node.load_config("robust", None, ["k1=2.5"]).k1 == 2.5
+
+
+PARSING = {"safe_load", "load", "full_load", "unsafe_load", "load_all", "safe_load_all", "compose",
+           "compose_all", "parse", "scan"}
+
+
+def test_every_yaml_parse_goes_through_the_one_loader():
+    """No module but ``robot_driver/safe_yaml.py`` calls PyYAML's parsing functions, and that module
+    imports nothing of the project (the pure packages can all import it without importing the runtime)."""
+    files = sorted(p for pkg in ("omniservo", "vision", "controller", "robot_driver", "sim_hw", "benchmarks")
+                   for p in (ROOT / pkg).rglob("*.py"))
+    assert len(files) > 30
+    found = []
+    for p in files:
+        tree = ast.parse(p.read_text(), filename=str(p))
+        for node in ast.walk(tree):
+            parses = (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
+                      and node.value.id == "yaml" and node.attr in PARSING)
+            if parses or (isinstance(node, ast.ImportFrom) and node.module == "yaml"):
+                found.append(f"{p.relative_to(ROOT)}:{node.lineno}")
+    assert found == []
+    loader = ast.parse((ROOT / "robot_driver" / "safe_yaml.py").read_text())
+    imported = {a.name.split(".")[0] for n in ast.walk(loader) if isinstance(n, ast.Import) for a in n.names}
+    imported |= {n.module.split(".")[0] for n in ast.walk(loader) if isinstance(n, ast.ImportFrom)}
+    assert imported <= {"__future__", "io", "os", "stat", "typing", "yaml"}, imported
