@@ -32,8 +32,7 @@ class Node:
         self.counters: dict[str, float] = {}
         self._last_hb = 0.0
         self._hb_state = "starting"
-        signal.signal(signal.SIGTERM, self._on_signal)
-        signal.signal(signal.SIGINT, self._on_signal)
+        relay_signals((signal.SIGTERM, signal.SIGINT), self._on_signal)
         self.bus: Bus = Bus(config_from_args(args))
         self.bus.wait_for_peers(1, timeout=10.0)
         self._parent = os.getppid()
@@ -51,6 +50,7 @@ class Node:
             time.sleep(0.2)
 
     def _on_signal(self, signum: int, frame: object) -> None:
+        """Runs in the signal-relay thread (see :func:`relay_signals`), not in the signal handler."""
         self.stop_reason = signal.Signals(signum).name
         self.stop.set()
 
@@ -95,6 +95,38 @@ class Node:
         self.heartbeat("stopped", force=True)
         time.sleep(0.05)
         self.bus.close()
+
+
+def relay_signals(signums: tuple[int, ...], on_signal: Callable[[int, object], None]) -> None:
+    """Make each signal of ``signums`` call ``on_signal(signum, None)`` from a thread of its own.
+
+    Python runs a signal handler in the main thread between two bytecodes, possibly while that thread
+    is inside ``event.wait()`` holding the event's internal lock (not reentrant): an ``event.set()`` in
+    the handler then waits for itself forever and the process ignores SIGTERM until it is killed. So
+    the handler only writes the signal number to a pipe; a daemon thread reads it and calls
+    ``on_signal``, which may take any lock. Main thread only (a Python rule); once per process.
+    """
+    r, w = os.pipe()
+    os.set_blocking(w, False)
+
+    def relay() -> None:
+        while data := os.read(r, 64):
+            for signum in data:
+                try:
+                    on_signal(signum, None)
+                except Exception:  # noqa: BLE001 - say it, and keep relaying the next signals
+                    traceback.print_exc()
+
+    threading.Thread(target=relay, name="signal-relay", daemon=True).start()
+
+    def handler(signum: int, frame: object) -> None:
+        try:
+            os.write(w, bytes([signum]))
+        except OSError:  # the pipe is full of signals already: the relay has enough to act on
+            pass
+
+    for s in signums:
+        signal.signal(s, handler)
 
 
 def parser(name: str, description: str) -> argparse.ArgumentParser:
