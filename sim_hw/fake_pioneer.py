@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from sim_hw import arcos_server as ac
+from sim_hw.fake_base import FakeBase
 from sim_hw.faults import FaultConfig, FaultRunner, FaultyLink
 from sim_hw.links import Link, PtyLink, TcpServerLink
 from sim_hw.world import DiffDriveWorld
@@ -49,7 +50,7 @@ class _Session:
     last_byte: float = 0.0
 
 
-class FakePioneer:
+class FakePioneer(FakeBase):
     """An ARCOS server for ``world``.
 
     Parameters: ``model`` (ARIA subclass, e.g. "p3dx", "p2de"), ``pty`` (serve a pseudo-terminal),
@@ -59,7 +60,10 @@ class FakePioneer:
     ``motors_enabled_on_open`` (False like a Pioneer 2; True like AMRISim), ``faults``
     (:class:`~sim_hw.faults.FaultConfig` or its dict), ``step_world`` (advance the world in real time
     from this fake's thread), ``battery_v`` (V), ``log`` (callable taking a line, default stderr).
+    Life cycle (``start``, ``stop``, ``with``, ``where``, ``pty_path``, ``tcp_port``): :class:`FakeBase`.
     """
+
+    thread_name = "fake-pioneer"
 
     def __init__(self, world: DiffDriveWorld, model: str = "p3dx", *, pty: bool = False,
                  symlink: str | None = None, tcp_port: int | None = None, tcp_host: str = "127.0.0.1",
@@ -67,6 +71,7 @@ class FakePioneer:
                  lost_client_timeout: float | None = 5.0, motors_enabled_on_open: bool = False,
                  faults: FaultConfig | dict[str, Any] | None = None, step_world: bool = True,
                  battery_v: float = 13.0, log=None) -> None:
+        super().__init__()
         self.world = world
         self.model = ac.model(model)
         self.name = name
@@ -106,8 +111,6 @@ class FakePioneer:
             rot_accel=int(math.degrees(cfg.max_acc_w)), rot_decel=int(math.degrees(cfg.max_dec_w)),
             watchdog_ms=int(self.watchdog * 1000), sip_cycle_ms=int(round(self.sip_period * 1000)))
         self._lock = threading.RLock()
-        self._thread: threading.Thread | None = None
-        self._running = threading.Event()
         # robot state
         self.motors_enabled = False
         self.sonar_enabled = False
@@ -127,57 +130,11 @@ class FakePioneer:
         self.sips_sent = 0
         self.sessions_opened = 0
 
-    # ------------------------------------------------------------------ life cycle
-    @property
-    def pty_path(self) -> str | None:
-        """Where a client opens the serial port (symlink if one was asked for, else the slave device)."""
-        for lk in self.links:
-            if isinstance(lk.inner, PtyLink):
-                return lk.inner.path
-        return None
-
-    @property
-    def tcp_port(self) -> int | None:
-        for lk in self.links:
-            if isinstance(lk.inner, TcpServerLink):
-                return lk.inner.port
-        return None
-
+    # ------------------------------------------------------------------ connection
     @property
     def connected(self) -> bool:
         """True while a client has the connection OPEN."""
         return self._owner is not None
-
-    def where(self) -> str:
-        """Human-readable list of what it serves."""
-        return ", ".join(lk.description for lk in self.links)
-
-    def start(self) -> FakePioneer:
-        if self._thread is not None:
-            return self
-        self._running.set()
-        self.log(f"serving {self.where()}")
-        self._thread = threading.Thread(target=self._run, name="fake-pioneer", daemon=True)
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        """Stop the loop, stop the robot and close the links. Safe to call twice."""
-        self._running.clear()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-            self._thread = None
-        self.world.stop()
-        for lk in self.links:
-            lk.close()
-
-    close = stop
-
-    def __enter__(self) -> FakePioneer:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
 
     # ------------------------------------------------------------------ hooks for faults and tests
     def set_stop_button(self, pressed: bool) -> None:

@@ -47,6 +47,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from sim_hw.fake_base import FakeBase
 from sim_hw.faults import FaultConfig, FaultRunner, FaultyLink
 from sim_hw.links import Link, PtyLink, TcpServerLink, UdpLink
 from sim_hw.world import DiffDriveWorld, wrap_angle
@@ -121,7 +122,7 @@ class _Peer:
     next_due: dict[int, float] = field(default_factory=dict)
 
 
-class FakeRover:
+class FakeRover(FakeBase):
     """A fake ArduPilot Rover for ``world``.
 
     Links (at least one): ``udp_port`` (listen, answer the last sender), ``udp_out`` ((host, port) to
@@ -131,8 +132,11 @@ class FakeRover:
     ``initial_mode`` (Rover mode number), ``gcs_failsafe`` (FS_GCS_ENABLE), ``gcs_sysid`` (255),
     ``fs_gcs_timeout`` / ``fs_timeout`` (s), ``signing_key`` (32 bytes; enables signing),
     ``accept_unsigned``, ``stream_rates`` ({msg id: Hz} over the defaults), ``battery_v`` (V),
-    ``faults``, ``step_world``, ``log``.
+    ``faults``, ``step_world``, ``log``. Life cycle (``start``, ``stop``, ``with``, ``where``,
+    ``pty_path``, ``tcp_port``): :class:`FakeBase`.
     """
+
+    thread_name = "fake-rover"
 
     def __init__(self, world: DiffDriveWorld, *, udp_port: int | None = None,
                  udp_out: tuple[str, int] | None = None, tcp_port: int | None = None,
@@ -144,6 +148,7 @@ class FakeRover:
                  stream_rates: dict[int, float] | None = None, battery_v: float = 12.6,
                  faults: FaultConfig | dict[str, Any] | None = None, step_world: bool = True,
                  log=None) -> None:
+        super().__init__()
         self.world = world
         self.log = log if log is not None else (lambda m: print(f"fake rover: {m}", file=sys.stderr))
         if initial_mode not in SETTABLE:
@@ -184,8 +189,6 @@ class FakeRover:
         self._peers = [self._new_peer(lk) for lk in self.links]
         self._faults = FaultRunner(self.fault_config, self, log=self.log)
         self._lock = threading.RLock()
-        self._thread: threading.Thread | None = None
-        self._running = threading.Event()
         self._t0 = time.monotonic()
         # vehicle state
         self.mode = initial_mode
@@ -223,48 +226,8 @@ class FakeRover:
                 return lk.inner.port
         return None
 
-    @property
-    def tcp_port(self) -> int | None:
-        for lk in self.links:
-            if isinstance(lk.inner, TcpServerLink):
-                return lk.inner.port
-        return None
-
-    @property
-    def pty_path(self) -> str | None:
-        for lk in self.links:
-            if isinstance(lk.inner, PtyLink):
-                return lk.inner.path
-        return None
-
-    def where(self) -> str:
-        return ", ".join(lk.description for lk in self.links)
-
-    def start(self) -> FakeRover:
-        if self._thread is None:
-            self._t0 = time.monotonic()
-            self._running.set()
-            self.log(f"serving {self.where()}")
-            self._thread = threading.Thread(target=self._run, name="fake-rover", daemon=True)
-            self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        self._running.clear()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-            self._thread = None
-        self.world.stop()
-        for lk in self.links:
-            lk.close()
-
-    close = stop
-
-    def __enter__(self) -> FakeRover:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
+    def _on_start(self) -> None:
+        self._t0 = time.monotonic()
 
     def set_stop_button(self, pressed: bool) -> None:
         """A hardware kill switch: disarms (the fault runner's ``stop_button``)."""
