@@ -4,11 +4,17 @@ TCP. The two sides share no protocol code; this checks they agree on the wire.""
 from __future__ import annotations
 
 import math
+import os
+import signal
+import subprocess
+import sys
+import threading
 import time
 
 import pytest
 
 from robot_driver.arcos_base import ArcosBase
+from robot_driver.base import BaseDisconnected
 from robot_driver.driver import DriverLoop
 from robot_driver.models import load_base_config
 from sim_hw.fake_pioneer import FakePioneer
@@ -155,3 +161,44 @@ def test_vel2_wheel_speeds_agree_with_the_fake():
         o, w = base.odometry, world.odometry()
     assert o.x > 0.05 and o.theta > 0.1 and o.y > 0.0  # curving to the left
     assert o.theta == pytest.approx(w.theta, abs=0.01) and o.x == pytest.approx(w.x, abs=0.005)
+
+
+def test_a_base_that_stops_reading_times_out_the_write_and_close_returns(tmp_path):
+    """The base hung (the fake's process SIGSTOPped): nothing reads the line. The driver's writes fill
+    it, one times out after ``write_timeout`` and the link counts as lost; closing the port does not
+    block either."""
+    link = tmp_path / "ttyHung"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "omniservo", "sim", "base", "pioneer", "--pty", str(link), "--quiet",
+         "--status-period", "0"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        t0 = time.monotonic()
+        while not link.is_symlink() and time.monotonic() - t0 < 10:
+            time.sleep(0.05)
+        base = ArcosBase(str(link), CFG)  # its default write_timeout
+        base.connect(timeout=10)
+        os.kill(proc.pid, signal.SIGSTOP)
+        result: dict = {"n": 0}
+
+        def drive() -> None:
+            try:
+                while result["n"] < 100_000:
+                    base.send_velocity(0.1, 0.0)
+                    result["n"] += 1
+            except BaseDisconnected as e:
+                result["error"] = str(e)
+            base.close()
+            result["closed"] = True
+
+        t = threading.Thread(target=drive, daemon=True)
+        t.start()
+        t.join(20.0)
+        assert not t.is_alive(), "the driver blocked on a line nobody reads"
+        assert "write timed out" in result.get("error", ""), result
+        assert result["n"] > 100  # the line took commands until it was full
+        assert result.get("closed") and not base.connected
+    finally:
+        os.kill(proc.pid, signal.SIGCONT)
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=10)
+    assert proc.returncode == 0, out

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import socket
 import struct
+import threading
 import time
 
 import pytest
@@ -471,3 +472,45 @@ def test_close_1_and_open_1_before_sync_are_not_sync_packets(fake_pty):
     assert not c.packets(0.4)
     assert not fp.connected
     opened(c, enable=False)
+
+
+def _stop_in_a_thread(fake, timeout: float = 5.0) -> threading.Thread:
+    """Call ``fake.stop()`` from a thread and wait up to ``timeout`` s for it (a hang fails, not blocks)."""
+    t = threading.Thread(target=fake.stop, daemon=True)
+    t.start()
+    t.join(timeout)
+    return t
+
+
+def test_a_client_that_stops_reading_neither_blocks_nor_deafens_the_fake():
+    """A SIGSTOPped driver keeps the port open and reads nothing: the pty fills, the fake drops the SIPs
+    that do not fit (as a serial port's output buffer overflows), goes on listening and driving, and
+    ``stop()`` ends its loop at once."""
+    world = DiffDriveWorld(WorldConfig(**FAST))
+    fp = FakePioneer(world, pty=True, sip_period=0.002, lost_client_timeout=None, log=lambda m: None)
+    fp.start()
+    port = serial.serial_for_url(fp.pty_path, baudrate=9600, timeout=0.1)
+    try:
+        c = Client(port)
+        opened(c)
+        # from here on the client reads nothing
+        deadline = time.monotonic() + 30.0
+        while fp.links[0].dropped_tx == 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert fp.links[0].dropped_tx > 0, "the pty never filled"
+        assert port.in_waiting > 1000  # what the client left unread
+        c.send(11, 200)  # VEL 200 mm/s: the fake still hears and obeys
+        deadline = time.monotonic() + 5.0
+        while world.target_velocity[0] == 0.0 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert world.target_velocity[0] == pytest.approx(0.2)
+        dropped = fp.links[0].dropped_tx
+        time.sleep(0.3)
+        assert fp.links[0].dropped_tx > dropped  # the loop goes on (and drops what does not fit)
+        assert fp.running
+    finally:
+        t = _stop_in_a_thread(fp)
+        port.close()
+    assert not t.is_alive(), "stop() blocked"
+    assert not fp.running
+    assert world.target_velocity == (0.0, 0.0)

@@ -7,6 +7,7 @@ import hashlib
 import os
 import socket
 import struct
+import threading
 import time
 
 import pytest
@@ -430,3 +431,34 @@ def test_tcp_and_pty_links(tmp_path):
         t2 = Conn("tcp", r.tcp_port)  # a new TCP client after the first left
         assert t2.wait(0)[3] & 0x80
         t2.close()
+
+
+def test_a_client_that_stops_reading_neither_blocks_nor_deafens_the_fake():
+    """A hung ground station on a pty: it reads nothing, the line fills, the fake drops the telemetry
+    that does not fit, still obeys what it hears, and ``stop()`` ends its loop at once."""
+    world = DiffDriveWorld(WorldConfig(**FAST))
+    fast = {0: 100.0, 1: 100.0, 30: 100.0, 147: 100.0, 32: 100.0}  # about 20 kB/s of telemetry
+    r = FakeRover(world, pty=True, ready_delay=0.0, stream_rates=fast, log=lambda m: None)
+    r.start()
+    c = Conn("pty", r.pty_path)
+    try:
+        assert c.wait(0)[1] == 10  # it talks; from here on the client reads nothing
+        deadline = time.monotonic() + 30.0
+        while r.links[0].dropped_tx == 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert r.links[0].dropped_tx > 0, "the pty never filled"
+        c.command(DO_SET_MODE, 1, HOLD)
+        deadline = time.monotonic() + 5.0
+        while r.mode != HOLD and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert r.mode == HOLD
+        dropped = r.links[0].dropped_tx
+        time.sleep(0.3)
+        assert r.links[0].dropped_tx > dropped and r.running
+    finally:
+        t = threading.Thread(target=r.stop, daemon=True)
+        t.start()
+        t.join(5.0)
+        c.close()
+    assert not t.is_alive(), "stop() blocked"
+    assert not r.running
