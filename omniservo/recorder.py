@@ -8,8 +8,18 @@ is closed and flushed to disk at least every ``flush_period`` seconds, so a kill
 reads up to its last complete chunk. Configuration, calibration and the goal image go in as attachments;
 the run's facts (run id, base, scenario, start pose) as metadata ``run``.
 
-Reading (:class:`LogReader`): streams the file front to back and stops cleanly at a truncated tail,
-so it reads both finished logs and logs of killed runs (``truncated`` tells which).
+Long logs are split into parts (as rosbag2 splits a bag): when a part has ``split_s`` seconds of log
+time or ``split_bytes`` bytes, it is finished (summary, footer) and the next one begins: ``run.mcap``,
+``run_001.mcap``, ``run_002.mcap``, ... An MCAP writer keeps one chunk index per chunk (about 1.5 kB
+with its message-index offsets) until the file is finished, so a file that never ends grows the
+recorder's memory with the log's length; a part bounds it. Every part is a complete MCAP file with the
+same schema and channel ids, the ``run`` metadata, and a ``part`` metadata record (``index``, ``first``:
+the first part's name); a part followed by another says so in a ``continues`` record (``next``). The
+attachments are in the first part only.
+
+Reading (:class:`LogReader`): streams the file front to back, on through the parts it continues in,
+and stops cleanly at a truncated tail, so it reads both finished logs and logs of killed runs
+(``truncated`` tells which). Give it the first part (or any part: it reads from there on).
 """
 
 from __future__ import annotations
@@ -38,6 +48,7 @@ class LogError(RuntimeError):
 #: The largest chunk a reader decompresses (bytes): ours are 512 kB, or one large frame. A chunk that says
 #: it holds more is refused before any buffer is allocated for it.
 MAX_CHUNK_BYTES = 256 * 1024 * 1024
+_MAGIC = b"\x89MCAP0\r\n"
 
 
 def mcap_topic(topic: str) -> str:
@@ -45,22 +56,90 @@ def mcap_topic(topic: str) -> str:
     return "/" + topic.lstrip("/")
 
 
-class McapLogWriter:
-    """Writes bus samples (payload bytes unchanged) to an MCAP file. Not thread-safe: one thread owns it."""
+#: Default split of a recorder's log: a new part every 5 minutes of log time or 1 GiB, whichever first.
+SPLIT_S = 300.0
+SPLIT_BYTES = 1 << 30
 
-    def __init__(self, path: str | os.PathLike[str], chunk_size: int = 512 * 1024, flush_period: float = 1.0):
+
+def part_path(first: str | os.PathLike[str], index: int) -> Path:
+    """The file of part ``index`` of a log whose first part is ``first``: ``run.mcap`` (0),
+    ``run_001.mcap`` (1), ``run_002.mcap`` (2), ..."""
+    first = Path(first)
+    if index < 0:
+        raise ValueError(f"part index must be >= 0, got {index}")
+    return first if index == 0 else first.with_name(f"{first.stem}_{index:03d}{first.suffix}")
+
+
+class McapLogWriter:
+    """Writes bus samples (payload bytes unchanged) to an MCAP log. Not thread-safe: one thread owns it.
+
+    ``split_s`` (s of log time) and ``split_bytes`` (bytes) end a part and begin the next (see the module
+    docstring); 0 never splits on that count. ``path`` is the first part, ``current`` the one being
+    written, ``parts`` all so far.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        chunk_size: int = 512 * 1024,
+        flush_period: float = 1.0,
+        split_s: float = 0.0,
+        split_bytes: int = 0,
+    ):
+        if not (split_s >= 0.0 and split_bytes >= 0):
+            raise ValueError(f"split_s and split_bytes must be >= 0 (0: never), got {split_s!r}, "
+                             f"{split_bytes!r}")
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-        self._w = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        self._w.start(profile="ros2", library="omniservo")
+        self._chunk_size = chunk_size
+        self._split_ns = int(split_s * 1e9)
+        self._split_bytes = int(split_bytes)
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
+        self._schema_list: list[tuple[str, bytes]] = []  #: (name, text) in id order, for the next part
+        self._channel_list: list[tuple[str, int, str]] = []  #: (topic, schema id, type name) in id order
+        self._meta: list[tuple[str, dict[str, str]]] = []  #: metadata records, repeated in every part
         self._flush_period = flush_period
         self._last_flush = time.monotonic()
         self.count = 0
         self.bytes = 0
+        self.part = 0
+        self.parts: list[Path] = []
         self._closed = False
+        self._open(self.path)
+
+    @property
+    def current(self) -> Path:
+        """The part being written."""
+        return self.parts[-1]
+
+    def _open(self, path: Path) -> None:
+        self._file = open(path, "wb")  # noqa: SIM115 - closed in close() / at the next part
+        self.parts.append(path)
+        self._w = Writer(self._file, chunk_size=self._chunk_size, compression=CompressionType.ZSTD)
+        self._w.start(profile="ros2", library="omniservo")
+        self._part_t0: int | None = None
+        # the same schema and channel ids in every part
+        for i, (name, text) in enumerate(self._schema_list, 1):
+            sid = self._w.register_schema(name, "ros2msg", text)
+            assert sid == i
+        for i, (topic, sid, type_name) in enumerate(self._channel_list, 1):
+            cid = self._w.register_channel(mcap_topic(topic), "cdr", sid, {"type": type_name})
+            assert cid == i
+        if self.part:
+            for name, values in self._meta:
+                self._w.add_metadata(name, values)
+            self._w.add_metadata("part", {"index": str(self.part), "first": self.path.name})
+            self._w.flush()
+
+    def _next_part(self) -> None:
+        nxt = part_path(self.path, self.part + 1)
+        self._w.add_metadata("continues", {"next": nxt.name})
+        self._w.finish()
+        self._file.close()
+        self.part += 1
+        self._open(nxt)
+        self._last_flush = time.monotonic()
 
     def _channel(self, topic: str, type_name: str) -> int:
         cid = self._channels.get(topic)
@@ -68,15 +147,30 @@ class McapLogWriter:
             cls = M.type_by_name(type_name)
             sid = self._schemas.get(cls.ros_type)
             if sid is None:
-                sid = self._w.register_schema(cls.ros_type, "ros2msg", cls.schema_text.encode())
+                text = cls.schema_text.encode()
+                sid = self._w.register_schema(cls.ros_type, "ros2msg", text)
                 self._schemas[cls.ros_type] = sid
+                self._schema_list.append((cls.ros_type, text))
             cid = self._w.register_channel(mcap_topic(topic), "cdr", sid, {"type": type_name})
             self._channels[topic] = cid
+            self._channel_list.append((topic, sid, type_name))
         return cid
 
+    def _split_due(self, log_time: int) -> bool:
+        if self._part_t0 is None:
+            return False
+        if self._split_ns and log_time - self._part_t0 >= self._split_ns:
+            return True
+        return bool(self._split_bytes) and self._file.tell() >= self._split_bytes
+
     def write(self, topic: str, payload: bytes, type_name: str, seq: int, stamp: int, log_time: int) -> None:
+        cid = self._channel(topic, type_name)
+        if self._split_due(log_time):
+            self._next_part()
+        if self._part_t0 is None:
+            self._part_t0 = log_time
         self._w.add_message(
-            self._channel(topic, type_name),
+            cid,
             log_time=log_time,
             data=payload,
             publish_time=stamp,
@@ -100,7 +194,9 @@ class McapLogWriter:
         self._w.add_attachment(create_time=t, log_time=t, name=name, media_type=media_type, data=data)
 
     def metadata(self, name: str, values: dict[str, str]) -> None:
-        self._w.add_metadata(name, {k: str(v) for k, v in values.items()})
+        values = {k: str(v) for k, v in values.items()}
+        self._w.add_metadata(name, values)
+        self._meta.append((name, values))
 
     def close(self) -> None:
         if self._closed:
@@ -127,7 +223,8 @@ class Recorder:
     """Subscribes to every topic of a run and writes it to MCAP on its own thread.
 
     ``attachments`` maps attachment names to files (config, calibration, goal image); ``metadata`` is
-    written as the ``run`` metadata record. ``stop()`` drains the queue and finishes the file.
+    written as the ``run`` metadata record; ``split_s`` / ``split_bytes`` split the log into parts (0:
+    never). ``stop()`` drains the queue and finishes the file.
     """
 
     def __init__(
@@ -137,8 +234,10 @@ class Recorder:
         attachments: dict[str, Path] | None = None,
         metadata: dict[str, str] | None = None,
         flush_period: float = 1.0,
+        split_s: float = SPLIT_S,
+        split_bytes: int = SPLIT_BYTES,
     ):
-        self.writer = McapLogWriter(path, flush_period=flush_period)
+        self.writer = McapLogWriter(path, flush_period=flush_period, split_s=split_s, split_bytes=split_bytes)
         self.writer.metadata("run", {"run_id": bus.run_id, **(metadata or {})})
         for name, p in (attachments or {}).items():
             p = Path(p)
@@ -165,7 +264,7 @@ class Recorder:
             except M.MessageError:
                 self.dropped += 1  # unknown type name: not ours
             except OSError as e:  # disk full, file too large, device gone: say so, stop writing
-                self.error = f"{self.writer.path}: cannot write the log ({e.strerror or e})"
+                self.error = f"{self.writer.current}: cannot write the log ({e.strerror or e})"
                 return
 
     @property
@@ -211,6 +310,7 @@ class LogContents:
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     truncated: bool = False  #: the file ended before its footer (a killed run)
     truncation_error: str = ""
+    parts: list[Path] = field(default_factory=list)  #: the files read (one unless the log was split)
 
     def topic(self, topic: str) -> list[LoggedMessage]:
         return [m for m in self.messages if m.topic == topic]
@@ -227,32 +327,89 @@ class LogContents:
 
 
 class LogReader:
-    """Reads an omniservo MCAP log front to back; stops cleanly at a truncated tail."""
+    """Reads an omniservo MCAP log front to back, on through its parts; stops cleanly at a truncated tail.
+
+    ``parts`` lists the files read so far.
+    """
 
     def __init__(self, path: str | os.PathLike[str]):
         self.path = Path(path)
         if not self.path.is_file():
             raise LogError(f"{self.path}: no such log file")
+        self.parts: list[Path] = []
 
-    def records(self) -> Iterator[object]:
-        """Raw MCAP records; chunks are broken up one by one, so a bad chunk ends the stream there."""
-        with open(self.path, "rb") as f:
+    def _file_records(self, path: Path, followed: bool = False) -> Iterator[object]:
+        """Raw MCAP records of one file; chunks are broken up one by one, so a bad chunk ends it there.
+        ``followed``: a next part, which a run killed as it began may have left shorter than the magic."""
+        with open(path, "rb") as f:
             magic = f.read(8)
-            if magic != b"\x89MCAP0\r\n":
-                raise LogError(f"{self.path}: not an MCAP file (bad magic {magic!r})")
+            if magic != _MAGIC:
+                if followed and _MAGIC.startswith(magic):
+                    raise EOFError(f"{path}: the part ends after {len(magic)} bytes")
+                raise LogError(f"{path}: not an MCAP file (bad magic {magic!r})")
             f.seek(0)
             reader = StreamReader(f, emit_chunks=True)
             for rec in reader.records:
                 if isinstance(rec, Chunk):
                     if rec.uncompressed_size > MAX_CHUNK_BYTES:
                         raise LogError(
-                            f"{self.path}: chunk before byte {f.tell()} says it holds "
+                            f"{path}: chunk before byte {f.tell()} says it holds "
                             f"{rec.uncompressed_size} bytes, more than {MAX_CHUNK_BYTES}: not a log of ours, "
                             "or corrupted"
                         )
                     yield from breakup_chunk(rec, validate_crc=True)
                 else:
                     yield rec
+
+    def records(self) -> Iterator[object]:
+        """Raw MCAP records of the log, part after part (the footer only of the last part read).
+
+        A part that says it ``continues`` goes on in the next part's file, which must name itself that
+        part of this log before its first message (else :class:`LogError`); a missing next part ends the
+        stream with :class:`FileNotFoundError` (a truncated log, like a killed run's).
+        """
+        self.parts = []
+        path, first = self.path, self.path
+        index: int | None = None  #: the part's index; None for the file given until its "part" record
+        channels: dict[int, str] = {}
+        while True:
+            self.parts.append(path)
+            nxt = None
+            named = index is None  # a part followed to must name itself before its first message
+            for rec in self._file_records(path, followed=len(self.parts) > 1):
+                if isinstance(rec, Metadata) and rec.name == "part":
+                    got, of = rec.metadata.get("index", ""), str(rec.metadata.get("first", ""))
+                    if not got.isdigit() or not of or Path(of).name != of:
+                        raise LogError(f"{path}: metadata 'part': expected an index and the first part's "
+                                       f"file name, got index {got!r}, first {of!r}")
+                    if index is None:  # the file given: a later part read from there on
+                        first, index = path.with_name(of), int(got)
+                    elif int(got) != index or of != first.name:
+                        raise LogError(f"{path}: metadata 'part' says part {got} of {of!r}, expected part "
+                                       f"{index} of {first.name!r}: not a part of this log")
+                    named = True
+                elif isinstance(rec, Metadata) and rec.name == "continues":
+                    nxt = rec.metadata.get("next")
+                elif isinstance(rec, Channel):
+                    known = channels.setdefault(rec.id, rec.topic)
+                    if known != rec.topic:
+                        raise LogError(f"{path}: channel {rec.id} is {rec.topic!r} here and {known!r} in an "
+                                       "earlier part: not a part of this log")
+                elif isinstance(rec, McapMessage) and not named:
+                    raise LogError(f"{path}: a message before the metadata 'part' naming this file part "
+                                   f"{index} of {first.name!r}: not a part of this log")
+                elif isinstance(rec, Footer) and nxt is not None:
+                    continue  # the end of a part, not of the log
+                yield rec
+            if nxt is None:
+                return
+            index = (index or 0) + 1
+            want = part_path(first, index)
+            if nxt != want.name:
+                raise LogError(f"{path}: metadata 'continues': next {nxt!r}, expected {want.name!r}")
+            if not want.is_file():
+                raise FileNotFoundError(f"{path}: the log continues in {want.name}, which is missing")
+            path = want
 
     def _check_channel(self, ch: Channel, schemas: dict[int, Schema]) -> str:
         """The short type name of a channel's messages; LogError naming the channel if it is not ours."""
@@ -319,9 +476,10 @@ class LogReader:
             elif isinstance(rec, Attachment):
                 out.attachments[rec.name] = rec.data
             elif isinstance(rec, Metadata):
-                out.metadata[rec.name] = dict(rec.metadata)
+                out.metadata.setdefault(rec.name, dict(rec.metadata))  # the first part's, if repeated
             elif isinstance(rec, Footer):
                 footer = True
+        out.parts = list(self.parts)
         if not footer and not out.truncated:
             out.truncated = True
             out.truncation_error = "no footer"

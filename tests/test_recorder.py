@@ -109,3 +109,138 @@ def test_truncated_at_any_byte_never_raises(tmp_path):
         assert [m.decode().text for m in log.messages] == [f"line {i}" for i in range(len(log.messages))]
         counts.append(len(log.messages))
     assert counts == sorted(counts) and counts[-1] > 0
+
+
+def _write_split(path, n=600, split_s=1.0, split_bytes=0, close=True):
+    """n ground-truth messages 10 ms apart in log time, in parts of split_s s; returns the writer."""
+    w = McapLogWriter(path, chunk_size=4000, split_s=split_s, split_bytes=split_bytes)
+    w.metadata("run", {"run_id": "split"})
+    w.attach("goal.png", b"\x89PNG not really")
+    t0 = 1_700_000_000_000_000_000
+    for i in range(n):
+        m = M.GroundTruth(stamp=t0 + i * 10_000_000, seq=i, x=float(i))
+        w.write("sim/ground_truth", M.encode(m), "GroundTruth", i, m.stamp, m.stamp)
+        if i % 7 == 0:
+            lg = M.Log(stamp=m.stamp, seq=i // 7, text=f"line {i}")
+            w.write("log", M.encode(lg), "Log", lg.seq, lg.stamp, lg.stamp)
+    if close:
+        w.close()
+    return w
+
+
+def test_a_long_log_is_split_into_complete_parts_that_read_as_one(tmp_path):
+    from mcap_ros2.decoder import DecoderFactory
+
+    from omniservo.recorder import part_path
+
+    w = _write_split(tmp_path / "run.mcap", n=600, split_s=1.0)  # 6 s of log time: 6 parts
+    names = [p.name for p in w.parts]
+    assert names == ["run.mcap", *(f"run_{k:03d}.mcap" for k in range(1, 6))]
+    assert [part_path(tmp_path / "run.mcap", k).name for k in range(3)] == names[:3]
+    log = read_log(tmp_path / "run.mcap")
+    assert not log.truncated and [p.name for p in log.parts] == names
+    assert [m.decode().x for m in log.topic("sim/ground_truth")] == [float(i) for i in range(600)]
+    assert [m.seq for m in log.topic("log")] == list(range(86))
+    assert log.attachments == {"goal.png": b"\x89PNG not really"}  # in the first part only
+    assert log.metadata["run"] == {"run_id": "split"}
+    # every part is a complete MCAP file on its own (summary, footer), with the same channel ids, the run's
+    # metadata, and says which part it is; each but the last says where the log continues
+    ids, per_part = set(), []
+    for k, name in enumerate(names):
+        with open(tmp_path / name, "rb") as f:
+            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            summary = reader.get_summary()
+            assert summary is not None and summary.statistics.message_count > 0
+            ids.add(tuple(sorted((c.id, c.topic) for c in summary.channels.values())))
+            meta = {r.name: r.metadata for r in reader.iter_metadata()}
+            xs = [msg.x for _, _, _, msg in reader.iter_decoded_messages(topics=["/sim/ground_truth"])]
+        per_part.append(xs)
+        assert meta["run"] == {"run_id": "split"}
+        assert meta.get("part") == (None if k == 0 else {"index": str(k), "first": "run.mcap"})
+        assert meta.get("continues") == (None if k == len(names) - 1 else {"next": names[k + 1]})
+        assert xs and max(xs) - min(xs) < 100  # 1 s of log time per part (100 messages)
+    assert len(ids) == 1
+    assert [x for xs in per_part for x in xs] == [float(i) for i in range(600)]
+    # read from a later part on
+    later = read_log(tmp_path / "run_004.mcap")
+    assert [p.name for p in later.parts] == names[4:]
+    assert [m.decode().x for m in later.topic("sim/ground_truth")] == [float(i) for i in range(400, 600)]
+
+
+def test_split_by_size_and_no_split_by_default(tmp_path):
+    w = _write_split(tmp_path / "a.mcap", n=600, split_s=0.0, split_bytes=8000)
+    assert len(w.parts) > 2
+    sizes = [p.stat().st_size for p in w.parts]
+    assert all(s < 8000 + 3 * 4000 for s in sizes)  # a part ends at the first chunk past the limit
+    assert [m.seq for m in read_log(tmp_path / "a.mcap").topic("sim/ground_truth")] == list(range(600))
+    w = _write_split(tmp_path / "b.mcap", n=600, split_s=0.0)
+    assert [p.name for p in w.parts] == ["b.mcap"] and not (tmp_path / "b_001.mcap").exists()
+
+
+def test_a_split_log_cut_anywhere_in_its_last_part_reads_to_its_last_chunk(tmp_path):
+    w = _write_split(tmp_path / "run.mcap", n=300, split_s=1.0)
+    last = w.parts[-1]
+    data = last.read_bytes()
+    counts = []
+    for cut in [0, 3, 8, *range(20, len(data), max(1, len(data) // 30))]:
+        last.write_bytes(data[:cut])
+        log = read_log(tmp_path / "run.mcap")
+        assert log.truncated and len(log.parts) == len(w.parts)
+        xs = [m.decode().x for m in log.topic("sim/ground_truth")]
+        assert xs == [float(i) for i in range(len(xs))]
+        counts.append(len(xs))
+    assert counts == sorted(counts) and counts[0] == 200 and counts[-1] > 200
+
+
+def test_a_missing_or_foreign_part_is_named(tmp_path):
+    import pytest
+
+    from omniservo.recorder import LogError
+
+    w = _write_split(tmp_path / "run.mcap", n=300, split_s=1.0)
+    w.parts[2].unlink()  # run_002.mcap gone
+    log = read_log(tmp_path / "run.mcap")
+    assert log.truncated and "run_002.mcap, which is missing" in log.truncation_error
+    assert [m.seq for m in log.topic("sim/ground_truth")] == list(range(200))
+    # another log's file under the next part's name is refused, naming it
+    _write_split(tmp_path / "other.mcap", n=10, split_s=0.0).close()
+    (tmp_path / "other.mcap").rename(tmp_path / "run_002.mcap")
+    with pytest.raises(LogError, match=r"run_002\.mcap: a message before the metadata 'part'"):
+        read_log(tmp_path / "run.mcap")
+    o = _write_split(tmp_path / "x.mcap", n=300, split_s=1.0)
+    o.parts[2].rename(tmp_path / "run_002.mcap")  # part 2, but of x.mcap
+    with pytest.raises(LogError, match=r"says part 2 of 'x\.mcap', expected part 2 of 'run\.mcap'"):
+        read_log(tmp_path / "run.mcap")
+
+
+_CHILD_SPLIT = """
+import sys, time
+from omniservo import messages as M
+from omniservo.recorder import McapLogWriter
+w = McapLogWriter(sys.argv[1], flush_period=0.05, split_s=0.2)
+i = 0
+while True:
+    m = M.GroundTruth(stamp=M.now_ns(), seq=i, x=float(i))
+    w.write("sim/ground_truth", M.encode(m), "GroundTruth", i, m.stamp, m.stamp)
+    i += 1
+    if i == 500:
+        print("ready", flush=True)
+    time.sleep(0.001)
+"""
+
+
+def test_killed_writer_of_a_split_log_leaves_every_part_readable(tmp_path):
+    path = tmp_path / "killed.mcap"
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parent.parent))
+    p = subprocess.Popen([sys.executable, "-c", _CHILD_SPLIT, str(path)], stdout=subprocess.PIPE, env=env)
+    try:
+        assert p.stdout.readline().strip() == b"ready"
+        time.sleep(0.3)
+    finally:
+        p.send_signal(signal.SIGKILL)
+        p.wait(timeout=10)
+    log = read_log(path)
+    assert log.truncated and len(log.parts) >= 2
+    xs = [m.decode().x for m in log.messages]
+    assert len(xs) >= 500
+    assert xs == [float(i) for i in range(len(xs))]  # every message up to the last chunk, in order
