@@ -1,25 +1,39 @@
-"""Soak: one long software-in-the-loop run with the real processes, watched for growth.
+"""Soak: one long software-in-the-loop run with the real processes and repeated goals, watched for growth.
 
-The run servoes to the goal (the paper's Section VI start) and is then held there for ``--minutes``: the
-camera keeps rendering, vision keeps matching every frame against the goal, the controller keeps
-answering each measurement, the driver keeps its 50 Hz loop on the pty, the recorder keeps writing. Every
-``--every`` seconds it samples, per process: resident memory (RSS, MB), open file descriptors and
-threads; and for the run: frames dropped by the camera, the controller's command rate and its jitter
-(intervals between received ``controller/cmd_vel`` messages). At the end it prints one table over time
-and the growth of each process's RSS and descriptors from the end of the warm-up to the end (target:
-no growth beyond 5 %).
+The run servoes from the scenario's start to the goal, holds there ``--hold`` s, is carried to the next
+start (a ``sim/teleport`` to the simulated base: the true pose jumps, the wheels and the odometry do
+not move) and sent off again (``controller/restart``: the controller's phase machine starts afresh),
+over and over for ``--minutes``, with the same processes throughout: camera, vision, controller, driver
+(its 50 Hz loop on the pty), recorder and the simulated base. The starts go round a list around the goal
+(``--starts``: scenario names, whose start poses are used in the soak's scene; by default the paper's
+Section VI start and the starts of ``config/scenarios``). A goal that is not done within
+``--goal-timeout`` s is counted as not reached and the soak goes on to the next start.
 
-    python benchmarks/soak.py --minutes 30
-    python benchmarks/soak.py --minutes 5 --every 15 --warmup 60 --json soak.json --plot soak.png
+Every ``--every`` seconds it samples, per process: resident memory (RSS, MB), open file descriptors and
+threads; and for the run: frames dropped by the camera and by vision, the controller's command rate and
+its jitter (intervals between received ``controller/cmd_vel`` messages). At the end it prints the table
+over time, the growth of each process's RSS and descriptors from the end of the warm-up to the end
+(target: no growth beyond 5 %), one line per goal (time, path, final position and heading error from
+the ground truth at the end of the hold), and reads the whole log back (every part).
 
-Repeated goals within the same processes would need the simulator to move the robot back to the start,
-which the SIL nodes do not offer; a new run per goal would restart the processes and hide their growth.
+The simulation runs on the wall clock (camera rate, driver timeouts, base watchdog), so the soak is not
+time-accelerated; the repeated goals keep every process busy (matching, tracking, servoing, rotations)
+instead of idling at the goal. ``--writer`` measures the recorder's log writer alone, accelerated: the
+soak's messages (rates and sizes of a SIL run) written as fast as it can, with ``log_time`` advancing as
+in the run, under tracemalloc: Python memory per simulated minute and the sites that grew.
+
+    python benchmarks/soak.py --minutes 30 --json soak.json --plot soak.png
+    python benchmarks/soak.py --minutes 4 --every 10 --warmup 60
+    python benchmarks/soak.py --writer --minutes 30 [--split-minutes 0]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import math
+import os
 import statistics
 import sys
 import threading
@@ -34,26 +48,223 @@ if str(ROOT) not in sys.path:
 import psutil  # noqa: E402
 
 from omniservo import messages as M  # noqa: E402
-from omniservo.sil import SilOptions, SilRun  # noqa: E402
+from omniservo.sil import SilOptions, SilRun, wrap  # noqa: E402
 
 PROCS = ("camera", "vision", "controller", "driver", "recorder", "simbase")
+#: The starts the soak goes round (scenario names: their start poses, in the soak's scene).
+STARTS = ("paper_section6", "close_start", "behind_goal", "far_corner")
+TELEPORT_TOL = 0.01  #: m, the ground truth is at the new start
+
+
+def load_starts(names: list[str], scenario: str) -> list[tuple[str, tuple[float, float, float]]]:
+    """(name, start pose) of each scenario name; each must be free floor in the soak's scene."""
+    from sim_hw.scenario import load_scenario
+    from sim_hw.scene import Scene
+
+    sc = load_scenario(scenario)
+    floor = Scene.from_config(sc.scene_config, source=f"{sc.source}: scene", textures=False)
+    out = []
+    for n in names:
+        pose = tuple(float(v) for v in load_scenario(n).start)
+        if not floor.contains_free(pose[0], pose[1], 0.3):
+            raise ValueError(f"--starts {n}: its start {pose} is not free floor in the scene of {scenario}")
+        out.append((n, pose))
+    return out
 
 
 class SoakRun(SilRun):
-    """A SIL run that samples its processes every ``every`` s until it ends."""
+    """A SIL run with repeated goals that samples its processes every ``every`` s until it ends."""
 
-    def __init__(self, opts: SilOptions, every: float, say=None) -> None:
+    def __init__(
+        self,
+        opts: SilOptions,
+        every: float,
+        starts: list[tuple[str, tuple[float, float, float]]],
+        minutes: float,
+        hold: float = 5.0,
+        goal_timeout: float = 120.0,
+        max_goals: int = 0,
+        split_minutes: float | None = None,
+        say=None,
+    ) -> None:
         super().__init__(opts, None)
         self.every = every
+        self.starts = starts
+        self.minutes = minutes
+        self.hold = hold
+        self.goal_timeout = goal_timeout
+        self.max_goals = max_goals
+        self.split_minutes = split_minutes
         self.say = say
         self.samples: list[dict[str, Any]] = []
+        self.goals: list[dict[str, Any]] = []
         self._cmd_times: list[int] = []
         self._lock2 = threading.Lock()
         self._done = threading.Event()
+        self._finished = False
+        self._states: list[tuple[float, str]] = []  #: (monotonic, phase) of the latest states
+        self._state_seen = threading.Event()
+        self._t0: float | None = None
+        self.goal_index = 0
+
+    # -- the processes: the recorder's split, if asked
+    def specs(self):
+        specs = super().specs()
+        if self.split_minutes is None:
+            return specs
+        return [
+            dataclasses.replace(s, args=[*s.args, "--split-minutes", f"{self.split_minutes:g}"])
+            if s.name == "recorder"
+            else s
+            for s in specs
+        ]
+
+    # -- following the run: "done" is the soak's, not the first goal's
+    def _on_state(self, t: str, m: M.Message) -> None:
+        super()._on_state(t, m)
+        assert isinstance(m, M.ControllerState)
+        with self._lock:
+            if not self._finished:
+                self.done_at = None
+            self._states = [*self._states[-50:], (time.monotonic(), m.phase)]
+        self._state_seen.set()
+
+    def _on_gt(self, t: str, m: M.Message) -> None:
+        prev = self.gt
+        super()._on_gt(t, m)
+        assert isinstance(m, M.GroundTruth)
+        if prev is not None:
+            jump = math.hypot(m.x - prev.x, m.y - prev.y)
+            if jump > 0.1:  # a teleport (at 100 Hz the robot moves < 1.5 cm): not a path travelled
+                with self._lock:
+                    self.path_m -= jump
 
     def _on_cmd(self, _t: str, _m: M.Message) -> None:
         with self._lock2:
             self._cmd_times.append(time.monotonic_ns())
+
+    def _phase_since(self, t: float, pred) -> bool:
+        with self._lock:
+            return any(ts >= t and pred(ph) for ts, ph in self._states)
+
+    def _wait(self, cond, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while not self._done.is_set():
+            if cond():
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.02)
+        return False
+
+    def _pose(self) -> tuple[float, float, float] | None:
+        with self._lock:
+            g = self.gt
+        return (g.x, g.y, g.theta) if g is not None else None
+
+    # -- the soak's loop
+    def _goals_loop(self) -> None:
+        while self.launcher is None or self._t0 is None:
+            if self._done.wait(0.05):
+                return
+        la = self.launcher
+        if not self._wait(self._state_seen.is_set, 600.0):
+            return
+        t_end = time.monotonic() + self.minutes * 60.0
+        k, name, start = 0, self.starts[0][0], self.start
+        t_go = time.monotonic()
+        path0 = self.path_m
+        while not self._done.is_set():
+            self.goal_index = k
+            reached_done = self._wait(
+                lambda t=t_go: self._phase_since(t, lambda p: p == "done"), self.goal_timeout
+            )
+            if self._done.is_set():
+                break
+            t_done = time.monotonic()
+            self._done.wait(self.hold)
+            pose = self._pose()
+            if pose is None:
+                break
+            pos = math.hypot(pose[0], pose[1])
+            head = abs(wrap(pose[2] - math.pi / 2))
+            rec = {
+                "goal": k,
+                "start_name": name,
+                "start": list(start),
+                "t_start": t_go - self._t0,
+                "done": reached_done,
+                "time_s": (t_done - t_go) if reached_done else math.nan,
+                "path_m": self.path_m - path0,
+                "final_pose": list(pose),
+                "pos_err_m": pos,
+                "head_err_deg": math.degrees(head),
+                "reached": bool(
+                    reached_done
+                    and pos <= self.opts.pos_tol
+                    and head <= math.radians(self.opts.heading_tol_deg)
+                ),
+            }
+            self.goals.append(rec)
+            if self.say is not None:
+                what = (
+                    f"done in {rec['time_s']:.1f} s"
+                    if reached_done
+                    else f"not done after {self.goal_timeout:g} s"
+                )
+                self.say(
+                    f"[{t_done - self._t0:7.0f} s] goal {k} from {name}: {what}, path {rec['path_m']:.2f} m, "
+                    f"error {pos * 1e3:.1f} mm {math.degrees(head):.2f} deg"
+                    + ("" if rec["reached"] else "  NOT REACHED")
+                )
+            k += 1
+            if time.monotonic() >= t_end or (self.max_goals and k >= self.max_goals):
+                break
+            name, start = self.starts[k % len(self.starts)]
+            if not self._teleport(la, start, f"goal {k} from {name}"):
+                break
+            self._done.wait(1.0)  # the camera renders the new place, the vision process re-matches
+            if not self._restart(la, f"goal {k} from {name}"):
+                break
+            t_go = time.monotonic()
+            path0 = self.path_m
+        with self._lock:
+            self._finished = True
+            self.done_at = time.monotonic() - self.opts.settle_s  # ends SilRun's loop
+
+    def _teleport(self, la, start, why: str) -> bool:
+        for _ in range(3):
+            la.bus.send(
+                "sim/teleport",
+                M.SimTeleport,
+                x=start[0],
+                y=start[1],
+                theta=start[2],
+                source="soak",
+                reason=why,
+            )
+            ok = self._wait(
+                lambda: (
+                    (p := self._pose()) is not None
+                    and math.hypot(p[0] - start[0], p[1] - start[1]) < TELEPORT_TOL
+                ),
+                2.0,
+            )
+            if ok:
+                return True
+        if self.say is not None:
+            self.say(f"teleport to {start} not seen in the ground truth: ending the soak")
+        return False
+
+    def _restart(self, la, why: str) -> bool:
+        for _ in range(3):
+            t = time.monotonic()
+            la.bus.send("controller/restart", M.ServoRestart, source="soak", reason=why)
+            if self._wait(lambda t=t: self._phase_since(t, lambda p: p != "done"), 2.0):
+                return True
+        if self.say is not None:
+            self.say("the controller did not leave 'done' after a restart: ending the soak")
+        return False
 
     def _sample_loop(self) -> None:
         while self.launcher is None:
@@ -62,10 +273,14 @@ class SoakRun(SilRun):
             time.sleep(0.05)
         la = self.launcher
         la.bus.subscribe_messages("controller/cmd_vel", self._on_cmd)
-        t0 = time.monotonic()
+        self._t0 = t0 = time.monotonic()
         handles: dict[str, psutil.Process] = {}
         while not self._done.wait(self.every):
-            row: dict[str, Any] = {"t": time.monotonic() - t0, "phase": self.state.phase}
+            row: dict[str, Any] = {
+                "t": time.monotonic() - t0,
+                "phase": self.state.phase,
+                "goal": self.goal_index,
+            }
             for name in PROCS:
                 st = la.procs.get(name)
                 if st is None or st.popen.poll() is not None:
@@ -78,7 +293,9 @@ class SoakRun(SilRun):
                 except psutil.Error:
                     pass
             row["frames"] = la.counter("camera", "frames")
-            row["dropped"] = la.counter("camera", "dropped")
+            row["dropped"] = la.counter("camera", "dropped")  # frames the camera could not deliver
+            row["vis_dropped"] = la.counter("vision", "frames_dropped")  # replaced before vision got to them
+            row["log_parts"] = la.counter("recorder", "parts", 1.0)
             with self._lock2:
                 ts, self._cmd_times = self._cmd_times, self._cmd_times[-1:]
             dts = [(b - a) * 1e-9 for a, b in zip(ts, ts[1:], strict=False)]
@@ -89,17 +306,25 @@ class SoakRun(SilRun):
             self.samples.append(row)
             if self.say is not None:
                 mem = " ".join(f"{n[:4]} {row.get(n + '.rss_mb', float('nan')):.0f}" for n in PROCS)
-                self.say(f"[{row['t']:7.0f} s] {row['phase']:<6} RSS MB: {mem}; cmd {row['cmd_hz']:.1f} Hz "
-                         f"(p99 {row['cmd_dt_p99_ms']:.0f} ms); dropped {row['dropped']:.0f}")
+                self.say(
+                    f"[{row['t']:7.0f} s] goal {row['goal']} {row['phase']:<6} RSS MB: {mem}; "
+                    f"cmd {row['cmd_hz']:.1f} Hz (p99 {row['cmd_dt_p99_ms']:.0f} ms); dropped: camera "
+                    f"{row['dropped']:.0f}, vision {row['vis_dropped']:.0f}; log part {row['log_parts']:.0f}"
+                )
 
     def run(self) -> dict[str, Any]:
-        th = threading.Thread(target=self._sample_loop, daemon=True)
-        th.start()
+        threads = [
+            threading.Thread(target=self._sample_loop, daemon=True),
+            threading.Thread(target=self._goals_loop, daemon=True),
+        ]
+        for th in threads:
+            th.start()
         try:
             return super().run()
         finally:
             self._done.set()
-            th.join(2.0)
+            for th in threads:
+                th.join(2.0)
 
 
 def growth(samples: list[dict[str, Any]], key: str, warmup: float) -> tuple[float, float, float] | None:
@@ -111,40 +336,140 @@ def growth(samples: list[dict[str, Any]], key: str, warmup: float) -> tuple[floa
     return a, b, (b - a) / a * 100.0 if a else float("nan")
 
 
-def report(samples: list[dict[str, Any]], warmup: float, summary: dict[str, Any]) -> str:
+def goals_table(goals: list[dict[str, Any]]) -> str:
+    if not goals:
+        return "no goal completed"
+    head = ["goal", "start", "x y θ", "t start s", "time s", "path m", "pos err mm", "head err °", "reached"]
+    rows = [head]
+    for g in goals:
+        x, y, th = g["start"]
+        rows.append(
+            [
+                str(g["goal"]),
+                g["start_name"],
+                f"{x:+.2f} {y:+.2f} {th:+.2f}",
+                f"{g['t_start']:.0f}",
+                f"{g['time_s']:.1f}" if g["done"] else "-",
+                f"{g['path_m']:.2f}",
+                f"{g['pos_err_m'] * 1e3:.1f}",
+                f"{g['head_err_deg']:.2f}",
+                "yes" if g["reached"] else "NO",
+            ]
+        )
+    w = [max(len(r[i]) for r in rows) for i in range(len(head))]
+    lines = ["  ".join(c.rjust(x) for c, x in zip(r, w, strict=True)) for r in rows]
+    n_ok = sum(g["reached"] for g in goals)
+    errs = [g["pos_err_m"] * 1e3 for g in goals if g["done"]]
+    hds = [g["head_err_deg"] for g in goals if g["done"]]
+    lines.append(
+        f"goals: {len(goals)}, reached {n_ok} (2 cm, 1°)"
+        + (
+            f"; position error median {statistics.median(errs):.1f} mm, max {max(errs):.1f} mm; "
+            f"heading error median {statistics.median(hds):.2f}°, max {max(hds):.2f}°"
+            if errs
+            else ""
+        )
+    )
+    return "\n".join(lines)
+
+
+def report(samples: list[dict[str, Any]], warmup: float, goals: list[dict[str, Any]]) -> str:
     lines = []
-    head = ["t s", "phase", *(f"{n} MB" for n in PROCS), "fds tot", "cmd Hz", "p99 ms", "std ms", "dropped"]
+    head = [
+        "t s",
+        "goal",
+        "phase",
+        *(f"{n} MB" for n in PROCS),
+        "fds tot",
+        "cmd Hz",
+        "p99 ms",
+        "std ms",
+        "cam drop",
+        "vis drop",
+    ]
     rows = [head]
     step = max(1, len(samples) // 15)
     for s in samples[::step] + ([samples[-1]] if samples and (len(samples) - 1) % step else []):
-        mem = [f"{s.get(n + '.rss_mb', float('nan')):.0f}" for n in PROCS]
+        mem = [f"{s.get(n + '.rss_mb', float('nan')):.1f}" for n in PROCS]
         fds = str(sum(int(s.get(n + ".fds", 0)) for n in PROCS))
-        rows.append([f"{s['t']:.0f}", str(s["phase"]), *mem, fds, f"{s['cmd_hz']:.1f}",
-                     f"{s['cmd_dt_p99_ms']:.0f}", f"{s['cmd_dt_std_ms']:.1f}", f"{s['dropped']:.0f}"])
+        rows.append(
+            [
+                f"{s['t']:.0f}",
+                str(s.get("goal", "-")),
+                str(s["phase"]),
+                *mem,
+                fds,
+                f"{s['cmd_hz']:.1f}",
+                f"{s['cmd_dt_p99_ms']:.0f}",
+                f"{s['cmd_dt_std_ms']:.1f}",
+                f"{s['dropped']:.0f}",
+                f"{s.get('vis_dropped', 0):.0f}",
+            ]
+        )
     w = [max(len(r[i]) for r in rows) for i in range(len(head))]
     lines += ["  ".join(c.rjust(x) for c, x in zip(r, w, strict=True)) for r in rows]
     lines.append("")
     lines.append(f"growth from t = {warmup:.0f} s (end of warm-up) to the end:")
-    lines.append(f"{'process':<11} {'RSS MB':>15} {'RSS %':>7} {'fds':>9} {'threads':>9}")
+    lines.append(f"{'process':<11} {'RSS MB':>15} {'RSS %':>7} {'max MB':>7} {'fds':>9} {'threads':>9}")
     for n in PROCS:
         g = growth(samples, f"{n}.rss_mb", warmup)
         f = growth(samples, f"{n}.fds", warmup)
         t = growth(samples, f"{n}.threads", warmup)
-        if g is None:
+        if g is None or f is None or t is None:
             continue
-        lines.append(f"{n:<11} {g[0]:6.1f} -> {g[1]:6.1f} {g[2]:+6.1f}% {f[0]:3.0f} -> {f[1]:3.0f} "
-                     f"{t[0]:3.0f} -> {t[1]:3.0f}")
+        peak = max(s[f"{n}.rss_mb"] for s in samples if f"{n}.rss_mb" in s and s["t"] >= warmup)
+        lines.append(
+            f"{n:<11} {g[0]:6.1f} -> {g[1]:6.1f} {g[2]:+6.1f}% {peak:7.1f} {f[0]:3.0f} -> {f[1]:3.0f} "
+            f"{t[0]:3.0f} -> {t[1]:3.0f}"
+        )
     fr = [s["frames"] for s in samples]
     dr = [s["dropped"] for s in samples]
+    vd = [s.get("vis_dropped", 0) for s in samples]
     if fr:
-        pct = 100 * dr[-1] / max(fr[-1], 1)
-        lines.append(f"frames rendered {fr[-1]:.0f}, dropped {dr[-1]:.0f} ({pct:.2f} %)")
-    lines.append(f"run: outcome {summary.get('outcome')}, reached {summary.get('reached')}, "
-                 f"final error {summary.get('final_position_error_m', float('nan')):.3f} m")
+        n = max(fr[-1], 1)
+        lines.append(
+            f"frames rendered {fr[-1]:.0f}; dropped by the camera {dr[-1]:.0f} ({100 * dr[-1] / n:.2f} %), "
+            f"by vision (a newer frame came first) {vd[-1]:.0f} ({100 * vd[-1] / n:.2f} %)"
+        )
+    hz = [s["cmd_hz"] for s in samples if s["t"] >= warmup and math.isfinite(s["cmd_hz"])]
+    p99 = [s["cmd_dt_p99_ms"] for s in samples if s["t"] >= warmup and math.isfinite(s["cmd_dt_p99_ms"])]
+    if hz and p99:
+        lines.append(
+            f"command rate {min(hz):.1f}-{max(hz):.1f} Hz per window, interval p99 {min(p99):.0f}-"
+            f"{max(p99):.0f} ms"
+        )
+    lines.append("")
+    lines.append(goals_table(goals))
     return "\n".join(lines)
 
 
-def plot(samples: list[dict[str, Any]], path: str) -> None:
+def check_log(path: str) -> str:
+    """Stream the whole log back (every part): parts, messages, MB, whether it ends with its footer."""
+    from mcap.records import Footer
+    from mcap.records import Message as McapMessage
+
+    from omniservo.recorder import LogReader
+
+    t = time.monotonic()
+    reader = LogReader(path)
+    n, footer, err = 0, False, ""
+    try:
+        for rec in reader.records():
+            if isinstance(rec, McapMessage):
+                n += 1
+            elif isinstance(rec, Footer):
+                footer = True
+    except Exception as e:  # a truncated tail: say so
+        err = f" ({type(e).__name__}: {e})"
+    mb = sum(p.stat().st_size for p in reader.parts) / 1e6
+    return (
+        f"log: {len(reader.parts)} part(s), {n} messages, {mb:.0f} MB, "
+        f"{'complete' if footer and not err else 'TRUNCATED' + err}, "
+        f"read back in {time.monotonic() - t:.0f} s"
+    )
+
+
+def plot(samples: list[dict[str, Any]], goals: list[dict[str, Any]], path: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -159,37 +484,197 @@ def plot(samples: list[dict[str, Any]], path: str) -> None:
     a.grid(alpha=0.3)
     b.plot(t, [s["cmd_dt_p50_ms"] for s in samples], label="cmd interval p50")
     b.plot(t, [s["cmd_dt_p99_ms"] for s in samples], label="cmd interval p99")
+    for g in goals:
+        for ax in (a, b):
+            ax.axvline(g["t_start"] / 60, color="0.8", lw=0.6, zorder=0)
     b.set_ylabel("ms")
-    b.set_xlabel("minutes since the processes started")
+    b.set_xlabel("minutes since the processes started (grey: a goal starts)")
     b.legend(fontsize=8)
     b.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
 
 
+# ----------------------------------------------------------------------------------------------------
+# --writer: the recorder's log writer alone, accelerated, under tracemalloc
+# ----------------------------------------------------------------------------------------------------
+
+#: topic: (type, Hz, payload bytes) of a SIL run at the goal (Pioneer, 640x480 JPEG frames at 15 Hz)
+WRITER_RATES: dict[str, tuple[str, int, int]] = {
+    "camera/image": ("Frame", 15, 75_000),
+    "vision/measurement": ("EpipolarMeasurement", 15, 4_700),
+    "controller/cmd_vel": ("VelocityCommand", 15, 76),
+    "controller/state": ("ControllerState", 15, 115),
+    "base/odom": ("Odometry", 10, 724),
+    "base/status": ("BaseStatus", 15, 136),
+    "sim/ground_truth": ("GroundTruth", 100, 92),
+    **{f"heartbeat/{n}": ("Heartbeat", 5, 200) for n in PROCS},
+    "log": ("Log", 1, 107),
+}
+
+
+def writer_soak(minutes: float, split_minutes: float, out: Path, frame_bytes: int, say=print) -> list[dict]:
+    """The soak's messages through :class:`McapLogWriter` as fast as it can (``log_time`` advancing as in
+    the run, a chunk closed every simulated second as the recorder's flush period does), with tracemalloc;
+    prints a line per simulated minute and the allocation sites that grew after the second minute."""
+    import gc
+    import tracemalloc
+
+    from omniservo.recorder import McapLogWriter
+
+    rates = dict(WRITER_RATES)
+    rates["camera/image"] = ("Frame", 15, frame_bytes)
+    tracemalloc.start(10)
+    w = McapLogWriter(out, flush_period=math.inf, split_s=split_minutes * 60.0)
+    payloads = {t: os.urandom(n) for t, (_, _, n) in rates.items()}
+    seqs = dict.fromkeys(rates, 0)
+    proc = psutil.Process()
+    t0 = M.now_ns()
+    tick = 10_000_000  # 10 ms
+    rows, snap2 = [], None
+    wall = time.monotonic()
+    for k in range(int(minutes * 6000)):
+        now = t0 + k * tick
+        for topic, (tname, hz, _) in rates.items():
+            if k % (100 // hz) == 0:
+                w.write(topic, payloads[topic], tname, seqs[topic], now, now)
+                seqs[topic] += 1
+        if k % 100 == 99:
+            w.maybe_flush(force=True)
+        if k % 6000 == 5999:
+            gc.collect()
+            m = (k + 1) // 6000
+            row = {
+                "minute": m,
+                "traced_mb": tracemalloc.get_traced_memory()[0] / 1e6,
+                "rss_mb": proc.memory_info().rss / 1e6,
+                "parts": len(w.parts),
+                "log_mb": sum(p.stat().st_size for p in w.parts[:-1]) / 1e6 + w._file.tell() / 1e6,
+            }
+            rows.append(row)
+            say(
+                f"{m:4d} min of log: Python heap {row['traced_mb']:6.3f} MB, RSS {row['rss_mb']:6.1f} MB, "
+                f"{row['parts']} part(s), {row['log_mb']:7.0f} MB written"
+            )
+            if m == 2:
+                snap2 = tracemalloc.take_snapshot()
+    snap = tracemalloc.take_snapshot()
+    w.close()
+    say(f"{minutes:g} simulated minutes in {time.monotonic() - wall:.0f} s")
+    if snap2 is not None and len(rows) > 2:
+        per_min = (rows[-1]["traced_mb"] - rows[1]["traced_mb"]) / (len(rows) - 2)
+        say(
+            f"Python heap growth after minute 2: {per_min * 1e3:+.1f} kB per minute of log; "
+            "the sites that grew:"
+        )
+        for st in snap.compare_to(snap2, "lineno")[:6]:
+            fr = st.traceback[0]
+            say(
+                f"  {st.size_diff / 1e3:+9.1f} kB {st.count_diff:+7d} blocks  "
+                f"{Path(fr.filename).parent.name}/{Path(fr.filename).name}:{fr.lineno}"
+            )
+    for p in w.parts:
+        p.unlink()
+    tracemalloc.stop()
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--minutes", type=float, default=30.0, help="minutes held at the goal after it (30)")
+    ap.add_argument("--minutes", type=float, default=30.0, help="minutes of repeated goals (30)")
     ap.add_argument("--every", type=float, default=10.0, help="s between samples (10)")
     ap.add_argument("--warmup", type=float, default=120.0, help="s excluded from the growth figures (120)")
+    ap.add_argument("--hold", type=float, default=5.0, help="s held at the goal before the next start (5)")
+    ap.add_argument(
+        "--goal-timeout",
+        type=float,
+        default=120.0,
+        help="s a goal may take before the soak goes on to the next start (120)",
+    )
+    ap.add_argument("--goals", type=int, default=0, help="stop after this many goals (0: after --minutes)")
+    ap.add_argument(
+        "--starts",
+        default=",".join(STARTS),
+        help=f"scenario names whose starts the soak goes round ({','.join(STARTS)})",
+    )
+    ap.add_argument(
+        "--split-minutes",
+        type=float,
+        default=None,
+        help="the recorder's log parts, minutes (default: the recorder's; 0: one file)",
+    )
     ap.add_argument("--base", choices=("pioneer", "mavlink"), default="pioneer")
     ap.add_argument("--out", default="runs/soak", help="run folder (runs/soak)")
-    ap.add_argument("--json", help="write the samples to this JSON file")
+    ap.add_argument("--json", help="write the samples and goals to this JSON file")
     ap.add_argument("--plot", help="write a PNG of memory and command intervals over time")
+    ap.add_argument(
+        "--writer",
+        action="store_true",
+        help="only the recorder's log writer, accelerated, under tracemalloc (see above)",
+    )
+    ap.add_argument("--frame-kb", type=float, default=75.0, help="--writer: frame size, kB (75)")
     a = ap.parse_args(argv)
-    opts = SilOptions(base=a.base, out_dir=a.out, report=False, timeout=600.0 + a.minutes * 60.0,
-                      settle_s=a.minutes * 60.0)
-    run = SoakRun(opts, a.every, say=lambda line: print(line, flush=True))
+    if a.writer:
+        from omniservo.recorder import SPLIT_S
+
+        split = SPLIT_S / 60.0 if a.split_minutes is None else a.split_minutes
+        out = Path(a.out)
+        out.mkdir(parents=True, exist_ok=True)
+        print(
+            f"log writer alone: {a.minutes:g} min of the soak's messages, "
+            f"parts of {split:g} min (0: one file)"
+        )
+        rows = writer_soak(a.minutes, split, out / "writer.mcap", int(a.frame_kb * 1000))
+        if a.json:
+            Path(a.json).write_text(json.dumps({"writer": rows}, indent=1))
+        return 0
+    names = [n.strip() for n in a.starts.split(",") if n.strip()]
+    starts = load_starts(names, "paper_section6")
+    opts = SilOptions(
+        base=a.base,
+        out_dir=a.out,
+        report=False,
+        start=starts[0][1],
+        timeout=a.minutes * 60.0 + a.goal_timeout + 600.0,
+        settle_s=0.0,
+    )
+    run = SoakRun(
+        opts,
+        a.every,
+        starts,
+        a.minutes,
+        hold=a.hold,
+        goal_timeout=a.goal_timeout,
+        max_goals=a.goals,
+        split_minutes=a.split_minutes,
+        say=lambda line: print(line, flush=True),
+    )
+    print(
+        f"soak: {a.minutes:g} min of repeated goals from {', '.join(names)}; run folder {run.out}", flush=True
+    )
     summary = run.run()
     print()
-    print(report(run.samples, a.warmup, summary))
+    print(report(run.samples, a.warmup, run.goals))
+    if summary.get("failure"):
+        f = summary["failure"]
+        print(f"FAILED: process {f['process']!r} {f['reason']}")
+    else:
+        print(f"run: {summary.get('outcome')}")
+    log = check_log(summary["log"])
+    print(log)
     if a.json:
-        Path(a.json).write_text(json.dumps({"samples": run.samples, "summary": summary}, indent=1,
-                                           default=str))
+        Path(a.json).write_text(
+            json.dumps(
+                {"samples": run.samples, "goals": run.goals, "log": log, "summary": summary},
+                indent=1,
+                default=str,
+            )
+        )
     if a.plot:
-        plot(run.samples, a.plot)
+        plot(run.samples, run.goals, a.plot)
         print(f"plot: {a.plot}")
-    return 0
+    ok = summary.get("failure") is None and bool(run.goals) and all(g["reached"] for g in run.goals)
+    return 0 if ok else 1
 
 
 if __name__ == "__main__":

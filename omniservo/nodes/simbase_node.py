@@ -8,6 +8,13 @@ the vision, controller or driver processes except through the camera node's imag
 ``--pioneer-link PATH``: the fake Pioneer serves a pty and makes PATH a symlink to its slave device (the
 driver opens PATH like /dev/ttyUSB0). ``--udp-port P``: the fake rover listens on UDP 127.0.0.1:P (the
 driver uses ``udpout:127.0.0.1:P``).
+
+``sim/teleport`` (:class:`~omniservo.messages.SimTeleport`) puts the robot at a new true pose, the
+simulator's equivalent of carrying it to a new start (a soak's next goal in the same processes): the
+wheels do not turn, so the encoders and the odometry the base reports do not move: the driver sees
+nothing of it. A pose that is not free floor at least ``TELEPORT_MARGIN`` from the walls
+and objects, a non-finite one, or a request stamped more than ``REQUEST_MAX_AGE_S`` away from this
+process's clock is refused with a log line; the ``teleports`` counter counts the accepted ones.
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ from omniservo import messages as M
 from omniservo.nodes._node import Node, main_guard, parser
 
 NAME = "simbase"
+TELEPORT_MARGIN = 0.3  #: m, free floor a teleport needs around the robot (as a scenario's start)
 
 
 def build_parser():
@@ -59,6 +67,18 @@ def run(args) -> int:
         faults = load_yaml("--faults", text=args.faults)
     node = Node(NAME, args)
     log = node.log
+    teleports: list[M.SimTeleport] = []
+
+    def on_teleport(_topic: str, msg: M.Message) -> None:
+        if isinstance(msg, M.SimTeleport):
+            with world.lock:
+                teleports.append(msg)
+
+    node.bus.subscribe_messages("sim/teleport", on_teleport)
+    from sim_hw.scene import Scene
+
+    floor = Scene.from_config(sc.scene_config, source=f"{sc.source}: scene", textures=False)
+    accepted = 0
     if args.base == "pioneer":
         from sim_hw.fake_pioneer import FakePioneer
 
@@ -94,6 +114,22 @@ def run(args) -> int:
         next_t = time.monotonic()
         node.heartbeat("running", force=True)
         while not node.stop.is_set():
+            if teleports:
+                with world.lock:
+                    asked, teleports[:] = list(teleports), []
+                for req in asked:
+                    why = teleport(world, floor, req, M.now_ns())
+                    who = req.source or "?"
+                    if why:
+                        log(f"teleport from {who} to ({req.x:+.3f}, {req.y:+.3f}, {req.theta:+.3f}) refused: "
+                            f"{why}", level=30)
+                    else:
+                        accepted += 1
+                        log(f"teleport from {who}" + (f" ({req.reason})" if req.reason else "")
+                            + f": true pose now ({req.x:+.3f}, {req.y:+.3f}, {req.theta:+.3f}); odometry "
+                            "unchanged")
+                        last = None  # not a path travelled
+                node.counters.update(teleports=accepted)
             with world.lock:
                 x, y, th = world.true_pose
                 v, w = world.true_velocity
@@ -129,6 +165,20 @@ def run(args) -> int:
         fake.stop()
         node.close()
     return 0
+
+
+def teleport(world, floor, req: M.SimTeleport, now: int) -> str:
+    """Put the world's robot at the requested pose; "" when done, else why it was refused."""
+    age = M.request_age_s(req, now)
+    if abs(age) > M.REQUEST_MAX_AGE_S:
+        return f"stamped {age:+.1f} s from now (more than {M.REQUEST_MAX_AGE_S:g} s)"
+    if not all(math.isfinite(v) for v in (req.x, req.y, req.theta)):
+        return "the pose is not finite"
+    if not floor.contains_free(req.x, req.y, TELEPORT_MARGIN):
+        return f"not free floor at least {TELEPORT_MARGIN} m from the walls and objects"
+    with world.lock:
+        world.set_true_pose(req.x, req.y, req.theta)
+    return ""
 
 
 def main(argv=None) -> int:
