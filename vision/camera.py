@@ -458,6 +458,34 @@ def _from_kalibr(path: Path, d: dict, camera: str | None) -> UnifiedCamera:
                          width=w, height=h)
 
 
+def _opencv_matrix(node: Any, path: Path, key: str) -> np.ndarray:
+    """An ``!!opencv-matrix`` node (``rows``, ``cols``, ``dt``, ``data``), read value by value.
+
+    Not ``FileNode.mat()``: OpenCV 5.1's writes past its buffer when ``cols`` is missing (heap
+    corruption, then an abort of the process), so the shape is checked here before any value is read.
+    """
+    if not node.isMap():
+        raise CalibrationError(f"{path}: field {key!r}: expected an OpenCV matrix (rows, cols, dt, data)")
+    rows, cols, dt, data = (node.getNode(n) for n in ("rows", "cols", "dt", "data"))
+    single = data.isReal() or data.isInt()  # XML writes a 1 x 1 matrix's data as a bare number
+    if not (rows.isInt() and cols.isInt() and dt.isString() and (data.isSeq() or single)):
+        raise CalibrationError(f"{path}: field {key!r}: expected an OpenCV matrix with integer 'rows' and "
+                               "'cols', a 'dt' and a 'data' list")
+    r, c, n = int(rows.real()), int(cols.real()), 1 if single else data.size()
+    code = dt.string()
+    channels = int(code[:-1]) if code[:-1].isdigit() else 1
+    if r < 0 or c < 0 or r * c * channels != n:
+        raise CalibrationError(f"{path}: field {key!r}: rows x cols ({r} x {c}, {channels} channel(s)) "
+                               f"does not match the {n} values of 'data'")
+    values = []
+    for i in range(n):
+        v = data if single else data.at(i)
+        if not (v.isReal() or v.isInt()):
+            raise CalibrationError(f"{path}: field {key!r}: data[{i}] is not a number")
+        values.append(v.real())
+    return np.array(values, dtype=np.float64).reshape(r, c * channels)
+
+
 def _from_opencv(path: Path) -> UnifiedCamera:
     import cv2
 
@@ -478,9 +506,7 @@ def _from_opencv(path: Path) -> UnifiedCamera:
             if node.isReal() or node.isInt():
                 m = np.array([[node.real()]])
             else:
-                m = node.mat()
-                if m is None:
-                    raise CalibrationError(f"{path}: field {k!r}: expected a matrix")
+                m = _opencv_matrix(node, path, k)
             m = np.asarray(m, dtype=np.float64)
             if shape is not None and m.size != int(np.prod(shape)):
                 raise CalibrationError(f"{path}: field {k!r}: expected {int(np.prod(shape))} values "
