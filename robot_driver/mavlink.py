@@ -464,6 +464,17 @@ class _LinkFile:
         self.link.write(bytes(buf))
 
 
+def _shown(value: Any) -> str:
+    """A configuration value for an error message: short, and never an int too long to print."""
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) > 10**18:
+        return f"an integer of {value.bit_length()} bits"
+    try:
+        text = repr(value)
+    except ValueError:  # holds an int too long to print
+        return f"a {type(value).__name__}"
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 def _said(result: int | None) -> str:
     return "no answer" if result is None else MAV_RESULT_NAMES.get(result, str(result))
 
@@ -571,9 +582,19 @@ class MavlinkBase(Base):
             names = ("max_v", "max_w", "max_acc_v", "max_acc_w")
             try:
                 limits = Limits(**{k: float(lim[k]) for k in names})
-            except (KeyError, TypeError, ValueError) as e:
+            except (KeyError, TypeError, ValueError, OverflowError) as e:
                 raise BaseError(f"{where}: limits needs {', '.join(names)} (SI units): {e!r}") from None
+            if not all(math.isfinite(v) and v > 0 for v in (limits.max_v, limits.max_w, limits.max_acc_v,
+                                                              limits.max_acc_w)):
+                raise BaseError(f"{where}: limits {', '.join(names)} must be finite and > 0, got {limits}")
         sig = config.get("signing") or {}
+        if not isinstance(sig, Mapping):
+            raise BaseError(f"{where}: field 'signing' must be a mapping (key_file, key_env), "
+                            f"got {_shown(sig)}")
+        for name in ("key_file", "key_env"):
+            v = sig.get(name)
+            if v is not None and (not isinstance(v, str) or "\0" in v):
+                raise BaseError(f"{where}: field 'signing.{name}' must be text without NUL, got {_shown(v)}")
         key_file = sig.get("key_file")
         if key_file and not Path(key_file).expanduser().is_absolute():
             key_file = folder / key_file
@@ -581,6 +602,8 @@ class MavlinkBase(Base):
         url = port or config.get("url")
         if not url:
             raise BaseError(f"{where}: no link URL (set url: or pass a port)")
+        if not isinstance(url, str):
+            raise BaseError(f"{where}: field 'url' must be text (a link URL), got {_shown(url)}")
         keys = (
             "system_id",
             "component_id",
@@ -593,8 +616,16 @@ class MavlinkBase(Base):
             "ack_timeout",
         )
         opts = {k: config[k] for k in keys if k in config}
-        baud = int(baud or config.get("baud", 115200))
-        return cls(str(url), baud=baud, limits=limits, signing_key=key, **opts)
+        for k, v in opts.items():
+            if k.endswith("_id"):
+                if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 255:
+                    raise BaseError(f"{where}: field {k!r} must be an integer in 0..255, got {_shown(v)}")
+            elif isinstance(v, bool) or not isinstance(v, int | float) or not 0 < v < math.inf:
+                raise BaseError(f"{where}: field {k!r} must be a finite number > 0, got {_shown(v)}")
+        baud = baud or config.get("baud", 115200)
+        if isinstance(baud, bool) or not isinstance(baud, int) or not 0 < baud <= 100_000_000:
+            raise BaseError(f"{where}: field 'baud' must be a positive integer (bit/s), got {_shown(baud)}")
+        return cls(url, baud=baud, limits=limits, signing_key=key, **opts)
 
     # ---------------------------------------------------------------- state
 

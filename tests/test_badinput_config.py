@@ -14,6 +14,9 @@ from __future__ import annotations
 import ast
 import copy
 import math
+import os
+import subprocess
+import sys
 import tempfile
 import tracemalloc
 from pathlib import Path
@@ -634,3 +637,79 @@ def test_every_yaml_parse_goes_through_the_one_loader():
     imported = {a.name.split(".")[0] for n in ast.walk(loader) if isinstance(n, ast.Import) for a in n.names}
     imported |= {n.module.split(".")[0] for n in ast.walk(loader) if isinstance(n, ast.ImportFrom)}
     assert imported <= {"__future__", "io", "os", "stat", "typing", "yaml"}, imported
+
+
+# ------------------------------------------------------------ found by the fuzzers (tests/fuzz/)
+
+MATRIX_NO_COLS = """%YAML:1.0
+---
+camera_matrix: !!opencv-matrix
+   rows: 3
+   dt: d
+   data: [ 260.5, 0.25, 320.5, 0., 259.5, 240.5, 0., 0., 1. ]
+"""
+
+
+@pytest.mark.parametrize(
+    "text, expect",
+    [
+        (MATRIX_NO_COLS, "field 'camera_matrix': expected an OpenCV matrix with integer 'rows' and 'cols'"),
+        (MATRIX_NO_COLS.replace("rows: 3", "rows: 3\n   c\u00f3ls: 3"), "expected an OpenCV matrix with"),
+        (MATRIX_NO_COLS.replace("rows: 3", "rows: 3\n   cols: 2"),
+         r"rows x cols \(3 x 2, 1 channel\(s\)\) does not match the 9 values of 'data'"),
+        (MATRIX_NO_COLS.replace("rows: 3", "rows: 3\n   cols: 3").replace("0.25", "abc"),
+         r"field 'camera_matrix': data\[1\] is not a number"),
+    ],
+)
+def test_opencv_matrix_of_the_wrong_shape_is_refused_before_opencv_reads_it(text, expect, tmp_path):
+    """OpenCV 5.1's ``FileNode.mat()`` writes past its buffer for a matrix without ``cols``: the heap
+    is corrupted and the process aborts some loads later. The loader checks the shape first."""
+    p = write_text(tmp_path, "omni.yaml", text)
+    with pytest.raises(CalibrationError, match=expect):
+        load_calibration(p)
+    # the same file loaded many times in a real process, with glibc's heap checks on
+    code = (
+        "import sys\nfrom vision.camera import CalibrationError, load_calibration\n"
+        "for _ in range(300):\n"
+        "    try:\n        load_calibration(sys.argv[1])\n"
+        "    except CalibrationError:\n        pass\n"
+        "print('done')\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code, str(p)], capture_output=True, text=True, timeout=120,
+                       env={**os.environ, "MALLOC_CHECK_": "3"})
+    assert r.returncode == 0 and r.stdout.strip() == "done", (r.returncode, r.stderr[-500:])
+
+
+MAVLINK_BASE = (CONFIG / "bases" / "ardurover.yaml").read_text()
+
+
+@pytest.mark.parametrize(
+    "field, value, expect",
+    [
+        ("baud", "fast", "field 'baud' must be a positive integer (bit/s), got 'fast'"),
+        ("baud", 10**400, "field 'baud' must be a positive integer (bit/s), got an integer of 1329 bits"),
+        ("keepalive_period", "0.1", "field 'keepalive_period' must be a finite number > 0, got '0.1'"),
+        ("link_timeout", float("nan"), "field 'link_timeout' must be a finite number > 0, got nan"),
+        ("link_timeout", -1, "field 'link_timeout' must be a finite number > 0, got -1"),
+        ("ack_timeout", float("inf"), "field 'ack_timeout' must be a finite number > 0, got inf"),
+        ("system_id", 300, "field 'system_id' must be an integer in 0..255, got 300"),
+        ("system_id", True, "field 'system_id' must be an integer in 0..255, got True"),
+        ("url", 10**400, "field 'url' must be text (a link URL), got an integer of 1329 bits"),
+        ("signing", 5, "field 'signing' must be a mapping (key_file, key_env), got 5"),
+        ("signing", {"key_env": 7}, "field 'signing.key_env' must be text without NUL, got 7"),
+        ("signing", {"key_file": "a\0b"}, "field 'signing.key_file' must be text without NUL"),
+        ("limits", {"max_v": 10**400, "max_w": 1, "max_acc_v": 1, "max_acc_w": 1}, "limits needs max_v"),
+        ("limits", {"max_v": float("nan"), "max_w": 1, "max_acc_v": 1, "max_acc_w": 1},
+         "must be finite and > 0"),
+    ],
+)
+def test_mavlink_base_fields_of_the_wrong_kind_are_named(field, value, expect, tmp_path):
+    """Found by fuzz_config: ``baud: fast`` escaped as a bare ValueError, a text keepalive as a
+    TypeError, and a NaN ``link_timeout`` was taken (a link that can never be declared lost)."""
+    doc = yaml.safe_load(MAVLINK_BASE)
+    doc[field] = value
+    p = write_yaml(tmp_path, "rover.yaml", doc)
+    with pytest.raises(BaseError) as e:
+        MavlinkBase.from_config(p)
+    assert str(e.value).startswith(f"{p}: ") and expect in str(e.value), str(e.value)
+    assert len(str(e.value)) < 400
