@@ -8,7 +8,17 @@ Scheme (loopback by default, the same code across machines):
   picks), so zenoh's gossip lets peers reach each other directly and data does not hop through the
   launcher; if the launcher goes away the others still talk to each other;
 * every key is ``omniservo/<run_id>/<topic>``: two runs on one machine never see each other's data, even
-  when their sessions are connected.
+  when their sessions are connected;
+* a link that breaks is dialled again (``connect/retry``: first after 0.1 s, then doubling up to 0.5 s,
+  for ever): a peer that restarts on the same endpoint, or a cable or radio link that comes back, is
+  reconnected within about 0.5 s of its return (zenoh's default back-off reaches 4 s, longer than the
+  launcher's heartbeat timeout). Samples published while a link is down are not delivered later.
+
+A node that must reach the bus through one link only (a robot's computer on a radio link, behind a
+firewall) runs as a zenoh **client** of the launcher's session (``--bus-mode client``, ``listen`` unused):
+the launcher's peer routes for its clients, so everything the node sends and receives crosses that one
+link. The fault campaign uses this to cut the driver off the bus with a TCP relay
+(:mod:`sim_hw.tcp_relay`) without touching the driver.
 
 On real hardware across machines, point ``connect`` (and ``listen``) at the other hosts' addresses: no
 code change. Payloads are the CDR bytes of :mod:`omniservo.messages`; seq, stamp and type travel in the
@@ -33,6 +43,13 @@ from omniservo import messages as M
 PREFIX = "omniservo"
 _RUN_ID = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 _TOPIC = re.compile(r"^[A-Za-z0-9_.-]+(/[A-Za-z0-9_.-]+)*$")
+
+MODES = ("peer", "client")
+#: Reconnect back-off of the links this session dials (ms): first retry, cap, growth factor.
+RETRY_INIT_MS = 100
+RETRY_MAX_MS = 500
+RETRY_FACTOR = 2
+REOPEN_TIMEOUT = 5.0  #: s :meth:`Bus.restart` keeps trying to listen on its endpoints again
 
 _log_initialised = False
 #: Topics whose samples may be dropped under congestion (large and only useful when fresh).
@@ -71,15 +88,29 @@ def key(run_id: str, topic: str) -> str:
 
 @dataclass(frozen=True)
 class BusConfig:
-    """Where a session listens and what it connects to (zenoh endpoints, e.g. ``tcp/127.0.0.1:7447``)."""
+    """Where a session listens and what it connects to (zenoh endpoints, e.g. ``tcp/127.0.0.1:7447``).
+
+    ``mode`` "peer" (the default) or "client": a client listens nowhere and reaches the bus only through
+    the sessions in ``connect`` (see the module docstring)."""
 
     run_id: str
     listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
     connect: tuple[str, ...] = ()
+    mode: str = "peer"
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise BusError(f"bus mode {self.mode!r}: expected one of {', '.join(MODES)}")
+        if self.mode == "client":
+            if not self.connect:
+                raise BusError("bus mode 'client' needs at least one endpoint to connect to")
+            object.__setattr__(self, "listen", ())  # a client listens nowhere
 
     def to_args(self) -> list[str]:
         """Command-line arguments that rebuild this config in a child process (see :func:`add_bus_args`)."""
         args = ["--run-id", self.run_id]
+        if self.mode != "peer":
+            args += ["--bus-mode", self.mode]
         for e in self.listen:
             args += ["--listen", e]
         for e in self.connect:
@@ -92,25 +123,44 @@ def add_bus_args(parser) -> None:
     parser.add_argument("--run-id", required=True, help="the run's id (keys are omniservo/<run_id>/...)")
     parser.add_argument("--listen", action="append", default=None, help="zenoh endpoint to listen on")
     parser.add_argument("--connect", action="append", default=None, help="zenoh endpoint to connect to")
+    parser.add_argument(
+        "--bus-mode",
+        choices=MODES,
+        default="peer",
+        help="peer (default: meshed with the other processes) or client (only through --connect)",
+    )
 
 
 def config_from_args(args) -> BusConfig:
+    mode = getattr(args, "bus_mode", "peer") or "peer"
     return BusConfig(
         run_id=args.run_id,
-        listen=tuple(args.listen or ("tcp/127.0.0.1:0",)),
+        listen=() if mode == "client" else tuple(args.listen or ("tcp/127.0.0.1:0",)),
         connect=tuple(args.connect or ()),
+        mode=mode,
     )
 
 
 def _zenoh_config(cfg: BusConfig) -> zenoh.Config:
     conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("mode", json.dumps(cfg.mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
     conf.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
     # Keep trying to reach the launcher's endpoint while it starts, instead of failing at open.
     conf.insert_json5("connect/timeout_ms", "-1")
     conf.insert_json5("connect/exit_on_failure", "false")
+    # ... and after a link breaks, dial again soon (see the module docstring).
+    conf.insert_json5(
+        "connect/retry",
+        json.dumps(
+            {
+                "period_init_ms": RETRY_INIT_MS,
+                "period_max_ms": RETRY_MAX_MS,
+                "period_increase_factor": RETRY_FACTOR,
+            }
+        ),
+    )
     return conf
 
 
@@ -148,17 +198,23 @@ class Bus:
         self.cfg = cfg
         self.run_id = check_run_id(cfg.run_id)
         self._prefix = f"{PREFIX}/{self.run_id}/"
+        self._session = self._open()
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._subscribers: list[zenoh.Subscriber] = []
+        self._handlers: list[tuple[str, Callable[[zenoh.Sample], None]]] = []  #: to declare again
+        self._seq = M.SeqCounter()
+        self._lock = threading.Lock()
+        self._closed = False
+        self._down = False  #: between the two halves of :meth:`restart`
+
+    def _open(self) -> zenoh.Session:
+        cfg = self.cfg
         try:
-            self._session = zenoh.open(_zenoh_config(cfg))
+            return zenoh.open(_zenoh_config(cfg))
         except Exception as e:  # zenoh raises ZError with the reason
             raise BusError(
                 f"cannot open the bus (listen {list(cfg.listen)}, connect {list(cfg.connect)}): {e}"
             ) from e
-        self._publishers: dict[str, zenoh.Publisher] = {}
-        self._subscribers: list[zenoh.Subscriber] = []
-        self._seq = M.SeqCounter()
-        self._lock = threading.Lock()
-        self._closed = False
 
     # -- publishing -----------------------------------------------------------------------------
     def _publisher(self, topic: str) -> zenoh.Publisher:
@@ -190,9 +246,11 @@ class Bus:
 
     def publish_raw(self, topic: str, payload: bytes, seq: int, stamp: int, type_name: str) -> None:
         """Publish bytes as they are (replay: the logged bytes go out unchanged)."""
-        if self._closed:
-            raise BusError(f"bus of run {self.run_id} is closed; cannot publish on {topic!r}")
         with self._lock:
+            if self._closed:
+                raise BusError(f"bus of run {self.run_id} is closed; cannot publish on {topic!r}")
+            if self._down:
+                raise BusError(f"bus of run {self.run_id} is restarting; cannot publish on {topic!r}")
             self._publisher(topic).put(payload, attachment=M.envelope(seq, stamp, type_name))
 
     # -- subscribing ----------------------------------------------------------------------------
@@ -219,7 +277,10 @@ class Bus:
                 )
             )
 
-        self._subscribers.append(self._session.declare_subscriber(expr, handler))
+        with self._lock:
+            self._handlers.append((expr, handler))
+            if not self._down:
+                self._subscribers.append(self._session.declare_subscriber(expr, handler))
 
     def subscribe_messages(self, topic: str, callback: Callable[[str, M.Message], None]) -> None:
         """Like :meth:`subscribe`, decoding each sample; undecodable samples are dropped."""
@@ -236,6 +297,8 @@ class Bus:
     # -- peers ----------------------------------------------------------------------------------
     def peers(self) -> list[str]:
         """The zenoh ids of the peers this session is connected to."""
+        if self._down or self._closed:
+            return []
         return [str(z) for z in self._session.info.peers_zid()]
 
     def wait_for_peers(self, n: int = 1, timeout: float = 10.0) -> bool:
@@ -247,24 +310,76 @@ class Bus:
             time.sleep(0.02)
         return len(self.peers()) >= n
 
-    def close(self) -> None:
-        if self._closed:
-            return
-        self._closed = True
-        for s in self._subscribers:
+    def _detach(self) -> tuple[list[zenoh.Subscriber], list[zenoh.Publisher], zenoh.Session]:
+        """Take the session and what was declared on it (the caller holds the lock)."""
+        subs, pubs = self._subscribers, list(self._publishers.values())
+        self._subscribers, self._publishers = [], {}
+        return subs, pubs, self._session
+
+    @staticmethod
+    def _close_session(subs, pubs, session) -> None:
+        """Undeclare and close, without the lock: a callback still running may be publishing."""
+        for x in (*subs, *pubs):
             try:
-                s.undeclare()
+                x.undeclare()
             except Exception:  # closing anyway
                 pass
-        for p in self._publishers.values():
-            try:
-                p.undeclare()
-            except Exception:
-                pass
         try:
-            self._session.close()
+            session.close()
         except Exception:
             pass
+
+    def restart(self, pause: float = 0.0, timeout: float = REOPEN_TIMEOUT) -> float:
+        """Close this session, wait ``pause`` s, and open it again with the same configuration: the same
+        listen endpoints (so the peers that dial this session find it again on the same port) and every
+        subscription declared again, so callers keep their callbacks. Publishing raises :class:`BusError`
+        while it is down; nothing received meanwhile is delivered. Returns the seconds it was down.
+
+        This is what a restarted bus peer looks like to the others (the fault campaign's "bus peer
+        restarted"); the sequence numbers go on where they were."""
+        with self._lock:
+            if self._closed:
+                raise BusError(f"bus of run {self.run_id} is closed; cannot restart it")
+            if self._down:
+                raise BusError(f"bus of run {self.run_id} is already restarting")
+            self._down = True
+            t0 = time.monotonic()
+            old = self._detach()
+        self._close_session(*old)
+        time.sleep(max(0.0, pause))
+        deadline = time.monotonic() + timeout
+        while True:  # the port may be held for a moment after the close
+            try:
+                session = self._open()
+                break
+            except BusError:
+                if time.monotonic() >= deadline or self._closed:
+                    raise
+                time.sleep(0.05)
+        with self._lock:
+            if self._closed:  # closed from another thread meanwhile
+                self._close_session([], [], session)
+                return time.monotonic() - t0
+            self._session = session
+            for expr, handler in self._handlers:
+                self._subscribers.append(session.declare_subscriber(expr, handler))
+            self._down = False
+        return time.monotonic() - t0
+
+    @property
+    def down(self) -> bool:
+        """True between the close and the reopen of :meth:`restart`."""
+        return self._down
+
+    def close(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            if self._down:  # restart() is between its close and its reopen: nothing open
+                return
+            old = self._detach()
+        self._close_session(*old)
 
     def __enter__(self) -> Bus:
         return self

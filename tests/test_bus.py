@@ -126,3 +126,163 @@ def test_live_view_features_are_image_annotations():
         view._features.log(a)  # the typed channel takes it
     finally:
         view.close()
+
+
+# -- a restarted peer, a cut link -------------------------------------------------------------------
+
+
+def test_bus_config_modes_and_reconnect_settings_round_trip():
+    import argparse
+    import json
+
+    from omniservo.bus import RETRY_MAX_MS, BusConfig, _zenoh_config, add_bus_args, config_from_args
+
+    p = argparse.ArgumentParser()
+    add_bus_args(p)
+    peer = BusConfig(run_id="r", connect=("tcp/127.0.0.1:7000",))
+    client = BusConfig(run_id="r", connect=("tcp/127.0.0.1:7001",), mode="client")
+    assert client.listen == ()  # a client listens nowhere
+    for cfg in (peer, client):
+        assert config_from_args(p.parse_args(cfg.to_args())) == cfg
+    assert "--listen" not in client.to_args() and client.to_args()[2:4] == ["--bus-mode", "client"]
+    zc = _zenoh_config(client)
+    assert json.loads(zc.get_json("mode")) == "client" and json.loads(zc.get_json("listen/endpoints")) == []
+    retry = json.loads(_zenoh_config(peer).get_json("connect/retry"))
+    assert retry["period_max_ms"] == RETRY_MAX_MS <= 1000  # well inside the launcher's heartbeat timeout
+    with pytest.raises(BusError, match="bus mode 'router'"):
+        BusConfig(run_id="r", mode="router")
+    with pytest.raises(BusError, match="needs at least one endpoint"):
+        BusConfig(run_id="r", mode="client")
+
+
+def _stream(bus, topic, stop, period=0.02):
+    def run():
+        while not stop.is_set():
+            bus.send(topic, M.Log, text="tick")
+            time.sleep(period)
+
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    return th
+
+
+def test_a_peer_restarted_on_its_endpoint_is_dialled_again_and_keeps_its_subscriptions(hub):
+    """The session the others dial goes away for 3.5 s and comes back on the same port: the peers keep
+    talking to each other meanwhile (gossip made them direct), dial it again by themselves soon after
+    its return (zenoh's own back-off would take up to 4 s), and its old subscription delivers again."""
+    launcher = hub("rs", listen=True)
+    a, b = hub("rs"), hub("rs")
+    assert a.wait_for_peers(2) and b.wait_for_peers(2) and launcher.wait_for_peers(2)
+    at_launcher, at_b = [], []
+    launcher.subscribe("hb", lambda r: at_launcher.append(time.monotonic()))
+    b.subscribe("hb", lambda r: at_b.append(time.monotonic()))
+    stop = threading.Event()
+    th = _stream(a, "hb", stop)
+    try:
+        assert _wait(lambda: at_launcher and at_b)
+        done = threading.Event()
+        result = {}
+
+        def restart():
+            result["down"] = launcher.restart(pause=3.5)
+            result["back"] = time.monotonic()
+            done.set()
+
+        threading.Thread(target=restart, daemon=True).start()
+        assert _wait(lambda: launcher.down, 2.0)
+        with pytest.raises(BusError, match="restarting"):
+            launcher.send("log", M.Log, text="while down")
+        t_down = time.monotonic()
+        assert done.wait(10.0)
+        assert result["down"] >= 3.5
+        during = [t for t in at_b if t_down < t < result["back"]]
+        assert len(during) > 50, "the peers stopped talking to each other while the launcher was away"
+        assert _wait(lambda: any(t > result["back"] for t in at_launcher), 5.0)
+        first = min(t for t in at_launcher if t > result["back"])
+        assert first - result["back"] < 2.0
+        assert launcher.wait_for_peers(2) and launcher.send("log", M.Log, text="back").seq >= 0
+    finally:
+        stop.set()
+        th.join(2.0)
+
+
+def test_a_client_cut_off_by_its_link_gets_nothing_then_comes_back():
+    """A client reaches the bus through one TCP link (a relay the test owns): while the link is cut it
+    neither gets nor gives anything and publishing does not fail or block; after the link returns both
+    directions flow again without any action by the client."""
+    from omniservo.bus import Bus, BusConfig
+    from sim_hw.tcp_relay import TcpRelay
+
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    launcher = open_bus("cut", listen=[ep])
+    peer = open_bus("cut", connect=[ep])
+    relay = TcpRelay(("127.0.0.1", port))
+    client = Bus(BusConfig(run_id="cut", listen=(), connect=(relay.endpoint,), mode="client"))
+    at_client, at_peer = [], []
+    stop = threading.Event()
+    ths = []
+    try:
+        assert client.wait_for_peers(1) and peer.wait_for_peers(1)
+        client.subscribe("down", lambda r: at_client.append(time.monotonic()))
+        peer.subscribe("up", lambda r: at_peer.append(time.monotonic()))
+        time.sleep(0.3)
+        ths = [_stream(peer, "down", stop), _stream(client, "up", stop)]
+        assert _wait(lambda: at_client and at_peer)
+        assert relay.accepted == 1  # everything the client does crosses that one link
+        relay.cut()
+        t_cut = time.monotonic()
+        n_client, n_peer = len(at_client), len(at_peer)
+        time.sleep(1.5)
+        assert len(at_client) - n_client <= 1 and len(at_peer) - n_peer <= 1  # one may be in flight
+        t_sent = time.monotonic()
+        client.send("up", M.Log, text="into the void")  # neither raises nor blocks
+        assert time.monotonic() - t_sent < 0.5
+        relay.restore()
+        t_back = time.monotonic()
+        assert _wait(lambda: any(t > t_back for t in at_client) and any(t > t_back for t in at_peer), 5.0)
+        assert min(t for t in at_client if t > t_back) - t_back < 2.0
+        assert relay.refused + relay.accepted >= 2 and t_back - t_cut >= 1.5
+    finally:
+        stop.set()
+        for th in ths:
+            th.join(2.0)
+        client.close()
+        peer.close()
+        launcher.close()
+        relay.close()
+
+
+def test_a_stalled_link_delivers_late_in_one_burst():
+    """``stall`` keeps the connection open and moves nothing: what was sent arrives after ``restore``,
+    late (what a radio fade does; the driver refuses a command older than its timeout on arrival)."""
+    import socket
+
+    from sim_hw.tcp_relay import TcpRelay
+
+    srv = socket.create_server(("127.0.0.1", 0))
+    relay = TcpRelay(srv.getsockname()[:2])
+    try:
+        c = socket.create_connection(("127.0.0.1", relay.port), timeout=5)
+        s, _ = srv.accept()
+        s.settimeout(5)
+        c.sendall(b"a")
+        assert s.recv(10) == b"a"
+        relay.stall()
+        time.sleep(0.1)
+        c.sendall(b"bcd")
+        s.settimeout(0.5)
+        with pytest.raises(socket.timeout):
+            s.recv(10)
+        relay.restore()
+        s.settimeout(5)
+        assert s.recv(10) == b"bcd"
+        relay.cut()
+        assert s.recv(10) == b"" and relay.connections == 0
+        c2 = socket.create_connection(("127.0.0.1", relay.port), timeout=5)
+        c2.settimeout(5)
+        assert c2.recv(10) == b""  # refused while cut
+        assert relay.refused == 1
+    finally:
+        relay.close()
+        srv.close()
