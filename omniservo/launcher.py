@@ -7,7 +7,9 @@ stdout and stderr in ``<run_dir>/<name>.log``. The launcher's own bus session li
 
 Supervision (:meth:`Launcher.check`): a process that exits, or whose heartbeat (published from its main
 loop) is older than ``heartbeat_timeout`` s once running, or that does not report running within
-``startup_timeout`` s, is a failure. :meth:`Launcher.stop` stops the **driver first** (SIGTERM: it sends
+``startup_timeout`` s, is a failure. While the launcher's own session is down (:meth:`Launcher.restart_bus`:
+the bus peer the others dial restarts on the same endpoint) no heartbeat can arrive, so heartbeat ages
+count from its return, not across the gap. :meth:`Launcher.stop` stops the **driver first** (SIGTERM: it sends
 zero velocity and closes the base before it exits; SIGKILL after ``term_timeout``), then the other
 processes in reverse start order, the recorder last so the log holds everyone's last words.
 """
@@ -24,7 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from omniservo import messages as M
-from omniservo.bus import Bus, BusConfig, free_port
+from omniservo.bus import Bus, BusConfig, BusError, free_port
 
 DRIVER = "driver"
 RECORDER = "recorder"
@@ -32,11 +34,15 @@ RECORDER = "recorder"
 
 @dataclass
 class ProcSpec:
-    """One process of a run: ``name`` (also its heartbeat name), ``module`` (``omniservo.nodes.x``), args."""
+    """One process of a run: ``name`` (also its heartbeat name), ``module`` (``omniservo.nodes.x``), args.
+
+    ``bus``: this process's bus configuration instead of the default (a peer that dials the launcher's
+    endpoint), e.g. a client that reaches the bus through one link; its run id must be the run's."""
 
     name: str
     module: str
     args: list[str] = field(default_factory=list)
+    bus: BusConfig | None = None
 
 
 @dataclass
@@ -110,10 +116,18 @@ class Launcher:
         self._lock = threading.Lock()
         self.failure: Failure | None = None
         self.stop_log: list[str] = []
+        self.bus_back: float | None = None  #: monotonic, when the session came back from restart_bus
         self.bus.subscribe_messages("heartbeat/**", self._on_heartbeat)
 
     # -- starting -------------------------------------------------------------------------------
-    def node_args(self) -> list[str]:
+    def node_args(self, spec: ProcSpec | None = None) -> list[str]:
+        """The bus arguments of a process: ``spec.bus`` when given, else a peer dialling our endpoint."""
+        if spec is not None and spec.bus is not None:
+            if spec.bus.run_id != self.run_id:
+                raise ValueError(
+                    f"process {spec.name!r}: bus run id {spec.bus.run_id!r} is not the run's {self.run_id!r}"
+                )
+            return spec.bus.to_args()
         return BusConfig(run_id=self.run_id, connect=(self.endpoint,)).to_args()
 
     def start(self, spec: ProcSpec) -> ProcState:
@@ -124,7 +138,7 @@ class Launcher:
         # of them only fights the others (a tall SVD measured 10-20x slower on 2 loaded cores).
         for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
             env.setdefault(var, "1")
-        cmd = [sys.executable, "-m", spec.module, *self.node_args(), *spec.args]
+        cmd = [sys.executable, "-m", spec.module, *self.node_args(spec), *spec.args]
         popen = subprocess.Popen(
             cmd,
             stdout=logf,
@@ -198,27 +212,52 @@ class Launcher:
         )
         return self.failure
 
+    # -- the launcher's own session --------------------------------------------------------------
+    def restart_bus(self, pause: float = 0.0, rejoin_timeout: float = 2.0) -> float:
+        """Close the launcher's bus session, wait ``pause`` s, open it again on the same endpoint (the
+        nodes dial it again by themselves; every subscription is declared again). Supervision does not
+        count the gap: heartbeat ages start again from the return (:attr:`bus_back`). Returns the seconds
+        it was down, once as many peers as before have dialled it again (at most ``rejoin_timeout`` s
+        later), and says so on the bus's log."""
+        peers = len(self.bus.peers())
+        try:
+            down = self.bus.restart(pause)
+        except BusError as e:  # the run cannot be supervised any more: a failure, named
+            self.failure = Failure("launcher", f"could not reopen its bus session: {e}")
+            raise
+        with self._lock:
+            self.bus_back = time.monotonic()
+        self.bus.wait_for_peers(peers, timeout=rejoin_timeout)
+        try:
+            self.bus.send("log", M.Log, level=30, node="launcher",
+                          text=f"bus session restarted on {self.endpoint} (down {down:.2f} s)")
+        except Exception:  # the log line is a courtesy; the restart happened
+            pass
+        return down
+
     # -- supervision ----------------------------------------------------------------------------
     def check(self) -> Failure | None:
         """The first failure seen (a process exited, or its heartbeat stopped), else None."""
         if self.failure is not None:
             return self.failure
         now = time.monotonic()
+        bus_down = self.bus.down
         with self._lock:
             items = list(self.procs.items())
+            back = self.bus_back
         for name, st in items:
             code = st.popen.poll()
             if code is not None and not st.stopped_by_us:
                 self.failure = Failure(name, _describe_exit(code), tail(st.log_path))
                 return self.failure
-            if (
-                st.running
-                and st.last_heartbeat is not None
-                and now - st.last_heartbeat > self.heartbeat_timeout
-            ):
+            seen = st.last_heartbeat
+            if seen is not None and back is not None:
+                seen = max(seen, back)
+            if st.running and seen is not None and not bus_down and now - seen > self.heartbeat_timeout:
                 self.failure = Failure(
                     name,
-                    f"stopped publishing: no heartbeat for {now - st.last_heartbeat:.1f} s",
+                    f"stopped publishing: no heartbeat for {now - seen:.1f} s "
+                    "(the process is alive: hung, or cut off from the bus)",
                     tail(st.log_path),
                 )
                 return self.failure

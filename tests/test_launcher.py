@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import signal
+import threading
 import time
 
 import pytest
@@ -133,3 +134,59 @@ def test_the_recorder_runs_before_anything_that_publishes_starts(tmp_path):
         assert rec.running and ctrl.running
         assert rec.running_at is not None and rec.running_at <= ctrl.started
         la.stop()
+
+
+def test_a_process_can_be_given_its_own_bus_configuration(tmp_path):
+    from omniservo.bus import BusConfig
+
+    with Launcher("launch-client", tmp_path) as la:
+        default = la.node_args(ProcSpec("controller", "omniservo.nodes.controller_node"))
+        assert default[default.index("--connect") + 1] == la.endpoint and "--listen" in default
+        client = BusConfig(run_id="launch-client", listen=(), connect=("tcp/127.0.0.1:9",), mode="client")
+        args = la.node_args(ProcSpec("driver", "omniservo.nodes.driver_node", bus=client))
+        assert args == ["--run-id", "launch-client", "--bus-mode", "client", "--connect", "tcp/127.0.0.1:9"]
+        other = BusConfig(run_id="another-run", connect=(la.endpoint,))
+        with pytest.raises(ValueError, match="another-run"):
+            la.node_args(ProcSpec("driver", "omniservo.nodes.driver_node", bus=other))
+
+
+def test_a_restarted_launcher_session_is_not_taken_for_silent_processes(tmp_path):
+    """The launcher's session (the peer every node dials) is down for 3 s, longer than the heartbeat
+    timeout: no process is reported silent; the nodes dial it again by themselves, their heartbeats
+    arrive on the same endpoint within a second of its return, and a process that really goes silent
+    afterwards is still caught."""
+    with Launcher("launch-rebus", tmp_path, startup_timeout=60, heartbeat_timeout=2.5) as la:
+        for s in _specs(tmp_path):
+            la.start(s)
+        assert la.wait_running() is None
+        endpoint = la.endpoint
+        seen = []
+        done = threading.Event()
+
+        def watch():
+            while not done.is_set():
+                seen.append(la.check())
+                time.sleep(0.05)
+
+        th = threading.Thread(target=watch, daemon=True)
+        th.start()
+        down = la.restart_bus(pause=3.0)
+        t_back = time.monotonic()
+        time.sleep(1.0)
+        done.set()
+        th.join(2.0)
+        assert down >= 3.0 and la.endpoint == endpoint
+        assert all(f is None for f in seen), [f for f in seen if f is not None]
+        for name in ("recorder", "controller"):
+            hb = la.procs[name].last_heartbeat
+            assert hb is not None and hb > t_back, f"{name}: no heartbeat since the session came back"
+        pid = la.procs["controller"].popen.pid
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            failure, _ = _wait_failure(la, 6.0)
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        assert failure is not None and failure.process == "controller"
+        assert "stopped publishing" in failure.reason
+        la.stop(str(failure))
+    assert la.procs["recorder"].popen.returncode == 0
