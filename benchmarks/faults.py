@@ -6,14 +6,16 @@ For every run of every fault:
 * **zero cmd**: time from the fault until the drives are commanded to zero (the fake base's target
   velocity is 0, 0: the stop has been decided, the base decelerates at its own limit);
 * **stopped**: time from the fault until the true speed of both wheels is below 1 cm/s;
-* **bound**: the documented bound on *zero cmd* (0.5 s driver ``cmd_timeout`` for a lost command stream,
-  the base's watchdog for a lost driver, ...), and whether every run kept it;
+* **bound**: the documented bound on *zero cmd* (0.5 s driver ``cmd_timeout`` for a lost command stream
+  or a driver cut off the bus, the base's watchdog for a lost driver, ...), and whether every run kept it;
 * **recovered**: the run still reached the goal after the fault cleared (only for faults that clear;
   a killed process stops the run by design);
 * **log intact**: the MCAP log reads, holds messages before and after the fault (up to the fault when the
   recorder itself is the victim);
 * **limits**: no velocity sent to the base and no true velocity above the base's limits;
-* **others**: processes other than the victim that exited with an error.
+* **others**: processes other than the victim that exited with an error;
+* for the bus faults, also **rejoin** (in the JSON and the progress line): from the bus being back until
+  the launcher heard every process it had lost again.
 
 Usage::
 
@@ -63,7 +65,10 @@ FAKE_TO_MOTION = 1.0
 @dataclass(frozen=True)
 class Fault:
     """One fault of the campaign. ``kind``: none | signal | pause | camera | wire | wire_event | hold |
-    disk_full."""
+    disk_full | bus_restart (the launcher's session, the peer every node dials, closed for ``duration``
+    s and opened again on the same endpoint) | bus_link (process ``link`` reaches the bus through one TCP
+    link, a relay the run owns: ``link_action`` "cut" closes it for ``duration`` s, "stall" holds its
+    bytes for ``duration`` s)."""
 
     name: str
     kind: str
@@ -76,6 +81,8 @@ class Fault:
     bound: float | None = None  #: s, bound on "zero cmd" (or "ctrl zero"); None = the robot need not stop
     bound_text: str = "-"
     bound_on: str = "drive"  #: "drive": the drives' target is zero; "ctrl": the controller commands zero
+    link: str = ""  #: bus_link: the process whose only link to the bus goes through the relay
+    link_action: str = "cut"  #: bus_link: "cut" | "stall"
     clears: bool = False  #: the fault ends and the run is expected to go on to the goal
 
 
@@ -128,6 +135,18 @@ def _faults() -> list[Fault]:
               bound=WATCHDOG["mavlink"] + 0.2, bound_text="guided timeout 3 s"),
         Fault("disk full under the recorder", "disk_full", proc="recorder", bound=None,
               bound_text="launcher stops run"),
+        # The bus peer restarted: the hub every node dials goes away and comes back on its endpoint. The
+        # nodes are meshed (gossip), so commands still reach the driver: no stop is needed, none may
+        # happen, and the run goes on to the goal.
+        Fault("bus peer restarted (launcher 1 s)", "bus_restart", duration=1.0, bound=None,
+              bound_text="no stop: peers meshed", clears=True),
+        # ... and the driver's own link to the bus breaks: no command can reach it, so the driver's
+        # command timeout stops the base; when the link is back the run goes on.
+        Fault("bus peer restarted (driver link cut 1 s)", "bus_link", link="driver", duration=1.0,
+              bound=cmd_bound, bound_text="cmd_timeout 0.5 s", clears=True),
+        Fault("bus peer restarted (driver link stalled 1 s)", "bus_link", link="driver",
+              link_action="stall", duration=1.0, bound=cmd_bound, bound_text="cmd_timeout 0.5 s",
+              clears=True),
     ]
     return out
 
@@ -154,6 +173,11 @@ class FaultRun(SilRun):
         self.ctrl: list[tuple[int, float, float]] = []  #: receive time, u1, u2 the controller asked
         self.fake_log: list[tuple[int, str]] = []
         self.udp_port: int | None = None
+        self.relay = None  #: sim_hw.tcp_relay.TcpRelay of a bus_link fault
+        self.bus_down_s: float | None = None  #: bus_restart: how long the launcher's session was down
+        self.heard: dict[str, list[float]] = {}  #: process -> monotonic times of its heartbeats
+        self.cut_off: list[str] = []  #: bus faults: the processes the launcher could not hear
+        self.back_at: float | None = None  #: bus faults: monotonic, the bus back
         self.error = ""
         self._sub = False
 
@@ -178,6 +202,17 @@ class FaultRun(SilRun):
     def specs(self):
         specs = super().specs()
         f = self.fault
+        if f.kind == "bus_link":
+            from omniservo.bus import BusConfig
+            from sim_hw.tcp_relay import TcpRelay
+
+            la = self.launcher
+            assert la is not None, "specs() of a bus_link fault needs the launcher"
+            self.relay = TcpRelay(("127.0.0.1", la.port))
+            for s in specs:
+                if s.name == f.link:  # a client of the launcher's session, through the relay only
+                    s.bus = BusConfig(run_id=self.run_id, listen=(), connect=(self.relay.endpoint,),
+                                      mode="client")
         for s in specs:
             if s.name == "simbase":
                 if "--udp-port" in s.args:
@@ -219,6 +254,7 @@ class FaultRun(SilRun):
         la.bus.subscribe_messages("base/status", self._on_status)
         la.bus.subscribe_messages("log", self._on_log)
         la.bus.subscribe_messages("controller/cmd_vel", self._on_cmd)
+        la.bus.subscribe_messages("heartbeat/**", self._on_hb)
         while self.first_motion is None:
             if self._finished.is_set():
                 return
@@ -252,9 +288,38 @@ class FaultRun(SilRun):
             size = (self.out / "run.mcap").stat().st_size
             self.fault_ns = M.now_ns()
             psutil.Process(pid).rlimit(psutil.RLIMIT_FSIZE, (size + 4096, size + 4096))
+        elif f.kind == "bus_restart":
+            self.fault_ns = M.now_ns()
+            self.cut_off = list(la.procs)
+            self.bus_down_s = la.restart_bus(pause=f.duration)
+            self.back_at = la.bus_back
+        elif f.kind == "bus_link":
+            assert self.relay is not None
+            self.fault_ns = M.now_ns()
+            if f.link_action == "cut":
+                self.relay.cut()
+            else:
+                self.relay.stall()
+            time.sleep(f.duration)
+            self.cut_off = [f.link]
+            self.back_at = time.monotonic()
+            self.relay.restore()
         if not self.to_goal:
             # end the run once the effect has been seen (the run's clock starts before the first motion)
             self.opts.timeout = time.monotonic() - self.first_motion + self.after
+
+    def _on_hb(self, _t: str, m: M.Message) -> None:
+        self.heard.setdefault(m.node, []).append(time.monotonic())
+
+    def rejoin(self) -> float | None:
+        """s from the bus being back until the launcher's session had heard every process that the fault
+        cut off again (the last of them); None if one was never heard again."""
+        if self.back_at is None:
+            return None
+        firsts = [next((t for t in self.heard.get(n, []) if t > self.back_at), None) for n in self.cut_off]
+        if not firsts or any(t is None for t in firsts):
+            return None
+        return max(firsts) - self.back_at  # type: ignore[type-var, operator]
 
     def run(self) -> dict[str, Any]:
         self._finished = threading.Event()
@@ -266,6 +331,8 @@ class FaultRun(SilRun):
             summary = super().run()
         finally:
             self._finished.set()
+            if self.relay is not None:
+                self.relay.close()
         th.join(2.0)
         return summary
 
@@ -369,6 +436,7 @@ def measure(run: FaultRun, summary: dict[str, Any], limits) -> dict[str, Any]:
             if name != f.proc and rc not in (0, None):
                 others.append(f"{name}({rc})")
     res["others"] = others
+    res["bus_down_s"], res["rejoin_s"] = run.bus_down_s, run.rejoin()
     res["outcome"] = summary.get("outcome", "")
     return res
 
@@ -515,7 +583,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if a.list:
         for f in FAULTS.values():
-            print(f"{f.name:32s} {f.kind:10s} bound {f.bound_text}")
+            print(f"{f.name:44s} {f.kind:11s} bound {f.bound_text}")
         return 0
     names = [n.strip() for n in a.only.split(",")] if a.only else list(FAULTS)
     unknown = [n for n in names if n not in FAULTS]
@@ -537,6 +605,8 @@ def main(argv: list[str] | None = None) -> int:
             r = run_fault(f, out, i, to_goal, a.timeout)
             results[n].append(r)
             note = f"; {r['error']}" if r["error"] else ""
+            if f.kind.startswith("bus"):
+                note = f"; heard again {_fmt(r['rejoin_s'])} s after the bus was back" + note
             print(f"[{k}/{total}, {time.monotonic() - t0:6.0f} s] {n}: run {i + 1}: moving {r['moving']}, "
                   f"zero cmd {_fmt(r['zero_cmd_s'])} s, stopped {_fmt(r['stopped_s'])} s, "
                   f"recovered {r['recovered']}, log intact {r['log_intact']}, limits {r['limits_ok']}, "

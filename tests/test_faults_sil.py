@@ -1,8 +1,11 @@
 """The most important bounds of the fault campaign (``benchmarks/faults.py``), in SIL with the real
 processes: a hung controller (the command stream stops) → zero within the driver's 0.5 s command
 timeout; a hung driver → the base's own 2 s watchdog stops it, not earlier; a stopped camera → zero
-within the measurement age, and motion resumes when frames come back; in every run no velocity above the
-base's limits and no other process failing. (Killed controller and driver: ``test_sil``.)"""
+within the measurement age, and motion resumes when frames come back; the driver cut off the bus for 1 s
+→ zero within the command timeout, and the run goes on to the goal; the bus peer every node dials (the
+launcher's session) restarted → the nodes keep talking to each other, nothing stops, nobody is
+reported dead; in every run no velocity above the base's limits and no other process failing. (Killed
+controller and driver: ``test_sil``.)"""
 
 from __future__ import annotations
 
@@ -15,6 +18,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from benchmarks.faults import FAULTS, FaultRun, base_limits, measure  # noqa: E402
+from omniservo.recorder import read_log  # noqa: E402
 from omniservo.sil import SilOptions  # noqa: E402
 
 pytestmark = [pytest.mark.slow, pytest.mark.sil]
@@ -22,11 +26,13 @@ pytestmark = [pytest.mark.slow, pytest.mark.sil]
 MARGIN = 0.3  #: s, for a loaded machine
 
 
-def run(name: str, tmp_path: Path) -> tuple[FaultRun, dict]:
+def run(name: str, tmp_path: Path, to_goal: bool = False) -> tuple[FaultRun, dict]:
     f = FAULTS[name]
-    r = FaultRun(SilOptions(base=f.base, out_dir=str(tmp_path), report=False), f, after=4.0)
+    r = FaultRun(SilOptions(base=f.base, out_dir=str(tmp_path), report=False, timeout=80.0), f, after=4.0)
+    r.to_goal = to_goal
     summary = r.run()
     res = measure(r, summary, base_limits(f.base))
+    res["summary"] = summary
     assert res["error"] == "", res["error"]
     assert res["moving"], "the robot was not moving when the fault came"
     assert res["limits_ok"], (res["max_u1_sent"], res["max_u2_sent"], res["max_true_v"])
@@ -65,3 +71,38 @@ def test_a_frozen_camera_is_not_taken_for_a_live_one(tmp_path):
     assert res["ctrl_zero_s"] is not None and res["ctrl_zero_s"] <= 0.5 + 0.1 + MARGIN
     t_end = res["fault_ns"] + int(2.0e9)
     assert any(s[0] > t_end and (s[3] != 0.0 or s[4] != 0.0) for s in r.samples)
+
+
+def test_a_driver_cut_off_the_bus_stops_the_base_and_the_run_goes_on_to_the_goal(tmp_path):
+    """The driver's only link to the bus (a TCP relay) is cut for 1 s: no command can reach it, so its
+    0.5 s command timeout zeroes the drives; the link comes back by itself, commands flow again, the
+    launcher never takes the driver for dead, and the robot ends at the goal."""
+    r, res = run("bus peer restarted (driver link cut 1 s)", tmp_path, to_goal=True)
+    assert r.relay is not None and r.relay.accepted >= 2  # the driver did dial it again
+    assert res["zero_cmd_s"] is not None and res["zero_cmd_s"] <= 0.5 + 0.1 + MARGIN
+    assert res["summary"]["failure"] is None, res["summary"]["failure"]
+    assert res["rejoin_s"] is not None
+    t_back = res["fault_ns"] + int(1.0e9)
+    assert any(s[0] > t_back and (s[3] != 0.0 or s[4] != 0.0) for s in r.samples), "no motion after"
+    assert res["recovered"], (res["final_error_m"], res["final_heading_deg"], res["outcome"])
+    log = read_log(tmp_path / "run.mcap")
+    status = log.decoded("base/status")
+    assert status[0].stamp < res["fault_ns"] < status[-1].stamp  # the driver's topics on both sides
+
+
+def test_a_restarted_bus_peer_stops_nothing_and_nobody_is_reported_dead(tmp_path):
+    """The launcher's session, the peer every node dials, is closed for 1 s and opened again on the same
+    endpoint: the nodes (meshed by gossip) go on talking to each other, so the driver gets its commands
+    all along and never times out; the nodes dial the launcher again by themselves and the launcher,
+    which does not count its own gap, reports no process silent."""
+    r, res = run("bus peer restarted (launcher 1 s)", tmp_path)
+    assert res["summary"]["failure"] is None, res["summary"]["failure"]
+    assert r.bus_down_s is not None and r.bus_down_s >= 1.0
+    assert res["rejoin_s"] is not None  # every process heard again on the reopened session
+    t0, t1 = res["fault_ns"], res["fault_ns"] + int(r.bus_down_s * 1e9)
+    log = read_log(tmp_path / "run.mcap")
+    during = [m for m in log.decoded("base/status") if t0 <= m.stamp <= t1]
+    assert len(during) >= 5, "the recorder lost the others' traffic while the launcher was away"
+    got = [m.counter("commands_received") for m in log.decoded("heartbeat/driver") if t0 <= m.stamp <= t1]
+    assert len(got) >= 3 and got[-1] > got[0], "no command reached the driver while the launcher was away"
+    assert any("bus session restarted" in m.text for m in log.decoded("log"))
