@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -142,24 +141,31 @@ def _faults(args: argparse.Namespace):
 
 
 def _serve(fake, args: argparse.Namespace, what: str) -> int:
-    stop = threading.Event()
+    # the handler only sets a flag: an Event.set() there could wait forever for the lock that the main
+    # thread holds inside Event.wait() when the signal lands (Python runs handlers between bytecodes)
+    stopping = [False]
 
     def on_signal(signum, frame):
-        stop.set()
+        stopping[0] = True
+
+    def sleep(seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while not stopping[0] and (left := end - time.monotonic()) > 0:
+            time.sleep(min(left, 0.05))
 
     old = signal.signal(signal.SIGTERM, on_signal)
     fake.start()
     print(f"{what}: serving {fake.where()}", flush=True)
     t0 = time.monotonic()
     try:
-        while not stop.is_set():
+        while not stopping[0]:
             if args.duration is not None and time.monotonic() - t0 >= args.duration:
                 break
             period = args.status_period if args.status_period > 0 else 0.2
             if args.duration is not None:
                 period = max(0.01, min(period, args.duration - (time.monotonic() - t0)))
-            stop.wait(period)
-            if args.status_period > 0:
+            sleep(period)
+            if args.status_period > 0 and not stopping[0]:
                 print(f"[{time.monotonic() - t0:7.1f} s] {fake.status_line()}", flush=True)
     except KeyboardInterrupt:
         pass

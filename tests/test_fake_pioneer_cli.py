@@ -42,3 +42,28 @@ def test_sim_base_pioneer_process_on_a_pty_symlink(tmp_path):
     assert "OPEN" in out and "stopped after" in out
     assert not os.path.lexists(link)  # the symlink is removed on exit
     assert parse_sip  # the client is the one of test_fake_pioneer
+
+
+def test_sim_base_stops_on_sigterm_whenever_it_lands(tmp_path):
+    """SIGTERM while the serving loop waits: the process stops every time (a handler that took a lock
+    the waiting main thread held would hang it until SIGKILL)."""
+    for i in range(6):
+        link = tmp_path / f"ttyT{i}"
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "omniservo", "sim", "base", "pioneer", "--pty", str(link),
+             "--status-period", "0.01"],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        try:
+            t0 = time.monotonic()
+            while not link.is_symlink() and time.monotonic() - t0 < 10:
+                time.sleep(0.02)
+            assert link.is_symlink(), "the fake did not make its symlink"
+            time.sleep(0.05 + 0.013 * i)  # land at different points of the loop
+            proc.send_signal(signal.SIGTERM)
+            out, _ = proc.communicate(timeout=10)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+        assert proc.returncode == 0, out
+        assert "stopped after" in out
