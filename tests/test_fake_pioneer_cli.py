@@ -45,8 +45,8 @@ def test_sim_base_pioneer_process_on_a_pty_symlink(tmp_path):
 
 
 def test_sim_base_stops_on_sigterm_whenever_it_lands(tmp_path):
-    """SIGTERM while the serving loop waits: the process stops every time (a handler that took a lock
-    the waiting main thread held would hang it until SIGKILL)."""
+    """SIGTERM at different points of the serving loop: the process stops cleanly every time (the
+    handler only sets a flag; see tests/test_node_signals.py for the lock it must not take)."""
     for i in range(6):
         link = tmp_path / f"ttyT{i}"
         proc = subprocess.Popen(
