@@ -14,7 +14,9 @@ The refusal is a :class:`RefusedYAMLError`, a :class:`yaml.YAMLError`, so every 
 ``except yaml.YAMLError`` turns it into its own error class; its message names the file, the line and
 column, the field, and what was expected. Integers, floats and dates that do not convert (an integer of
 more than 4300 digits, ``!!float abc``, month 13) become a ``yaml.YAMLError`` at their line too, and bytes
-that are not UTF-8 a ``yaml.YAMLError`` naming their position, instead of a bare ``ValueError``.
+that are not UTF-8 a ``yaml.YAMLError`` naming their position, instead of a bare ``ValueError``. Mapping
+keys must be text (every key in this project is a field name): ``1:``, ``~:``, ``yes:`` or a date as a key
+is a ``yaml.YAMLError`` at its line, not a ``None`` or ``True`` key for a parser to trip over.
 
 It lives in ``robot_driver`` because that is the one pure package the dependency table already lets
 another pure package import, and the module imports only PyYAML and the standard library, so
@@ -39,6 +41,9 @@ MAX_DEPTH = 32
 MAX_NODES = 50_000
 
 _Loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader) if yaml.__with_libyaml__ else yaml.SafeLoader
+_STR = "tag:yaml.org,2002:str"
+_KINDS = {"int": "an integer", "float": "a number", "null": "null", "bool": "a boolean",
+          "timestamp": "a date", "seq": "a list", "map": "a mapping", "binary": "binary data"}
 _NODE_EVENTS = (yaml.ScalarEvent, yaml.SequenceStartEvent, yaml.MappingStartEvent, yaml.AliasEvent)
 
 
@@ -54,7 +59,23 @@ class RefusedYAMLError(yaml.YAMLError):
 
 
 class _Constructor(_Loader):
-    """The safe loader, with conversion failures (``ValueError``) reported at their node."""
+    """The safe loader, with conversion failures (``ValueError``) reported at their node, and mapping
+    keys that are not text refused at theirs."""
+
+    def construct_mapping(self, node, deep=False):
+        if isinstance(node, yaml.MappingNode):
+            self.flatten_mapping(node)  # merged keys are checked too (flattening twice is a no-op)
+            for key_node, _ in node.value:
+                if key_node.tag != _STR:
+                    kind = key_node.tag.rsplit(":", 1)[-1]
+                    shown = f"{_short(key_node.value)} " if isinstance(key_node, yaml.ScalarNode) else ""
+                    raise yaml.constructor.ConstructorError(
+                        None, None,
+                        f"mapping key {shown}is {_KINDS.get(kind, kind)}; expected a text key (a field "
+                        "name; quote it if it is meant as text)",
+                        key_node.start_mark,
+                    )
+        return super().construct_mapping(node, deep)
 
     def construct_object(self, node, deep=False):
         try:

@@ -15,6 +15,7 @@ import ast
 import copy
 import math
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -713,3 +714,37 @@ def test_mavlink_base_fields_of_the_wrong_kind_are_named(field, value, expect, t
         MavlinkBase.from_config(p)
     assert str(e.value).startswith(f"{p}: ") and expect in str(e.value), str(e.value)
     assert len(str(e.value)) < 400
+
+
+@pytest.mark.parametrize("name, load, error", YAML_LOADERS, ids=[x[0] for x in YAML_LOADERS])
+def test_mapping_keys_that_are_not_text_are_refused_at_their_line(name, load, error, tmp_path):
+    """Found by fuzz_config: a launch file ``?`` (a null key) escaped as a TypeError from listing the
+    unknown fields; the scenario, world, scene and fault parsers did the same with keys of two kinds."""
+    p = write_text(tmp_path, "goal.yaml" if name == "goal" else "bad.yaml", "zz: 1\n~: 2\n")
+    with pytest.raises(error) as e:
+        load(p)
+    msg = str(e.value)
+    assert "mapping key '~' is null; expected a text key" in msg and f'in "{p}", line 2, column 1' in msg, msg
+
+
+@pytest.mark.parametrize(
+    "text, expect",
+    [("1: a", "mapping key '1' is an integer"), ("yes: a", "mapping key 'yes' is a boolean"),
+     ("a:\n  2001-01-01: d", "mapping key '2001-01-01' is a date"), ("? [1]\n: 2", "mapping key is a list"),
+     ("a: {b: 1, <<: {1.5: 2}}", "mapping key '1.5' is a number"), ("!!set {1, 2}", "mapping key '1'")],
+)
+def test_the_yaml_loader_wants_text_keys(text, expect):
+    with pytest.raises(yaml.YAMLError, match=re.escape(expect) + ".*expected a text key"):
+        load_yaml("k.yaml", text=text)
+    ok = load_yaml("k.yaml", text="'1': a\nb: {'yes': 1}\n<<: {c: 2}\n")
+    assert ok == {"1": "a", "b": {"yes": 1}, "c": 2}
+
+
+def test_opencv_matrix_type_that_is_not_utf8_is_named(tmp_path):
+    """Found by fuzz_calibration: OpenCV hands back a ``dt`` of non-UTF-8 bytes as a UnicodeDecodeError."""
+    p = tmp_path / "omni.yaml"
+    p.write_bytes(MATRIX_NO_COLS.replace("rows: 3", "rows: 3\n   cols: 3").replace("dt: d", "dt: \xff\xff d")
+                  .encode("latin-1"))
+    expect = f"^{re.escape(str(p))}: field 'camera_matrix': 'dt' is not UTF-8"
+    with pytest.raises(CalibrationError, match=expect):
+        load_calibration(p)

@@ -472,7 +472,10 @@ def _opencv_matrix(node: Any, path: Path, key: str) -> np.ndarray:
         raise CalibrationError(f"{path}: field {key!r}: expected an OpenCV matrix with integer 'rows' and "
                                "'cols', a 'dt' and a 'data' list")
     r, c, n = int(rows.real()), int(cols.real()), 1 if single else data.size()
-    code = dt.string()
+    try:
+        code = dt.string()
+    except UnicodeDecodeError:
+        raise CalibrationError(f"{path}: field {key!r}: 'dt' is not UTF-8 text") from None
     channels = int(code[:-1]) if code[:-1].isdigit() else 1
     if r < 0 or c < 0 or r * c * channels != n:
         raise CalibrationError(f"{path}: field {key!r}: rows x cols ({r} x {c}, {channels} channel(s)) "
