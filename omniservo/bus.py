@@ -200,6 +200,7 @@ class Bus:
         self._prefix = f"{PREFIX}/{self.run_id}/"
         self._session = self._open()
         self._publishers: dict[str, zenoh.Publisher] = {}
+        self._never_block = False
         self._subscribers: list[zenoh.Subscriber] = []
         self._handlers: list[tuple[str, Callable[[zenoh.Sample], None]]] = []  #: to declare again
         self._seq = M.SeqCounter()
@@ -220,11 +221,29 @@ class Bus:
     def _publisher(self, topic: str) -> zenoh.Publisher:
         pub = self._publishers.get(topic)
         if pub is None:
-            # Control topics block rather than drop under a burst; frames drop (a late frame is useless).
-            cc = zenoh.CongestionControl.DROP if topic in _DROP_TOPICS else zenoh.CongestionControl.BLOCK
+            # Control topics block rather than drop under a burst; frames drop (a late frame is useless),
+            # and so does everything a never-blocking process (the driver) publishes
+            drop = self._never_block or topic in _DROP_TOPICS
+            cc = zenoh.CongestionControl.DROP if drop else zenoh.CongestionControl.BLOCK
             pub = self._session.declare_publisher(key(self.run_id, topic), congestion_control=cc)
             self._publishers[topic] = pub
         return pub
+
+    def never_block(self) -> None:
+        """Make every publication of this session drop under congestion instead of waiting.
+
+        For a process whose loop must keep its period whatever the bus does: the driver, whose loop is
+        the one that stops the base. A stalled link then loses the driver's telemetry (odometry, status),
+        never its loop; zenoh drops only when its send queue is full.
+        """
+        with self._lock:
+            self._never_block = True
+            pubs, self._publishers = list(self._publishers.values()), {}
+        for pub in pubs:  # declared again on their next publication, dropping
+            try:
+                pub.undeclare()
+            except Exception:  # noqa: BLE001 - a publisher of a closing session
+                pass
 
     def next_seq(self, topic: str) -> int:
         with self._lock:

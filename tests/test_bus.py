@@ -286,3 +286,24 @@ def test_a_stalled_link_delivers_late_in_one_burst():
     finally:
         relay.close()
         srv.close()
+
+
+def test_never_block_makes_every_publication_drop_under_congestion(hub):
+    """The driver's session: its publications (odometry, status, heartbeat, log) drop when zenoh's send
+    queue is full instead of holding up the loop that stops the base; other sessions keep blocking for
+    control topics and dropping only frames."""
+    import zenoh
+
+    hub("r9", listen=True)
+    drv, other = hub("r9"), hub("r9")
+    assert drv._publisher("base/status").congestion_control == zenoh.CongestionControl.BLOCK
+    drv.never_block()  # publishers declared before are declared again, dropping
+    for topic in ("base/status", "base/odom", "heartbeat/driver", "log"):
+        assert drv._publisher(topic).congestion_control == zenoh.CongestionControl.DROP, topic
+    assert other._publisher("controller/cmd_vel").congestion_control == zenoh.CongestionControl.BLOCK
+    assert other._publisher("camera/image").congestion_control == zenoh.CongestionControl.DROP
+    got = []
+    other.subscribe("base/status", got.append)
+    time.sleep(0.3)
+    drv.send("base/status", M.BaseStatus, protocol="arcos")
+    assert _wait(lambda: len(got) == 1)  # still delivered when the link is free

@@ -77,6 +77,7 @@ def run(args) -> int:
 
     cfg, base = open_base(args.base, args.port, args.baud)
     node = Node(NAME, args)
+    node.bus.never_block()  # a stalled bus link must not hold up the loop that stops the base
     cmd_slot: list[M.VelocityCommand | None] = [None]
     estop_req: list[M.EStop | None] = [None]
     lock = threading.Lock()
