@@ -20,6 +20,7 @@ from typing import Any
 import yaml
 
 from robot_driver.base import Limits
+from robot_driver.config_paths import resolve_config
 from robot_driver.safe_yaml import load_yaml
 
 PROTOCOLS = ("arcos", "mavlink")
@@ -122,8 +123,6 @@ def load_base_config(name_or_path: str | os.PathLike[str]) -> BaseConfig:
 
     Raises :class:`FileNotFoundError` (unknown name) or :class:`ConfigError` naming the file and field.
     """
-    from omniservo.paths import resolve_config
-
     path = resolve_config(name_or_path, "bases")
     try:
         doc = load_yaml(path)

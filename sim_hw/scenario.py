@@ -34,6 +34,7 @@ from typing import Any
 
 import yaml
 
+from robot_driver.config_paths import resolve_config
 from robot_driver.safe_yaml import load_yaml
 
 GOAL_POSE = (0.0, 0.0, math.pi / 2)  #: the paper's q_d (m, m, rad)
@@ -60,26 +61,8 @@ class ScenarioError(ValueError):
     """A scenario file is malformed; the message names the file and the field."""
 
 
-def config_dir() -> Path:
-    """``$OMNISERVO_CONFIG`` if set, else the source tree's ``config/``."""
-    env = os.environ.get("OMNISERVO_CONFIG")
-    return Path(env) if env else Path(__file__).resolve().parent.parent / "config"
-
-
-def resolve(name_or_path: str | os.PathLike[str], kind: str) -> Path:
-    """A file given as a path, or as a name in ``config/<kind>/`` (with or without ``.yaml``)."""
-    p = Path(name_or_path)
-    if p.is_file():
-        return p
-    folder = config_dir() / kind
-    for c in (folder / p.name, folder / f"{p.name}.yaml", folder / f"{p.name}.yml"):
-        if c.is_file():
-            return c
-    known = sorted(f.stem for f in folder.glob("*.yaml")) if folder.is_dir() else []
-    raise FileNotFoundError(
-        f"no {kind} configuration {str(name_or_path)!r}: not a file, and not in {folder}"
-        + (f" (known: {', '.join(known)})" if known else "")
-    )
+#: a file given as a path, or as a name in ``config/<kind>/`` (the project's one resolver)
+resolve = resolve_config
 
 
 _MAX_EXPR = 200  #: longest expression accepted (characters)
