@@ -242,6 +242,10 @@ def parse_signing_key(data: bytes, source: str) -> bytes:
     raise BaseError(f"signing key in {source}: expected 32 raw bytes or 64 hex digits, got {len(data)} bytes")
 
 
+#: the longest signing key file read (64 hex digits with generous white space around them)
+MAX_KEY_FILE_BYTES = 4096
+
+
 def load_signing_key(
     key_file: str | os.PathLike[str] | None = None, key_env: str | None = None
 ) -> bytes | None:
@@ -250,9 +254,13 @@ def load_signing_key(
     if key_file:
         p = Path(key_file).expanduser()
         try:
-            data = p.read_bytes()
+            with open(p, "rb") as f:  # a key is 32 bytes or 64 hex digits: read no further than a little more
+                data = f.read(MAX_KEY_FILE_BYTES + 1)
         except OSError as e:
             raise BaseError(f"signing key file {p}: cannot read ({e.strerror or e})") from None
+        if len(data) > MAX_KEY_FILE_BYTES:
+            raise BaseError(f"signing key file {p}: more than {MAX_KEY_FILE_BYTES} bytes; expected 32 raw "
+                            "bytes or 64 hex digits")
         return parse_signing_key(data, f"file {p}")
     if key_env:
         value = os.environ.get(key_env, "")

@@ -18,6 +18,8 @@ import random
 import select
 import socket
 import struct
+import subprocess
+import sys
 import threading
 import time
 import tty
@@ -1014,6 +1016,30 @@ def test_signing_key_sources_and_errors(tmp_path, monkeypatch) -> None:
         load_signing_key(nothex)
     with pytest.raises(BaseError, match="cannot read"):
         load_signing_key(tmp_path / "missing.key")
+
+
+def test_a_signing_key_file_is_read_no_further_than_a_key_could_be(tmp_path) -> None:
+    """A key file pointing at an endless or huge file (``/dev/zero``, a log) is refused after 4 KiB, not
+    read whole; a key with white space around it is still a key."""
+    padded = tmp_path / "padded.key"
+    padded.write_text("\n" * 100 + KEY.hex() + " \n" * 100)
+    assert load_signing_key(padded) == KEY
+    big = tmp_path / "big.key"
+    with open(big, "wb") as f:
+        f.truncate(1 << 30)  # 1 GiB, sparse
+    with pytest.raises(BaseError, match="more than 4096 bytes") as e:
+        load_signing_key(big)
+    assert str(big) in str(e.value)
+    fifo = tmp_path / "endless"
+    os.mkfifo(fifo)
+    writer = subprocess.Popen([sys.executable, "-c", f"import os; f = open({str(fifo)!r}, 'wb'); "
+                               "[f.write(bytes(65536)) for _ in range(1000)]"], stderr=subprocess.DEVNULL)
+    try:
+        with pytest.raises(BaseError, match="more than 4096 bytes"):
+            load_signing_key(fifo)
+    finally:
+        writer.kill()
+        writer.wait()
 
 
 # ---------------------------------------------------------------------------------------------------
