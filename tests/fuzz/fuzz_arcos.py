@@ -17,8 +17,6 @@ Nothing is sent anywhere: no port is opened. Run through ``tests/fuzz/run.py``, 
 
 from __future__ import annotations
 
-import sys
-
 import atheris
 
 with atheris.instrument_imports(include=["robot_driver"]):
@@ -128,17 +126,7 @@ def seeds() -> list[bytes]:
     return out
 
 
-def main() -> None:
-    atheris.Setup(sys.argv, one_input)
-    atheris.Fuzz()
-
-
 if __name__ == "__main__":
-    if len(sys.argv) == 3 and sys.argv[1] == "--seeds":
-        from pathlib import Path
+    from _harness import main
 
-        Path(sys.argv[2]).mkdir(parents=True, exist_ok=True)
-        for i, s in enumerate(seeds()):
-            (Path(sys.argv[2]) / f"seed{i}").write_bytes(s)
-    else:
-        main()
+    main(one_input, seeds)

@@ -13,7 +13,6 @@ Run through ``tests/fuzz/run.py``, or
 from __future__ import annotations
 
 import math
-import sys
 import tempfile
 from pathlib import Path
 
@@ -78,10 +77,6 @@ def seeds() -> list[bytes]:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) == 3 and sys.argv[1] == "--seeds":
-        Path(sys.argv[2]).mkdir(parents=True, exist_ok=True)
-        for i, s in enumerate(seeds()):
-            (Path(sys.argv[2]) / f"seed{i}").write_bytes(s)
-    else:
-        atheris.Setup(sys.argv, one_input)
-        atheris.Fuzz()
+    from _harness import main
+
+    main(one_input, seeds)

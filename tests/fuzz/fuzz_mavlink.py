@@ -22,9 +22,7 @@ from __future__ import annotations
 
 import math
 import os
-import sys
 import time
-from pathlib import Path
 
 import atheris
 
@@ -178,10 +176,6 @@ def seeds() -> list[bytes]:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) == 3 and sys.argv[1] == "--seeds":
-        Path(sys.argv[2]).mkdir(parents=True, exist_ok=True)
-        for i, s in enumerate(seeds()):
-            (Path(sys.argv[2]) / f"seed{i}").write_bytes(s)
-    else:
-        atheris.Setup(sys.argv, one_input)
-        atheris.Fuzz()
+    from _harness import main
+
+    main(one_input, seeds)
