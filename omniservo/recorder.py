@@ -137,8 +137,10 @@ class McapLogWriter:
         self._w.add_metadata("continues", {"next": nxt.name})
         self._w.finish()
         self._file.close()
+        self._closed = True  # until the next part is open (a part that cannot be opened ends the log)
         self.part += 1
         self._open(nxt)
+        self._closed = False
         self._last_flush = time.monotonic()
 
     def _channel(self, topic: str, type_name: str) -> int:

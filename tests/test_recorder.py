@@ -244,3 +244,22 @@ def test_killed_writer_of_a_split_log_leaves_every_part_readable(tmp_path):
     xs = [m.decode().x for m in log.messages]
     assert len(xs) >= 500
     assert xs == [float(i) for i in range(len(xs))]  # every message up to the last chunk, in order
+
+
+def test_a_part_that_cannot_be_opened_ends_the_log_with_all_written_before(tmp_path):
+    import pytest
+
+    (tmp_path / "run_001.mcap").mkdir()  # the next part's name is taken: it cannot be opened
+    w = McapLogWriter(tmp_path / "run.mcap", chunk_size=4000, split_s=1.0)
+    t0 = 1_700_000_000_000_000_000
+    written = 0
+    with pytest.raises(OSError):
+        for i in range(300):
+            m = M.GroundTruth(stamp=t0 + i * 10_000_000, seq=i, x=float(i))
+            w.write("sim/ground_truth", M.encode(m), "GroundTruth", i, m.stamp, m.stamp)
+            written += 1
+    w.close()  # nothing left open: no second error
+    assert written == 100
+    log = read_log(tmp_path / "run.mcap")
+    assert log.truncated and "continues in run_001.mcap, which is missing" in log.truncation_error
+    assert [m.seq for m in log.topic("sim/ground_truth")] == list(range(100))
