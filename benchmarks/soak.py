@@ -11,20 +11,25 @@ Section VI start and the starts of ``config/scenarios``). A goal that is not don
 
 Every ``--every`` seconds it samples, per process: resident memory (RSS, MB), open file descriptors and
 threads; and for the run: frames dropped by the camera and by vision, the controller's command rate and
-its jitter (intervals between received ``controller/cmd_vel`` messages). At the end it prints the table
-over time, the growth of each process's RSS and descriptors from the end of the warm-up to the end
-(target: no growth beyond 5 %), one line per goal (time, path, final position and heading error from
-the ground truth at the end of the hold), and reads the whole log back (every part).
+its jitter (intervals between received ``controller/cmd_vel`` messages), the machine's load average
+(other work included). At the end it prints the table over time, the growth of each process's RSS
+(end of the warm-up to the end, and peak to peak: the highest RSS of the first half after the warm-up
+to that of the second half), descriptors and threads (target: no growth beyond 5 %), one line per goal
+(time, path, final position and heading error from the ground truth at the end of the hold), and reads
+the whole log back (every part).
 
 The simulation runs on the wall clock (camera rate, driver timeouts, base watchdog), so the soak is not
 time-accelerated; the repeated goals keep every process busy (matching, tracking, servoing, rotations)
 instead of idling at the goal. ``--writer`` measures the recorder's log writer alone, accelerated: the
 soak's messages (rates and sizes of a SIL run) written as fast as it can, with ``log_time`` advancing as
 in the run, under tracemalloc: Python memory per simulated minute and the sites that grew.
+``--recorder`` runs the recorder itself on a real bus, fed by a publisher process with those messages at
+``--speed`` times their rates, and prints its RSS every 15 s.
 
     python benchmarks/soak.py --minutes 30 --json soak.json --plot soak.png
     python benchmarks/soak.py --minutes 4 --every 10 --warmup 60
     python benchmarks/soak.py --writer --minutes 30 [--split-minutes 0]
+    python benchmarks/soak.py --recorder --minutes 8 --speed 3 [--split-minutes 0]
 """
 
 from __future__ import annotations
@@ -112,12 +117,10 @@ class SoakRun(SilRun):
         specs = super().specs()
         if self.split_minutes is None:
             return specs
-        return [
-            dataclasses.replace(s, args=[*s.args, "--split-minutes", f"{self.split_minutes:g}"])
-            if s.name == "recorder"
-            else s
-            for s in specs
-        ]
+        extra = ["--split-minutes", f"{self.split_minutes:g}"]
+        if self.split_minutes == 0:
+            extra += ["--split-mb", "0"]  # one file
+        return [dataclasses.replace(s, args=[*s.args, *extra]) if s.name == "recorder" else s for s in specs]
 
     # -- following the run: "done" is the soak's, not the first goal's
     def _on_state(self, t: str, m: M.Message) -> None:
@@ -299,6 +302,7 @@ class SoakRun(SilRun):
             with self._lock2:
                 ts, self._cmd_times = self._cmd_times, self._cmd_times[-1:]
             dts = [(b - a) * 1e-9 for a, b in zip(ts, ts[1:], strict=False)]
+            row["load"] = os.getloadavg()[0]  # the machine's 1-min load average (other work included)
             row["cmd_hz"] = 1.0 / statistics.mean(dts) if dts else float("nan")
             row["cmd_dt_p50_ms"] = statistics.median(dts) * 1e3 if dts else float("nan")
             row["cmd_dt_p99_ms"] = sorted(dts)[int(0.99 * (len(dts) - 1))] * 1e3 if dts else float("nan")
@@ -334,6 +338,18 @@ def growth(samples: list[dict[str, Any]], key: str, warmup: float) -> tuple[floa
         return None
     a, b = xs[0][1], xs[-1][1]
     return a, b, (b - a) / a * 100.0 if a else float("nan")
+
+
+def peak_growth(samples: list[dict[str, Any]], key: str, warmup: float) -> float | None:
+    """% from the peak of the first half after warm-up to the peak of the second half: a process whose
+    memory goes up and down with the work (re-matching after each new start) shows growth only if its
+    peaks rise."""
+    xs = [s[key] for s in samples if key in s and s["t"] >= warmup]
+    if len(xs) < 4:
+        return None
+    h = len(xs) // 2
+    a, b = max(xs[:h]), max(xs[h:])
+    return (b - a) / a * 100.0 if a else float("nan")
 
 
 def goals_table(goals: list[dict[str, Any]]) -> str:
@@ -386,6 +402,7 @@ def report(samples: list[dict[str, Any]], warmup: float, goals: list[dict[str, A
         "std ms",
         "cam drop",
         "vis drop",
+        "load",
     ]
     rows = [head]
     step = max(1, len(samples) // 15)
@@ -404,13 +421,16 @@ def report(samples: list[dict[str, Any]], warmup: float, goals: list[dict[str, A
                 f"{s['cmd_dt_std_ms']:.1f}",
                 f"{s['dropped']:.0f}",
                 f"{s.get('vis_dropped', 0):.0f}",
+                f"{s.get('load', math.nan):.1f}",
             ]
         )
     w = [max(len(r[i]) for r in rows) for i in range(len(head))]
     lines += ["  ".join(c.rjust(x) for c, x in zip(r, w, strict=True)) for r in rows]
     lines.append("")
     lines.append(f"growth from t = {warmup:.0f} s (end of warm-up) to the end:")
-    lines.append(f"{'process':<11} {'RSS MB':>15} {'RSS %':>7} {'max MB':>7} {'fds':>9} {'threads':>9}")
+    lines.append(
+        f"{'process':<11} {'RSS MB':>15} {'RSS %':>7} {'max MB':>7} {'peaks %':>8} {'fds':>9} {'threads':>9}"
+    )
     for n in PROCS:
         g = growth(samples, f"{n}.rss_mb", warmup)
         f = growth(samples, f"{n}.fds", warmup)
@@ -418,10 +438,13 @@ def report(samples: list[dict[str, Any]], warmup: float, goals: list[dict[str, A
         if g is None or f is None or t is None:
             continue
         peak = max(s[f"{n}.rss_mb"] for s in samples if f"{n}.rss_mb" in s and s["t"] >= warmup)
+        pg = peak_growth(samples, f"{n}.rss_mb", warmup)
+        pgs = f"{pg:+7.1f}%" if pg is not None else f"{'-':>8}"
         lines.append(
-            f"{n:<11} {g[0]:6.1f} -> {g[1]:6.1f} {g[2]:+6.1f}% {peak:7.1f} {f[0]:3.0f} -> {f[1]:3.0f} "
+            f"{n:<11} {g[0]:6.1f} -> {g[1]:6.1f} {g[2]:+6.1f}% {peak:7.1f} {pgs} {f[0]:3.0f} -> {f[1]:3.0f} "
             f"{t[0]:3.0f} -> {t[1]:3.0f}"
         )
+    lines.append("(peaks %: from the highest RSS of the first half after warm-up to that of the second half)")
     fr = [s["frames"] for s in samples]
     dr = [s["dropped"] for s in samples]
     vd = [s.get("vis_dropped", 0) for s in samples]
@@ -465,21 +488,30 @@ def check_log(path: str) -> str:
     return (
         f"log: {len(reader.parts)} part(s), {n} messages, {mb:.0f} MB, "
         f"{'complete' if footer and not err else 'TRUNCATED' + err}, "
-        f"read back in {time.monotonic() - t:.0f} s"
+        f"read back in {time.monotonic() - t:.1f} s"
     )
 
 
-def plot(samples: list[dict[str, Any]], goals: list[dict[str, Any]], path: str) -> None:
+def plot(samples: list[dict[str, Any]], goals: list[dict[str, Any]], path: str, warmup: float) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (a, b) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    fig, (a, b) = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True)
     t = [s["t"] / 60 for s in samples]
     for n in PROCS:
-        a.plot(t, [s.get(f"{n}.rss_mb", float("nan")) for s in samples], label=n)
-    a.set_ylabel("RSS (MB)")
+        ref = next((s[f"{n}.rss_mb"] for s in samples if s["t"] >= warmup and f"{n}.rss_mb" in s), None)
+        if ref is None:
+            continue
+        pct = [
+            100.0 * (s[f"{n}.rss_mb"] / ref - 1.0) if f"{n}.rss_mb" in s else float("nan") for s in samples
+        ]
+        a.plot(t, pct, label=f"{n} ({ref:.0f} MB)")
+    for y in (-5.0, 5.0):
+        a.axhline(y, color="k", ls="--", lw=0.8)
+    a.axvline(warmup / 60, color="k", lw=0.8)
+    a.set_ylabel(f"RSS change from t = {warmup:.0f} s (%)")
     a.legend(ncol=3, fontsize=8)
     a.grid(alpha=0.3)
     b.plot(t, [s["cmd_dt_p50_ms"] for s in samples], label="cmd interval p50")
@@ -549,23 +581,26 @@ def writer_soak(minutes: float, split_minutes: float, out: Path, frame_bytes: in
                 "traced_mb": tracemalloc.get_traced_memory()[0] / 1e6,
                 "rss_mb": proc.memory_info().rss / 1e6,
                 "parts": len(w.parts),
-                "log_mb": sum(p.stat().st_size for p in w.parts[:-1]) / 1e6 + w._file.tell() / 1e6,
+                "messages_mb": w.bytes / 1e6,
             }
             rows.append(row)
             say(
                 f"{m:4d} min of log: Python heap {row['traced_mb']:6.3f} MB, RSS {row['rss_mb']:6.1f} MB, "
-                f"{row['parts']} part(s), {row['log_mb']:7.0f} MB written"
+                f"{row['parts']} part(s), {row['messages_mb']:6.0f} MB of messages"
             )
             if m == 2:
                 snap2 = tracemalloc.take_snapshot()
     snap = tracemalloc.take_snapshot()
     w.close()
-    say(f"{minutes:g} simulated minutes in {time.monotonic() - wall:.0f} s")
+    say(
+        f"{minutes:g} simulated minutes in {time.monotonic() - wall:.0f} s (the payloads repeat, so the file "
+        "is much smaller than a run's; RSS includes tracemalloc's own records)"
+    )
     if snap2 is not None and len(rows) > 2:
-        per_min = (rows[-1]["traced_mb"] - rows[1]["traced_mb"]) / (len(rows) - 2)
+        after = [r["traced_mb"] for r in rows[2:]]
         say(
-            f"Python heap growth after minute 2: {per_min * 1e3:+.1f} kB per minute of log; "
-            "the sites that grew:"
+            f"Python heap: {rows[1]['traced_mb']:.3f} MB at minute 2, at most {max(after):.3f} MB after it, "
+            f"{rows[-1]['traced_mb']:.3f} MB at the end; the sites that grew from minute 2 to the end:"
         )
         for st in snap.compare_to(snap2, "lineno")[:6]:
             fr = st.traceback[0]
@@ -576,6 +611,96 @@ def writer_soak(minutes: float, split_minutes: float, out: Path, frame_bytes: in
     for p in w.parts:
         p.unlink()
     tracemalloc.stop()
+    return rows
+
+
+def publish_synthetic(port: int, minutes: float, speed: float, frame_bytes: int) -> None:
+    """``--publish-to``: the soak's messages on a bus at ``speed`` times their rates (for ``--recorder``)."""
+    from omniservo.bus import open_bus
+
+    rates = dict(WRITER_RATES)
+    rates["camera/image"] = ("Frame", 15, frame_bytes)
+    bus = open_bus("soak-recorder", connect=[f"tcp/127.0.0.1:{port}"])
+    try:
+        bus.wait_for_peers(1)
+        payloads = {t: [os.urandom(n) for _ in range(4)] for t, (_, _, n) in rates.items()}
+        seqs = dict.fromkeys(rates, 0)
+        t0, k = time.monotonic(), 0
+        while time.monotonic() - t0 < minutes * 60.0:
+            for topic, (tname, hz, _) in rates.items():
+                if k % (100 // hz) == 0:
+                    bus.publish_raw(topic, payloads[topic][seqs[topic] % 4], seqs[topic], M.now_ns(), tname)
+                    seqs[topic] += 1
+            k += 1
+            delay = t0 + k * 0.01 / speed - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+    finally:
+        bus.close()
+
+
+def recorder_soak(
+    minutes: float,
+    speed: float,
+    split_minutes: float,
+    out: Path,
+    frame_bytes: int,
+    every: float = 15.0,
+    say=print,
+) -> list[dict]:
+    """The recorder itself (:class:`omniservo.recorder.Recorder` on a real bus, in this process) fed by a
+    publisher process with the soak's messages at ``speed`` times their rates; its RSS every ``every`` s.
+    ``split_minutes`` 0: one file."""
+    import subprocess
+
+    from omniservo.bus import free_port, open_bus
+    from omniservo.recorder import SPLIT_BYTES, Recorder
+
+    port = free_port()
+    bus = open_bus("soak-recorder", listen=[f"tcp/127.0.0.1:{port}"])
+    split_bytes = SPLIT_BYTES if split_minutes else 0
+    rec = Recorder(bus, out, split_s=split_minutes * 60.0, split_bytes=split_bytes)
+    child = subprocess.Popen(
+        [
+            sys.executable,
+            __file__,
+            "--publish-to",
+            str(port),
+            "--minutes",
+            f"{minutes:g}",
+            "--speed",
+            f"{speed:g}",
+            "--frame-kb",
+            f"{frame_bytes / 1000:g}",
+        ]
+    )
+    proc = psutil.Process()
+    rows: list[dict] = []
+    t0 = time.monotonic()
+    try:
+        while child.poll() is None:
+            time.sleep(every)
+            if child.poll() is not None:
+                break
+            row = {
+                "t": time.monotonic() - t0,
+                "rss_mb": proc.memory_info().rss / 1e6,
+                "messages": rec.count,
+                "parts": len(rec.writer.parts),
+                "queue": rec._q.qsize(),
+            }
+            rows.append(row)
+            say(
+                f"[{row['t']:5.0f} s = {row['t'] * speed / 60:5.1f} min of log] recorder RSS "
+                f"{row['rss_mb']:6.1f} MB, "
+                f"{row['messages']} messages, {row['parts']} part(s), queue {row['queue']}"
+            )
+    finally:
+        child.wait()
+        rec.stop()
+        bus.close()
+        for p in rec.writer.parts:
+            p.unlink(missing_ok=True)
     return rows
 
 
@@ -612,8 +737,32 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="only the recorder's log writer, accelerated, under tracemalloc (see above)",
     )
-    ap.add_argument("--frame-kb", type=float, default=75.0, help="--writer: frame size, kB (75)")
+    ap.add_argument(
+        "--recorder",
+        action="store_true",
+        help="only the recorder, on a real bus, fed by a publisher process at --speed times the soak's rates",
+    )
+    ap.add_argument("--speed", type=float, default=3.0, help="--recorder: times the soak's message rates (3)")
+    ap.add_argument("--frame-kb", type=float, default=75.0, help="--writer, --recorder: frame size, kB (75)")
+    ap.add_argument("--publish-to", type=int, help=argparse.SUPPRESS)  # --recorder's publisher process
     a = ap.parse_args(argv)
+    if a.publish_to:
+        publish_synthetic(a.publish_to, a.minutes, a.speed, int(a.frame_kb * 1000))
+        return 0
+    if a.recorder:
+        from omniservo.recorder import SPLIT_S
+
+        split = SPLIT_S / 60.0 if a.split_minutes is None else a.split_minutes
+        out = Path(a.out)
+        out.mkdir(parents=True, exist_ok=True)
+        print(
+            f"recorder alone: {a.minutes:g} min at {a.speed:g} x the soak's rates, parts of {split:g} min "
+            "(0: one file)"
+        )
+        rows = recorder_soak(a.minutes, a.speed, split, out / "recorder.mcap", int(a.frame_kb * 1000))
+        if a.json:
+            Path(a.json).write_text(json.dumps({"recorder": rows}, indent=1))
+        return 0
     if a.writer:
         from omniservo.recorder import SPLIT_S
 
@@ -671,7 +820,7 @@ def main(argv: list[str] | None = None) -> int:
             )
         )
     if a.plot:
-        plot(run.samples, run.goals, a.plot)
+        plot(run.samples, run.goals, a.plot, a.warmup)
         print(f"plot: {a.plot}")
     ok = summary.get("failure") is None and bool(run.goals) and all(g["reached"] for g in run.goals)
     return 0 if ok else 1

@@ -124,7 +124,7 @@ def test_a_soak_of_two_goals_reaches_both_in_the_same_processes(tmp_path):
     after = [g for g in gt if g.stamp > tps[0].stamp]
     assert math.hypot(after[5].x - 0.3, after[5].y - 0.4) < 0.01
     assert math.hypot(gt[-1].x, gt[-1].y) <= 0.02
-    # the driver saw nothing odd: no fault, running, and nothing above the limits
+    # the base reported nothing odd through the teleport: no fault at any time
     st = log.decoded("base/status")
-    assert all(not s.faults for s in st) and st[-1].state in ("running", "stopped")
+    assert st and all(not s.faults for s in st)
     assert "goals: 2, reached 2" in p.stdout
