@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import signal
 import socket
 import statistics
@@ -152,6 +153,8 @@ def _faults() -> list[Fault]:
 
 
 FAULTS = {f.name: f for f in _faults()}
+#: the fake base's log line when one of its wire events starts (sim_hw.faults: "fault <action> start")
+_FAKE_FAULT = re.compile(r"(^|: )fault [a-z_]+ start$")
 
 
 # ------------------------------------------------------------------------------------------ the run
@@ -237,7 +240,9 @@ class FaultRun(SilRun):
         self.ctrl.append((M.now_ns(), m.u1, m.u2))
 
     def _on_log(self, _t: str, m: M.Message) -> None:
-        if m.node == "simbase" and "fault" in m.text:
+        # the fake's own line for a wire event ("fake pioneer: fault mute start"); not any line that
+        # merely names a path with "fault" in it (the run folder)
+        if m.node == "simbase" and _FAKE_FAULT.search(m.text):
             self.fake_log.append((m.stamp, m.text))
 
     def _inject(self) -> None:
