@@ -2,10 +2,16 @@
 
 Hypothesis runs without deadlines (timing depends on the machine's load; speed is measured in
 ``benchmarks/``, not asserted here).
+
+Several tests stop the processes they start with SIGINT, as Ctrl-C would. A test run started in the
+background of a non-interactive shell (``cmd &``) inherits SIGINT as ignored, and an ignored signal stays
+ignored in every child, so those processes would never see the Ctrl-C; the test process takes SIGINT back
+(a handled signal is default again in a child after exec).
 """
 
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 
 import pytest
@@ -15,6 +21,9 @@ settings.register_profile(
     "default", deadline=None, max_examples=200, suppress_health_check=[HealthCheck.too_slow]
 )
 settings.load_profile("default")
+
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 DATA = Path(__file__).resolve().parent / "data"
 
