@@ -119,6 +119,12 @@ def assert_untouched(rig: Rig, mark: int) -> None:
 @settings(max_examples=30, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(garbage=GARBAGE)
 def test_garbage_on_a_live_link_changes_nothing(rig, garbage):
+    # Garbage can swallow the vehicle's genuine heartbeats (a header promising 255 bytes eats what follows
+    # it), and a link that hears no heartbeat for link_timeout is rightly lost. So each example starts on a
+    # link that has heard the vehicle within the last second: examples in a row must not add up to 3 s.
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() - rig.base._last_vehicle_hb > 1.0 and time.monotonic() < deadline:
+        rig.base.poll(0.05)
     rig.base.poll(0.05)
     mark = rig.relay.mark()
     errors = rig.base.rx_errors
