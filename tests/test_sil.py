@@ -266,9 +266,9 @@ def test_omniservo_run_supervises_a_real_source_and_stops_the_base_first(tmp_pat
     save_goal(tmp_path / "goal", ren.render((0.0, 0.0, math.pi / 2)), load_calibration(sc.camera_path()))
     frames = tmp_path / "frames"
     frames.mkdir()
-    # 60 frames at the folder source's 15 Hz: 4 s, so the vision process is subscribed and has measured
-    # before the folder runs out even on a loaded machine
-    for i in range(60):
+    # 120 frames at the folder source's 15 Hz: 8 s, so the vision process has measured and the driver has
+    # connected (six processes start on two cores) before the folder runs out, even on a loaded machine
+    for i in range(120):
         cv2.imwrite(str(frames / f"{i:04d}.png"), ren.render((1.0, 1.0, math.pi / 2), i))
     link = tmp_path / "robot.tty"
     (tmp_path / "robot.yaml").write_text(
@@ -300,7 +300,7 @@ def test_omniservo_run_supervises_a_real_source_and_stops_the_base_first(tmp_pat
     (run_dir,) = list((tmp_path / "runs").iterdir())
     log = read_log(run_dir / "run.mcap")
     assert not log.truncated
-    assert 1 <= log.topics.get("camera/image", 0) <= 60
+    assert 1 <= log.topics.get("camera/image", 0) <= 120
     assert log.topics.get("vision/measurement", 0) >= 1
     assert any("connected: arcos" in m.decode().text for m in log.messages if m.topic == "log")
     assert "launch.yaml" in log.attachments and "goal.png" in log.attachments
