@@ -111,6 +111,16 @@ def check_written(link: ScriptLink, signed: bool) -> None:
     link.written.clear()
 
 
+def poll_and_check(base, link, signed: bool) -> None:
+    """One poll (a refused input may raise only BaseError), then the invariants."""
+    try:
+        base.poll(0.0)
+    except BaseError:
+        pass
+    check_state(base)
+    check_written(link, signed)
+
+
 def check_state(base: rm.MavlinkBase) -> None:
     odo = base.odometry
     if odo is not None:
@@ -149,21 +159,11 @@ def one_input(raw: bytes) -> None:
             cut = fdp.ConsumeIntInRange(0, len(frame))  # split across two reads
             link.chunks += [bytes(frame[:cut]), bytes(frame[cut:])]
         elif op == 6:
-            try:
-                base.poll(0.0)
-            except BaseError:
-                pass
-            check_state(base)
-            check_written(link, signed)
+            poll_and_check(base, link, signed)
         else:
             link.chunks.append(b"")
     while link.chunks:
-        try:
-            base.poll(0.0)
-        except BaseError:
-            pass
-        check_state(base)
-        check_written(link, signed)
+        poll_and_check(base, link, signed)
     if not genuine:
         assert base.rx_frames == 0 and base.odometry is None and base.mode == "", (base.rx_frames, base.mode)
         assert base.status.connected is False
