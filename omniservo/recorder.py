@@ -27,7 +27,6 @@ from __future__ import annotations
 import os
 import queue
 import threading
-import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,6 +38,7 @@ from mcap.writer import CompressionType, Writer
 
 from omniservo import messages as M
 from omniservo.bus import Bus, Received
+from robot_driver.clock import WALL, Clock
 
 
 class LogError(RuntimeError):
@@ -75,7 +75,8 @@ class McapLogWriter:
 
     ``split_s`` (s of log time) and ``split_bytes`` (bytes) end a part and begin the next (see the module
     docstring); 0 never splits on that count. ``path`` is the first part, ``current`` the one being
-    written, ``parts`` all so far.
+    written, ``parts`` all so far. ``clock`` (:mod:`robot_driver.clock`) times the flushes and stamps the
+    attachments: with a simulated clock the file is the same bytes on every run.
     """
 
     def __init__(
@@ -85,6 +86,7 @@ class McapLogWriter:
         flush_period: float = 1.0,
         split_s: float = 0.0,
         split_bytes: int = 0,
+        clock: Clock = WALL,
     ):
         if not (split_s >= 0.0 and split_bytes >= 0):
             raise ValueError(f"split_s and split_bytes must be >= 0 (0: never), got {split_s!r}, "
@@ -100,7 +102,8 @@ class McapLogWriter:
         self._channel_list: list[tuple[str, int, str]] = []  #: (topic, schema id, type name) in id order
         self._meta: list[tuple[str, dict[str, str]]] = []  #: metadata records, repeated in every part
         self._flush_period = flush_period
-        self._last_flush = time.monotonic()
+        self.clock = clock
+        self._last_flush = clock.monotonic()
         self.count = 0
         self.bytes = 0
         self.part = 0
@@ -141,7 +144,7 @@ class McapLogWriter:
         self.part += 1
         self._open(nxt)
         self._closed = False
-        self._last_flush = time.monotonic()
+        self._last_flush = self.clock.monotonic()
 
     def _channel(self, topic: str, type_name: str) -> int:
         cid = self._channels.get(topic)
@@ -186,13 +189,13 @@ class McapLogWriter:
         self.write(r.topic, r.payload, r.type_name, r.seq, r.stamp, r.receive_ns)
 
     def maybe_flush(self, force: bool = False) -> None:
-        now = time.monotonic()
+        now = self.clock.monotonic()
         if force or now - self._last_flush >= self._flush_period:
             self._w.flush()  # closes the chunk in progress and flushes the file
             self._last_flush = now
 
     def attach(self, name: str, data: bytes, media_type: str = "application/octet-stream") -> None:
-        t = M.now_ns()
+        t = self.clock.time_ns()
         self._w.add_attachment(create_time=t, log_time=t, name=name, media_type=media_type, data=data)
 
     def metadata(self, name: str, values: dict[str, str]) -> None:

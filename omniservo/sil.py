@@ -33,6 +33,7 @@ from omniservo import messages as M
 from omniservo.bus import new_run_id
 from omniservo.launcher import Failure, Launcher, ProcSpec
 from omniservo.paths import resolve_config
+from robot_driver.clock import WALL, Clock
 
 GOAL = (0.0, 0.0, math.pi / 2)
 BASES = {"pioneer": None, "mavlink": "ardurover"}  #: base kind -> base configuration (pioneer: scenario's)
@@ -108,10 +109,12 @@ def format_progress(p: Progress) -> str:
 class SilRun:
     """One SIL run (see the module docstring). ``progress(line)`` is called about 5 times a second."""
 
+    clock: Clock = WALL  #: the time the run is followed by (a lockstep run's is simulated)
+
     def __init__(self, opts: SilOptions, progress: Callable[[str], None] | None = None):
         self.opts = opts
         self.progress_cb = progress
-        self.run_id = new_run_id() + f"-{os.urandom(2).hex()}"
+        self.run_id = self.make_run_id()
         self.out = Path(opts.out_dir) if opts.out_dir else Path("runs") / self.run_id
         self.state = Progress()
         self._lock = threading.Lock()
@@ -122,6 +125,14 @@ class SilRun:
         self.first_motion: float | None = None
         self.kill_ns: int | None = None
         self.launcher: Launcher | None = None
+
+    def make_run_id(self) -> str:
+        return new_run_id() + f"-{os.urandom(2).hex()}"
+
+    def counter(self, process: str, key: str) -> float:
+        """A process's heartbeat counter (0 when it never reported it)."""
+        assert self.launcher is not None
+        return self.launcher.counter(process, key)
 
     # -- preparation ------------------------------------------------------------------------------
     def prepare(self) -> dict[str, Path]:
@@ -259,9 +270,9 @@ class SilRun:
             if math.isfinite(m.y1):
                 st.y1, st.y2, st.s = m.y1, m.y2, m.s
             if m.phase == "done" and self.done_at is None:
-                self.done_at = time.monotonic()
+                self.done_at = self.clock.monotonic()
             if self.first_motion is None and (m.u1 != 0.0 or m.u2 != 0.0):
-                self.first_motion = time.monotonic()
+                self.first_motion = self.clock.monotonic()
 
     def _on_gt(self, _t: str, m: M.Message) -> None:
         assert isinstance(m, M.GroundTruth)
@@ -278,7 +289,7 @@ class SilRun:
             return
         with self._lock:
             if t0 is not None:
-                self.state.t = time.monotonic() - t0
+                self.state.t = self.clock.monotonic() - t0
             line = format_progress(self.state)
         self.progress_cb(line)
 
@@ -360,13 +371,12 @@ class SilRun:
         return summary
 
     def summary(self, t_run: float | None) -> dict[str, Any]:
-        la = self.launcher
-        assert la is not None
+        c = self.counter
         gt = self.final_gt
         pos_err = math.hypot(gt.x, gt.y) if gt else math.nan
         head_err = abs(wrap(gt.theta - math.pi / 2)) if gt else math.nan
         done = self.done_at is not None
-        end = self.done_at if done else time.monotonic()
+        end = self.done_at if done else self.clock.monotonic()
         t0 = self.first_motion if self.first_motion is not None else t_run
         reached = bool(
             done
@@ -381,11 +391,11 @@ class SilRun:
             "final_heading_error_deg": math.degrees(head_err) if gt else math.nan,
             "time_s": (end - t0) if t0 is not None else math.nan,
             "path_length_m": self.path_m,
-            "frames_processed": int(la.counter("vision", "frames_processed")),
-            "frames_dropped": int(la.counter("vision", "frames_dropped") + la.counter("camera", "dropped")),
-            "frames_rendered": int(la.counter("camera", "frames")),
-            "commands_sent": int(la.counter("driver", "commands_sent")),
-            "controller_updates": int(la.counter("controller", "updates")),
+            "frames_processed": int(c("vision", "frames_processed")),
+            "frames_dropped": int(c("vision", "frames_dropped") + c("camera", "dropped")),
+            "frames_rendered": int(c("camera", "frames")),
+            "commands_sent": int(c("driver", "commands_sent")),
+            "controller_updates": int(c("controller", "updates")),
             "final_pose": [gt.x, gt.y, gt.theta] if gt else None,
             "start": list(self.start),
             "phase": self.state.phase,

@@ -19,12 +19,12 @@ import collections
 import math
 import select
 import socket
-import time
 
 import serial
 
 from robot_driver import arcos
 from robot_driver.base import Base, BaseDisconnected, BaseError, BaseInfo, BaseStatus, Limits, Odometry
+from robot_driver.clock import WALL, Clock
 from robot_driver.models import ArcosParams, BaseConfig
 
 _PKT_EXPIRE_S = 0.1  #: a partial packet with no new byte for this long is dropped (ARIA: ~100 ms)
@@ -73,7 +73,8 @@ class ArcosBase(Base):
     ``ArcosBase(url, config, baudrate=None)``: ``config`` is a :class:`robot_driver.models.BaseConfig`
     with ``protocol: arcos``; ``baudrate`` overrides its ``baud``. Timing knobs (seconds): ``sync_wait``
     per handshake step (ARIA 1.0), ``config_wait`` for the optional CONFIG packet (ARIA 1.0),
-    ``write_timeout`` for one write.
+    ``write_timeout`` for one write. ``clock`` (:mod:`robot_driver.clock`) gives every time it reads,
+    waits and stamps; a port object with ``wait_readable(timeout)`` is waited on through it.
 
     Counters for diagnosis: :attr:`stats` (parser counters, bytes and packets out, SIPs, connects).
     """
@@ -88,9 +89,11 @@ class ArcosBase(Base):
         config_wait: float = 1.0,
         write_timeout: float = 0.5,
         enable_wait: float = 1.0,
+        clock: Clock = WALL,
     ) -> None:
         if config.arcos is None:
             raise BaseError(f"{config.path}: protocol is {config.protocol!r}, not 'arcos'")
+        self.clock = clock
         self.url = url
         self.config = config
         self.params: ArcosParams = config.arcos
@@ -162,7 +165,7 @@ class ArcosBase(Base):
             self._lost(f"{self.url}: write failed: {e}")
         self.bytes_out += len(data)
         self.packets_out += 1
-        self._last_write_mono = time.monotonic()
+        self._last_write_mono = self.clock.monotonic()
 
     def _lost(self, reason: str) -> None:
         self._connected = False
@@ -176,14 +179,19 @@ class ArcosBase(Base):
             raise BaseDisconnected(f"{self.url}: port is not open")
         try:
             if timeout > 0:
-                r, _, _ = select.select([ser.fileno()], [], [], timeout)
-                if not r:
-                    return b""
+                wait = getattr(ser, "wait_readable", None)  # a simulated line (lockstep runs) waits itself
+                if wait is not None:
+                    if not wait(timeout):
+                        return b""
+                else:
+                    r, _, _ = select.select([ser.fileno()], [], [], timeout)
+                    if not r:
+                        return b""
             data = ser.read(4096)
         except (serial.SerialException, OSError, ValueError) as e:
             self._lost(f"{self.url}: read failed ({e}): port closed or device unplugged")
         if data:
-            self._last_byte_mono = time.monotonic()
+            self._last_byte_mono = self.clock.monotonic()
             if len(self._raw_capture) < 4096:
                 self._raw_capture += data[: 4096 - len(self._raw_capture)]
         return data
@@ -193,14 +201,14 @@ class ArcosBase(Base):
         data = self._read(timeout)
         if data:
             self._queue.extend(self.parser.feed(data))
-        elif self.parser.pending and time.monotonic() - self._last_byte_mono > _PKT_EXPIRE_S:
+        elif self.parser.pending and self.clock.monotonic() - self._last_byte_mono > _PKT_EXPIRE_S:
             self._queue.extend(self.parser.expire())
 
     def _next_packet(self, timeout: float) -> bytes | None:
         """The next packet DATA, waiting up to ``timeout`` s."""
-        deadline = time.monotonic() + timeout
+        deadline = self.clock.monotonic() + timeout
         while not self._queue:
-            left = deadline - time.monotonic()
+            left = deadline - self.clock.monotonic()
             if left <= 0:
                 return None
             self._pump(min(left, _PKT_EXPIRE_S))
@@ -215,7 +223,7 @@ class ArcosBase(Base):
         self.config_packet = None
         self._open_port()
         try:
-            info = self._handshake(time.monotonic() + timeout)
+            info = self._handshake(self.clock.monotonic() + timeout)
         except BaseError:
             self._close_port()
             raise
@@ -249,7 +257,7 @@ class ArcosBase(Base):
         )
 
     def _handshake(self, deadline: float) -> BaseInfo:
-        t0 = time.monotonic()
+        t0 = self.clock.monotonic()
         state = 0
         silent_in_a_row = 0
         tries = 0
@@ -257,7 +265,7 @@ class ArcosBase(Base):
         sync = (arcos.sync0(), arcos.sync1(), arcos.sync2())
         names = ("", "", "")
         while True:
-            now = time.monotonic()
+            now = self.clock.monotonic()
             if now >= deadline:
                 raise BaseError(self._diagnose(now - t0, tries, seen))
             self._write(sync[state])
@@ -314,20 +322,20 @@ class ArcosBase(Base):
         return BaseInfo(protocol="arcos", name=name, robot_class=cls, subclass=sub, firmware=firmware)
 
     def _drain(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self._pump(end - time.monotonic())
+        end = self.clock.monotonic() + seconds
+        while self.clock.monotonic() < end:
+            self._pump(end - self.clock.monotonic())
         self._queue.clear()
 
     def _read_config(self, deadline: float) -> None:
-        end = min(deadline, time.monotonic() + self.config_wait)
+        end = min(deadline, self.clock.monotonic() + self.config_wait)
         next_ask = 0.0
-        while time.monotonic() < end:
-            now = time.monotonic()
+        while self.clock.monotonic() < end:
+            now = self.clock.monotonic()
             if now >= next_ask:
                 self._write(arcos.config_request())
                 next_ask = now + 0.2
-            pkt = self._next_packet(min(next_ask, end) - time.monotonic())
+            pkt = self._next_packet(min(next_ask, end) - self.clock.monotonic())
             if pkt is not None:
                 self._handle(pkt)
                 if self.config_packet is not None:
@@ -346,7 +354,7 @@ class ArcosBase(Base):
         self._write(arcos.hostbaud(new))
         try:
             self._ser.flush()
-            time.sleep(0.01)
+            self.clock.sleep(0.01)
             self._ser.baudrate = new
         except (serial.SerialException, OSError, ValueError) as e:
             self.warnings.append(f"{self.url}: could not switch to {new} baud: {e}")
@@ -362,12 +370,12 @@ class ArcosBase(Base):
         self.warnings.append(f"{self.url}: no answer at {new} baud after HOSTBAUD, staying at {old}")
 
     def _wait_first_sip(self, deadline: float) -> None:
-        end = min(deadline, time.monotonic() + max(3 * self.params.sip_timeout, self.enable_wait))
-        while time.monotonic() < end:
-            pkt = self._next_packet(end - time.monotonic())
+        end = min(deadline, self.clock.monotonic() + max(3 * self.params.sip_timeout, self.enable_wait))
+        while self.clock.monotonic() < end:
+            pkt = self._next_packet(end - self.clock.monotonic())
             if pkt is not None:
                 self._handle(pkt)
-            if self._sip is not None and (self._sip.motors_enabled or time.monotonic() >= end):
+            if self._sip is not None and (self._sip.motors_enabled or self.clock.monotonic() >= end):
                 return
         if self._sip is None:
             raise BaseError(f"{self.url}: handshake done (SYNC0-2, OPEN) but no SIP arrived: not streaming")
@@ -413,10 +421,10 @@ class ArcosBase(Base):
         else:
             w = (rv - lv) / 2.0 * p.diff_conv_factor
         self._sip = sip
-        self._last_sip_mono = time.monotonic()
+        self._last_sip_mono = self.clock.monotonic()
         self.sips += 1
         self._odom = Odometry(
-            stamp_ns=time.time_ns(), x=self._x_mm / 1000.0, y=self._y_mm / 1000.0,
+            stamp_ns=self.clock.time_ns(), x=self._x_mm / 1000.0, y=self._y_mm / 1000.0,
             theta=wrap_angle(sip.thpos * p.angle_conv_factor), v=(lv + rv) / 2000.0, w=w,
         )
 
@@ -449,12 +457,12 @@ class ArcosBase(Base):
         if self._ser is None or not self._connected:
             raise BaseDisconnected(self._lost_reason or f"{self.url}: not connected")
         got = False
-        end = time.monotonic() + timeout
+        end = self.clock.monotonic() + timeout
         while True:
-            self._pump(max(0.0, min(end - time.monotonic(), _PKT_EXPIRE_S)))
+            self._pump(max(0.0, min(end - self.clock.monotonic(), _PKT_EXPIRE_S)))
             while self._queue:
                 got = self._handle(self._queue.popleft()) or got
-            now = time.monotonic()
+            now = self.clock.monotonic()
             if got or now >= end:
                 break
         if self._last_sip_mono is not None and now - self._last_sip_mono > self.params.sip_timeout:
@@ -475,7 +483,7 @@ class ArcosBase(Base):
 
     @property
     def status(self) -> BaseStatus:
-        now = time.time_ns()
+        now = self.clock.time_ns()
         s = self._sip
         if s is None:
             faults = (self._lost_reason,) if self._lost_reason else ()
@@ -517,7 +525,7 @@ class ArcosBase(Base):
             try:
                 self._write(self.velocity_packets(0.0, 0.0) + arcos.enable(False))
                 self._ser.flush()
-                time.sleep(0.1)
+                self.clock.sleep(0.1)
                 self._write(arcos.close())
                 self._ser.flush()
             except (BaseError, serial.SerialException, OSError):

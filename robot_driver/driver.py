@@ -1,9 +1,10 @@
 """The driver loop and its safety layer, independent of any bus.
 
-API (all times are ``time.monotonic()`` seconds unless named ``*_ns``; velocities SI: u1 m/s forward,
-u2 rad/s counter-clockwise)::
+API (all times are the clock's ``monotonic()`` seconds unless named ``*_ns``; velocities SI: u1 m/s
+forward, u2 rad/s counter-clockwise)::
 
     loop = DriverLoop(base, limits, cmd_timeout=0.5)   # base: a connected robot_driver.base.Base
+                                                       # clock=: a robot_driver.clock.Clock (WALL)
     loop.command(u1, u2, stamp_ns)    # a velocity command arrived (from the bus, a CLI, a test)
     loop.estop()                      # latch an emergency stop: base.estop() now, zero until clear_estop()
     loop.clear_estop()
@@ -38,6 +39,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from robot_driver.base import Base, BaseDisconnected, BaseError, BaseStatus, Limits, Odometry
+from robot_driver.clock import WALL, Clock
 
 DT_CAP = 0.1  #: s, the largest time step the acceleration limiter integrates over
 
@@ -89,7 +91,7 @@ class DriverLoop:
         connect_timeout: float = 3.0,
         backoff_min: float = 0.25,
         backoff_max: float = 5.0,
-        clock: Callable[[], float] = time.monotonic,
+        clock: Clock | Callable[[], float] = WALL,
     ) -> None:
         if not cmd_timeout > 0:
             raise ValueError(f"cmd_timeout must be > 0 s, got {cmd_timeout}")
@@ -100,7 +102,10 @@ class DriverLoop:
         self.connect_timeout = connect_timeout
         self.backoff_min = backoff_min
         self.backoff_max = backoff_max
-        self.clock = clock
+        if isinstance(clock, Clock):
+            self.clock, self._time_ns, self._sleep = clock.monotonic, clock.time_ns, clock.sleep
+        else:  # a bare monotonic function (tests); stamps are then checked against the wall clock
+            self.clock, self._time_ns, self._sleep = clock, time.time_ns, time.sleep
         self._cmd: tuple[float, float] | None = None
         self._cmd_mono = -math.inf
         self._out = (0.0, 0.0)
@@ -125,7 +130,7 @@ class DriverLoop:
         if not (math.isfinite(u1) and math.isfinite(u2)):
             self.rejected += 1
             return False
-        if stamp_ns is not None and (time.time_ns() - stamp_ns) * 1e-9 > self.cmd_timeout:
+        if stamp_ns is not None and (self._time_ns() - stamp_ns) * 1e-9 > self.cmd_timeout:
             self.rejected += 1
             return False
         self._cmd = (float(u1), float(u2))
@@ -278,7 +283,7 @@ class DriverLoop:
                     on_step(r)
                 rest = period - (self.clock() - t)
                 if rest > 0:
-                    time.sleep(rest)
+                    self._sleep(rest)
         finally:
             self.shutdown()
 

@@ -26,10 +26,10 @@ import math
 import select
 import sys
 import threading
-import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from robot_driver.clock import WALL, Clock
 from sim_hw import arcos_server as ac
 from sim_hw.fake_base import FakeBase
 from sim_hw.faults import FaultConfig, FaultRunner, FaultyLink
@@ -59,7 +59,9 @@ class FakePioneer(FakeBase):
     ``lost_client_timeout`` (s of silence after which a pty client counts as gone; None = never),
     ``motors_enabled_on_open`` (False like a Pioneer 2; True like AMRISim), ``faults``
     (:class:`~sim_hw.faults.FaultConfig` or its dict), ``step_world`` (advance the world in real time
-    from this fake's thread), ``battery_v`` (V), ``log`` (callable taking a line, default stderr).
+    from this fake's thread), ``battery_v`` (V), ``log`` (callable taking a line, default stderr),
+    ``clock`` (:mod:`robot_driver.clock`: every time it reads), ``links`` (links of its own to serve as
+    well: a lockstep run's simulated line).
     Life cycle (``start``, ``stop``, ``with``, ``where``, ``pty_path``, ``tcp_port``): :class:`FakeBase`.
     """
 
@@ -70,7 +72,8 @@ class FakePioneer(FakeBase):
                  name: str = "omniservo-sim", sip_period: float = 0.1, watchdog: float = 2.0,
                  lost_client_timeout: float | None = 5.0, motors_enabled_on_open: bool = False,
                  faults: FaultConfig | dict[str, Any] | None = None, step_world: bool = True,
-                 battery_v: float = 13.0, log=None) -> None:
+                 battery_v: float = 13.0, log=None, clock: Clock = WALL,
+                 links: list[Link] | None = None) -> None:
         super().__init__()
         self.world = world
         self.model = ac.model(model)
@@ -83,11 +86,12 @@ class FakePioneer(FakeBase):
         self.battery_v = battery_v
         self.log = log if log is not None else (lambda m: print(f"fake pioneer: {m}", file=sys.stderr))
         self.fault_config = faults if isinstance(faults, FaultConfig) else FaultConfig.from_dict(faults)
+        self.clock = clock
         if symlink is not None:
             pty = True
-        if not pty and tcp_port is None:
+        raw: list[Link] = list(links or ())
+        if not pty and tcp_port is None and not raw:
             raise ValueError("FakePioneer: serve a pty (pty=True or symlink=PATH) and/or a TCP port")
-        raw: list[Link] = []
         try:
             if pty:
                 raw.append(PtyLink(symlink))
@@ -97,7 +101,7 @@ class FakePioneer(FakeBase):
             for lk in raw:
                 lk.close()
             raise
-        self.links = [FaultyLink(lk, self.fault_config) for lk in raw]
+        self.links = [FaultyLink(lk, self.fault_config, clock=clock.monotonic) for lk in raw]
         self._sessions = [_Session(lk) for lk in self.links]
         self._owner: _Session | None = None  #: the session that is OPEN
         self._faults = FaultRunner(self.fault_config, self, log=self.log)
@@ -180,48 +184,67 @@ class FakePioneer(FakeBase):
                 f"bad ck {s['bad_checksums']}")
 
     # ------------------------------------------------------------------ the loop
-    def _run(self) -> None:
-        t0 = last = time.monotonic()
-        next_sip = t0 + self.sip_period
+    def begin(self) -> None:
+        """Start the clocks of the loop (the thread does it; a lockstep run calls it, then :meth:`tick`)."""
+        t0 = self.clock.monotonic()
+        self._t0 = self._last = t0
+        self._next_sip = t0 + self.sip_period
         for s in self._sessions:
             s.last_rx = s.last_byte = t0
+
+    def _advance(self) -> float:
+        """Move the world to now and apply the scheduled faults; returns the time to wait for bytes."""
+        now = self.clock.monotonic()
+        if self.step_world and now > self._last:
+            self.world.step(min(now - self._last, 1.0))
+        self._last = now
+        self._faults.update(now - self._t0)
+        return max(0.0, min(0.01, self._next_sip - now))
+
+    def _service(self) -> None:
+        """Take what the links brought, run the timers and the servos, send a SIP when it is due."""
+        for s in self._sessions:
+            for ev in s.link.poll(0.0):
+                self._event(s, ev)
+        now = self.clock.monotonic()
+        with self._lock:
+            self._check_timers(now)
+            self._check_bumpers()
+            self._servo()
+            if now >= self._next_sip:
+                self._next_sip += self.sip_period
+                if self._next_sip < now:
+                    self._next_sip = now + self.sip_period
+                if self._owner is not None:
+                    self._send_sip(self._owner)
+
+    def tick(self) -> None:
+        """One pass of the loop without waiting (a lockstep run calls it at its control period and when
+        bytes arrive)."""
+        self._advance()
+        self._service()
+
+    def _run(self) -> None:
+        self.begin()
         try:
             while self._running.is_set():
-                now = time.monotonic()
-                if self.step_world and now > last:
-                    self.world.step(min(now - last, 1.0))
-                last = now
-                self._faults.update(now - t0)
+                timeout = self._advance()
                 fds = [fd for lk in self.links for fd in lk.fds()]
-                timeout = max(0.0, min(0.01, next_sip - now))
                 if fds:
                     try:
                         select.select(fds, [], [], timeout)
                     except (OSError, ValueError):
-                        time.sleep(timeout)
+                        self.clock.sleep(timeout)
                 else:
-                    time.sleep(timeout)
-                for s in self._sessions:
-                    for ev in s.link.poll(0.0):
-                        self._event(s, ev)
-                now = time.monotonic()
-                with self._lock:
-                    self._check_timers(now)
-                    self._check_bumpers()
-                    self._servo()
-                    if now >= next_sip:
-                        next_sip += self.sip_period
-                        if next_sip < now:
-                            next_sip = now + self.sip_period
-                        if self._owner is not None:
-                            self._send_sip(self._owner)
+                    self.clock.sleep(timeout)
+                self._service()
         except Exception as exc:  # the loop must not die silently
             self.log(f"loop stopped by an error: {exc!r}")
             self.world.emergency_stop()
             raise
 
     def _event(self, s: _Session, ev) -> None:
-        now = time.monotonic()
+        now = self.clock.monotonic()
         with self._lock:
             if ev.kind == "connected":
                 s.reader = ac.PacketReader()

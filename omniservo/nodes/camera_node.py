@@ -110,13 +110,10 @@ def run(args) -> int:
         return run_source(args)
     if not args.scenario:
         raise SystemExit(f"{NAME}: give --scenario (SIL rendering) or --source (a real camera)")
-    from sim_hw.camera_faults import CameraFaultInjector
-    from sim_hw.omnicam import OmniRenderer
     from sim_hw.scenario import load_scenario
 
     sc = load_scenario(args.scenario)
-    renderer = OmniRenderer(sc.camera_path(), sc.scene(), **sc.camera_sensor)
-    faults = CameraFaultInjector(sc.fault_config())
+    core = CameraCore.for_scenario(sc, args.format, args.jpeg_quality)
     rate = args.rate or sc.frame_rate
     node = Node(NAME, args)
     latest: list[M.GroundTruth | None] = [None]
@@ -130,9 +127,8 @@ def run(args) -> int:
 
     node.bus.subscribe_messages("sim/ground_truth", on_gt)
     node.log(f"rendering {sc.camera} at {rate:g} Hz ({args.format})")
+    node.counters = core.counters
     period = 1.0 / rate
-    frames = dropped = errors = 0
-    t0 = None
     next_t = time.monotonic()
     node.heartbeat("running", force=True)
     try:
@@ -144,28 +140,9 @@ def run(args) -> int:
             with lock:
                 gt = latest[0]
             if gt is not None:
-                t0 = gt.stamp if t0 is None else t0
-                try:
-                    img = renderer.render((gt.x, gt.y, gt.theta), frames)
-                except ValueError as e:
-                    errors += 1
-                    if errors <= 3:
-                        node.log(f"cannot render from the true pose: {e}", level=30)
-                    img = None
-                if img is not None:
-                    out, _fault = faults.apply(img, (gt.stamp - t0) * 1e-9)
-                    if out is None:
-                        dropped += 1
-                    else:
-                        node.bus.send(
-                            "camera/image",
-                            M.Frame,
-                            stamp=gt.stamp,
-                            format=args.format,
-                            data=encode_image(out, args.format, args.jpeg_quality),
-                        )
-                frames += 1
-            node.counters.update(frames=frames, dropped=dropped, render_errors=errors)
+                data = core.frame((gt.x, gt.y, gt.theta), gt.stamp, lambda text, level: node.log(text, level))
+                if data is not None:
+                    node.bus.send("camera/image", M.Frame, stamp=gt.stamp, format=args.format, data=data)
             node.heartbeat()
             next_t += period
             delay = next_t - time.monotonic()
@@ -174,9 +151,57 @@ def run(args) -> int:
             else:
                 next_t = time.monotonic()  # late: do not try to catch up with a burst
     finally:
-        node.log(f"stopping ({node.stop_reason or 'end'}) after {frames} frames, {dropped} dropped")
+        node.log(f"stopping ({node.stop_reason or 'end'}) after {core.frames} frames, {core.dropped} dropped")
         node.close()
     return 0
+
+
+class CameraCore:
+    """The SIL camera without its bus and its loop: what the live process and a lockstep run share.
+
+    :meth:`frame` renders the view from a true pose (exposure at ``stamp``, ns), applies the scenario's
+    camera faults (by time since the first frame) and encodes it; None for a frame the faults drop or
+    a pose that cannot be rendered (said through ``log(text, level)``, the first three times).
+    """
+
+    def __init__(self, renderer, faults, fmt: str = "jpeg", jpeg_quality: int = JPEG_QUALITY) -> None:
+        if fmt not in FORMATS:
+            raise ValueError(f"frame format {fmt!r}: expected one of {', '.join(FORMATS)}")
+        self.renderer = renderer
+        self.faults = faults
+        self.format = fmt
+        self.jpeg_quality = jpeg_quality
+        self.frames = self.dropped = self.errors = 0
+        self.t0: int | None = None
+        self.counters: dict[str, float] = {}
+
+    @classmethod
+    def for_scenario(cls, sc, fmt: str = "jpeg", jpeg_quality: int = JPEG_QUALITY) -> CameraCore:
+        from sim_hw.camera_faults import CameraFaultInjector
+        from sim_hw.omnicam import OmniRenderer
+
+        renderer = OmniRenderer(sc.camera_path(), sc.scene(), **sc.camera_sensor)
+        return cls(renderer, CameraFaultInjector(sc.fault_config()), fmt, jpeg_quality)
+
+    def frame(self, pose: tuple[float, float, float], stamp: int, log) -> bytes | None:
+        self.t0 = stamp if self.t0 is None else self.t0
+        data = None
+        try:
+            img = self.renderer.render(pose, self.frames)
+        except ValueError as e:
+            self.errors += 1
+            if self.errors <= 3:
+                log(f"cannot render from the true pose: {e}", 30)
+            img = None
+        if img is not None:
+            out, _fault = self.faults.apply(img, (stamp - self.t0) * 1e-9)
+            if out is None:
+                self.dropped += 1
+            else:
+                data = encode_image(out, self.format, self.jpeg_quality)
+        self.frames += 1
+        self.counters.update(frames=self.frames, dropped=self.dropped, render_errors=self.errors)
+        return data
 
 
 def main(argv=None) -> int:

@@ -84,102 +84,141 @@ def to_measurement(m: M.EpipolarMeasurement):
     )
 
 
-def run(args) -> int:
-    from controller.servo import ServoController
+class ControllerCore:
+    """The controller process without its bus and its loop: what the live process and a lockstep run share.
 
+    ``on_measurement`` / ``on_restart`` take what arrived (the newest measurement wins); :meth:`step` is
+    one pass of the loop at ``now_ns``: restart requests, then one update (a new measurement, or none
+    when the last one is older than ``max_measurement_age``, every 0.1 s), published with
+    ``send(topic, cls, **fields)``. ``log(text, level)`` says what happened; :attr:`counters` feed the
+    heartbeat.
+    """
+
+    ZERO_PERIOD_NS = 100_000_000  #: ns between the zero commands while no measurement arrives
+
+    def __init__(self, cfg, send, log) -> None:
+        from controller.servo import ServoController
+
+        self.cfg = cfg
+        self.ctrl = ServoController(cfg)
+        self.send = send
+        self.log = log
+        self.slot: M.EpipolarMeasurement | None = None
+        self.restarts: list[M.ServoRestart] = []
+        self.updates = 0
+        self.last_meas_ns = 0
+        self.last_update_ns = 0
+        self.phase = ""
+        self.counters: dict[str, float] = {"restarts": 0.0}
+
+    def on_measurement(self, msg: M.EpipolarMeasurement) -> None:
+        self.slot = msg
+
+    def on_restart(self, msg: M.ServoRestart) -> None:
+        self.restarts.append(msg)
+
+    def step(self, now: int, meas: M.EpipolarMeasurement | None, asked: list[M.ServoRestart]) -> bool:
+        """One pass at ``now`` (ns) with what was taken from the slot and the restart list; True if it
+        updated the controller (and published a command and the state)."""
+        ctrl, cfg = self.ctrl, self.cfg
+        for req in asked:
+            age = M.request_age_s(req, now)
+            who = f"{req.source or '?'}" + (f" ({req.reason})" if req.reason else "")
+            if abs(age) > M.REQUEST_MAX_AGE_S:
+                self.log(f"restart from {who} refused: stamped {age:+.1f} s from now "
+                         f"(more than {M.REQUEST_MAX_AGE_S:g} s)", 30)
+                continue
+            was = ctrl.restart()
+            self.log(f"restart from {who}: phase {was.value} -> {ctrl.phase.value} "
+                     f"(run {ctrl.restarts + 1})", 20)
+            self.counters.update(restarts=float(ctrl.restarts), done=0.0)
+        if meas is not None:
+            cmd = ctrl.update(to_measurement(meas), now)
+            self.last_meas_ns = now
+            stamp = meas.stamp
+        elif (now - self.last_meas_ns) * 1e-9 > cfg.max_measurement_age and (
+            now - self.last_update_ns
+        ) > self.ZERO_PERIOD_NS:
+            cmd = ctrl.update(None, now)
+            stamp = now
+        else:
+            return False
+        self.last_update_ns = now
+        u1 = cmd.u1 if math.isfinite(cmd.u1) else 0.0
+        u2 = cmd.u2 if math.isfinite(cmd.u2) else 0.0
+        self.send("controller/cmd_vel", M.VelocityCommand, stamp=stamp, u1=u1, u2=u2)
+        new_phase = str(cmd.phase.value)
+        self.send(
+            "controller/state",
+            M.ControllerState,
+            stamp=now,
+            phase=new_phase,
+            y1=meas.y1 if meas else math.nan,
+            y2=meas.y2 if meas else math.nan,
+            s=meas.s if meas else math.nan,
+            d_hat=float(cmd.d_hat),
+            u1=u1,
+            u2=u2,
+            measurement_stamp=meas.stamp if meas else 0,
+            reason=cmd.reason,
+        )
+        if new_phase != self.phase:
+            self.log(f"phase {self.phase or '-'} -> {new_phase}", 20)
+            self.phase = new_phase
+        self.updates += 1
+        self.counters.update(
+            updates=self.updates,
+            done=float(new_phase == "done"),
+            refinements=float(getattr(ctrl, "refinements", 0)),
+        )
+        return True
+
+    def take_and_step(self, now: int) -> bool:
+        """Take what arrived and run :meth:`step` (a lockstep run; the live loop takes under its lock)."""
+        meas, self.slot = self.slot, None
+        asked, self.restarts = self.restarts, []
+        return self.step(now, meas, asked)
+
+
+def run(args) -> int:
     cfg = load_config(args.config, args.base_config, args.set)
-    ctrl = ServoController(cfg)
     node = Node(NAME, args)
-    slot: list[M.EpipolarMeasurement | None] = [None]
+    core = ControllerCore(cfg, node.bus.send, lambda text, level: node.log(text, level=level))
     lock = threading.Lock()
     ready = threading.Event()
 
     def on_meas(_topic: str, msg: M.Message) -> None:
         with lock:
-            slot[0] = msg  # type: ignore[assignment]
+            core.on_measurement(msg)  # type: ignore[arg-type]
         ready.set()
 
     node.bus.subscribe_messages("vision/measurement", on_meas)
-    restarts: list[M.ServoRestart] = []
 
     def on_restart(_topic: str, msg: M.Message) -> None:
         if isinstance(msg, M.ServoRestart):
             with lock:
-                restarts.append(msg)
+                core.on_restart(msg)
             ready.set()
 
     node.bus.subscribe_messages("controller/restart", on_restart)
     node.log(f"mode {cfg.mode}, limits {cfg.limits}" + (f", overrides {args.set}" if args.set else ""))
-    updates = 0
-    last_meas_ns = 0
-    last_update_ns = 0
-    phase = ""
-    node.counters.update(restarts=0.0)
+    node.counters = core.counters
     node.heartbeat("running", force=True)
     try:
         while not node.stop.is_set():
             got = ready.wait(0.05)
             now = M.now_ns()
-            meas = None
+            meas, asked = None, []
             if got:
                 with lock:
-                    meas, slot[0] = slot[0], None
-                    asked, restarts[:] = list(restarts), []
+                    meas, core.slot = core.slot, None
+                    asked, core.restarts = core.restarts, []
                     ready.clear()
-                for req in asked:
-                    age = M.request_age_s(req, now)
-                    who = f"{req.source or '?'}" + (f" ({req.reason})" if req.reason else "")
-                    if abs(age) > M.REQUEST_MAX_AGE_S:
-                        node.log(f"restart from {who} refused: stamped {age:+.1f} s from now "
-                                 f"(more than {M.REQUEST_MAX_AGE_S:g} s)", level=30)
-                        continue
-                    was = ctrl.restart()
-                    node.log(f"restart from {who}: phase {was.value} -> {ctrl.phase.value} "
-                             f"(run {ctrl.restarts + 1})")
-                    node.counters.update(restarts=float(ctrl.restarts), done=0.0)
-            if meas is not None:
-                cmd = ctrl.update(to_measurement(meas), now)
-                last_meas_ns = now
-                stamp = meas.stamp
-            elif (now - last_meas_ns) * 1e-9 > cfg.max_measurement_age and (
-                now - last_update_ns
-            ) > 100_000_000:
-                cmd = ctrl.update(None, now)
-                stamp = now
-            else:
-                node.heartbeat()
-                continue
-            last_update_ns = now
-            u1 = cmd.u1 if math.isfinite(cmd.u1) else 0.0
-            u2 = cmd.u2 if math.isfinite(cmd.u2) else 0.0
-            node.bus.send("controller/cmd_vel", M.VelocityCommand, stamp=stamp, u1=u1, u2=u2)
-            new_phase = str(cmd.phase.value)
-            node.bus.send(
-                "controller/state",
-                M.ControllerState,
-                stamp=now,
-                phase=new_phase,
-                y1=meas.y1 if meas else math.nan,
-                y2=meas.y2 if meas else math.nan,
-                s=meas.s if meas else math.nan,
-                d_hat=float(cmd.d_hat),
-                u1=u1,
-                u2=u2,
-                measurement_stamp=meas.stamp if meas else 0,
-                reason=cmd.reason,
-            )
-            if new_phase != phase:
-                node.log(f"phase {phase or '-'} -> {new_phase}")
-                phase = new_phase
-            updates += 1
-            node.counters.update(
-                updates=updates,
-                done=float(new_phase == "done"),
-                refinements=float(getattr(ctrl, "refinements", 0)),
-            )
+            core.step(now, meas, asked)
             node.heartbeat()
     finally:
-        node.log(f"stopping ({node.stop_reason or 'end'}) in phase {phase or '-'} after {updates} updates")
+        node.log(f"stopping ({node.stop_reason or 'end'}) in phase {core.phase or '-'} after {core.updates} "
+                 "updates")
         node.close()
     return 0
 

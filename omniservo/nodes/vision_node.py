@@ -149,10 +149,9 @@ class SourceFrame:
         self.image, self.stamp, self.seq, self.data = image, stamp, seq, data
 
 
-def _read_source(args, node: Node, slot: list, lock: threading.Lock, ready: threading.Event,
-                 counts: dict[str, int]) -> None:
-    """The --source thread: frames into the one-frame slot (a frame not yet taken is replaced and counts
-    as dropped); the end of the source or its failure stops the process."""
+def _read_source(args, node: Node, core: VisionCore, lock: threading.Lock, ready: threading.Event) -> None:
+    """The --source thread: frames into the core's one-frame slot (a frame not yet taken is replaced and
+    counts as dropped); the end of the source or its failure stops the process."""
     from omniservo.logsource import live_options  # registers LOG.mcap[#topic] as a source
     from vision.sources import SourceError, SourceStalled, open_source
 
@@ -182,17 +181,147 @@ def _read_source(args, node: Node, slot: list, lock: threading.Lock, ready: thre
             logged = getattr(src, "last_encoded", None)
             data = logged[1] if logged is not None else f.image.tobytes()
             with lock:
-                if slot[0] is not None:
-                    counts["dropped"] += 1
-                slot[0] = SourceFrame(f.image, f.stamp_ns, f.seq, data)
-                counts["received"] += 1
+                core.on_frame(SourceFrame(f.image, f.stamp_ns, f.seq, data))
             ready.set()
     finally:
         src.close()
     deadline = time.monotonic() + 5.0  # let the main loop take the last frame
-    while slot[0] is not None and time.monotonic() < deadline and not node.stop.is_set():
+    while core.slot is not None and time.monotonic() < deadline and not node.stop.is_set():
         node.stop.wait(0.01)
     node.stop.set()
+
+
+class VisionCore:
+    """The vision process without its bus and its loop: what the live process and a lockstep run share.
+
+    Per frame taken from the one-frame slot (a frame replaced before it was taken counts as dropped):
+    :meth:`admit` (the frozen-camera check against the newest odometry), :meth:`decode`,
+    :meth:`process` (the pipeline) and :meth:`publish` (``vision/measurement`` with its latency, then
+    the deferred re-match is let go), or all four with :meth:`handle`. ``clock`` stamps the latencies.
+    """
+
+    def __init__(self, pipeline, publish, log, clock=None) -> None:
+        from robot_driver.clock import WALL
+
+        self.pipeline = pipeline
+        self._publish = publish  #: publish(topic, message)
+        self.next_seq = None  #: seq source (topic -> int); a plain counter when None
+        self.log = log
+        self.clock = clock or WALL
+        self.odom: M.Odometry | None = None
+        self.slot: M.Frame | SourceFrame | None = None
+        self.received = self.dropped = 0
+        self.last_data = b""
+        self.pose_at_change: M.Odometry | None = None
+        self.frozen = self.frozen_total = 0
+        self.processed = 0
+        self.proc_total = self.lat_total = self.cpu_total = self.dec_total = self.age_total = 0.0
+        self.qualities: dict[str, int] = {}
+        self.counters: dict[str, float] = {}
+        self._seq = 0
+
+    # -- arrivals (a subscriber thread live; a delivery event in lockstep) --------------------------
+    def on_frame(self, frame) -> None:
+        if self.slot is not None:
+            self.dropped += 1
+        self.slot = frame
+        self.received += 1
+
+    def on_odom(self, msg: M.Odometry) -> None:
+        self.odom = msg
+
+    def take(self):
+        frame, self.slot = self.slot, None
+        return frame
+
+    # -- one frame ------------------------------------------------------------------------------
+    def admit(self, frame) -> bool:
+        """False for a frame repeated bit for bit while the odometry says the robot moved (frozen)."""
+        data = frame.data
+        o = self.odom
+        if data == self.last_data:
+            p = self.pose_at_change
+            moved = o is not None and p is not None and (
+                math.hypot(o.x - p.x, o.y - p.y) > FROZEN_MOVE_M
+                or abs(math.remainder(o.theta - p.theta, 2 * math.pi)) > FROZEN_TURN_RAD
+            )
+            if moved:
+                self.frozen += 1
+                if self.frozen == 1:
+                    self.log(f"frame seq {frame.seq} repeats the last picture bit for bit while the "
+                             "robot moved: camera frozen, no measurement", 30)
+                self.counters.update(frozen_frames=self.frozen_total + self.frozen)
+                return False
+        else:
+            self.last_data, self.pose_at_change = data, o
+            if self.frozen:
+                self.frozen_total += self.frozen
+                self.log(f"camera live again after {self.frozen} frozen frames", 30)
+                self.frozen = 0
+        return True
+
+    def decode(self, frame):
+        """The frame's image (uint8 grey), or None (said in the log) when its bytes are no image."""
+        if isinstance(frame, SourceFrame):  # from --source: decoded already
+            return frame.image
+        try:
+            return decode_image(frame)
+        except ValueError as e:
+            self.log(str(e), 30)
+            return None
+
+    def process(self, img, stamp: int):
+        """(the pipeline's measurement, its CPU time s, its wall time s)."""
+        t_proc = time.perf_counter()
+        c_proc = time.thread_time()
+        meas = self.pipeline.process(img, stamp)
+        return meas, time.thread_time() - c_proc, time.perf_counter() - t_proc
+
+    def publish(self, meas, stamp: int, age_s: float, decode_s: float, cpu_s: float, wall_s: float) -> None:
+        """Publish the measurement, its latency from the frame stamp to now; then the deferred re-match
+        may run while the process waits for the next frame."""
+        lat = (self.clock.time_ns() - stamp) * 1e-9
+        meas.latency_s = lat
+        if self.next_seq is not None:
+            seq = self.next_seq("vision/measurement")
+        else:
+            seq, self._seq = self._seq, self._seq + 1
+        self._publish("vision/measurement", to_message(meas, seq))
+        self.pipeline.start_background()  # a deferred goal re-match runs while we wait for the next frame
+        self.processed += 1
+        n = self.processed
+        self.proc_total += wall_s
+        self.cpu_total += cpu_s
+        self.dec_total += decode_s
+        self.age_total += age_s
+        self.lat_total += lat
+        self.qualities[meas.quality] = self.qualities.get(meas.quality, 0) + 1
+        self.counters.update(
+            frames_processed=n,
+            frames_dropped=self.dropped,
+            frames_received=self.received,
+            latency_s=lat,
+            mean_process_s=self.proc_total / n,
+            mean_process_cpu_s=self.cpu_total / n,
+            mean_decode_s=self.dec_total / n,
+            mean_age_at_start_s=self.age_total / n,
+            mean_latency_s=self.lat_total / n,
+        )
+
+    def handle(self, frame) -> bool:
+        """All of one frame on the live clock; True if a measurement was published."""
+        if not self.admit(frame):
+            return False
+        stamp = frame.stamp
+        age = (self.clock.time_ns() - stamp) * 1e-9  # s from the frame stamp to the start of its processing
+        t_dec = time.perf_counter()
+        img = self.decode(frame)
+        if img is None:
+            return False
+        dec = time.perf_counter() - t_dec
+        meas, cpu, wall = self.process(img, stamp)
+        self.publish(meas, stamp, age, dec, cpu, wall)
+        return True
 
 
 def run(args) -> int:
@@ -201,39 +330,30 @@ def run(args) -> int:
     cv2.setNumThreads(1)  # one frame at a time on one core: no thread pool contending with the camera
     pipeline, rec = build_pipeline(args.goal, pipeline_settings(args.config, args.set))
     node = Node(NAME, args)
-    slot: list[M.Frame | None] = [None]
+    core = VisionCore(pipeline, node.bus.publish, lambda text, level: node.log(text, level=level))
+    core.next_seq = node.bus.next_seq
+    node.counters = core.counters
     lock = threading.Lock()
     ready = threading.Event()
-    counts = {"received": 0, "dropped": 0}
 
     def on_frame(_topic: str, msg: M.Message) -> None:
         with lock:
-            if slot[0] is not None:
-                counts["dropped"] += 1
-            slot[0] = msg  # type: ignore[assignment]
-            counts["received"] += 1
+            core.on_frame(msg)
         ready.set()
 
     reader = None
     if args.source:
         reader = threading.Thread(
-            target=_read_source, args=(args, node, slot, lock, ready, counts), name="source", daemon=True
+            target=_read_source, args=(args, node, core, lock, ready), name="source", daemon=True
         )
     else:
         node.bus.subscribe_messages("camera/image", on_frame)
-    odom: list[M.Odometry | None] = [None]
 
     def on_odom(_topic: str, msg: M.Message) -> None:
-        odom[0] = msg  # type: ignore[assignment]
+        core.on_odom(msg)  # type: ignore[arg-type]
 
     node.bus.subscribe_messages("base/odom", on_odom)
-    last_data = b""
-    pose_at_change: M.Odometry | None = None
-    frozen = frozen_total = 0
     node.log(f"goal {rec.folder} ({len(pipeline.goal) if hasattr(pipeline, 'goal') else '?'} features)")
-    processed = 0
-    proc_total = lat_total = cpu_total = dec_total = age_total = 0.0
-    qual: dict[str, int] = {}
     node.heartbeat("running", force=True)
     if reader is not None:
         reader.start()
@@ -243,72 +363,16 @@ def run(args) -> int:
                 node.heartbeat()
                 continue
             with lock:
-                frame, slot[0] = slot[0], None
+                frame = core.take()
                 ready.clear()
             if frame is None:
                 continue
-            if isinstance(frame, SourceFrame):  # from --source: decoded already
-                img, data, stamp = frame.image, frame.data, frame.stamp
-            else:
-                img, data, stamp = None, frame.data, frame.stamp
-            o = odom[0]
-            if data == last_data:
-                p = pose_at_change
-                moved = o is not None and p is not None and (
-                    math.hypot(o.x - p.x, o.y - p.y) > FROZEN_MOVE_M
-                    or abs(math.remainder(o.theta - p.theta, 2 * math.pi)) > FROZEN_TURN_RAD
-                )
-                if moved:
-                    frozen += 1
-                    if frozen == 1:
-                        node.log(f"frame seq {frame.seq} repeats the last picture bit for bit while the "
-                                 "robot moved: camera frozen, no measurement", level=30)
-                    node.counters.update(frozen_frames=frozen_total + frozen)
-                    continue
-            else:
-                last_data, pose_at_change = data, o
-                if frozen:
-                    frozen_total += frozen
-                    node.log(f"camera live again after {frozen} frozen frames", level=30)
-                    frozen = 0
-            age = (M.now_ns() - stamp) * 1e-9  # s from the frame stamp to the start of its processing
-            t_dec = time.perf_counter()
-            if img is None:
-                try:
-                    img = decode_image(frame)
-                except ValueError as e:
-                    node.log(str(e), level=30)
-                    continue
-            t_proc = time.perf_counter()
-            c_proc = time.thread_time()
-            meas = pipeline.process(img, stamp)
-            proc_total += time.perf_counter() - t_proc
-            cpu_total += time.thread_time() - c_proc
-            dec_total += t_proc - t_dec
-            age_total += age
-            lat = (M.now_ns() - stamp) * 1e-9
-            lat_total += lat
-            meas.latency_s = lat
-            node.bus.publish("vision/measurement", to_message(meas, node.bus.next_seq("vision/measurement")))
-            pipeline.start_background()  # a deferred goal re-match runs while we wait for the next frame
-            processed += 1
-            qual[meas.quality] = qual.get(meas.quality, 0) + 1
-            node.counters.update(
-                frames_processed=processed,
-                frames_dropped=counts["dropped"],
-                frames_received=counts["received"],
-                latency_s=lat,
-                mean_process_s=proc_total / processed,
-                mean_process_cpu_s=cpu_total / processed,
-                mean_decode_s=dec_total / processed,
-                mean_age_at_start_s=age_total / processed,
-                mean_latency_s=lat_total / processed,
-            )
+            core.handle(frame)
             node.heartbeat()
     finally:
         node.log(
-            f"stopping ({node.stop_reason or 'end'}): {processed} frames processed, "
-            f"{counts['dropped']} dropped; qualities {qual}"
+            f"stopping ({node.stop_reason or 'end'}): {core.processed} frames processed, "
+            f"{core.dropped} dropped; qualities {core.qualities}"
         )
         pipeline.close()
         node.close()
