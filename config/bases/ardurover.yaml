@@ -29,3 +29,28 @@ limits:
 signing:
   key_file: null
   key_env: OMNISERVO_MAVLINK_KEY
+# The obstacle guard (robot_driver/collision.py): the rover's footprint and its proximity sensors.
+footprint:
+  front: 0.25             # m, centre of rotation to the front edge
+  rear: 0.25              # m
+  width: 0.40             # m
+sensors:
+  rangefinders:           # DISTANCE_SENSOR by id (the autopilot's RNGFND1 ...), body frame, m and deg CCW
+    - {id: 0, x: 0.25, y: 0.0, heading_deg: 0, beam_width_deg: 10, min_range: 0.05, max_range: 8.0}
+  obstacle_distance:      # OBSTACLE_DISTANCE (72 sectors of 5 deg): the sectors the guard needs
+    x: 0.0
+    y: 0.0
+    from_deg: -45         # CCW from ahead: 45 deg to the right ...
+    to_deg: 45            # ... to 45 deg to the left
+    min_range: 0.1
+    max_range: 8.0
+guard:
+  enabled: true           # false switches the guard off (the driver warns at start)
+  stop_margin: 0.15       # m ahead of / behind the footprint
+  side_margin: 0.03       # m beside it
+  slow_margin: 0.50       # m
+  slow_factor: 0.5
+  approach_time: 0.6      # s
+  deceleration: 1.0       # m/s^2 the approach counts on
+  rotation_margin: 0.02   # m
+  sensor_timeout: 0.5     # s without a reading = stale = blocked on its side
