@@ -19,12 +19,21 @@ import collections
 import math
 import select
 import socket
-import time
 
 import serial
 
 from robot_driver import arcos
-from robot_driver.base import Base, BaseDisconnected, BaseError, BaseInfo, BaseStatus, Limits, Odometry
+from robot_driver.base import (
+    Base,
+    BaseDisconnected,
+    BaseError,
+    BaseInfo,
+    BaseStatus,
+    Limits,
+    Odometry,
+    RangeReading,
+)
+from robot_driver.clock import WALL, Clock
 from robot_driver.models import ArcosParams, BaseConfig
 
 _PKT_EXPIRE_S = 0.1  #: a partial packet with no new byte for this long is dropped (ARIA: ~100 ms)
@@ -51,7 +60,11 @@ def signed15(v: int) -> int:
 
 
 def sniff_protocol(raw: bytes) -> str | None:
-    """Name the protocol in bytes that are not ARCOS, if it is one we can recognise ("MAVLink")."""
+    """Name the protocol in bytes that are not ARCOS, if it is one we can recognise ("MAVLink").
+
+    One CRC-valid MAVLink frame turns up by chance in a few kilobytes of noise (a Pioneer read at the
+    wrong baud rate), so a protocol is named only when at least two frames from the same system and
+    component are found."""
     if not raw:
         return None
     try:
@@ -60,7 +73,8 @@ def sniff_protocol(raw: bytes) -> str | None:
         m = mavcommon.MAVLink(None)
         m.robust_parsing = True
         msgs = [x for x in (m.parse_buffer(bytes(raw)) or []) if x.get_type() != "BAD_DATA"]
-        if msgs:
+        senders = collections.Counter((x.get_srcSystem(), x.get_srcComponent()) for x in msgs)
+        if senders and max(senders.values()) >= 2:
             return "MAVLink"
     except Exception:  # noqa: BLE001 - only a diagnosis; any failure means "don't know"
         pass
@@ -88,6 +102,7 @@ class ArcosBase(Base):
         config_wait: float = 1.0,
         write_timeout: float = 0.5,
         enable_wait: float = 1.0,
+        clock: Clock = WALL,
     ) -> None:
         if config.arcos is None:
             raise BaseError(f"{config.path}: protocol is {config.protocol!r}, not 'arcos'")
@@ -100,6 +115,9 @@ class ArcosBase(Base):
         self.config_wait = config_wait
         self.write_timeout = write_timeout
         self.enable_wait = enable_wait
+        self.clock = clock
+        sensors = config.sensors
+        self._sonar_index = dict(sensors.sonar_index) if sensors is not None else {}
         self._ser: serial.SerialBase | None = None
         self.info: BaseInfo | None = None
         self.config_packet: dict[str, int | str] | None = None
@@ -127,11 +145,15 @@ class ArcosBase(Base):
         self.packets_out = 0
         self.sips = 0
         self.last_command: tuple[int, int] | None = None  #: last (VEL mm/s, RVEL deg/s) or VEL2 units sent
+        self._ranges: list[RangeReading] = []
+        self._sensor_errors = 0
+        self.sonar_readings = 0
 
     @property
     def stats(self) -> dict[str, int]:
         d = self.parser.stats.as_dict()
-        d.update(bytes_out=self.bytes_out, packets_out=self.packets_out, sips=self.sips)
+        d.update(bytes_out=self.bytes_out, packets_out=self.packets_out, sips=self.sips,
+                 sonar_readings=self.sonar_readings, sensor_errors=self._sensor_errors)
         d["connects"] = self.connects
         return d
 
@@ -162,7 +184,7 @@ class ArcosBase(Base):
             self._lost(f"{self.url}: write failed: {e}")
         self.bytes_out += len(data)
         self.packets_out += 1
-        self._last_write_mono = time.monotonic()
+        self._last_write_mono = self.clock.monotonic()
 
     def _lost(self, reason: str) -> None:
         self._connected = False
@@ -183,7 +205,7 @@ class ArcosBase(Base):
         except (serial.SerialException, OSError, ValueError) as e:
             self._lost(f"{self.url}: read failed ({e}): port closed or device unplugged")
         if data:
-            self._last_byte_mono = time.monotonic()
+            self._last_byte_mono = self.clock.monotonic()
             if len(self._raw_capture) < 4096:
                 self._raw_capture += data[: 4096 - len(self._raw_capture)]
         return data
@@ -193,14 +215,14 @@ class ArcosBase(Base):
         data = self._read(timeout)
         if data:
             self._queue.extend(self.parser.feed(data))
-        elif self.parser.pending and time.monotonic() - self._last_byte_mono > _PKT_EXPIRE_S:
+        elif self.parser.pending and self.clock.monotonic() - self._last_byte_mono > _PKT_EXPIRE_S:
             self._queue.extend(self.parser.expire())
 
     def _next_packet(self, timeout: float) -> bytes | None:
         """The next packet DATA, waiting up to ``timeout`` s."""
-        deadline = time.monotonic() + timeout
+        deadline = self.clock.monotonic() + timeout
         while not self._queue:
-            left = deadline - time.monotonic()
+            left = deadline - self.clock.monotonic()
             if left <= 0:
                 return None
             self._pump(min(left, _PKT_EXPIRE_S))
@@ -215,7 +237,7 @@ class ArcosBase(Base):
         self.config_packet = None
         self._open_port()
         try:
-            info = self._handshake(time.monotonic() + timeout)
+            info = self._handshake(self.clock.monotonic() + timeout)
         except BaseError:
             self._close_port()
             raise
@@ -249,7 +271,7 @@ class ArcosBase(Base):
         )
 
     def _handshake(self, deadline: float) -> BaseInfo:
-        t0 = time.monotonic()
+        t0 = self.clock.monotonic()
         state = 0
         silent_in_a_row = 0
         tries = 0
@@ -257,7 +279,7 @@ class ArcosBase(Base):
         sync = (arcos.sync0(), arcos.sync1(), arcos.sync2())
         names = ("", "", "")
         while True:
-            now = time.monotonic()
+            now = self.clock.monotonic()
             if now >= deadline:
                 raise BaseError(self._diagnose(now - t0, tries, seen))
             self._write(sync[state])
@@ -300,6 +322,8 @@ class ArcosBase(Base):
         self._read_config(deadline)
         self._maybe_switch_baud()
         self._write(arcos.enable(True))
+        if self._sonar_index:
+            self._write(arcos.sonar(True))  # the guard needs the ring (on by default; say so anyway)
         if self.params.set_firmware_limits:
             self._write(arcos.setv(min(32767, math.ceil(self.limits.max_v * 1000))))
             self._write(arcos.setrv(min(32767, math.ceil(math.degrees(self.limits.max_w)))))
@@ -314,20 +338,20 @@ class ArcosBase(Base):
         return BaseInfo(protocol="arcos", name=name, robot_class=cls, subclass=sub, firmware=firmware)
 
     def _drain(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self._pump(end - time.monotonic())
+        end = self.clock.monotonic() + seconds
+        while self.clock.monotonic() < end:
+            self._pump(end - self.clock.monotonic())
         self._queue.clear()
 
     def _read_config(self, deadline: float) -> None:
-        end = min(deadline, time.monotonic() + self.config_wait)
+        end = min(deadline, self.clock.monotonic() + self.config_wait)
         next_ask = 0.0
-        while time.monotonic() < end:
-            now = time.monotonic()
+        while self.clock.monotonic() < end:
+            now = self.clock.monotonic()
             if now >= next_ask:
                 self._write(arcos.config_request())
                 next_ask = now + 0.2
-            pkt = self._next_packet(min(next_ask, end) - time.monotonic())
+            pkt = self._next_packet(min(next_ask, end) - self.clock.monotonic())
             if pkt is not None:
                 self._handle(pkt)
                 if self.config_packet is not None:
@@ -346,7 +370,7 @@ class ArcosBase(Base):
         self._write(arcos.hostbaud(new))
         try:
             self._ser.flush()
-            time.sleep(0.01)
+            self.clock.sleep(0.01)
             self._ser.baudrate = new
         except (serial.SerialException, OSError, ValueError) as e:
             self.warnings.append(f"{self.url}: could not switch to {new} baud: {e}")
@@ -362,12 +386,12 @@ class ArcosBase(Base):
         self.warnings.append(f"{self.url}: no answer at {new} baud after HOSTBAUD, staying at {old}")
 
     def _wait_first_sip(self, deadline: float) -> None:
-        end = min(deadline, time.monotonic() + max(3 * self.params.sip_timeout, self.enable_wait))
-        while time.monotonic() < end:
-            pkt = self._next_packet(end - time.monotonic())
+        end = min(deadline, self.clock.monotonic() + max(3 * self.params.sip_timeout, self.enable_wait))
+        while self.clock.monotonic() < end:
+            pkt = self._next_packet(end - self.clock.monotonic())
             if pkt is not None:
                 self._handle(pkt)
-            if self._sip is not None and (self._sip.motors_enabled or time.monotonic() >= end):
+            if self._sip is not None and (self._sip.motors_enabled or self.clock.monotonic() >= end):
                 return
         if self._sip is None:
             raise BaseError(f"{self.url}: handshake done (SYNC0-2, OPEN) but no SIP arrived: not streaming")
@@ -387,6 +411,7 @@ class ArcosBase(Base):
                 sip = arcos.decode_sip(pkt)
             except arcos.ArcosError:
                 self.parser.stats.bad_length += 1
+                self._sensor_errors += 1  # its sonar readings are lost with it: counted, not "free"
                 return False
             self._on_sip(sip)
             return True
@@ -413,10 +438,20 @@ class ArcosBase(Base):
         else:
             w = (rv - lv) / 2.0 * p.diff_conv_factor
         self._sip = sip
-        self._last_sip_mono = time.monotonic()
+        self._last_sip_mono = self.clock.monotonic()
         self.sips += 1
+        if sip.sonars and self._sonar_index:
+            mono, ns = self._last_sip_mono, self.clock.time_ns()
+            for number, raw in sip.sonars:
+                k = self._sonar_index.get(number)
+                if k is None:
+                    self._sensor_errors += 1  # a sonar number the configuration does not have
+                    continue
+                self._ranges.append(RangeReading(k, raw * p.range_conv_factor / 1000.0, mono, ns))
+                self.sonar_readings += 1
+            del self._ranges[:-256]  # nobody reading: keep the newest
         self._odom = Odometry(
-            stamp_ns=time.time_ns(), x=self._x_mm / 1000.0, y=self._y_mm / 1000.0,
+            stamp_ns=self.clock.time_ns(), x=self._x_mm / 1000.0, y=self._y_mm / 1000.0,
             theta=wrap_angle(sip.thpos * p.angle_conv_factor), v=(lv + rv) / 2000.0, w=w,
         )
 
@@ -449,12 +484,12 @@ class ArcosBase(Base):
         if self._ser is None or not self._connected:
             raise BaseDisconnected(self._lost_reason or f"{self.url}: not connected")
         got = False
-        end = time.monotonic() + timeout
+        end = self.clock.monotonic() + timeout
         while True:
-            self._pump(max(0.0, min(end - time.monotonic(), _PKT_EXPIRE_S)))
+            self._pump(max(0.0, min(end - self.clock.monotonic(), _PKT_EXPIRE_S)))
             while self._queue:
                 got = self._handle(self._queue.popleft()) or got
-            now = time.monotonic()
+            now = self.clock.monotonic()
             if got or now >= end:
                 break
         if self._last_sip_mono is not None and now - self._last_sip_mono > self.params.sip_timeout:
@@ -475,7 +510,7 @@ class ArcosBase(Base):
 
     @property
     def status(self) -> BaseStatus:
-        now = time.time_ns()
+        now = self.clock.time_ns()
         s = self._sip
         if s is None:
             faults = (self._lost_reason,) if self._lost_reason else ()
@@ -493,9 +528,17 @@ class ArcosBase(Base):
         return BaseStatus(
             stamp_ns=now, connected=self._connected, battery_v=battery, motors_enabled=s.motors_enabled,
             stall_left=s.stall_left, stall_right=s.stall_right, bumpers_front=s.bumpers_front,
-            bumpers_rear=s.bumpers_rear, estop_pressed=s.estop_pressed,
+            bumpers_rear=s.bumpers_rear, estop_pressed=s.estop_pressed, ledge_ir=(s.flags >> 7) & 0x3,
             ready=self._connected and s.motors_enabled and not s.estop_pressed, faults=tuple(faults),
         )
+
+    def take_ranges(self) -> list[RangeReading]:
+        out, self._ranges = self._ranges, []
+        return out
+
+    @property
+    def sensor_errors(self) -> int:
+        return self._sensor_errors
 
     @property
     def keepalive_period(self) -> float:
@@ -517,7 +560,7 @@ class ArcosBase(Base):
             try:
                 self._write(self.velocity_packets(0.0, 0.0) + arcos.enable(False))
                 self._ser.flush()
-                time.sleep(0.1)
+                self.clock.sleep(0.1)
                 self._write(arcos.close())
                 self._ser.flush()
             except (BaseError, serial.SerialException, OSError):

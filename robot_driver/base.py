@@ -59,6 +59,22 @@ class BaseStatus:
     mode: str = ""  #: MAVLink flight mode name ("GUIDED", "HOLD"); ARCOS: ""
     ready: bool = False  #: the base accepts velocity commands now
     faults: tuple[str, ...] = field(default_factory=tuple)  #: human-readable, e.g. "left in HOLD"
+    ledge_ir: int = 0  #: ledge (cliff) IR bits that see a drop (ARCOS FLAGS bits 7-8), 0 when none
+
+
+@dataclass(frozen=True)
+class RangeReading:
+    """One range reading as the base reported it (not yet checked: the guard counts bad ones).
+
+    ``sensor`` is the index in the base configuration's ``sensors.specs``; ``range`` in m (NaN when the
+    packet carried a value that is not a number); ``mono`` the receive time on the base's clock
+    (``clock.monotonic()`` s: the guard ages readings by it), ``stamp_ns`` the same as ns since the epoch.
+    """
+
+    sensor: int
+    range: float  #: m
+    mono: float  #: s, the base's clock.monotonic()
+    stamp_ns: int  #: ns since the Unix epoch
 
 
 @dataclass(frozen=True)
@@ -120,6 +136,17 @@ class Base(abc.ABC):
     def close(self) -> None:
         """Clean stop and disconnect (ARCOS: zero velocity, ENABLE 0, CLOSE; MAVLink: stop, disarm).
         Safe to call twice and after a lost link."""
+
+    def take_ranges(self) -> list[RangeReading]:
+        """The range readings that arrived since the last call (and forget them). Bases without range
+        sensors return none."""
+        return []
+
+    @property
+    def sensor_errors(self) -> int:
+        """Sensor values or packets the base could not decode (unknown sonar number, malformed packet):
+        counted, never passed on."""
+        return 0
 
     def __enter__(self) -> Base:
         return self

@@ -129,14 +129,35 @@ def test_silent_device(capsys):
 
 def test_wrong_baud_gives_garbage(capsys):
     rng = random.Random(3)
-    # what a 9600-baud SIP stream looks like when read at another rate: bytes, never a valid frame
-    t = _Talker(lambda: bytes(rng.choice([0x00, 0x80, 0xF8, 0xFE, 0x1E, 0xE0, 0x78]) for _ in range(12)))
+    # what a 9600-baud SIP stream looks like when read at another rate: bytes, never a valid frame. No
+    # 0xFA (ARCOS), 0xFD or 0xFE (MAVLink start bytes) among them, so however many bytes arrive before the
+    # timeout on a loaded machine, no chance frame of either protocol can be in them (what the sniffer does
+    # with chance frames is tested on its own below).
+    t = _Talker(lambda: bytes(rng.choice([0x00, 0x80, 0xF8, 0x1E, 0xE0, 0x78, 0x06]) for _ in range(12)))
     try:
         err = _one_line_error(capsys, "check", "--base", "pioneer3dx", "--port", t.path, "--timeout", "1.2",
                               "--baud", "38400")
     finally:
         t.close()
     assert "no valid ARCOS packet" in err and "wrong baud rate" in err and "38400" in err
+
+
+def test_sniffer_needs_more_than_one_chance_frame():
+    """One CRC-valid MAVLink frame in noise is what a Pioneer at the wrong baud rate can produce: not
+    enough to name the protocol; two from the same system are."""
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink.dialects.v20 import common as mav
+
+    from robot_driver.arcos_base import sniff_protocol
+
+    m = mav.MAVLink(None, srcSystem=7, srcComponent=1)
+    hb = m.heartbeat_encode(mav.MAV_TYPE_GROUND_ROVER, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 0).pack(m)
+    other = mav.MAVLink(None, srcSystem=9, srcComponent=3)
+    hb2 = other.heartbeat_encode(mav.MAV_TYPE_GROUND_ROVER, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 0).pack(other)
+    noise = bytes(random.Random(5).randrange(256) for _ in range(3000))
+    assert sniff_protocol(noise[:1500] + hb + noise[1500:]) is None
+    assert sniff_protocol(noise[:1000] + hb + noise[1000:2000] + hb2 + noise[2000:]) is None  # two senders
+    assert sniff_protocol(noise[:1000] + hb + noise[1000:2000] + hb + noise[2000:]) == "MAVLink"
 
 
 def test_device_speaking_mavlink(capsys):
