@@ -340,7 +340,17 @@ class GuardStatus:
 
 
 class CollisionMonitor:
-    """The guard's state around :func:`decide`. Times are seconds of the caller's monotonic clock."""
+    """The guard's state around :func:`decide`. Times are seconds of the caller's monotonic clock.
+
+    ``CollisionMonitor.for_base(config)`` builds it from a loaded base configuration (None when that
+    base has no sensors or its guard is switched off)."""
+
+    @classmethod
+    def for_base(cls, config) -> CollisionMonitor | None:  # config: robot_driver.models.BaseConfig
+        s = getattr(config, "sensors", None)
+        if s is None or not s.enabled:
+            return None
+        return cls(s.footprint, s.specs, s.guard)
 
     def __init__(self, footprint: Footprint, sensors: Sequence[SensorSpec], config: GuardConfig) -> None:
         self.footprint = footprint

@@ -18,7 +18,11 @@ The safety layer, applied in :meth:`DriverLoop.step` in this order, last before 
 2. no command for ``cmd_timeout`` s (by receive time), or a command whose ``stamp_ns`` is older than
    ``cmd_timeout`` on arrival, or a non-finite one → zero, immediately (not ramped: the firmware's
    own deceleration applies), and ``timed_out`` is reported;
-3. otherwise the command is clamped to ``±max_v``, ``±max_w`` and its change since the last output is
+3. the obstacle guard (``guard=``, a :class:`robot_driver.collision.CollisionMonitor`), fed every step
+   with the range readings and bumper bits the base reported: it may scale the command down or cut
+   it (stop zone, stale sensor, bumper latch: see :mod:`robot_driver.collision`); what it removes is
+   removed at once, not ramped (``loop.clear_guard()`` releases a bumper latch);
+4. otherwise the command is clamped to ``±max_v``, ``±max_w`` and its change since the last output is
    limited to ``max_acc_v·dt``, ``max_acc_w·dt`` (dt capped at 0.1 s so a stalled loop cannot jump).
 
 The output is sent when it changes and at least every ``base.keepalive_period`` s. A lost link
@@ -38,6 +42,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from robot_driver.base import Base, BaseDisconnected, BaseError, BaseStatus, Limits, Odometry
+from robot_driver.collision import CollisionMonitor, Decision
 
 DT_CAP = 0.1  #: s, the largest time step the acceleration limiter integrates over
 
@@ -56,10 +61,19 @@ class StepResult:
     odometry: Odometry | None
     status: BaseStatus | None
     event: str = ""  #: "disconnected: ...", "reconnected", "reconnect failed: ..." or ""
+    guard: Decision | None = None  #: the obstacle guard's decision in this step (None: no guard)
+    ranges: tuple = ()  #: the RangeReadings the base reported in this step
 
 
 def clamp(v: float, lo: float, hi: float) -> float:
     return lo if v < lo else hi if v > hi else v
+
+
+def within(value: float, bound: float) -> float:
+    """``value`` cut to the magnitude (and sign) of ``bound``: what the guard removed stays removed."""
+    if bound == 0.0 or value * bound <= 0.0:
+        return 0.0
+    return math.copysign(min(abs(value), abs(bound)), bound)
 
 
 def limit_command(
@@ -90,6 +104,8 @@ class DriverLoop:
         backoff_min: float = 0.25,
         backoff_max: float = 5.0,
         clock: Callable[[], float] = time.monotonic,
+        guard: CollisionMonitor | None = None,
+        ledge_ir: bool = False,
     ) -> None:
         if not cmd_timeout > 0:
             raise ValueError(f"cmd_timeout must be > 0 s, got {cmd_timeout}")
@@ -101,6 +117,9 @@ class DriverLoop:
         self.backoff_min = backoff_min
         self.backoff_max = backoff_max
         self.clock = clock
+        self.guard = guard  #: the obstacle guard (step 3 of the safety layer), None = none
+        self.ledge_ir = ledge_ir  #: the base's ledge-IR bits count as a front contact
+        self._sensor_errors = 0
         self._cmd: tuple[float, float] | None = None
         self._cmd_mono = -math.inf
         self._out = (0.0, 0.0)
@@ -155,6 +174,14 @@ class DriverLoop:
             except BaseError as e:
                 self.last_error = str(e)
 
+    def clear_guard(self) -> bool:
+        """Release the guard's bumper latch (the user's explicit action); motion needs a new command.
+        Returns True if it was latched."""
+        if self.guard is None or not self.guard.clear():
+            return False
+        self._cmd = None
+        return True
+
     def clear_estop(self) -> None:
         """Release the e-stop latch; motion needs a new command."""
         self._estopped = False
@@ -192,12 +219,19 @@ class DriverLoop:
         new_odom = False
         sent = False
         target, timed_out = self._target(now)
+        decision = None
+        ranges: tuple = ()
         try:
             new_odom = self.base.poll(0.0)
+            if self.guard is not None:  # 3. the obstacle guard, below the controller, before the limits
+                decision, ranges = self._guard(target, now)
+                target = (decision.u1, decision.u2)
             if timed_out or self._estopped:
                 out = (0.0, 0.0)
             else:
                 out = limit_command(target, self._out, self.limits, dt)
+                if decision is not None:
+                    out = (within(out[0], target[0]), within(out[1], target[1]))
             if out != self._out or now - self._last_send >= 0.5 * self.base.keepalive_period:
                 self.base.send_velocity(*out)
                 self._last_send = now
@@ -211,8 +245,24 @@ class DriverLoop:
         return StepResult(
             u1=self._out[0], u2=self._out[1], sent=sent, timed_out=timed_out, estopped=self._estopped,
             connected=self._connected, new_odometry=new_odom, odometry=self._safe(lambda: self.base.odometry),
-            status=self._safe(lambda: self.base.status), event=event,
+            status=self._safe(lambda: self.base.status), event=event, guard=decision, ranges=ranges,
         )
+
+    def _guard(self, target: tuple[float, float], now: float) -> tuple[Decision, tuple]:
+        """Feed the guard what the base reported since the last step and ask it about ``target``."""
+        g = self.guard
+        assert g is not None
+        ranges = tuple(self.base.take_ranges())
+        for r in ranges:
+            g.reading(r.sensor, r.range, r.mono)
+        errors = self.base.sensor_errors
+        if errors > self._sensor_errors:
+            g.invalid(errors - self._sensor_errors)
+        self._sensor_errors = errors
+        st = self.base.status
+        front = int(st.bumpers_front) | (int(st.ledge_ir) << 7 if self.ledge_ir else 0)
+        g.bumpers(front, int(st.bumpers_rear))
+        return g.limit(target[0], target[1], now), ranges
 
     @staticmethod
     def _safe(f: Callable[[], object]):  # noqa: ANN205

@@ -16,6 +16,12 @@ Behaviour (from the ARCOS/P2OS facts; see ``sim_hw.arcos_server`` for the wire f
   packet re-arms it, the old velocity is not resumed.
 * CLOSE, a TCP client that goes away, or (pty) ``lost_client_timeout`` s of silence: drives stopped,
   motors disabled, back to not connected. One client at a time.
+* sonar (after SONAR 1): the ring of the model (ARIA's SonarUnit geometry, :mod:`sim_hw.sonar`) fires
+  front and rear banks in parallel, one transducer each every 40 ms; each SIP carries the readings
+  fired since the last one, cast against ``obstacles`` (walls, boxes, pillars, moving boxes: nearest
+  echo over a 30° beam, 0.1–5 m, ``sonar_noise`` m of Gaussian noise; 5 m = no echo).
+* bumpers: the footprint touching an obstacle presses the front or rear ring's segment (bits in the
+  SIP) and stops the drives at once, as a collision does (faults can press them too).
 
 Run it in a thread: ``with FakePioneer(world, pty=True) as fp: print(fp.pty_path)``.
 """
@@ -30,7 +36,10 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from sim_hw import arcos_server as ac
+from sim_hw import sonar as sn
 from sim_hw.fake_base import FakeBase
 from sim_hw.faults import FaultConfig, FaultRunner, FaultyLink
 from sim_hw.links import Link, PtyLink, TcpServerLink
@@ -70,7 +79,8 @@ class FakePioneer(FakeBase):
                  name: str = "omniservo-sim", sip_period: float = 0.1, watchdog: float = 2.0,
                  lost_client_timeout: float | None = 5.0, motors_enabled_on_open: bool = False,
                  faults: FaultConfig | dict[str, Any] | None = None, step_world: bool = True,
-                 battery_v: float = 13.0, log=None) -> None:
+                 battery_v: float = 13.0, log=None, obstacles: sn.Obstacles | None = None,
+                 sonar_noise: float = 0.01, seed: int = 0) -> None:
         super().__init__()
         self.world = world
         self.model = ac.model(model)
@@ -124,6 +134,15 @@ class FakePioneer(FakeBase):
         self._move: tuple[float, float, float, float] | None = None  #: x0, y0, theta0 (m, rad), distance (m)
         self._sonar_next = 0
         self._bump_stalled = False
+        self.obstacles = obstacles if obstacles is not None else sn.Obstacles()
+        self.sonar_noise = float(sonar_noise)
+        self._rng = np.random.default_rng(seed)
+        ring = sn.RINGS.get(self.model.subclass, sn.RINGS["p3dx"])
+        self._ring = [(x, y, math.radians(h)) for x, y, h in ring]
+        self._footprint = sn.FOOTPRINTS.get(self.model.subclass, sn.FOOTPRINTS["p3dx"])
+        self._cycler = sn.SonarCycler((range(0, 8), range(8, len(self._ring))))
+        self.contact = (0, 0)  #: bumper bits pressed by obstacles (not by faults)
+        self.contacts = 0  #: how many times the robot touched an obstacle
         # counters
         self.counts: dict[str, int] = {}
         self.unsupported: dict[str, int] = {}
@@ -290,9 +309,37 @@ class FakePioneer(FakeBase):
         if self.motors_enabled:
             self.world.command(self._v, self._w)
 
+    def _touch(self) -> None:
+        """Obstacles against the footprint: press the bumpers and stop the drives (a collision)."""
+        w = self.world
+        o = self.obstacles
+        if not (o.room or o.boxes or o.cylinders or o.moving):
+            return
+        pose, t = w.true_pose, w.time
+        if sn.footprint_clearance(self.obstacles, t, pose, self._footprint) > 0.005:
+            self.contact = (0, 0)
+            return
+        f, r = sn.contact_bumpers(self.obstacles, t, pose, self._footprint)
+        if not (f or r):
+            f, r = (0x04, 0) if w.motor_velocity[0] >= 0 else (0, 0x04)
+        if self.contact == (0, 0):
+            self.contacts += 1
+            self.log(f"contact: bumpers front 0x{f:02x} rear 0x{r:02x} at ({pose[0]:+.3f}, {pose[1]:+.3f})")
+            self._v = self._w = 0.0
+            self._head = self._move = None
+            w.emergency_stop()
+        self.contact = (f, r)
+
+    @property
+    def bumpers(self) -> tuple[int, int]:
+        """(front, rear) bits pressed now: by contact or by a fault."""
+        return self.world.bumpers_front | self.contact[0], self.world.bumpers_rear | self.contact[1]
+
     def _check_bumpers(self) -> None:
         w = self.world
-        hit = ((self.bumpstall & 1) and w.bumpers_front) or ((self.bumpstall & 2) and w.bumpers_rear)
+        self._touch()
+        front, rear = self.bumpers
+        hit = ((self.bumpstall & 1) and front) or ((self.bumpstall & 2) and rear)
         if hit and not self._bump_stalled:
             self._bump_stalled = True
             self._v = self._w = 0.0
@@ -461,14 +508,16 @@ class FakePioneer(FakeBase):
         stall_l, stall_r = w.stalled
         sonar: tuple[tuple[int, float], ...] = ()
         if self.sonar_enabled:
-            k = self._sonar_next
-            sonar = tuple(((k + i) % self.model.sonars, 5.0) for i in range(4))
-            self._sonar_next = (k + 4) % self.model.sonars
+            pose, t = w.true_pose, w.time
+            sonar = tuple(
+                (k, sn.beam_range(self.obstacles, t, pose, self._ring[k], math.radians(30), 0.1, 5.0,
+                                  self.sonar_noise, self._rng))
+                for k in self._cycler.due(t) if k < len(self._ring))
         moving = abs(vl) > 1e-4 or abs(vr) > 1e-4 or w.moving
         sip = ac.SipFields(
             moving=moving, x=ox, y=oy, theta=oth, v_left=vl, v_right=vr, battery_v=self.battery_v,
             stall_left=stall_l or self._bump_stalled, stall_right=stall_r or self._bump_stalled,
-            bumpers_front=w.bumpers_front, bumpers_rear=w.bumpers_rear,
+            bumpers_front=self.bumpers[0], bumpers_rear=self.bumpers[1],
             motors_enabled=self.motors_enabled, sonar_enabled=self.sonar_enabled,
             estop_pressed=self.stop_button, sonar=sonar, rot_vel=w.odometry_velocity[1])
         self._send(s, ac.encode_sip(sip, self.model))

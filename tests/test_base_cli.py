@@ -153,7 +153,7 @@ def test_sniffer_needs_more_than_one_chance_frame():
     m = mav.MAVLink(None, srcSystem=7, srcComponent=1)
     hb = m.heartbeat_encode(mav.MAV_TYPE_GROUND_ROVER, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 0).pack(m)
     other = mav.MAVLink(None, srcSystem=9, srcComponent=3)
-    hb2 = other.heartbeat_encode(mav.MAV_TYPE_GROUND_ROVER, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 0).pack(other)
+    hb2 = other.heartbeat_encode(mav.MAV_TYPE_GROUND_ROVER, mav.MAV_AUTOPILOT_GENERIC, 0, 0, 0).pack(other)
     noise = bytes(random.Random(5).randrange(256) for _ in range(3000))
     assert sniff_protocol(noise[:1500] + hb + noise[1500:]) is None
     assert sniff_protocol(noise[:1000] + hb + noise[1000:2000] + hb2 + noise[2000:]) is None  # two senders

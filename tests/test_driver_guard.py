@@ -1,0 +1,179 @@
+"""The obstacle guard inside the driver loop: placed after the command and before the limits, cuts at
+once (not ramped), stale = blocked, bumper latch until cleared, bad sensor data counted; and against the
+fake Pioneer over a real pty: its sonar ring sees a box, the loop stops before it, a bumper press latches."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+
+from robot_driver.arcos_base import ArcosBase
+from robot_driver.base import BaseStatus, RangeReading
+from robot_driver.collision import LATCHED, STOPPED, CollisionMonitor
+from robot_driver.driver import DriverLoop
+from robot_driver.models import load_base_config
+from sim_hw import sonar as sn
+from sim_hw.fake_pioneer import FakePioneer
+from sim_hw.world import DiffDriveWorld, WorldConfig
+from tests.test_driver_loop import LIM, Clock, MemBase
+
+CFG = load_base_config("pioneer3dx")
+SEN = CFG.sensors
+
+
+class SensorBase(MemBase):
+    """MemBase that reports range readings (by configured sensor index) and bumper bits."""
+
+    def __init__(self):
+        super().__init__()
+        self.pending: list[RangeReading] = []
+        self.front = self.rear = 0
+        self.errors = 0
+
+    def take_ranges(self):
+        out, self.pending = self.pending, []
+        return out
+
+    @property
+    def sensor_errors(self):
+        return self.errors
+
+    @property
+    def status(self):
+        return BaseStatus(stamp_ns=0, bumpers_front=self.front, bumpers_rear=self.rear)
+
+    def ring(self, t, ahead=5.0):
+        """Every sonar reads 5 m (no echo), the two front ones ``ahead`` m."""
+        for idx, k in SEN.sonar_index.items():
+            r = ahead if idx in (3, 4) else 5.0
+            self.pending.append(RangeReading(k, r, t, 0))
+
+
+def _loop():
+    base, clk = SensorBase(), Clock()
+    loop = DriverLoop(base, LIM, cmd_timeout=10.0, clock=clk, guard=CollisionMonitor.for_base(CFG))
+    return base, clk, loop
+
+
+def _run(loop, base, clk, seconds, u, ahead=5.0, dt=0.02):
+    r = None
+    for _ in range(int(seconds / dt)):
+        clk.t += dt
+        base.ring(clk.t, ahead)
+        loop.command(*u, now=clk.t)
+        r = loop.step(clk.t)
+    return r
+
+
+def test_no_sensor_reading_yet_means_no_motion():
+    base, clk, loop = _loop()
+    loop.command(0.3, 0.0, now=clk.t)
+    r = loop.step(clk.t)
+    assert r.u1 == 0.0 and r.guard.state == STOPPED and "stale" in r.guard.reason
+
+
+def test_free_ring_lets_the_limiter_ramp_as_before():
+    base, clk, loop = _loop()
+    r = _run(loop, base, clk, 0.5, (0.5, 0.0))
+    assert r.u1 == pytest.approx(min(0.5, 0.3 * 0.5), abs=0.01)  # max_acc_v ramp, untouched
+
+
+def test_obstacle_entering_the_stop_zone_cuts_to_zero_at_once_not_ramped():
+    base, clk, loop = _loop()
+    r = _run(loop, base, clk, 3.0, (0.5, 0.0))
+    assert r.u1 == pytest.approx(0.5)
+    clk.t += 0.02
+    base.ring(clk.t, ahead=0.08)  # 8 cm from the front sonars (at x 0.166 m): inside the stop zone
+    loop.command(0.5, 0.0, now=clk.t)
+    r = loop.step(clk.t)
+    assert r.u1 == 0.0 and r.sent and base.sent[-1] == (0.0, 0.0) and r.guard.state == STOPPED
+
+
+def test_approach_slows_before_the_stop_zone():
+    base, clk, loop = _loop()
+    r = _run(loop, base, clk, 3.0, (0.75, 0.0), ahead=0.8)
+    gap = 0.8 + 0.166 - 0.21 - SEN.guard.stop_margin
+    v = r.u1
+    assert 0 < v < 0.75 and v * SEN.guard.approach_time + v * v / (2 * SEN.guard.deceleration) <= gap + 0.02
+
+
+def test_bumper_latches_until_cleared_and_clear_needs_a_new_command():
+    base, clk, loop = _loop()
+    _run(loop, base, clk, 1.0, (0.3, 0.0))
+    base.front = 0x04
+    r = _run(loop, base, clk, 0.1, (0.3, 0.0))
+    assert r.u1 == 0.0 and r.guard.state == LATCHED and "bumper front 0x04" in r.guard.reason
+    base.front = 0
+    r = _run(loop, base, clk, 1.0, (0.3, 0.0))
+    assert r.u1 == 0.0 and r.guard.state == LATCHED  # released is not cleared
+    assert loop.clear_guard() and not loop.clear_guard()
+    r = loop.step(clk.t)
+    assert r.u1 == 0.0  # the old command was dropped with the latch
+    r = _run(loop, base, clk, 0.5, (0.3, 0.0))
+    assert r.u1 > 0.0
+
+
+def test_sensor_errors_reach_the_guard_counter():
+    base, clk, loop = _loop()
+    base.errors = 3
+    _run(loop, base, clk, 0.1, (0.0, 0.0))
+    assert loop.guard.status.invalid == 3
+
+
+def test_estop_still_wins_over_a_free_guard():
+    base, clk, loop = _loop()
+    _run(loop, base, clk, 1.0, (0.3, 0.0))
+    loop.estop()
+    assert _run(loop, base, clk, 0.2, (0.3, 0.0)).u1 == 0.0
+
+
+@pytest.mark.slow
+def test_fake_pioneer_ring_sees_a_box_and_the_loop_stops_before_it():
+    """ArcosBase + DriverLoop + guard against the fake Pioneer on a pty, a box 1.2 m ahead: driven at
+    full speed the robot stops with its front edge at least the stop margin from the box, never touching."""
+    world = DiffDriveWorld(WorldConfig(slip_std=0.0, encoder_noise_std=0.0))
+    box = (1.2, 1.6, -0.5, 0.5)
+    obs = sn.Obstacles(room=(-4, 4, -4, 4), boxes=[box])
+    with FakePioneer(world, "p3dx", pty=True, log=lambda m: None, obstacles=obs) as fp:
+        base = ArcosBase(fp.pty_path, CFG)
+        base.connect(timeout=10)
+        loop = DriverLoop(base, CFG.limits, guard=CollisionMonitor.for_base(CFG))
+        end = time.monotonic() + 12.0
+        states = set()
+        while time.monotonic() < end:
+            loop.command(0.75, 0.0)
+            r = loop.step()
+            if r.guard is not None:
+                states.add(r.guard.state)
+            if r.guard is not None and r.guard.state == STOPPED and abs(world.true_velocity[0]) < 1e-3 \
+                    and world.true_pose.x > 0.3:
+                break
+            time.sleep(0.02)
+        front = world.true_pose.x + 0.21
+        loop.shutdown()
+        assert fp.contacts == 0
+        assert base.sonar_readings > 20 and base.sensor_errors == 0
+        assert "slowing" in states and "stopped" in states
+        assert box[0] - front >= SEN.guard.stop_margin - 0.02, (front, box)
+        assert box[0] - front < 0.6  # it did drive up to the box
+
+
+@pytest.mark.slow
+def test_fake_pioneer_contact_presses_bumpers_and_latches_the_guard():
+    world = DiffDriveWorld(WorldConfig(slip_std=0.0, encoder_noise_std=0.0, start_pose=(0.0, 0.0, 0.0)))
+    obs = sn.Obstacles(boxes=[(0.212, 0.6, -0.5, 0.5)])  # already touching the front edge
+    with FakePioneer(world, "p3dx", pty=True, log=lambda m: None, obstacles=obs) as fp:
+        base = ArcosBase(fp.pty_path, CFG)
+        base.connect(timeout=10)
+        loop = DriverLoop(base, CFG.limits, guard=CollisionMonitor.for_base(CFG))
+        deadline = time.monotonic() + 5.0
+        r = loop.step()
+        while time.monotonic() < deadline and (r.guard is None or r.guard.state != LATCHED):
+            loop.command(-0.2, 0.0)
+            r = loop.step()
+            time.sleep(0.02)
+        loop.shutdown()
+        assert r.guard.state == LATCHED and base.status.bumpers_front and fp.contacts == 1
+        assert math.isclose(world.true_pose.x, 0.0, abs_tol=0.01)  # latched: it did not back away
