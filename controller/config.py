@@ -63,6 +63,9 @@ class ControllerConfig:
     # --- safety ---
     max_measurement_age: float = 0.5  #: s, older measurements give a zero command
     sin_min: float = 1.0e-6  #: |sin y1| floor in the paper law (no division by zero)
+    #: s: the driver's obstacle guard stopped (or latched) for this long while a motion was asked → the
+    #: run ends in phase "blocked" (zero, terminal like "done"); the guard freeing up before resumes it
+    blocked_timeout: float = 15.0
     limits: SpeedLimits | None = None  #: None = no saturation (the paper's simulation)
     # --- paper mode: preliminary maneuver when y1 = 0 at the start (paper, remark to Prop. 1) ---
     prelim_min_deg: float = 1.0  #: rotate first when |y1| is below this
@@ -103,7 +106,7 @@ class ControllerConfig:
 
 
 _POSITIVE = {
-    "k1", "k2", "d_hat0", "tau_v_deg", "k_t", "s_tol", "max_measurement_age", "sin_min",
+    "k1", "k2", "d_hat0", "tau_v_deg", "k_t", "s_tol", "max_measurement_age", "sin_min", "blocked_timeout",
     "prelim_min_deg", "prelim_rotation_deg", "rotate_target_deg", "rotate_tol_deg", "sin_guard_deg", "k_rot",
     "y2_tol_deg", "heading_tol_deg", "s_per_metre", "y2_step", "k_heading", "lateral_max_deg", "steer_min_s",
     "s_flip_margin",

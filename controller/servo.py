@@ -36,6 +36,12 @@ Modes:
 In both modes (u1, u2, d_hat') are scaled by one common positive factor to meet the speed and
 acceleration limits (the path is unchanged), and a missing, stale, invalid or degenerate measurement gives
 a zero command with the phase held. Nothing non-finite ever leaves :meth:`ServoController.update`.
+
+The controller never sees sensor data, only the state of the driver's obstacle guard
+(:meth:`ServoController.guard`: "free", "slowing", "stopped", "latched"): while the guard holds the
+robot ("stopped" or "latched") the law runs on (nothing moves, the guard cuts it); after
+``blocked_timeout`` s of that the run ends in phase ``blocked`` (zero command, terminal like ``done``),
+so a box on the path ends the run as blocked instead of a timeout or a crash.
 """
 
 from __future__ import annotations
@@ -87,6 +93,7 @@ class ServoController:
         self._final_align = False
         self._s_sign = 1.0  # sign of s at the start of step 2 (s * this > 0 on the side it started from)
         self._floor = (0.0, 0.0)  # |u1|, |u2| the current command must not fall below (base resolution)
+        self._held_since: int | None = None  # ns: the guard has held the robot since then (None: it does not)
 
     def restart(self) -> Phase:
         """Go again toward the same goal from the start phase ("go again", or a new attempt after a
@@ -101,6 +108,18 @@ class ServoController:
     def phase(self) -> Phase:
         return self._phase
 
+    def guard(self, state: str, now_ns: int) -> None:
+        """The driver's obstacle guard says ``state`` ("free", "slowing", "stopped", "latched") at
+        ``now_ns``; held ("stopped" / "latched") for ``blocked_timeout`` s → phase ``blocked``."""
+        if state not in ("stopped", "latched"):
+            self._held_since = None
+            return
+        if self._held_since is None:
+            self._held_since = int(now_ns)
+        held = (now_ns - self._held_since) * 1e-9
+        if self._phase is not Phase.DONE and held >= self.config.blocked_timeout:
+            self._phase = Phase.BLOCKED
+
     # ----------------------------------------------------------------- update
     def update(self, meas: Measurement | None, now_ns: int) -> Command:
         """One control step at time ``now_ns`` (ns) with the latest measurement (or None)."""
@@ -111,6 +130,8 @@ class ServoController:
         self._last_ns = now_ns
         if self._phase is Phase.DONE:
             return self._zero("done")
+        if self._phase is Phase.BLOCKED:
+            return self._zero("blocked")
         reason = self._check(meas, now_ns)
         if reason is not None:
             return self._zero(reason)

@@ -34,7 +34,7 @@ class Measurement:
 
 
 class Phase(enum.StrEnum):
-    """Phases of the servo: start -> (rotate) -> step1 -> (align) -> step2 -> done."""
+    """Phases of the servo: start -> (rotate) -> step1 -> (align) -> step2 -> done (or -> blocked)."""
 
     START = "start"
     ROTATE = "rotate"  #: preliminary rotation in place
@@ -42,6 +42,7 @@ class Phase(enum.StrEnum):
     ALIGN = "align"  #: rotate in place to zero the heading error (robust mode)
     STEP2 = "step2"  #: translate along the goal axis (paper Sec. V)
     DONE = "done"
+    BLOCKED = "blocked"  #: the driver's obstacle guard held the robot for blocked_timeout s: run ended
 
 
 @dataclass(frozen=True)
@@ -51,7 +52,7 @@ class Command:
     ``u1`` forward speed (m/s), ``u2`` yaw rate (rad/s, counter-clockwise positive), both already
     limited by the common-factor saturation; ``d_hat`` the distance estimate (m) of step 1; ``scale``
     the saturation factor applied (1 = none); ``reason`` why the command is what it is ("ok",
-    "no_measurement", "stale", "invalid", "degenerate", "done").
+    "no_measurement", "stale", "invalid", "degenerate", "done", "blocked").
     """
 
     u1: float

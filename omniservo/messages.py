@@ -722,6 +722,91 @@ class SimTeleport(Message):
                    reason=m.reason)
 
 
+@dataclass(frozen=True)
+class Range(Message):
+    """One range reading of one sensor (``sensor_msgs/msg/Range``), as the base reported it.
+
+    ``frame_id`` names the sensor (``sonar3``, ``rangefinder0``: its position and heading are in the
+    base configuration recorded with the run); ``radiation_type`` 0 ultrasound (sonar), 1 infrared (a
+    laser or IR rangefinder); ``field_of_view`` rad (full beam), ``min_range``, ``max_range``, ``range``
+    in m (``range`` >= ``max_range``: no echo). ``stamp`` = receive time. One message per reading, on
+    ``base/range/<sensor>``: a Pioneer's sonars arrive a few per SIP, each with its own time and from
+    its own place on the ring, so they are not one evenly spaced scan from one origin (a LaserScan).
+    """
+
+    frame_id: str = ""
+    radiation_type: int = 0
+    field_of_view: float = 0.0  #: rad
+    min_range: float = 0.0  #: m
+    max_range: float = 0.0  #: m
+    range: float = 0.0  #: m
+
+    ros_type: ClassVar[str] = "sensor_msgs/msg/Range"
+    schema_text: ClassVar[str] = _schema(
+        "uint8 ULTRASOUND=0\nuint8 INFRARED=1\nstd_msgs/Header header\nuint8 radiation_type\n"
+        "float32 field_of_view\nfloat32 min_range\nfloat32 max_range\nfloat32 range\n",
+        ["std_msgs/Header", "builtin_interfaces/Time"],
+    )
+    has_seq_field: ClassVar[bool] = False
+
+    def _to_ros(self) -> dict[str, Any]:
+        return {"header": _header(self.stamp, self.frame_id), "radiation_type": int(self.radiation_type),
+                "field_of_view": float(self.field_of_view), "min_range": float(self.min_range),
+                "max_range": float(self.max_range), "range": float(self.range)}
+
+    @classmethod
+    def _from_ros(cls, m: Any, seq: int) -> Range:
+        return cls(stamp=_stamp_of(m.header), seq=seq, frame_id=m.header.frame_id,
+                   radiation_type=int(m.radiation_type), field_of_view=float(m.field_of_view),
+                   min_range=float(m.min_range), max_range=float(m.max_range), range=float(m.range))
+
+
+@dataclass(frozen=True)
+class GuardState(Message):
+    """The driver's obstacle guard (``omniservo/msg/GuardState``), at 10 Hz and on every change.
+
+    ``state``: "free", "slowing", "stopped", "latched" (a bumper hit, until cleared), or "off" (switched
+    off); ``reason`` why; ``nearest_m`` the smallest clearance between the footprint and an obstacle
+    point (m, inf when none), ``nearest_bearing`` its bearing (rad, body frame); ``u1_in``/``u2_in`` the
+    command asked, ``u1_out``/``u2_out`` what the guard allowed (m/s, rad/s), ``scale`` 0..1;
+    ``readings`` valid readings taken, ``invalid`` readings and packets counted and ignored, ``stale``
+    the sensors without a reading for the guard's sensor_timeout.
+    """
+
+    state: str = ""
+    reason: str = ""
+    nearest_m: float = math.inf
+    nearest_bearing: float = 0.0  #: rad (NaN from the driver when there is no obstacle)
+    u1_in: float = 0.0
+    u2_in: float = 0.0
+    u1_out: float = 0.0
+    u2_out: float = 0.0
+    scale: float = 1.0
+    readings: int = 0
+    invalid: int = 0
+    stale: tuple[str, ...] = ()
+
+    ros_type: ClassVar[str] = "omniservo/msg/GuardState"
+    schema_text: ClassVar[str] = _schema(
+        "# The obstacle guard: state, why, nearest obstacle (m, rad), command in and out (m/s, rad/s).\n"
+        "std_msgs/Header header\nuint64 seq\nstring state\nstring reason\nfloat64 nearest_m\n"
+        "float64 nearest_bearing\nfloat64 u1_in\nfloat64 u2_in\nfloat64 u1_out\nfloat64 u2_out\n"
+        "float64 scale\nuint64 readings\nuint64 invalid\nstring[] stale\n",
+        _CUSTOM_DEPS,
+    )
+
+    def _to_ros(self) -> dict[str, Any]:
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "stamp"}
+        d["stale"] = list(self.stale)
+        d["header"] = _header(self.stamp, "base_link")
+        return d
+
+    @classmethod
+    def _from_ros(cls, m: Any, seq: int) -> GuardState:
+        kw = {f.name: getattr(m, f.name) for f in dataclasses.fields(cls) if f.name not in ("stamp", "stale")}
+        return cls(stamp=_stamp_of(m.header), stale=tuple(m.stale), **kw)
+
+
 #: Every message type by its short name.
 TYPES: dict[str, type[Message]] = {
     c.__name__: c
@@ -738,6 +823,8 @@ TYPES: dict[str, type[Message]] = {
         Heartbeat,
         ServoRestart,
         SimTeleport,
+        Range,
+        GuardState,
     )
 }
 _BY_ROS = {c.ros_type: c for c in TYPES.values()}
@@ -756,12 +843,14 @@ TOPICS: dict[str, str] = {
     "heartbeat": "Heartbeat",  # heartbeat/<node>
     "controller/restart": "ServoRestart",
     "sim/teleport": "SimTeleport",
+    "base/range": "Range",  # base/range/<sensor>: one reading of one range sensor
+    "guard/state": "GuardState",
 }
 
 
 def topic_type(topic: str) -> type[Message]:
     """The message type of a topic (``heartbeat/<node>`` → Heartbeat). Raises naming the topic."""
-    name = TOPICS.get(topic) or TOPICS.get(topic.split("/", 1)[0])
+    name = TOPICS.get(topic) or TOPICS.get(topic.split("/", 1)[0]) or TOPICS.get(topic.rsplit("/", 1)[0])
     if name is None:
         raise MessageError(f"unknown topic {topic!r}: known topics are {', '.join(sorted(TOPICS))}")
     return TYPES[name]

@@ -329,3 +329,43 @@ def test_restart_in_the_middle_of_a_run_starts_from_the_start_phase():
     c.restart()
     cmd = c.update(meas(y1=0.0, y2=0.6, s=0.3, stamp=now, quality="lost"), now)
     assert cmd.is_zero and cmd.reason == "invalid" and c.phase is Phase.START and c.restarts == 2
+
+
+# ------------------------------------------------------------------ the driver's obstacle guard
+
+
+def _guard_ctrl(timeout=2.0):
+    from controller.config import ControllerConfig
+    from controller.servo import ServoController
+
+    return ServoController(ControllerConfig(blocked_timeout=timeout))
+
+
+def test_guard_held_past_the_timeout_ends_blocked_and_zero():
+    from controller.types import Phase
+
+    c = _guard_ctrl(2.0)
+    t0 = 1_000_000_000_000
+    c.guard("stopped", t0)
+    c.guard("stopped", t0 + 1_900_000_000)
+    assert c.phase is not Phase.BLOCKED
+    c.guard("latched", t0 + 2_000_000_000)
+    assert c.phase is Phase.BLOCKED
+    cmd = c.update(None, t0 + 2_100_000_000)
+    assert cmd.is_zero and cmd.reason == "blocked" and cmd.phase is Phase.BLOCKED
+    c.restart()
+    assert c.phase is Phase.START  # "go again" after a blocked run
+
+
+def test_guard_freeing_before_the_timeout_resets_the_wait():
+    from controller.types import Phase
+
+    c = _guard_ctrl(2.0)
+    t0 = 1_000_000_000_000
+    c.guard("stopped", t0)
+    c.guard("slowing", t0 + 1_500_000_000)  # the box went away: the count starts again
+    c.guard("stopped", t0 + 1_600_000_000)
+    c.guard("stopped", t0 + 3_500_000_000)
+    assert c.phase is not Phase.BLOCKED
+    c.guard("stopped", t0 + 3_600_000_000)
+    assert c.phase is Phase.BLOCKED

@@ -10,6 +10,10 @@ A ``controller/restart`` request (:class:`~omniservo.messages.ServoRestart`) sta
 afresh toward the same goal, in whatever phase it is ("go again" after done); a request stamped more
 than ``REQUEST_MAX_AGE_S`` away from this process's clock is refused with a log line. The ``restarts``
 counter of the heartbeat counts the accepted ones.
+
+The driver's ``guard/state`` (the obstacle guard's state, never its sensor data) is passed to
+:meth:`controller.servo.ServoController.guard`: held for ``blocked_timeout`` s, the run ends in phase
+``blocked``.
 """
 
 from __future__ import annotations
@@ -109,6 +113,15 @@ def run(args) -> int:
             ready.set()
 
     node.bus.subscribe_messages("controller/restart", on_restart)
+
+    guard_state: list[str] = []
+
+    def on_guard(_topic: str, msg: M.Message) -> None:
+        if isinstance(msg, M.GuardState):
+            with lock:
+                guard_state[:] = [msg.state]
+
+    node.bus.subscribe_messages("guard/state", on_guard)
     node.log(f"mode {cfg.mode}, limits {cfg.limits}" + (f", overrides {args.set}" if args.set else ""))
     updates = 0
     last_meas_ns = 0
@@ -120,6 +133,14 @@ def run(args) -> int:
         while not node.stop.is_set():
             got = ready.wait(0.05)
             now = M.now_ns()
+            with lock:
+                gs = guard_state[0] if guard_state else None
+            if gs is not None:
+                was = ctrl.phase
+                ctrl.guard(gs, now)
+                if ctrl.phase is not was:
+                    node.log(f"blocked: the obstacle guard held the robot for {cfg.blocked_timeout:g} s "
+                             f"(phase {was.value} -> {ctrl.phase.value})", level=30)
             meas = None
             if got:
                 with lock:

@@ -9,6 +9,13 @@ Publishes ``base/odom`` on every new odometry and ``base/status`` at 10 Hz and r
 command's bytes were written (``cmd_stamp``: the command's stamp = its frame time; ``cmd_sent``: the
 write time). SIGINT/SIGTERM stop the base (zero velocity, then ENABLE 0 + CLOSE / disarm) before the
 process exits.
+
+The obstacle guard (:mod:`robot_driver.collision`, step 3 of the loop's safety layer) is on whenever the
+base configuration has sensors; ``--no-guard`` (or ``guard: {enabled: false}`` in the file) switches it
+off, with a warning in the log. Every range reading is published on ``base/range/<sensor>``
+(``sensor_msgs/Range``), the guard's state on ``guard/state`` at 10 Hz and on every change. An ``estop``
+message with ``engage`` false (``omniservo stop --clear``) releases a bumper latch; it does not release
+an e-stop (that needs a restart, as before).
 """
 
 from __future__ import annotations
@@ -33,6 +40,9 @@ def build_parser():
     p.add_argument("--cmd-timeout", type=float, default=0.5, help="s without a command before zero (0.5)")
     p.add_argument("--rate", type=float, default=50.0, help="loop rate, Hz (default 50)")
     p.add_argument("--connect-timeout", type=float, default=15.0, help="s to keep trying to connect (15)")
+    p.add_argument("--no-guard", action="store_true",
+                   help="switch the obstacle guard off (a warning is logged: nothing stops the robot before "
+                        "an obstacle)")
     return p
 
 
@@ -102,7 +112,50 @@ def run(args) -> int:
     node.log(
         f"connected: {info.protocol} {info.name} {info.robot_class} {info.subclass}; limits {cfg.limits}"
     )
-    loop = DriverLoop(base, cfg.limits, cmd_timeout=args.cmd_timeout)
+    from robot_driver.collision import CollisionMonitor
+
+    guard = None if args.no_guard else CollisionMonitor.for_base(cfg)
+    sensors = cfg.sensors
+    if guard is None:
+        why = "--no-guard" if args.no_guard else (f"guard.enabled: false in {cfg.path}" if sensors else
+                                                  f"no sensors in {cfg.path}")
+        node.log(f"WARNING: obstacle guard OFF ({why}): nothing stops the robot before an obstacle", level=30)
+    else:
+        node.log(f"obstacle guard on: {len(guard.sensors)} sensors, stop {guard.config.stop_margin} m, slow "
+                 f"{guard.config.slow_margin} m, approach {guard.config.approach_time} s, stale after "
+                 f"{guard.config.sensor_timeout} s")
+    loop = DriverLoop(base, cfg.limits, cmd_timeout=args.cmd_timeout, guard=guard,
+                      ledge_ir=bool(sensors and sensors.ledge_ir))
+    last_guard = [0.0, ""]
+
+    def publish_guard(r, u_in) -> None:
+        d = r.guard
+        g = loop.guard
+        if d is None or g is None:
+            return
+        now_m = time.monotonic()
+        if d.state == last_guard[1] and now_m - last_guard[0] < 0.1:
+            return
+        if d.state != last_guard[1]:
+            node.log(f"guard {last_guard[1] or '-'} -> {d.state}" + (f": {d.reason}" if d.reason else ""),
+                     level=30 if d.state in ("stopped", "latched") else 20)
+        last_guard[:] = [now_m, d.state]
+        node.bus.send("guard/state", M.GuardState, state=d.state, reason=d.reason, nearest_m=d.nearest,
+                      nearest_bearing=d.nearest_bearing, u1_in=u_in[0], u2_in=u_in[1], u1_out=d.u1,
+                      u2_out=d.u2, scale=d.scale, readings=g.status.readings, invalid=g.status.invalid,
+                      stale=g.status.stale)
+
+    def publish_ranges(r) -> None:
+        if not sensors:
+            return
+        for rd in r.ranges:
+            sp = sensors.specs[rd.sensor]
+            node.bus.send(f"base/range/{sp.name}", M.Range, stamp=rd.stamp_ns, frame_id=sp.name,
+                          radiation_type=0 if sp.name.startswith("sonar") else 1, field_of_view=sp.fov,
+                          min_range=sp.min_range, max_range=sp.max_range,
+                          range=rd.range if math.isfinite(rd.range) else math.nan)
+
+    u_asked = (0.0, 0.0)
     period = 1.0 / args.rate
     commands = odoms = sends = 0
     cmd_stamp = pending_stamp = 0
@@ -147,11 +200,25 @@ def run(args) -> int:
             if es is not None and es.engage and not loop.estopped:
                 loop.estop()
                 node.log(f"E-STOP from {es.source or '?'}: {es.reason}", level=40)
+            elif es is not None and not es.engage:  # a clear: releases a bumper latch (not an e-stop)
+                age = M.request_age_s(es, M.now_ns())
+                if abs(age) > M.REQUEST_MAX_AGE_S:
+                    node.log(f"guard clear from {es.source or '?'} refused: stamped {age:+.1f} s from now",
+                             level=30)
+                elif loop.clear_guard():
+                    node.log(f"guard latch cleared by {es.source or '?'}: {es.reason}", level=30)
+                else:
+                    node.log(f"guard clear from {es.source or '?'}: nothing was latched")
             if cmd is not None:
                 commands += 1
                 if loop.command(cmd.u1, cmd.u2, cmd.stamp):
                     pending_stamp, new_cmd = cmd.stamp, True
+                    u_asked = (cmd.u1, cmd.u2)
             r = loop.step()
+            if r.timed_out:
+                u_asked = (0.0, 0.0)
+            publish_ranges(r)
+            publish_guard(r, u_asked)
             fresh = False
             if r.sent:
                 sends += 1
@@ -177,6 +244,8 @@ def run(args) -> int:
                 rejected=loop.rejected,
                 u1=r.u1,
                 u2=r.u2,
+                guard_stopped=float(bool(r.guard and r.guard.state in ("stopped", "latched"))),
+                sensor_invalid=float(loop.guard.status.invalid if loop.guard else 0),
             )
             node.heartbeat()
     finally:
