@@ -2,6 +2,10 @@
 
 The driver process latches the e-stop: zero velocity until it is restarted. Give the run's id and the
 launcher's bus endpoint (printed when the run starts, and in ``<run folder>/bus.txt``).
+
+``omniservo stop --clear`` instead releases the obstacle guard's bumper latch (an ``estop`` message with
+``engage`` false): after a bumper hit the robot stays stopped until the user says so. It does not
+release an e-stop.
 """
 
 from __future__ import annotations
@@ -19,6 +23,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--connect", default=None, help="the launcher's bus endpoint (e.g. tcp/127.0.0.1:7447)")
     p.add_argument("--run-dir", help="a run folder: read the endpoint and run id from its bus.txt")
     p.add_argument("--reason", default="omniservo stop", help="why (logged)")
+    p.add_argument("--clear", action="store_true",
+                   help="release the obstacle guard's bumper latch instead (not an e-stop)")
     p.set_defaults(func=_run)
 
 
@@ -51,6 +57,10 @@ def _run(args: argparse.Namespace) -> int:
             print(f"omniservo stop: nobody on {endpoint}", file=sys.stderr)
             return 1
         time.sleep(0.3)  # let the subscriptions propagate
+        if args.clear:
+            bus.send("estop", M.EStop, engage=False, source="omniservo stop --clear", reason=args.reason)
+            print(f"omniservo stop: guard clear sent to run {args.run_id} on {endpoint}")
+            return 0
         for _ in range(5):  # a few times: one lost sample must not leave the robot moving
             bus.send("estop", M.EStop, engage=True, source="omniservo stop", reason=args.reason)
             time.sleep(0.05)
