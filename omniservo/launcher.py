@@ -22,6 +22,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -290,9 +291,11 @@ class Launcher:
             p.wait(timeout=5.0)
             return f"{st.spec.name}: did not stop within {self.term_timeout:g} s after SIGTERM; killed"
 
-    def stop(self, reason: str = "") -> list[str]:
+    def stop(self, reason: str = "", after_driver: Callable[[], str] | None = None) -> list[str]:
         """Driver first (the base is stopped before anything else), then the others in reverse start
-        order, the recorder last. Returns one line per process."""
+        order, the recorder last. ``after_driver()``, called once the driver has stopped and before the
+        others, may wait (the base still decelerates; the log should show it) and returns a line for
+        the list, or "". Returns one line per process."""
         with self._lock:
             order = list(self.procs.values())
         first = [st for st in order if st.spec.name == DRIVER]
@@ -306,6 +309,10 @@ class Launcher:
         lines = []
         for st in first:
             lines.append(self._terminate(st))
+        if after_driver is not None:
+            extra = after_driver()
+            if extra:
+                lines.append(extra)
         for st in middle:
             st.stopped_by_us = True
             if st.popen.poll() is None:

@@ -50,6 +50,7 @@ _PIONEER_CONFIGS = {
 #: command-resolution limits from the base configuration itself.
 SIL_CONTROLLER_SET: tuple[str, ...] = ()
 WATCHDOG = {"pioneer": 2.0, "mavlink": 3.0}  #: s, the fake bases' own watchdogs
+STANDSTILL_WAIT = 5.0  #: s: after the driver stopped, record until the robot stands still, at most this long
 
 
 def wrap(a: float) -> float:
@@ -282,6 +283,21 @@ class SilRun:
             line = format_progress(self.state)
         self.progress_cb(line)
 
+    def _wait_standstill(self) -> str:
+        """After the driver has stopped: keep the rest (and the recorder) running until the fake base's
+        ground truth stands still (the driver, publisher of the odometry, is gone by then), at most
+        STANDSTILL_WAIT s, so the log shows the robot decelerating. Sets ``standstill_s``."""
+        t0 = time.monotonic()
+        self.standstill_s: float | None = None
+        while time.monotonic() - t0 < STANDSTILL_WAIT:
+            with self._lock:
+                g = self.gt
+            if g is not None and abs(g.v) < 1e-3 and abs(g.w) < 1e-3 and g.stamp > M.now_ns() - 300_000_000:
+                self.standstill_s = time.monotonic() - t0
+                return f"base: stood still {self.standstill_s:.2f} s after the driver stopped"
+            time.sleep(0.02)
+        return f"base: still moving {STANDSTILL_WAIT:g} s after the driver stopped"
+
     # -- the run --------------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
         """Prepare, launch, follow, stop, sum up (and report). Returns the summary (see :meth:`summary`)."""
@@ -317,6 +333,9 @@ class SilRun:
                         if self.done_at is not None and now - self.done_at >= o.settle_s:
                             outcome = "done"
                             break
+                        if self.state.phase == "blocked":  # the obstacle guard held it too long
+                            outcome = "blocked"
+                            break
                         if now - t_run > o.timeout:
                             outcome = f"timeout after {o.timeout:g} s in phase {self.state.phase}"
                             break
@@ -337,7 +356,7 @@ class SilRun:
                     # The base is on its own now: leave the fake base running for its watchdog, as a
                     # real robot would be, so the log shows the watchdog stopping it.
                     time.sleep(WATCHDOG[o.base] + 1.0)
-                lines = la.stop(str(failure) if failure else outcome)
+                lines = la.stop(str(failure) if failure else outcome, after_driver=self._wait_standstill)
                 self.final_gt = self.gt
                 if viz is not None:
                     viz.close()
@@ -390,6 +409,8 @@ class SilRun:
             "start": list(self.start),
             "phase": self.state.phase,
             "outcome": self.outcome,
+            "blocked": self.outcome == "blocked",
+            "standstill_s": getattr(self, "standstill_s", None),
             "failure": None
             if self.failure is None
             else {
@@ -433,6 +454,8 @@ def summary_table(s: dict[str, Any]) -> str:
             f"({s['frames_rendered']} rendered)",
         ),
         ("commands sent", str(s["commands_sent"])),
+        ("stood still", "-" if s.get("standstill_s") is None
+         else f"{s['standstill_s']:.2f} s after the driver stopped"),
         ("log", s["log"]),
         ("report", str(s.get("report") or s.get("report_error") or "-")),
     ]

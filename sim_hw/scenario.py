@@ -17,6 +17,9 @@ File layout::
     world: {wheel_base: 0.357, ...}      # sim_hw.world.WorldConfig fields (start_pose is set from start)
     scene: {...}                         # sim_hw.scene.Scene configuration
     camera_faults: {...}                 # optional, sim_hw.camera_faults.CameraFaultConfig fields
+    obstacles: [{x: [0.3, 0.7], y: [0.6, 1.0], appear: 0, remove: 8, velocity: [0, 0]}]   # optional:
+                                         # boxes for the fakes' range sensors and bumpers only (not drawn
+                                         # by the fake camera), on the world's time (sim_hw.sonar)
     camera_sensor: {noise_std: 1.0, seed: 0}   # optional: the fake camera's sensor (OmniRenderer options:
                                          # noise_std and blur_sigma in grey levels / px, exposure,
                                          # exposure_jitter, seed). A real sensor never repeats a frame bit
@@ -51,6 +54,7 @@ _KEYS = {
     "scene",
     "camera_faults",
     "camera_sensor",
+    "obstacles",
 }
 
 #: The fields of ``camera_sensor`` and their checks (all are OmniRenderer keyword arguments).
@@ -160,6 +164,7 @@ class Scenario:
     scene_config: dict = field(repr=False)
     camera_faults: dict = field(default_factory=dict, repr=False)
     camera_sensor: dict = field(default_factory=dict)  #: OmniRenderer keyword arguments (sensor model)
+    obstacles: tuple = ()  #: sim_hw.sonar.MovingBox: boxes for the range sensors and bumpers only
     description: str = ""
     source: str = ""
 
@@ -290,6 +295,12 @@ def scenario_from_dict(data: Any, source: str = "<scenario>") -> Scenario:
                 f"{source}: field {label!r}: ({x:.3f}, {y:.3f}) m is not free floor at least {margin} m "
                 "from the walls and objects of the scene"
             )
+    from sim_hw.sonar import parse_moving_obstacles
+
+    try:
+        obstacles = tuple(parse_moving_obstacles(data.get("obstacles"), source))
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from exc
     desc = data.get("description", "")
     scenario = Scenario(
         name=name,
@@ -302,6 +313,7 @@ def scenario_from_dict(data: Any, source: str = "<scenario>") -> Scenario:
         scene_config=scene_cfg,
         camera_faults=faults,
         camera_sensor=sensor_checked,
+        obstacles=obstacles,
         description=str(desc),
         source=source,
     )

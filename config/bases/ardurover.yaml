@@ -45,7 +45,7 @@ sensors:
     min_range: 0.1
     max_range: 8.0
 guard:
-  enabled: true           # false switches the guard off (the driver warns at start)
+  enabled: false          # off until the MAVLink driver reads DISTANCE_SENSOR / OBSTACLE_DISTANCE (it warns)
   stop_margin: 0.15       # m ahead of / behind the footprint
   side_margin: 0.03       # m beside it
   slow_margin: 0.50       # m

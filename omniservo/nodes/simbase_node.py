@@ -84,6 +84,8 @@ def run(args) -> int:
 
         if not args.pioneer_link:
             raise SystemExit(f"{NAME}: --pioneer-link PATH is required with --base pioneer")
+        from sim_hw.sonar import Obstacles
+
         fake = FakePioneer(
             world,
             sc.base,
@@ -91,6 +93,8 @@ def run(args) -> int:
             watchdog=args.watchdog,
             faults=faults,
             log=lambda m: log(f"fake pioneer: {m}"),
+            obstacles=Obstacles.from_scene(floor, sc.obstacles),  # its sonar ring and bumpers
+            seed=wcfg.seed,
         )
     else:
         from sim_hw.fake_rover import FakeRover
