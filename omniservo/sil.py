@@ -81,6 +81,7 @@ class SilOptions:
     viz: bool = False  #: a Foxglove WebSocket live view while it runs (omniservo.viz)
     viz_port: int = 8765
     kill_after: tuple[str, float] | None = None  #: (process, s after running): SIGKILL it (fault tests)
+    guard: bool = True  #: the driver's obstacle guard; False passes --no-guard (the driver warns)
 
 
 @dataclass
@@ -248,7 +249,8 @@ class SilRun:
                     *[a for kv in o.controller_set for a in ("--set", kv)],
                 ],
             ),
-            ProcSpec("driver", "omniservo.nodes.driver_node", ["--base", str(f["base"]), "--port", port]),
+            ProcSpec("driver", "omniservo.nodes.driver_node", ["--base", str(f["base"]), "--port", port]
+                     + ([] if o.guard else ["--no-guard"])),
         ]
 
     # -- following the run ----------------------------------------------------------------------
@@ -509,6 +511,9 @@ def add_run_arguments(p) -> None:
         help="override a controller setting (repeatable; default none: the configuration as it ships)",
     )
     p.add_argument("--no-report", action="store_true", help="skip the report at the end")
+    p.add_argument("--no-guard", action="store_true",
+                   help="switch the driver's obstacle guard off (it warns: nothing stops the robot before an "
+                        "obstacle)")
 
 
 def run_command(args) -> int:
@@ -525,6 +530,7 @@ def run_command(args) -> int:
         pos_tol=args.pos_tol,
         heading_tol_deg=args.heading_tol_deg,
         report=not args.no_report,
+        guard=not args.no_guard,
     )
     if args.controller_set is not None:
         opts.controller_set = list(args.controller_set)
