@@ -41,3 +41,23 @@ def test_stop_clear_sends_engage_false(clear):
     assert got and all(m.engage is (not clear) for m in got)
     assert got[0].reason == "box moved"
     assert ("guard clear sent" in p.stdout) is clear
+
+
+@pytest.mark.parametrize("flag", [True, False])
+def test_sim_no_guard_reaches_the_driver_command_line(monkeypatch, tmp_path, flag):
+    """``omniservo sim --no-guard`` is passed on to the driver process (and only with the flag)."""
+    from omniservo import cli, sil
+
+    seen = {}
+
+    def fake_run(self):
+        seen["driver"] = next(s for s in self.specs() if s.name == "driver").args
+        return {"reached": True, "failure": None, "outcome": "done", "phase": "done", "scenario": "x",
+                "base": "pioneer", "start": [0, 0, 0], "final_pose": None, "final_position_error_m": 0.0,
+                "final_heading_error_deg": 0.0, "time_s": 0.0, "path_length_m": 0.0, "frames_processed": 0,
+                "frames_dropped": 0, "frames_rendered": 0, "commands_sent": 0, "log": "-"}
+
+    monkeypatch.setattr(sil.SilRun, "run", fake_run)
+    argv = ["sim", "--scenario", "obstacle_box", "--out", str(tmp_path), "--no-report"]
+    assert cli.main(argv + (["--no-guard"] if flag else [])) == 0
+    assert ("--no-guard" in seen["driver"]) is flag
