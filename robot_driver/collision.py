@@ -189,7 +189,7 @@ def free_time(px: np.ndarray, py: np.ndarray, fp: Footprint, u1: float, u2: floa
     if px.size == 0 or t_max <= 0:
         return t_max
     speed = abs(u1) + abs(u2) * fp.radius
-    if speed <= 0:
+    if speed <= 1e-9:
         return t_max
     n = max(2, min(2000, int(math.ceil(speed * t_max / _STEP)) + 1))
     t = np.linspace(0.0, t_max, n)
@@ -276,7 +276,7 @@ def decide(
             reasons.append(what)
             scale = 0.0
         else:
-            speed = abs(u1) + abs(u2) * fp.radius
+            speed = max(abs(u1) + abs(u2) * fp.radius, 1e-9)
             t_max = cfg.horizon / speed
             ahead = cfg.stop_margin if direction > 0 else 0.0
             behind = cfg.stop_margin if direction < 0 else 0.0
@@ -302,6 +302,8 @@ def decide(
             keep_turn = u2 != 0.0
             scale = 0.0
     turn = u2 if (direction == 0 or keep_turn) else 0.0
+    if abs(turn) < 1e-9:  # no turn to speak of (and nothing to divide by)
+        turn = 0.0
     if turn != 0.0:
         if stale_sides or contact_sides:
             what = "bumper" if contact_sides else "stale: " + ", ".join(stale_names)

@@ -328,10 +328,10 @@ def test_handshake_names_config_enable_and_first_sip(server):
         assert base.config_packet is not None and base.config_packet["watchdog"] == 2000
         assert "serial=TEST42" in info.firmware
         seq = server.names()
-        # SYNC0, SYNC1, SYNC2, OPEN, CONFIG..., ENABLE, SETV, SETRV, VEL, RVEL in that order
+        # SYNC0, SYNC1, SYNC2, OPEN, CONFIG..., ENABLE, SONAR 1 (the guard's ring), SETV, SETRV, VEL, RVEL
         assert seq[:4] == [0, 1, 2, 1]
         rest = [c for c in seq[4:] if c != 18]
-        assert rest[:5] == [4, 6, 10, 11, 21]
+        assert rest[:6] == [4, 28, 6, 10, 11, 21]
         assert server.commands(4)[0][1] == 1  # ENABLE 1
         assert server.commands(6)[0][1] == 750 and server.commands(10)[0][1] == 100  # SETV, SETRV
         st = base.status
