@@ -23,7 +23,16 @@ import socket
 import serial
 
 from robot_driver import arcos
-from robot_driver.base import Base, BaseDisconnected, BaseError, BaseInfo, BaseStatus, Limits, Odometry
+from robot_driver.base import (
+    Base,
+    BaseDisconnected,
+    BaseError,
+    BaseInfo,
+    BaseStatus,
+    Limits,
+    Odometry,
+    RangeReading,
+)
 from robot_driver.clock import WALL, Clock
 from robot_driver.models import ArcosParams, BaseConfig
 
@@ -51,7 +60,11 @@ def signed15(v: int) -> int:
 
 
 def sniff_protocol(raw: bytes) -> str | None:
-    """Name the protocol in bytes that are not ARCOS, if it is one we can recognise ("MAVLink")."""
+    """Name the protocol in bytes that are not ARCOS, if it is one we can recognise ("MAVLink").
+
+    One CRC-valid MAVLink frame turns up by chance in a few kilobytes of noise (a Pioneer read at the
+    wrong baud rate), so a protocol is named only when at least two frames from the same system and
+    component are found."""
     if not raw:
         return None
     try:
@@ -60,7 +73,8 @@ def sniff_protocol(raw: bytes) -> str | None:
         m = mavcommon.MAVLink(None)
         m.robust_parsing = True
         msgs = [x for x in (m.parse_buffer(bytes(raw)) or []) if x.get_type() != "BAD_DATA"]
-        if msgs:
+        senders = collections.Counter((x.get_srcSystem(), x.get_srcComponent()) for x in msgs)
+        if senders and max(senders.values()) >= 2:
             return "MAVLink"
     except Exception:  # noqa: BLE001 - only a diagnosis; any failure means "don't know"
         pass
@@ -103,6 +117,8 @@ class ArcosBase(Base):
         self.config_wait = config_wait
         self.write_timeout = write_timeout
         self.enable_wait = enable_wait
+        sensors = config.sensors
+        self._sonar_index = dict(sensors.sonar_index) if sensors is not None else {}
         self._ser: serial.SerialBase | None = None
         self.info: BaseInfo | None = None
         self.config_packet: dict[str, int | str] | None = None
@@ -130,11 +146,15 @@ class ArcosBase(Base):
         self.packets_out = 0
         self.sips = 0
         self.last_command: tuple[int, int] | None = None  #: last (VEL mm/s, RVEL deg/s) or VEL2 units sent
+        self._ranges: list[RangeReading] = []
+        self._sensor_errors = 0
+        self.sonar_readings = 0
 
     @property
     def stats(self) -> dict[str, int]:
         d = self.parser.stats.as_dict()
-        d.update(bytes_out=self.bytes_out, packets_out=self.packets_out, sips=self.sips)
+        d.update(bytes_out=self.bytes_out, packets_out=self.packets_out, sips=self.sips,
+                 sonar_readings=self.sonar_readings, sensor_errors=self._sensor_errors)
         d["connects"] = self.connects
         return d
 
@@ -308,6 +328,8 @@ class ArcosBase(Base):
         self._read_config(deadline)
         self._maybe_switch_baud()
         self._write(arcos.enable(True))
+        if self._sonar_index:
+            self._write(arcos.sonar(True))  # the guard needs the ring (on by default; say so anyway)
         if self.params.set_firmware_limits:
             self._write(arcos.setv(min(32767, math.ceil(self.limits.max_v * 1000))))
             self._write(arcos.setrv(min(32767, math.ceil(math.degrees(self.limits.max_w)))))
@@ -395,6 +417,7 @@ class ArcosBase(Base):
                 sip = arcos.decode_sip(pkt)
             except arcos.ArcosError:
                 self.parser.stats.bad_length += 1
+                self._sensor_errors += 1  # its sonar readings are lost with it: counted, not "free"
                 return False
             self._on_sip(sip)
             return True
@@ -423,6 +446,16 @@ class ArcosBase(Base):
         self._sip = sip
         self._last_sip_mono = self.clock.monotonic()
         self.sips += 1
+        if sip.sonars and self._sonar_index:
+            mono, ns = self._last_sip_mono, self.clock.time_ns()
+            for number, raw in sip.sonars:
+                k = self._sonar_index.get(number)
+                if k is None:
+                    self._sensor_errors += 1  # a sonar number the configuration does not have
+                    continue
+                self._ranges.append(RangeReading(k, raw * p.range_conv_factor / 1000.0, mono, ns))
+                self.sonar_readings += 1
+            del self._ranges[:-256]  # nobody reading: keep the newest
         self._odom = Odometry(
             stamp_ns=self.clock.time_ns(), x=self._x_mm / 1000.0, y=self._y_mm / 1000.0,
             theta=wrap_angle(sip.thpos * p.angle_conv_factor), v=(lv + rv) / 2000.0, w=w,
@@ -501,9 +534,17 @@ class ArcosBase(Base):
         return BaseStatus(
             stamp_ns=now, connected=self._connected, battery_v=battery, motors_enabled=s.motors_enabled,
             stall_left=s.stall_left, stall_right=s.stall_right, bumpers_front=s.bumpers_front,
-            bumpers_rear=s.bumpers_rear, estop_pressed=s.estop_pressed,
+            bumpers_rear=s.bumpers_rear, estop_pressed=s.estop_pressed, ledge_ir=(s.flags >> 7) & 0x3,
             ready=self._connected and s.motors_enabled and not s.estop_pressed, faults=tuple(faults),
         )
+
+    def take_ranges(self) -> list[RangeReading]:
+        out, self._ranges = self._ranges, []
+        return out
+
+    @property
+    def sensor_errors(self) -> int:
+        return self._sensor_errors
 
     @property
     def keepalive_period(self) -> float:

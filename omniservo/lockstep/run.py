@@ -284,6 +284,7 @@ class LockstepRun(SilRun):
                                   lambda: self.controller.take_and_step(sched.time_ns()))
         ctl_bus.subscribe_messages("vision/measurement", self._on_measurement)
         ctl_bus.subscribe_messages("controller/restart", self._on_restart)
+        ctl_bus.subscribe_messages("guard/state", self._on_guard)
 
         # the driver
         self.p_drv = sched.process("driver")
@@ -317,9 +318,14 @@ class LockstepRun(SilRun):
                         base_process=self.p_base, description=f"lockstep serial line {name}")
             register(name, line)
             self.line = line
-            fake = FakePioneer(self.world, self.scenario.base, links=[line.base],
-                               watchdog=WATCHDOG["pioneer"], clock=sched,
-                               log=lambda m: base_log(f"fake pioneer: {m}"))
+            from sim_hw.scene import Scene
+            from sim_hw.sonar import Obstacles
+
+            sc = self.scenario
+            floor = Scene.from_config(sc.scene_config, source=f"{sc.source}: scene", textures=False)
+            fake = FakePioneer(self.world, sc.base, links=[line.base], watchdog=WATCHDOG["pioneer"],
+                               clock=sched, log=lambda m: base_log(f"fake pioneer: {m}"),
+                               obstacles=Obstacles.from_scene(floor, sc.obstacles), seed=world_cfg.seed)
             fake.begin()
             self.fake = fake
             self.base_ticker = _Ticker(self.p_base, tm.base_period_s, fake.tick,
@@ -396,6 +402,10 @@ class LockstepRun(SilRun):
             self.controller.on_restart(msg)
             self.ctl_ticker.kick()
 
+    def _on_guard(self, _t: str, msg: M.Message) -> None:
+        if isinstance(msg, M.GuardState):
+            self.controller.on_guard(msg)
+
     def _on_cmd(self, _t: str, msg: M.Message) -> None:
         if self.driver_core is not None:
             self.driver_core.cmd_slot = msg  # type: ignore[assignment]
@@ -407,8 +417,7 @@ class LockstepRun(SilRun):
             self.drv_ticker.kick()
 
     def _driver_connect(self) -> None:
-        from omniservo.nodes.driver_node import DriverCore, open_base
-        from robot_driver.driver import DriverLoop
+        from omniservo.nodes.driver_node import DriverCore, make_loop, open_base
 
         log = self._logger(self.drv_bus, "driver")
         cfg, base = open_base(str(self.files["base"]), self.port, None, clock=self.sched)
@@ -416,9 +425,9 @@ class LockstepRun(SilRun):
         self.driver_base = base
         info = base.connect(timeout=10.0)
         log(f"connected: {info.protocol} {info.name} {info.robot_class} {info.subclass}; limits {cfg.limits}")
-        loop = DriverLoop(base, cfg.limits, cmd_timeout=0.5, clock=self.sched)
+        loop = make_loop(base, cfg, 0.5, not self.opts.guard, log, clock=self.sched)
         self.driver_loop = loop
-        core = DriverCore(loop, info, self.drv_bus.send, log, clock=self.sched)
+        core = DriverCore(loop, info, self.drv_bus.send, log, clock=self.sched, sensors=cfg.sensors)
         self._counters["driver"] = core.counters
         self.drv_ticker = _Ticker(self.p_drv, self.opts.timing.driver_period_s, core.take_and_step)
         self.driver_core = core
@@ -460,6 +469,9 @@ class LockstepRun(SilRun):
                     break
                 if self.done_at is not None and sched.t - self.done_at >= o.settle_s:
                     outcome = "done"
+                    break
+                if self.state.phase == "blocked":  # the obstacle guard held it too long
+                    outcome = "blocked"
                     break
                 if sched.t_ns >= end_ns:
                     outcome = f"timeout after {o.timeout:g} s in phase {self.state.phase}"
@@ -523,8 +535,13 @@ class LockstepRun(SilRun):
             v, w = self.world.true_velocity
             if sched.t_ns - t_stop >= to_ns(0.2) and abs(v) < 1e-4 and abs(w) < 1e-4:
                 break
-        self.stood_still_s = (sched.t_ns - t_stop) / NS
-        lines.append(f"recorder: the robot stood still {self.stood_still_s:.2f} s after the stop")
+        v, w = self.world.true_velocity
+        if abs(v) < 1e-4 and abs(w) < 1e-4:
+            self.standstill_s = (sched.t_ns - t_stop) / NS
+            lines.append(f"base: stood still {self.standstill_s:.2f} s after the driver stopped")
+        else:
+            self.standstill_s = None
+            lines.append(f"base: still moving {(sched.t_ns - t_stop) / NS:.2f} s after the driver stopped")
         self.writer.close()
         unregister(f"{self.run_id}-base")
         lines.append(f"recorder: log closed: {self.writer.count} messages")

@@ -10,6 +10,10 @@ A ``controller/restart`` request (:class:`~omniservo.messages.ServoRestart`) sta
 afresh toward the same goal, in whatever phase it is ("go again" after done); a request stamped more
 than ``REQUEST_MAX_AGE_S`` away from this process's clock is refused with a log line. The ``restarts``
 counter of the heartbeat counts the accepted ones.
+
+The driver's ``guard/state`` (the obstacle guard's state, never its sensor data) is passed to
+:meth:`controller.servo.ServoController.guard`: held for ``blocked_timeout`` s, the run ends in phase
+``blocked``.
 """
 
 from __future__ import annotations
@@ -105,6 +109,7 @@ class ControllerCore:
         self.log = log
         self.slot: M.EpipolarMeasurement | None = None
         self.restarts: list[M.ServoRestart] = []
+        self.guard_state: str | None = None  #: the last guard/state, None before the first
         self.updates = 0
         self.last_meas_ns = 0
         self.last_update_ns = 0
@@ -117,10 +122,20 @@ class ControllerCore:
     def on_restart(self, msg: M.ServoRestart) -> None:
         self.restarts.append(msg)
 
+    def on_guard(self, msg: M.GuardState) -> None:
+        """The driver's obstacle guard state (the controller never sees the sensors themselves)."""
+        self.guard_state = msg.state
+
     def step(self, now: int, meas: M.EpipolarMeasurement | None, asked: list[M.ServoRestart]) -> bool:
         """One pass at ``now`` (ns) with what was taken from the slot and the restart list; True if it
         updated the controller (and published a command and the state)."""
         ctrl, cfg = self.ctrl, self.cfg
+        if self.guard_state is not None:
+            was = ctrl.phase
+            ctrl.guard(self.guard_state, now)
+            if ctrl.phase is not was:
+                self.log(f"blocked: the obstacle guard held the robot for {cfg.blocked_timeout:g} s "
+                         f"(phase {was.value} -> {ctrl.phase.value})", 30)
         for req in asked:
             age = M.request_age_s(req, now)
             who = f"{req.source or '?'}" + (f" ({req.reason})" if req.reason else "")
@@ -201,6 +216,13 @@ def run(args) -> int:
             ready.set()
 
     node.bus.subscribe_messages("controller/restart", on_restart)
+
+    def on_guard(_topic: str, msg: M.Message) -> None:
+        if isinstance(msg, M.GuardState):
+            with lock:
+                core.on_guard(msg)
+
+    node.bus.subscribe_messages("guard/state", on_guard)
     node.log(f"mode {cfg.mode}, limits {cfg.limits}" + (f", overrides {args.set}" if args.set else ""))
     node.counters = core.counters
     node.heartbeat("running", force=True)

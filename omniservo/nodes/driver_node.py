@@ -9,6 +9,13 @@ Publishes ``base/odom`` on every new odometry and ``base/status`` at 10 Hz and r
 command's bytes were written (``cmd_stamp``: the command's stamp = its frame time; ``cmd_sent``: the
 write time). SIGINT/SIGTERM stop the base (zero velocity, then ENABLE 0 + CLOSE / disarm) before the
 process exits.
+
+The obstacle guard (:mod:`robot_driver.collision`, step 3 of the loop's safety layer) is on whenever the
+base configuration has sensors; ``--no-guard`` (or ``guard: {enabled: false}`` in the file) switches it
+off, with a warning in the log. Every range reading is published on ``base/range/<sensor>``
+(``sensor_msgs/Range``), the guard's state on ``guard/state`` at 10 Hz and on every change. An ``estop``
+message with ``engage`` false (``omniservo stop --clear``) releases a bumper latch; it does not release
+an e-stop (that needs a restart, as before).
 """
 
 from __future__ import annotations
@@ -33,6 +40,9 @@ def build_parser():
     p.add_argument("--cmd-timeout", type=float, default=0.5, help="s without a command before zero (0.5)")
     p.add_argument("--rate", type=float, default=50.0, help="loop rate, Hz (default 50)")
     p.add_argument("--connect-timeout", type=float, default=15.0, help="s to keep trying to connect (15)")
+    p.add_argument("--no-guard", action="store_true",
+                   help="switch the obstacle guard off (a warning is logged: nothing stops the robot before "
+                        "an obstacle)")
     return p
 
 
@@ -77,18 +87,41 @@ def connect_with_retry(base, port: str | None, timeout: float, node: Node):
     return None
 
 
+def make_loop(base, cfg, cmd_timeout: float, no_guard: bool, log, clock=None):
+    """The driver loop for a connected base and its configuration, with the obstacle guard on whenever
+    the configuration has sensors (unless ``no_guard``); says which in ``log(text, level)``."""
+    from robot_driver.clock import WALL
+    from robot_driver.collision import CollisionMonitor
+    from robot_driver.driver import DriverLoop
+
+    guard = None if no_guard else CollisionMonitor.for_base(cfg)
+    sensors = cfg.sensors
+    if guard is None:
+        why = "--no-guard" if no_guard else (f"guard.enabled: false in {cfg.path}" if sensors else
+                                             f"no sensors in {cfg.path}")
+        log(f"WARNING: obstacle guard OFF ({why}): nothing stops the robot before an obstacle", 30)
+    else:
+        log(f"obstacle guard on: {len(guard.sensors)} sensors, stop {guard.config.stop_margin} m, slow "
+            f"{guard.config.slow_margin} m, approach {guard.config.approach_time} s, stale after "
+            f"{guard.config.sensor_timeout} s", 20)
+    return DriverLoop(base, cfg.limits, cmd_timeout=cmd_timeout, guard=guard,
+                      ledge_ir=bool(sensors and sensors.ledge_ir), clock=clock or WALL)
+
+
 class DriverCore:
     """The driver process without its bus and its loop: what the live process and a lockstep run share.
 
     :meth:`step` is one pass of the loop with the command and e-stop request taken since the last pass:
-    e-stop first, then the command, then :meth:`robot_driver.driver.DriverLoop.step`; publishes
-    ``base/odom`` on new odometry and ``base/status`` at 10 Hz and right after a new command's bytes
-    were written, with ``send(topic, cls, **fields)``. ``clock`` is the loop's.
+    an e-stop (or a guard clear: ``engage`` false) first, then the command, then
+    :meth:`robot_driver.driver.DriverLoop.step`; publishes ``base/odom`` on new odometry, every range
+    reading on ``base/range/<sensor>``, ``guard/state`` at 10 Hz and on every change, and
+    ``base/status`` at 10 Hz and right after a new command's bytes were written, with
+    ``send(topic, cls, **fields)``. ``sensors`` is the base configuration's; ``clock`` the loop's.
     """
 
     STATUS_PERIOD = 0.1  #: s
 
-    def __init__(self, loop, info, send, log, clock=None) -> None:
+    def __init__(self, loop, info, send, log, clock=None, sensors=None) -> None:
         from robot_driver.clock import WALL
 
         self.loop = loop
@@ -96,6 +129,7 @@ class DriverCore:
         self.send = send
         self.log = log
         self.clock = clock or WALL
+        self.sensors = sensors
         self.commands = self.odoms = self.sends = 0
         self.cmd_stamp = self.pending_stamp = self.cmd_sent = 0
         self.new_cmd = False
@@ -104,6 +138,8 @@ class DriverCore:
         self.counters: dict[str, float] = {}
         self.cmd_slot: M.VelocityCommand | None = None
         self.estop_slot: M.EStop | None = None
+        self.u_asked = (0.0, 0.0)
+        self._last_guard = (-math.inf, "")
 
     def publish_status(self, r) -> None:
         st = r.status
@@ -130,17 +166,67 @@ class DriverCore:
             faults=tuple(st.faults) if st else (),
         )
 
+    def publish_guard(self, r) -> None:
+        d = r.guard
+        g = self.loop.guard
+        if d is None or g is None:
+            return
+        now_m = self.clock.monotonic()
+        last_t, last_state = self._last_guard
+        if d.state == last_state and now_m - last_t < self.STATUS_PERIOD:
+            return
+        if d.state != last_state:
+            self.log(f"guard {last_state or '-'} -> {d.state}" + (f": {d.reason}" if d.reason else ""),
+                     30 if d.state in ("stopped", "latched") else 20)
+        self._last_guard = (now_m, d.state)
+        u_in = self.u_asked
+        self.send("guard/state", M.GuardState, state=d.state, reason=d.reason, nearest_m=d.nearest,
+                  nearest_bearing=d.nearest_bearing, u1_in=u_in[0], u2_in=u_in[1], u1_out=d.u1,
+                  u2_out=d.u2, scale=d.scale, readings=g.status.readings, invalid=g.status.invalid,
+                  stale=g.status.stale)
+
+    def publish_ranges(self, r) -> None:
+        sensors = self.sensors
+        if not sensors:
+            return
+        for rd in r.ranges:
+            sp = sensors.specs[rd.sensor]
+            self.send(f"base/range/{sp.name}", M.Range, stamp=rd.stamp_ns, frame_id=sp.name,
+                      radiation_type=0 if sp.name.startswith("sonar") else 1, field_of_view=sp.fov,
+                      min_range=sp.min_range, max_range=sp.max_range,
+                      range=rd.range if math.isfinite(rd.range) else math.nan)
+
+    def _estop_request(self, es: M.EStop) -> None:
+        loop = self.loop
+        if es.engage:
+            if not loop.estopped:
+                loop.estop()
+                self.log(f"E-STOP from {es.source or '?'}: {es.reason}", 40)
+            return
+        # a clear: releases a bumper latch (not an e-stop)
+        age = M.request_age_s(es, self.clock.time_ns())
+        if abs(age) > M.REQUEST_MAX_AGE_S:
+            self.log(f"guard clear from {es.source or '?'} refused: stamped {age:+.1f} s from now", 30)
+        elif loop.clear_guard():
+            self.log(f"guard latch cleared by {es.source or '?'}: {es.reason}", 30)
+        else:
+            self.log(f"guard clear from {es.source or '?'}: nothing was latched", 20)
+
     def step(self, cmd: M.VelocityCommand | None, es: M.EStop | None):
         """One pass (see the class docstring); returns the loop's StepResult."""
         loop = self.loop
-        if es is not None and es.engage and not loop.estopped:
-            loop.estop()
-            self.log(f"E-STOP from {es.source or '?'}: {es.reason}", 40)
+        if es is not None:
+            self._estop_request(es)
         if cmd is not None:
             self.commands += 1
             if loop.command(cmd.u1, cmd.u2, cmd.stamp):
                 self.pending_stamp, self.new_cmd = cmd.stamp, True
+                self.u_asked = (cmd.u1, cmd.u2)
         r = loop.step()
+        if r.timed_out:
+            self.u_asked = (0.0, 0.0)
+        self.publish_ranges(r)
+        self.publish_guard(r)
         fresh = False
         if r.sent:
             self.sends += 1
@@ -165,6 +251,8 @@ class DriverCore:
             rejected=loop.rejected,
             u1=r.u1,
             u2=r.u2,
+            guard_stopped=float(bool(r.guard and r.guard.state in ("stopped", "latched"))),
+            sensor_invalid=float(loop.guard.status.invalid if loop.guard else 0),
         )
         return r
 
@@ -176,8 +264,6 @@ class DriverCore:
 
 
 def run(args) -> int:
-    from robot_driver.driver import DriverLoop
-
     cfg, base = open_base(args.base, args.port, args.baud)
     node = Node(NAME, args)
     node.bus.never_block()  # a stalled bus link must not hold up the loop that stops the base
@@ -204,8 +290,12 @@ def run(args) -> int:
     node.log(
         f"connected: {info.protocol} {info.name} {info.robot_class} {info.subclass}; limits {cfg.limits}"
     )
-    loop = DriverLoop(base, cfg.limits, cmd_timeout=args.cmd_timeout)
-    core = DriverCore(loop, info, node.bus.send, lambda text, level: node.log(text, level=level))
+
+    def log(text: str, level: int = 20) -> None:
+        node.log(text, level=level)
+
+    loop = make_loop(base, cfg, args.cmd_timeout, args.no_guard, log)
+    core = DriverCore(loop, info, node.bus.send, log, sensors=cfg.sensors)
     node.counters = core.counters
     period = 1.0 / args.rate
     node.heartbeat("running", force=True)
