@@ -230,46 +230,66 @@ def contact_bumpers(obs: Obstacles, t: float, pose: tuple[float, float, float],
     return bits[0], bits[1]
 
 
+def _seg_point(px: float, py: float, ax: float, ay: float, bx: float, by: float) -> float:
+    """Distance from the point p to the segment a-b."""
+    abx, aby = bx - ax, by - ay
+    den = abx * abx + aby * aby
+    u = 0.0 if den < 1e-24 else min(1.0, max(0.0, ((px - ax) * abx + (py - ay) * aby) / den))
+    return math.hypot(px - (ax + u * abx), py - (ay + u * aby))
+
+
 def footprint_clearance(obs: Obstacles, t: float, pose: tuple[float, float, float],
                         footprint: tuple[float, float, float]) -> float:
     """Smallest distance (m) between the robot's rectangle at ``pose`` and the obstacles (0 = contact):
-    for benchmarks and the fake's contact test. Exact for boxes and walls, 1 mm for cylinders."""
+    for benchmarks and the fake's contact test. Exact for boxes and walls, 1 mm for cylinders.
+
+    The fake asks it at every step of its loop, so boxes that cannot be nearer than the best so far
+    (their distance from the robot's centre less the footprint's circumradius) are skipped."""
     front, rear, width = footprint
     x, y, th = pose
     c, s = math.cos(th), math.sin(th)
-    corners = [(front, width / 2), (front, -width / 2), (-rear, -width / 2), (-rear, width / 2)]
-    wc = np.array([(x + c * a - s * b, y + s * a + c * b) for a, b in corners])
+    hw = width / 2
+    corners = [(front, hw), (front, -hw), (-rear, -hw), (-rear, hw)]
+    wc = [(x + c * a - s * b, y + s * a + c * b) for a, b in corners]
+    edges = [(wc[i], wc[(i + 1) % 4]) for i in range(4)]
+    radius = math.hypot(max(front, rear), hw)
 
-    def seg_point(p, a, b):
-        ab = b - a
-        u = float(np.clip(np.dot(p - a, ab) / max(np.dot(ab, ab), 1e-12), 0.0, 1.0))
-        return float(np.linalg.norm(p - (a + u * ab)))
-
-    def inside_rect(p):
-        q = p - np.array([x, y])
-        bx, by = c * q[0] + s * q[1], -s * q[0] + c * q[1]
-        return -rear <= bx <= front and abs(by) <= width / 2
+    def inside_rect(px: float, py: float) -> bool:
+        qx, qy = px - x, py - y
+        bx, by = c * qx + s * qy, -s * qx + c * qy
+        return -rear <= bx <= front and abs(by) <= hw
 
     best = math.inf
-    edges = [(wc[i], wc[(i + 1) % 4]) for i in range(4)]
-    for b in obs.boxes_at(t):
-        bc = np.array([(b[0], b[2]), (b[1], b[2]), (b[1], b[3]), (b[0], b[3])])
-        if any(b[0] <= p[0] <= b[1] and b[2] <= p[1] <= b[3] for p in wc) or any(inside_rect(p) for p in bc):
-            return 0.0
-        bedges = [(bc[i], bc[(i + 1) % 4]) for i in range(4)]
-        for p in wc:
-            best = min(best, *(seg_point(p, a, e) for a, e in bedges))
-        for p in bc:
-            best = min(best, *(seg_point(p, a, e) for a, e in edges))
     if obs.room is not None:
         x0, x1, y0, y1 = obs.room
-        for p in wc:
-            best = min(best, p[0] - x0, x1 - p[0], p[1] - y0, y1 - p[1])
-    for cx, cy, r in obs.cylinders:
-        ctr = np.array([cx, cy])
-        if inside_rect(ctr):
+        for px, py in wc:
+            best = min(best, px - x0, x1 - px, py - y0, y1 - py)
+    boxes = []
+    for b in obs.boxes_at(t):
+        dx = max(b[0] - x, 0.0, x - b[1])
+        dy = max(b[2] - y, 0.0, y - b[3])
+        boxes.append((math.hypot(dx, dy) - radius, b))
+    boxes.sort(key=lambda e: e[0])
+    for lower, b in boxes:
+        if lower >= best:
+            break  # this box and every later one is farther than what we have
+        bc = [(b[0], b[2]), (b[1], b[2]), (b[1], b[3]), (b[0], b[3])]
+        if any(b[0] <= px <= b[1] and b[2] <= py <= b[3] for px, py in wc) or any(
+                inside_rect(px, py) for px, py in bc):
             return 0.0
-        best = min(best, min(seg_point(ctr, a, e) for a, e in edges) - r)
+        bedges = [(bc[i], bc[(i + 1) % 4]) for i in range(4)]
+        for px, py in wc:
+            for (ax, ay), (ex, ey) in bedges:
+                best = min(best, _seg_point(px, py, ax, ay, ex, ey))
+        for px, py in bc:
+            for (ax, ay), (ex, ey) in edges:
+                best = min(best, _seg_point(px, py, ax, ay, ex, ey))
+    for cx, cy, r in obs.cylinders:
+        if math.hypot(cx - x, cy - y) - radius - r >= best:
+            continue
+        if inside_rect(cx, cy):
+            return 0.0
+        best = min(best, min(_seg_point(cx, cy, ax, ay, ex, ey) for (ax, ay), (ex, ey) in edges) - r)
     return max(0.0, best)
 
 

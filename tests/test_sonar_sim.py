@@ -85,3 +85,56 @@ def test_moving_box_appears_moves_and_goes():
         sn.parse_moving_obstacles([{"x": [1, 2], "y": [0, 1], "appear": 3, "remove": 2}], "s.yaml")
     with pytest.raises(ValueError, match=r"obstacles\[0\]\.x: expected \[a, b\]"):
         sn.parse_moving_obstacles([{"x": [1], "y": [0, 1]}], "s.yaml")
+
+
+def _clearance_by_sampling(o, pose, fp, n=400):
+    """Reference: the footprint's outline sampled densely against each box's outline sampled densely."""
+    front, rear, width = fp
+    x, y, th = pose
+    c, s = math.cos(th), math.sin(th)
+    u = np.linspace(0.0, 1.0, n)
+    local = np.concatenate([
+        np.stack([np.full(n, front), -width / 2 + width * u], 1),
+        np.stack([np.full(n, -rear), -width / 2 + width * u], 1),
+        np.stack([-rear + (front + rear) * u, np.full(n, width / 2)], 1),
+        np.stack([-rear + (front + rear) * u, np.full(n, -width / 2)], 1)])
+    robot = np.stack([x + c * local[:, 0] - s * local[:, 1], y + s * local[:, 0] + c * local[:, 1]], 1)
+    best = math.inf
+    for x0, x1, y0, y1 in o.boxes:
+        xs, ys = x0 + (x1 - x0) * u, y0 + (y1 - y0) * u
+        outline = np.concatenate([np.stack([xs, np.full(n, y0)], 1), np.stack([xs, np.full(n, y1)], 1),
+                                  np.stack([np.full(n, x0), ys], 1), np.stack([np.full(n, x1), ys], 1)])
+        d = np.linalg.norm(robot[:, None, :] - outline[None, :, :], axis=2).min()
+        best = min(best, float(d))
+    return best
+
+
+def _in_footprint(pose, fp, px, py):
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    bx, by = c * (px - pose[0]) + s * (py - pose[1]), -s * (px - pose[0]) + c * (py - pose[1])
+    return -fp[1] <= bx <= fp[0] and abs(by) <= fp[2] / 2
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_clearance_skipping_far_boxes_equals_the_full_computation(seed):
+    """The fake asks the clearance at every step and skips boxes that cannot be nearer than the best so
+    far: the answer must still be the smallest distance to any box (a skip that dropped the nearest box
+    would let the robot drive through it)."""
+    rng = np.random.default_rng(seed)
+    boxes = []
+    for _ in range(8):
+        cx, cy = rng.uniform(-3, 3, 2)
+        w, h = rng.uniform(0.1, 0.8, 2)
+        boxes.append((cx - w / 2, cx + w / 2, cy - h / 2, cy + h / 2))
+    o = sn.Obstacles(None, boxes)
+    fp = sn.FOOTPRINTS["p3dx"]
+    for _ in range(10):
+        pose = (*rng.uniform(-3, 3, 2), rng.uniform(-math.pi, math.pi))
+        got = sn.footprint_clearance(o, 0.0, pose, fp)
+        ref = _clearance_by_sampling(o, pose, fp)
+        if got > 0:
+            assert got == pytest.approx(ref, abs=0.01)
+        else:  # overlap: the outlines cross (sampled distance ~0), or one outline holds the other
+            held = any(b[0] <= pose[0] <= b[1] and b[2] <= pose[1] <= b[3]
+                       or _in_footprint(pose, fp, (b[0] + b[1]) / 2, (b[2] + b[3]) / 2) for b in boxes)
+            assert ref < 0.01 or held
