@@ -8,7 +8,8 @@ the wall clock (the paper's Section VI start takes about 12 s of servoing with t
 
 Run folder (``out_dir``)::
 
-    run.mcap           the log (every topic, attachments: scenario, camera, controller, base, goal image)
+    run.mcap           the log (every topic, attachments: scenario, camera, controller, base, goal image,
+                       the run's settings, the vision settings)
     goal/              the goal folder the vision process used
     <process>.log      each process's stdout and stderr
     summary.json       the summary
@@ -182,6 +183,14 @@ class SilRun:
             )
         )
         files["run"] = run_yaml
+        # the vision settings as the vision process reads them (its --config and --set), attached to the
+        # log so that ``omniservo replay LOG --rerun vision`` runs the pipeline as it ran live
+        from omniservo.nodes.vision_node import pipeline_settings
+
+        vision_yaml = self.out / "vision.yaml"
+        settings = pipeline_settings(o.vision_config, o.vision_set)
+        vision_yaml.write_text(yaml.safe_dump(settings, sort_keys=False))
+        files["vision"] = vision_yaml
         self.files = files
         return files
 
@@ -218,6 +227,7 @@ class SilRun:
             ("base.yaml", "base"),
             ("goal.png", "goal_image"),
             ("run.yaml", "run"),
+            ("vision.yaml", "vision"),
         ):
             rec += ["--attach", f"{name}={f[key]}"]
         vision = ["--goal", str(f["goal_dir"])]
