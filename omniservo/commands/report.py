@@ -1,4 +1,5 @@
-"""``omniservo report LOG``: the paper's figures (6-9, 11) from a run's log as PNG files and one HTML page."""
+"""``omniservo report LOG|CAMPAIGN_DIR``: the paper's figures (6-9, 11) from a run's log as PNG files and one
+HTML page, or a campaign folder's page (summary, outcome map, error histograms, failures)."""
 
 from __future__ import annotations
 
@@ -6,17 +7,12 @@ import argparse
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    from omniservo import report
+
     p = subparsers.add_parser(
         "report",
-        help="figures (PNG) and an HTML page from a run's log",
+        help="figures (PNG) and an HTML page from a run's log or a campaign folder",
         description=__doc__.split("\n\n")[0].strip('"'),
     )
-
-    def run(args: argparse.Namespace) -> int:
-        from omniservo.report import run_command
-
-        return run_command(args)
-
-    p.add_argument("log", help="the run's MCAP log")
-    p.add_argument("--out", help="output folder (default: report/ next to the log)")
-    p.set_defaults(func=run)
+    report.register_arguments(p)
+    p.set_defaults(func=report.run_command)
