@@ -124,7 +124,6 @@ class RerunResult:
     all_frames: bool = False  #: every logged frame (True) or the frames the live vision processed
     compared: int = 0  #: new measurements with a logged one of the same stamp
     identical: int = 0  #: ... equal to it bit for bit (all but TIMING_FIELDS)
-    measurements_logged: int = 0
     missing: int = 0  #: logged measurements whose frame is not in the log
     restarts: int = 0  #: fresh pipelines started where the live vision process started again
     undecodable: int = 0  #: frames skipped because they do not decode
@@ -277,7 +276,6 @@ def rerun_vision(
         all_frames=all_frames,
         compared=compared,
         identical=identical,
-        measurements_logged=log.topics.get("vision/measurement", 0),
         frames_planned=len(plan.frames),
         missing=plan.missing,
         restarts=len(plan.fresh),
@@ -324,12 +322,12 @@ def format_rerun(r: RerunResult) -> str:
         + (f"; first difference: {r.first_difference}" if r.first_difference else "")
     )
     if r.undecodable:
-        lines.append(f"{r.undecodable} frames did not decode (no measurement, as live)")
+        lines.append(f"{r.undecodable} frames did not decode: skipped, no measurement")
     if r.restarts:
         lines.append(f"a fresh pipeline {r.restarts} time(s), where the live vision process started again")
     if r.missing:
         lines.append(
-            f"note: {r.missing} logged measurements have no frame in the log (the recorder missed it): "
+            f"note: {r.missing} logged measurements have no frame in the log (the recorder missed them): "
             "the re-run cannot repeat the live tracks after the first of them"
         )
     return "\n".join(lines)
@@ -360,6 +358,9 @@ def run_command(args) -> int:
     from omniservo.bus import Bus, BusConfig, BusError
     from omniservo.recorder import LogError
 
+    if args.all_frames and args.rerun is None:
+        print("omniservo replay: --all-frames goes with --rerun vision", file=sys.stderr)
+        return 2
     try:
         log = read_log(args.log)
     except LogError as e:
@@ -371,9 +372,6 @@ def run_command(args) -> int:
             f"replaying its {len(log.messages)} complete messages",
             file=sys.stderr,
         )
-    if args.all_frames and args.rerun is None:
-        print("omniservo replay: --all-frames goes with --rerun vision", file=sys.stderr)
-        return 2
     if args.rerun == "vision":
         try:
             r = rerun_vision(log, args.set, all_frames=args.all_frames)

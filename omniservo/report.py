@@ -563,7 +563,8 @@ def run_facts(log: LogContents, summary: dict[str, Any] | None = None, note: str
         rows.append(("frame rate, format", ", ".join(rate_parts)))
     if "vision.yaml" in log.attachments:
         vy = _yaml_attachment(log, "vision.yaml")
-        vy = vy.get("pipeline", vy) if isinstance(vy.get("pipeline", vy), dict) else vy
+        inner = vy.get("pipeline")
+        vy = inner if isinstance(inner, dict) else vy
         rows.append(("vision settings", _flat(vy) or "the defaults"))
     run_id = meta.get("run_id") or run_yaml.get("run_id")
     if run_id:

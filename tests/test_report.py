@@ -174,8 +174,10 @@ def test_the_report_of_a_real_sil_run_reads_at_a_glance(sil_close_start_run):
     assert r["base configuration"] == "pioneer3dx.yaml" and r["controller"] == "robust.yaml (mode robust)"
     assert r["camera"] == "sim_paraboloid_640, unified model, 640×480 px"
     assert r["frame rate, format"].startswith("15 Hz set") and r["frame rate, format"].endswith("jpeg")
+    hb = log.decoded("heartbeat/vision")[-1]
+    dropped = int(dict(zip(hb.counters, hb.values, strict=True))["frames_dropped"])
     assert r["frames"].startswith(f"{log.topics['vision/measurement']} processed (measurements), "
-                                  f"{s['frames_dropped']} dropped")
+                                  f"{dropped} dropped by the vision")
     assert [p for p, _, _ in phase_times(log.decoded("controller/state"))][:2] == ["start", "rotate"]
     page = Path(s["report"]).read_text()
     assert "REACHED" in page and "final_position_error_m" not in page
