@@ -885,24 +885,30 @@ def _outcome_map(runs: list[dict[str, Any]], settings: dict[str, Any], path: Pat
     norm = Normalize(0.0, tol_cm)
     placed = [r for r in runs if r.get("start") is not None]
     far = max((math.hypot(r["start"][0], r["start"][1]) for r in placed), default=1.0)
-    L = max(0.04 * far, 0.08)  # arrow length, m
+    L = max(0.06 * far, 0.1)  # arrow length, m
+    xs, ys, us, vs, colours = [], [], [], [], []
+    marks: dict[str, tuple[list[float], list[float]]] = {}
     for r in placed:
         x, y, th = (float(v) for v in r["start"])
         cause = failure_cause(r)
         err = _num(r.get("final_position_error_m"))
         if cause is None:
-            colour = cmap(norm(min(err * 100, tol_cm))) if err is not None else "tab:green"
+            colours.append(cmap(norm(min(err * 100, tol_cm))) if err is not None else "tab:green")
         else:
-            colour = "tab:red"
-        ax.arrow(x, y, L * math.cos(th), L * math.sin(th), color=colour, width=L * 0.06,
-                 head_width=L * 0.35, length_includes_head=True, alpha=0.9, zorder=2)
-        if cause is not None:
-            ax.plot([x], [y], _CAUSE_MARKERS.get(cause, "o"), ms=9, mfc="none", mec="tab:red", mew=1.6,
-                    zorder=3)
-    for cause in dict.fromkeys(failure_cause(r) for r in placed):
-        if cause is not None:
-            ax.plot([], [], _CAUSE_MARKERS.get(cause, "o"), ms=9, mfc="none", mec="tab:red", mew=1.6,
-                    ls="none", label=f"failed: {cause}")
+            colours.append("tab:red")
+            mx, my = marks.setdefault(cause, ([], []))
+            mx.append(x)
+            my.append(y)
+        xs.append(x)
+        ys.append(y)
+        us.append(L * math.cos(th))
+        vs.append(L * math.sin(th))
+    if xs:  # one collection: a campaign of hundreds of starts draws in a moment
+        ax.quiver(xs, ys, us, vs, color=colours, angles="xy", scale_units="xy", scale=1.0, width=0.0035,
+                  headwidth=3.5, headlength=4, headaxislength=3.5, zorder=2)
+    for cause, (mx, my) in marks.items():
+        ax.plot(mx, my, _CAUSE_MARKERS.get(cause, "o"), ms=9, mfc="none", mec="tab:red", mew=1.6,
+                ls="none", label=f"failed: {cause}", zorder=3)
     for key in ("min_distance_m", "max_distance_m"):
         rad = _num(settings.get(key))
         if rad:

@@ -302,6 +302,12 @@ def test_a_campaign_being_written_is_read_up_to_its_last_whole_line(tmp_path):
     assert "cut short (line 9): left out" in make_campaign_report(d).read_text()
 
 
+def test_a_campaign_with_no_run_finished_yet_still_has_a_page(tmp_path):
+    d = _campaign(tmp_path / "camp", runs=[])
+    page = make_campaign_report(d).read_text()
+    assert "<h2>Failures (0)</h2>" in page and (d / "campaign_outcome_map.png").read_bytes()[:8] == PNG
+
+
 @pytest.mark.parametrize(
     "change, words",
     [
