@@ -225,7 +225,7 @@ class LockstepRun(SilRun):
         self.writer.metadata("run", meta)
         for name, key in (("scenario.yaml", "scenario"), ("camera.yaml", "camera"),
                           ("controller.yaml", "controller"), ("base.yaml", "base"),
-                          ("goal.png", "goal_image"), ("run.yaml", "run")):
+                          ("goal.png", "goal_image"), ("run.yaml", "run"), ("vision.yaml", "vision")):
             p = Path(f[key])
             self.writer.attach(name, p.read_bytes(), _media_type(p))
         self.writer.maybe_flush(force=True)
