@@ -20,13 +20,27 @@ the launcher's peer routes for its clients, so everything the node sends and rec
 link. The fault campaign uses this to cut the driver off the bus with a TCP relay
 (:mod:`sim_hw.tcp_relay`) without touching the driver.
 
-On real hardware across machines, point ``connect`` (and ``listen``) at the other hosts' addresses: no
-code change. Payloads are the CDR bytes of :mod:`omniservo.messages`; seq, stamp and type travel in the
-zenoh attachment (:func:`omniservo.messages.envelope`).
+Across machines (a launch file with ``hosts:``, see docs/design.md "Across machines") each host's launcher
+session is a zenoh **router** (``--bus-mode router``): it listens on the host's address with TLS and on a
+loopback port for its own nodes, which are its clients; a host dials the routers of the hosts listed
+before it. Gossip is off for routers: every link is one the configuration names.
+
+**Security by default off loopback.** A session refuses (:class:`BusError`, before zenoh opens anything)
+to listen on or connect to an endpoint that is not a loopback address unless it is a ``tls/`` endpoint
+and the session has the run's certificates (:class:`omniservo.certs.TlsFiles`: ``--bus-ca``,
+``--bus-cert``, ``--bus-key``): zenoh's TLS transport with mutual authentication (``enable_mtls``), so a
+peer must present a certificate signed by the run's CA or the link is never made, and the name of the
+host dialled is checked against its certificate (``verify_name_on_connect``). The files are checked
+before the session opens (:func:`omniservo.certs.check_host_files`: expired, from another CA, a key
+readable by others, a key of another certificate: one line naming the file). ``0.0.0.0`` is not loopback.
+
+Payloads are the CDR bytes of :mod:`omniservo.messages`; seq, stamp and type travel in the zenoh
+attachment (:func:`omniservo.messages.envelope`).
 """
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import os
 import re
@@ -35,16 +49,18 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import zenoh
 
 from omniservo import messages as M
+from omniservo.certs import CertError, TlsFiles, check_host_files
 
 PREFIX = "omniservo"
 _RUN_ID = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 _TOPIC = re.compile(r"^[A-Za-z0-9_.-]+(/[A-Za-z0-9_.-]+)*$")
 
-MODES = ("peer", "client")
+MODES = ("peer", "client", "router")
 #: Reconnect back-off of the links this session dials (ms): first retry, cap, growth factor.
 RETRY_INIT_MS = 100
 RETRY_MAX_MS = 500
@@ -86,17 +102,67 @@ def key(run_id: str, topic: str) -> str:
     return f"{PREFIX}/{run_id}/{topic}"
 
 
+_ENDPOINT = re.compile(r"^(?P<proto>[a-z0-9]+)/(?P<addr>[^?#]+?)(?P<rest>[?#].*)?$")
+
+
+def split_endpoint(endpoint: str) -> tuple[str, str, int]:
+    """``tls/10.0.0.2:7447`` → ``("tls", "10.0.0.2", 7447)`` (IPv6 addresses in brackets: ``[::1]:7447``)."""
+    m = _ENDPOINT.match(endpoint)
+    if not m or ":" not in m["addr"]:
+        raise BusError(f"endpoint {endpoint!r}: expected PROTOCOL/ADDRESS:PORT, e.g. tls/192.168.1.10:7447")
+    host, _, port = m["addr"].rpartition(":")
+    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
+    try:
+        p = int(port)
+    except ValueError:
+        p = -1
+    if not host or not 0 <= p <= 65535:
+        raise BusError(f"endpoint {endpoint!r}: expected PROTOCOL/ADDRESS:PORT with a port 0-65535")
+    return m["proto"], host, p
+
+
+def is_loopback(host: str) -> bool:
+    """True for 127.0.0.0/8, ::1 and ``localhost``; False for everything else (``0.0.0.0`` included)."""
+    if host.lower() in ("localhost", "localhost."):
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # a DNS name: another host as far as we can tell
+
+
+def check_endpoint(endpoint: str, tls: TlsFiles | None, verb: str) -> None:
+    """Refuse (:class:`BusError`) a non-loopback endpoint unless it is ``tls/`` with the run's certificates,
+    and a ``tls/`` endpoint without them (see the module docstring). ``verb``: "listen on" / "connect to"."""
+    proto, host, _ = split_endpoint(endpoint)
+    if proto not in ("tcp", "tls"):
+        raise BusError(f"refusing to {verb} {endpoint}: protocol {proto!r}; expected tcp (loopback) or tls")
+    if proto == "tls" and tls is None:
+        raise BusError(f"refusing to {verb} {endpoint}: a tls/ endpoint needs the run's certificates "
+                       "(--bus-ca, --bus-cert, --bus-key; made by `omniservo bus certs`)")
+    if not is_loopback(host) and proto != "tls":
+        raise BusError(
+            f"refusing to {verb} {endpoint}: not a loopback address and not authenticated; use "
+            f"tls/{endpoint.split('/', 1)[1]} with the run's certificates (`omniservo bus certs`)"
+        )
+
+
 @dataclass(frozen=True)
 class BusConfig:
     """Where a session listens and what it connects to (zenoh endpoints, e.g. ``tcp/127.0.0.1:7447``).
 
-    ``mode`` "peer" (the default) or "client": a client listens nowhere and reaches the bus only through
-    the sessions in ``connect`` (see the module docstring)."""
+    ``mode`` "peer" (the default), "client" (listens nowhere, reaches the bus only through the sessions in
+    ``connect``) or "router" (a host's launcher across machines; see the module docstring). ``tls``: the
+    run's CA and this host's certificate and key, required for every endpoint off loopback."""
 
     run_id: str
     listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
     connect: tuple[str, ...] = ()
     mode: str = "peer"
+    tls: TlsFiles | None = None
+    #: s to reach the ``connect`` endpoints at open before :class:`BusError` (None: keep trying, in the
+    #: background for a peer or router; a client's open waits until it is connected)
+    connect_timeout: float | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -105,6 +171,10 @@ class BusConfig:
             if not self.connect:
                 raise BusError("bus mode 'client' needs at least one endpoint to connect to")
             object.__setattr__(self, "listen", ())  # a client listens nowhere
+        for e in self.listen:
+            check_endpoint(e, self.tls, "listen on")
+        for e in self.connect:
+            check_endpoint(e, self.tls, "connect to")
 
     def to_args(self) -> list[str]:
         """Command-line arguments that rebuild this config in a child process (see :func:`add_bus_args`)."""
@@ -115,11 +185,16 @@ class BusConfig:
             args += ["--listen", e]
         for e in self.connect:
             args += ["--connect", e]
+        if self.tls is not None:  # paths only: the bytes never leave their files
+            t = self.tls
+            args += ["--bus-ca", str(t.ca), "--bus-cert", str(t.cert), "--bus-key", str(t.key)]
+        if self.connect_timeout is not None:
+            args += ["--bus-connect-timeout", repr(float(self.connect_timeout))]
         return args
 
 
 def add_bus_args(parser) -> None:
-    """Add ``--run-id``, ``--listen``, ``--connect`` to an argparse parser."""
+    """Add ``--run-id``, ``--listen``, ``--connect``, ``--bus-mode`` and the TLS files to a parser."""
     parser.add_argument("--run-id", required=True, help="the run's id (keys are omniservo/<run_id>/...)")
     parser.add_argument("--listen", action="append", default=None, help="zenoh endpoint to listen on")
     parser.add_argument("--connect", action="append", default=None, help="zenoh endpoint to connect to")
@@ -127,8 +202,28 @@ def add_bus_args(parser) -> None:
         "--bus-mode",
         choices=MODES,
         default="peer",
-        help="peer (default: meshed with the other processes) or client (only through --connect)",
+        help="peer (default: meshed with the other processes), client (only through --connect) or router",
     )
+    parser.add_argument("--bus-connect-timeout", type=float, metavar="S",
+                        help="s to reach --connect at start before failing (default: keep trying)")
+    add_tls_args(parser)
+
+
+def add_tls_args(parser) -> None:
+    """``--bus-ca``, ``--bus-cert``, ``--bus-key``: the run's CA and this host's certificate and key."""
+    parser.add_argument("--bus-ca", metavar="FILE", help="the run's CA certificate (for tls/ endpoints)")
+    parser.add_argument("--bus-cert", metavar="FILE", help="this host's certificate (signed by the CA)")
+    parser.add_argument("--bus-key", metavar="FILE", help="this host's private key (mode 0600)")
+
+
+def tls_from_args(args) -> TlsFiles | None:
+    given = [getattr(args, k, None) for k in ("bus_ca", "bus_cert", "bus_key")]
+    if not any(given):
+        return None
+    if not all(given):
+        raise BusError("--bus-ca, --bus-cert and --bus-key go together (the run's CA, this host's "
+                       "certificate and its key)")
+    return TlsFiles(*(Path(g) for g in given))
 
 
 def config_from_args(args) -> BusConfig:
@@ -138,6 +233,8 @@ def config_from_args(args) -> BusConfig:
         listen=() if mode == "client" else tuple(args.listen or ("tcp/127.0.0.1:0",)),
         connect=tuple(args.connect or ()),
         mode=mode,
+        tls=tls_from_args(args),
+        connect_timeout=getattr(args, "bus_connect_timeout", None),
     )
 
 
@@ -145,11 +242,34 @@ def _zenoh_config(cfg: BusConfig) -> zenoh.Config:
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(cfg.mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    if cfg.mode == "router":  # only the links the launch file names (see the module docstring)
+        conf.insert_json5("scouting/gossip/enabled", "false")
+    if cfg.tls is not None:
+        t = cfg.tls
+        conf.insert_json5(
+            "transport/link/tls",
+            json.dumps(
+                {
+                    "root_ca_certificate": str(t.ca),
+                    "listen_certificate": str(t.cert),
+                    "listen_private_key": str(t.key),
+                    "connect_certificate": str(t.cert),
+                    "connect_private_key": str(t.key),
+                    "enable_mtls": True,
+                    "verify_name_on_connect": True,
+                    "close_link_on_expiration": True,
+                }
+            ),
+        )
     conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
     conf.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
-    # Keep trying to reach the launcher's endpoint while it starts, instead of failing at open.
-    conf.insert_json5("connect/timeout_ms", "-1")
-    conf.insert_json5("connect/exit_on_failure", "false")
+    if cfg.connect_timeout is None:
+        # Keep trying to reach the launcher's endpoint while it starts, instead of failing at open.
+        conf.insert_json5("connect/timeout_ms", "-1")
+        conf.insert_json5("connect/exit_on_failure", "false")
+    else:
+        conf.insert_json5("connect/timeout_ms", str(max(1, int(cfg.connect_timeout * 1000))))
+        conf.insert_json5("connect/exit_on_failure", "true")
     # ... and after a link breaks, dial again soon (see the module docstring).
     conf.insert_json5(
         "connect/retry",
@@ -210,9 +330,19 @@ class Bus:
 
     def _open(self) -> zenoh.Session:
         cfg = self.cfg
+        if cfg.tls is not None:
+            try:
+                check_host_files(cfg.tls)
+            except CertError as e:
+                raise BusError(f"bus certificates: {e}") from None
         try:
             return zenoh.open(_zenoh_config(cfg))
         except Exception as e:  # zenoh raises ZError with the reason
+            if cfg.connect_timeout is not None and "Unable to connect" in str(e):
+                raise BusError(
+                    f"cannot reach {', '.join(cfg.connect)} within {cfg.connect_timeout:g} s (nobody "
+                    "answers there, or the TLS handshake was refused: a certificate of another run?)"
+                ) from None
             raise BusError(
                 f"cannot open the bus (listen {list(cfg.listen)}, connect {list(cfg.connect)}): {e}"
             ) from e
@@ -315,10 +445,11 @@ class Bus:
 
     # -- peers ----------------------------------------------------------------------------------
     def peers(self) -> list[str]:
-        """The zenoh ids of the peers this session is connected to."""
+        """The zenoh ids of the peers and routers this session is connected to."""
         if self._down or self._closed:
             return []
-        return [str(z) for z in self._session.info.peers_zid()]
+        info = self._session.info
+        return [str(z) for z in info.peers_zid()] + [str(z) for z in info.routers_zid()]
 
     def wait_for_peers(self, n: int = 1, timeout: float = 10.0) -> bool:
         """Wait until at least ``n`` peers are connected (True) or ``timeout`` s passed (False)."""
@@ -407,5 +538,6 @@ class Bus:
         self.close()
 
 
-def open_bus(run_id: str, listen: Sequence[str] = ("tcp/127.0.0.1:0",), connect: Sequence[str] = ()) -> Bus:
-    return Bus(BusConfig(run_id=run_id, listen=tuple(listen), connect=tuple(connect)))
+def open_bus(run_id: str, listen: Sequence[str] = ("tcp/127.0.0.1:0",), connect: Sequence[str] = (),
+             mode: str = "peer", tls: TlsFiles | None = None) -> Bus:
+    return Bus(BusConfig(run_id=run_id, listen=tuple(listen), connect=tuple(connect), mode=mode, tls=tls))

@@ -12,6 +12,13 @@ the bus peer the others dial restarts on the same endpoint) no heartbeat can arr
 count from its return, not across the gap. :meth:`Launcher.stop` stops the **driver first** (SIGTERM: it sends
 zero velocity and closes the base before it exits; SIGKILL after ``term_timeout``), then the other
 processes in reverse start order, the recorder last so the log holds everyone's last words.
+
+Across machines (``omniservo run`` with a launch file's ``hosts:``) one launcher runs on each host: its
+session is that host's zenoh router (``bus``), its processes are the router's clients on loopback
+(``node_bus``), and the nodes of the other hosts are **watched** (:meth:`Launcher.watch`): the launcher
+waits for them to report running, and a remote node whose heartbeat is older than ``link_timeout`` s
+(the link to its host is down) or that reports "stopped" ends the run on this host too. A node started
+by hand (``omniservo node``) is a launcher of one process, a client of another host's router.
 """
 
 from __future__ import annotations
@@ -60,16 +67,34 @@ class ProcState:
     t_signal: float = 0.0
 
 
+@dataclass
+class RemoteState:
+    """A node of another host, known only by its heartbeats."""
+
+    host: str
+    last_heartbeat: float | None = None  #: monotonic
+    heartbeat: M.Heartbeat | None = None
+    running: bool = False
+    stopped: bool = False  #: it said "stopped": it ended (its host's run is over)
+
+
 @dataclass(frozen=True)
 class Failure:
-    """Why a run failed: which process and what happened."""
+    """Why a run failed: which process and what happened; ``host``: the other host it ran on, if any."""
 
     process: str
     reason: str
     log_tail: str = ""
+    host: str = ""
 
     def __str__(self) -> str:
-        return f"process {self.process!r} {self.reason}"
+        where = f" on host {self.host!r}" if self.host else ""
+        return f"process {self.process!r}{where} {self.reason}"
+
+
+def kind(name: str) -> str:
+    """What a process is: its name up to a dot (``recorder.robot`` is a recorder)."""
+    return name.split(".", 1)[0]
 
 
 def _describe_exit(code: int) -> str:
@@ -101,18 +126,38 @@ class Launcher:
         heartbeat_timeout: float = 2.5,
         term_timeout: float = 5.0,
         host: str = "127.0.0.1",
+        bus: BusConfig | None = None,
+        node_bus: BusConfig | None = None,
+        link_timeout: float = 5.0,
     ):
+        """``bus``: the launcher's own session instead of a peer on ``tcp/<host>:<free port>``; its run id
+        must be ``run_id``, and its first ``tcp/`` listen endpoint is the one the nodes dial (across
+        machines: the host's router). ``node_bus``: the bus of every process started (default: a peer, or
+        with a router ``bus`` a client, dialling :attr:`endpoint`)."""
         self.run_id = run_id
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.startup_timeout = startup_timeout
         self.heartbeat_timeout = heartbeat_timeout
         self.term_timeout = term_timeout
-        self.port = free_port(host)
-        self.endpoint = f"tcp/{host}:{self.port}"
-        self.bus = Bus(BusConfig(run_id=run_id, listen=(self.endpoint,)))
-        (self.run_dir / "bus.txt").write_text(f"{self.endpoint} {run_id}\n")  # for `omniservo stop --run-dir`
+        self.link_timeout = link_timeout
+        if bus is None:
+            self.port = free_port(host)
+            self.endpoint: str | None = f"tcp/{host}:{self.port}"
+            bus = BusConfig(run_id=run_id, listen=(self.endpoint,))
+        else:
+            if bus.run_id != run_id:
+                raise ValueError(f"launcher bus run id {bus.run_id!r} is not the run's {run_id!r}")
+            self.endpoint = next((e for e in bus.listen if e.startswith("tcp/")), None)
+            self.port = int(self.endpoint.rsplit(":", 1)[1]) if self.endpoint else 0
+        self.bus_cfg = bus
+        self.node_bus = node_bus
+        self.bus = Bus(bus)
+        if self.endpoint:  # for `omniservo stop --run-dir` on this host
+            (self.run_dir / "bus.txt").write_text(f"{self.endpoint} {run_id}\n")
         self.procs: dict[str, ProcState] = {}
+        self.remote: dict[str, RemoteState] = {}
+        self.seen: dict[str, M.Heartbeat] = {}  #: the last heartbeat of every node heard, ours or not
         self._lock = threading.Lock()
         self.failure: Failure | None = None
         self.stop_log: list[str] = []
@@ -128,7 +173,12 @@ class Launcher:
                     f"process {spec.name!r}: bus run id {spec.bus.run_id!r} is not the run's {self.run_id!r}"
                 )
             return spec.bus.to_args()
-        return BusConfig(run_id=self.run_id, connect=(self.endpoint,)).to_args()
+        if self.node_bus is not None:
+            return self.node_bus.to_args()
+        if self.endpoint is None:
+            raise ValueError("this launcher listens nowhere: give node_bus")
+        mode = "client" if self.bus_cfg.mode == "router" else "peer"
+        return BusConfig(run_id=self.run_id, connect=(self.endpoint,), mode=mode).to_args()
 
     def start(self, spec: ProcSpec) -> ProcState:
         log_path = self.run_dir / f"{spec.name}.log"
@@ -153,25 +203,52 @@ class Launcher:
             self.procs[spec.name] = st
         return st
 
-    def start_all(self, specs: list[ProcSpec], first: tuple[str, ...] = ("recorder",)) -> Failure | None:
-        """Start every process, those named in ``first`` before the others: they must report running
-        (the recorder: subscribed to every topic) before anything that publishes starts, so the log holds
-        a run from its first frame. Returns the first failure, or None when all of them run."""
-        early = [s for s in specs if s.name in first]
+    def start_all(self, specs: list[ProcSpec], first: tuple[str, ...] = ("recorder",),
+                  remote_wait: float = 0.0, on_wait=None) -> Failure | None:
+        """Start every process, those of a kind named in ``first`` before the others: they must report
+        running (the recorder: subscribed to every topic) before anything that publishes starts, so the
+        log holds a run from its first frame; watched nodes of those kinds on other hosts too (for up to
+        ``remote_wait`` s; ``on_wait(missing)`` is called meanwhile). Then the other processes, and every
+        watched node must report running. Returns the first failure, or None when all of them run."""
+        early = [s for s in specs if kind(s.name) in first]
         for spec in early:
             self.start(spec)
         if early:
             failure = self.wait_running()
             if failure is not None:
                 return failure
+        remote_first = tuple(n for n in self.remote if kind(n) in first)
+        if remote_first:
+            failure = self.wait_remote(remote_first, remote_wait, on_wait)
+            if failure is not None:
+                return failure
         for spec in specs:
-            if spec.name not in first:
+            if kind(spec.name) not in first:
                 self.start(spec)
-        return self.wait_running()
+        failure = self.wait_running()
+        if failure is None and self.remote:
+            failure = self.wait_remote(None, remote_wait, on_wait)
+        return failure
+
+    def watch(self, nodes: dict[str, str]) -> None:
+        """Follow the nodes of other hosts (name -> host) by their heartbeats (see the module docstring)."""
+        with self._lock:
+            for name, host in nodes.items():
+                self.remote.setdefault(name, RemoteState(host=host))
 
     def _on_heartbeat(self, _topic: str, msg: M.Message) -> None:
         assert isinstance(msg, M.Heartbeat)
         with self._lock:
+            self.seen[msg.node] = msg
+            rs = self.remote.get(msg.node)
+            if rs is not None:
+                rs.last_heartbeat = time.monotonic()
+                rs.heartbeat = msg
+                if msg.state == "running":
+                    rs.running = True
+                elif msg.state == "stopped" and rs.running:
+                    rs.stopped = True
+                return
             st = self.procs.get(msg.node)
             if st is None:
                 return
@@ -185,11 +262,46 @@ class Launcher:
         with self._lock:
             st = self.procs.get(name)
             hb = st.heartbeat if st else None
+            if st is None and name in self.remote:
+                hb = self.remote[name].heartbeat
         return hb.counter(key, default) if hb else default
 
-    def all_running(self) -> bool:
+    def all_running(self, names: tuple[str, ...] | None = None) -> bool:
+        """Every process started here, and every watched node (or those of ``names``), reports running."""
         with self._lock:
-            return all(st.running for st in self.procs.values())
+            local = all(st.running for st in self.procs.values())
+            remote = [rs.running for n, rs in self.remote.items() if names is None or n in names]
+        return local and all(remote)
+
+    def missing(self, names: tuple[str, ...] | None = None) -> dict[str, list[str]]:
+        """Watched nodes (of ``names``) not running yet, by host."""
+        out: dict[str, list[str]] = {}
+        with self._lock:
+            for n, rs in self.remote.items():
+                if not rs.running and (names is None or n in names):
+                    out.setdefault(rs.host, []).append(n)
+        return out
+
+    def wait_remote(self, names: tuple[str, ...] | None, timeout: float, on_wait=None) -> Failure | None:
+        """Wait until the watched nodes (of ``names``; None: all) report running, while checking the local
+        processes. A failure, or, after ``timeout`` s, a failure naming the hosts still missing."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            f = self.check()
+            if f is not None:
+                return f
+            if not self.missing(names):
+                return None
+            if on_wait is not None:
+                on_wait(self.missing(names))
+            time.sleep(0.05)
+        miss = self.missing(names)
+        if not miss:
+            return None
+        host, nodes = next(iter(miss.items()))
+        self.failure = Failure(nodes[0], f"not heard within {timeout:g} s (host {host!r}: "
+                               f"{', '.join(nodes)} missing)", host=host)
+        return self.failure
 
     def wait_running(self, timeout: float | None = None, on_wait=None) -> Failure | None:
         """Wait until every process reports running; a failure (or the startup timeout) is returned."""
@@ -198,7 +310,9 @@ class Launcher:
             f = self.check()
             if f is not None:
                 return f
-            if self.all_running():
+            with self._lock:
+                ok = all(st.running for st in self.procs.values())
+            if ok:
                 return None
             if on_wait is not None:
                 on_wait()
@@ -266,6 +380,21 @@ class Launcher:
                     name, f"did not report running within {self.startup_timeout:g} s", tail(st.log_path)
                 )
                 return self.failure
+        with self._lock:
+            remote = list(self.remote.items())
+        for name, rs in remote:
+            if rs.stopped:
+                self.failure = Failure(name, "stopped (its host ended the run)", host=rs.host)
+                return self.failure
+            seen = rs.last_heartbeat
+            if seen is not None and back is not None:
+                seen = max(seen, back)
+            if rs.running and seen is not None and not bus_down and now - seen > self.link_timeout:
+                self.failure = Failure(
+                    name, f"not heard for {now - seen:.1f} s (the link to host {rs.host!r} is down?)",
+                    host=rs.host,
+                )
+                return self.failure
         return None
 
     # -- stopping -------------------------------------------------------------------------------
@@ -295,8 +424,8 @@ class Launcher:
         order, the recorder last. Returns one line per process."""
         with self._lock:
             order = list(self.procs.values())
-        first = [st for st in order if st.spec.name == DRIVER]
-        last = [st for st in order if st.spec.name == RECORDER]
+        first = [st for st in order if kind(st.spec.name) == DRIVER]
+        last = [st for st in order if kind(st.spec.name) == RECORDER]
         middle = [st for st in reversed(order) if st not in first and st not in last]
         if reason:
             try:

@@ -471,6 +471,7 @@ def add_run_arguments(p) -> None:
     )
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
     p.add_argument("--viz", action="store_true", help="live view: a Foxglove WebSocket server while it runs")
+    p.add_argument("--viz-port", type=int, default=8765, help="the live view's port (8765; 0: any free)")
     p.add_argument("--out", metavar="DIR", help="run folder (default runs/<run id>)")
     p.add_argument("--timeout", type=float, default=120.0, help="s of servoing before giving up (120)")
     p.add_argument("--pos-tol", type=float, default=0.02, help="m, final position error counted as reached")
@@ -502,6 +503,8 @@ def run_command(args) -> int:
         pos_tol=args.pos_tol,
         heading_tol_deg=args.heading_tol_deg,
         report=not args.no_report,
+        viz=args.viz,
+        viz_port=args.viz_port,
     )
     if args.controller_set is not None:
         opts.controller_set = list(args.controller_set)
@@ -509,6 +512,9 @@ def run_command(args) -> int:
     last = [0.0]
 
     def progress(line: str) -> None:
+        if line.startswith("live view"):  # a line of its own, never overwritten by the progress line
+            print(f"omniservo sim: {line}", file=sys.stderr, flush=True)
+            return
         if tty:
             sys.stderr.write("\r" + line + "\x1b[K")
             sys.stderr.flush()

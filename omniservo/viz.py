@@ -5,6 +5,11 @@ Foxglove shows the camera image (``/camera/image``, CompressedImage), odometry (
 velocity commands, and plots of any field (y1, y2, s, d̂ of ``/controller/state``, ground truth in SIL).
 The matched features go out as ``/vision/features`` (``foxglove.ImageAnnotations``: the current
 features yellow, their goal positions red), to overlay on the image. Connect Foxglove to ``ws://127.0.0.1:<port>``.
+
+The server listens on loopback only: a Foxglove WebSocket has no authentication, and the bus's rule is
+that nobody without the run's certificate reads the camera. Watch a run from a workstation by running
+the live view there (``omniservo run --viz`` on the workstation's host of the run), or reach a remote one
+through an SSH tunnel.
 """
 
 from __future__ import annotations
@@ -27,10 +32,17 @@ def feature_points(m: M.EpipolarMeasurement) -> tuple[list[tuple[float, float]],
 class LiveView:
     """Subscribes to ``omniservo/<run_id>/**`` (connecting to ``endpoint``) and serves it on ``port``."""
 
-    def __init__(self, run_id: str, endpoint: str | None = None, port: int = 8765, host: str = "127.0.0.1"):
+    def __init__(self, run_id: str, endpoint: str | None = None, port: int = 8765, host: str = "127.0.0.1",
+                 mode: str = "peer"):
         import foxglove
 
+        from omniservo.bus import BusError, is_loopback
+
+        if not is_loopback(host):
+            raise BusError(f"live view on {host}: refused, the Foxglove WebSocket is not authenticated; "
+                           "serve it on 127.0.0.1 and tunnel to it")
         self._fg = foxglove
+        self._mode = mode if endpoint else "peer"
         self.server = foxglove.start_server(name=f"omniservo {run_id}", host=host, port=port)
         self.url = f"ws://{host}:{self.server.port}"
         self._channels: dict[str, object] = {}
@@ -38,13 +50,13 @@ class LiveView:
         from foxglove.channels import ImageAnnotationsChannel
 
         self._features = ImageAnnotationsChannel("/vision/features")
-        self.bus = Bus(BusConfig(run_id=run_id, connect=(endpoint,) if endpoint else ()))
+        self.bus = Bus(BusConfig(run_id=run_id, connect=(endpoint,) if endpoint else (), mode=self._mode))
         self.bus.subscribe("**", self._forward)
 
     def attach(self, endpoint: str) -> None:
         """Connect to a launcher's endpoint once it is known."""
         old = self.bus
-        self.bus = Bus(BusConfig(run_id=old.run_id, connect=(endpoint,)))
+        self.bus = Bus(BusConfig(run_id=old.run_id, connect=(endpoint,), mode=self._mode))
         self.bus.subscribe("**", self._forward)
         old.close()
 

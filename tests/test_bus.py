@@ -149,8 +149,8 @@ def test_bus_config_modes_and_reconnect_settings_round_trip():
     assert json.loads(zc.get_json("mode")) == "client" and json.loads(zc.get_json("listen/endpoints")) == []
     retry = json.loads(_zenoh_config(peer).get_json("connect/retry"))
     assert retry["period_max_ms"] == RETRY_MAX_MS <= 1000  # well inside the launcher's heartbeat timeout
-    with pytest.raises(BusError, match="bus mode 'router'"):
-        BusConfig(run_id="r", mode="router")
+    with pytest.raises(BusError, match="bus mode 'mesh'"):
+        BusConfig(run_id="r", mode="mesh")
     with pytest.raises(BusError, match="needs at least one endpoint"):
         BusConfig(run_id="r", mode="client")
 

@@ -5,14 +5,24 @@ goal folder, the controller (and optional vision) configuration; paths are relat
 The run shows a live progress line, stops when the controller is done (or on Ctrl-C, or when a process
 fails: the driver first, so the base is stopped before anything else), prints a summary and the paths of
 the log and the report.
+
+Across machines (``config/launch/two_hosts.yaml``): ``hosts:`` names the hosts and their addresses,
+``nodes:`` puts every node on one of them, ``bus: {certs: DIR}`` gives the run's certificates
+(``omniservo bus certs``). ``omniservo run`` on each host starts that host's nodes (its folder is
+``<out>/<run id>/<host>/``) and waits for the others'; ``omniservo node NAME`` starts one node by hand.
+``sim: SCENARIO`` puts software-in-the-loop hardware (the scenario's fake base on a pseudo-terminal, its
+rendered camera) in place of the robot's, for trying a placement on the desk and in CI.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
+import socket
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 KEYS = {
@@ -25,12 +35,196 @@ KEYS = {
     "cmd_timeout": (int, float),
     "timeout": (int, float),
     "out": str,
+    "hosts": dict,
+    "nodes": dict,
+    "bus": dict,
+    "sim": str,
+    "start": list,
 }
 REQUIRED = ("base", "camera", "goal")
+#: The nodes of a run, each placed on exactly one host; more recorders as ``recorder.<label>``.
+NODES = ("recorder", "camera", "vision", "controller", "driver")
+BUS_KEYS = {"certs": str, "port": int, "link_timeout": (int, float), "wait": (int, float)}
+HOST_KEYS = {"address": str, "port": int, "listen": str}
+DEFAULT_PORT = 7447
+LINK_TIMEOUT = 5.0  #: s without a heartbeat from another host's node before this host ends the run
+WAIT = 120.0  #: s to wait at start for the nodes of the other hosts
 
 
 class LaunchError(ValueError):
     """A launch file is malformed; the message names the file and the field."""
+
+
+@dataclass(frozen=True)
+class Host:
+    """One host of a run across machines: ``address`` is what the others dial, ``listen`` where it binds."""
+
+    name: str
+    address: str
+    port: int
+    listen: str  #: ADDRESS:PORT
+
+    def endpoint(self, proto: str) -> str:
+        return f"{proto}/{_bracket(self.address)}:{self.port}"
+
+    def listen_endpoint(self, proto: str) -> str:
+        return f"{proto}/{self.listen}"
+
+    @property
+    def names(self) -> list[str]:
+        """What this host's certificate must name: its name and every address it is reached or bound at."""
+        out = [self.name, self.address]
+        a = self.listen.rsplit(":", 1)[0].strip("[]")
+        if a not in out and a not in ("0.0.0.0", "::"):
+            out.append(a)
+        return out
+
+
+@dataclass(frozen=True)
+class Placement:
+    """Where each node runs (``hosts:``, ``nodes:`` and ``bus:`` of a launch file)."""
+
+    hosts: dict[str, Host]  #: in the file's order: a host dials the hosts before it
+    nodes: dict[str, str]  #: node name -> host name
+    certs: Path | None
+    link_timeout: float = LINK_TIMEOUT
+    wait: float = WAIT
+
+    @property
+    def proto(self) -> str:
+        return "tls" if self.certs is not None else "tcp"
+
+    def tls(self, host: str):
+        from omniservo.certs import TlsFiles
+
+        return None if self.certs is None else TlsFiles.in_dir(self.certs, host)
+
+    def on(self, host: str) -> list[str]:
+        return [n for n, h in self.nodes.items() if h == host]
+
+    def before(self, host: str) -> list[Host]:
+        names = list(self.hosts)
+        return [self.hosts[n] for n in names[: names.index(host)]]
+
+
+def _bracket(a: str) -> str:
+    return f"[{a}]" if ":" in a and not a.startswith("[") else a
+
+
+def _duplicate_keys(p: Path, text: str, fields: tuple[str, ...]) -> None:
+    """A mapping key given twice under one of ``fields`` (YAML keeps the last one silently)."""
+    import yaml
+
+    try:
+        root = yaml.compose(text, Loader=yaml.SafeLoader)
+    except yaml.YAMLError:
+        return  # load_yaml said it was fine; nothing more to find
+    if not isinstance(root, yaml.MappingNode):
+        return
+    for k, v in root.value:
+        if k.value in fields and isinstance(v, yaml.MappingNode):
+            seen: set[str] = set()
+            for kk, _ in v.value:
+                if kk.value in seen:
+                    what = "host" if k.value == "hosts" else "node"
+                    raise LaunchError(f"{p}: field {k.value!r} names {what} {kk.value!r} twice "
+                                      f"(line {kk.start_mark.line + 1})")
+                seen.add(kk.value)
+
+
+def _placement(p: Path, data: dict) -> Placement | None:
+    from omniservo.certs import CertError, check_host_name
+
+    hosts_d, nodes_d, bus_d = data.get("hosts"), data.get("nodes"), data.get("bus") or {}
+    if hosts_d is None and nodes_d is None:
+        if data.get("bus"):
+            raise LaunchError(f"{p}: field 'bus' needs 'hosts' and 'nodes' (a run across machines)")
+        return None
+    if not hosts_d:
+        raise LaunchError(f"{p}: field 'hosts' is missing: 'nodes' places nodes on hosts it names")
+    if not nodes_d:
+        raise LaunchError(f"{p}: field 'nodes' is missing: say on which host each of {', '.join(NODES)} runs")
+    unknown = sorted(set(bus_d) - set(BUS_KEYS))
+    if unknown:
+        raise LaunchError(f"{p}: field 'bus': unknown field(s) {', '.join(map(str, unknown))}; "
+                          f"known: {', '.join(BUS_KEYS)}")
+    for k, v in bus_d.items():
+        if not isinstance(v, BUS_KEYS[k]) or isinstance(v, bool):
+            raise LaunchError(f"{p}: field 'bus.{k}': unexpected value {v!r}")
+    port = bus_d.get("port", DEFAULT_PORT)
+    if not 1 <= port <= 65535:
+        raise LaunchError(f"{p}: field 'bus.port': {port} is not a TCP port (1-65535)")
+    for k in ("link_timeout", "wait"):
+        if k in bus_d and not bus_d[k] > 0:
+            raise LaunchError(f"{p}: field 'bus.{k}' must be > 0 s")
+    hosts: dict[str, Host] = {}
+    where: dict[tuple[str, int], str] = {}
+    for name, v in hosts_d.items():
+        f = f"hosts.{name}"
+        try:
+            check_host_name(str(name))
+        except CertError as e:
+            raise LaunchError(f"{p}: field {f!r}: {e}") from None
+        if isinstance(v, str):
+            v = {"address": v}
+        if not isinstance(v, dict):
+            raise LaunchError(f"{p}: field {f!r}: expected an address or a mapping ({', '.join(HOST_KEYS)})")
+        unknown = sorted(set(v) - set(HOST_KEYS))
+        if unknown:
+            raise LaunchError(f"{p}: field {f!r}: unknown field(s) {', '.join(map(str, unknown))}; "
+                              f"known: {', '.join(HOST_KEYS)}")
+        for k, x in v.items():
+            if not isinstance(x, HOST_KEYS[k]) or isinstance(x, bool):
+                raise LaunchError(f"{p}: field '{f}.{k}': unexpected value {x!r}")
+        addr = str(v.get("address") or "").strip()
+        if not addr or any(c in addr for c in " /?#,"):
+            raise LaunchError(f"{p}: field '{f}.address': expected the host's IP address or DNS name, "
+                              f"got {v.get('address')!r}")
+        hport = v.get("port", port)
+        if not 1 <= hport <= 65535:
+            raise LaunchError(f"{p}: field '{f}.port': {hport} is not a TCP port (1-65535)")
+        listen = v.get("listen") or f"{_bracket(addr)}:{hport}"
+        if ":" not in listen.replace("[", "").replace("]", "") or listen.rsplit(":", 1)[1] == "":
+            listen = f"{_bracket(listen)}:{hport}"
+        dup = where.get((addr.lower(), hport))
+        if dup is not None:
+            raise LaunchError(f"{p}: field 'hosts' names {addr}:{hport} twice (hosts {dup!r} and {name!r})")
+        where[(addr.lower(), hport)] = name
+        hosts[name] = Host(name=name, address=addr, port=hport, listen=listen)
+    nodes: dict[str, str] = {}
+    for name, v in nodes_d.items():
+        kind, _, label = str(name).partition(".")
+        if kind not in NODES or (label and kind != "recorder") or (label and not label.isidentifier()):
+            raise LaunchError(f"{p}: field 'nodes': unknown node {name!r}; expected {', '.join(NODES)} "
+                              "(more recorders as recorder.LABEL)")
+        host = v.get("host") if isinstance(v, dict) else v
+        if isinstance(v, dict) and set(v) - {"host"}:
+            raise LaunchError(f"{p}: field 'nodes.{name}': unknown field(s) "
+                              f"{', '.join(map(str, sorted(set(v) - {'host'})))}; known: host")
+        if host in (None, ""):
+            raise LaunchError(f"{p}: field 'nodes.{name}.host' is missing: node {name!r} is on no host")
+        if not isinstance(host, str) or host not in hosts:
+            raise LaunchError(f"{p}: field 'nodes.{name}.host': {host!r} is not one of the hosts "
+                              f"({', '.join(hosts)})")
+        nodes[name] = host
+    for n in NODES:
+        if n not in nodes:
+            raise LaunchError(f"{p}: field 'nodes': node {n!r} is on no host (give nodes.{n}.host)")
+    certs = bus_d.get("certs")
+    from omniservo.bus import is_loopback
+
+    local_only = all(is_loopback(h.address) and is_loopback(h.listen.rsplit(":", 1)[0].strip("[]"))
+                     for h in hosts.values())
+    if certs is None and not local_only:
+        raise LaunchError(f"{p}: field 'bus.certs' is missing: a run across machines needs the run's "
+                          f"certificates (omniservo bus certs --out DIR --config {p})")
+    cdir = None
+    if certs is not None:
+        q = Path(certs).expanduser()
+        cdir = q if q.is_absolute() else p.parent / q
+    return Placement(hosts=hosts, nodes=nodes, certs=cdir,
+                     link_timeout=float(bus_d.get("link_timeout", LINK_TIMEOUT)),
+                     wait=float(bus_d.get("wait", WAIT)))
 
 
 def load_launch(path: str | Path) -> dict:
@@ -50,12 +244,26 @@ def load_launch(path: str | Path) -> dict:
     unknown = sorted(set(data) - set(KEYS))
     if unknown:
         raise LaunchError(f"{p}: unknown field(s) {', '.join(unknown)}; known: {', '.join(KEYS)}")
+    sim = data.get("sim")
     for k in REQUIRED:
-        if data.get(k) in (None, ""):
+        if data.get(k) in (None, "") and not (sim and k in ("base", "camera", "goal")):
             raise LaunchError(f"{p}: field {k!r} is missing")
     for k, v in data.items():
         if not isinstance(v, KEYS[k]) or isinstance(v, bool):
             raise LaunchError(f"{p}: field {k!r}: unexpected value {v!r}")
+    if "hosts" in data or "nodes" in data:
+        try:
+            _duplicate_keys(p, p.read_text(errors="replace"), ("hosts", "nodes"))
+        except OSError as e:
+            raise LaunchError(f"{p}: cannot read: {e.strerror}") from e
+    placement = _placement(p, data)
+    if "start" in data:
+        st = data["start"]
+        if not sim:
+            raise LaunchError(f"{p}: field 'start' is for a 'sim' run (the fake base's start pose)")
+        nums = all(isinstance(v, int | float) and not isinstance(v, bool) for v in st)
+        if len(st) != 3 or not nums or not all(math.isfinite(v) for v in st):
+            raise LaunchError(f"{p}: field 'start': expected [x, y, theta] (m, m, rad), got {st!r}")
     out = {
         "port": None,
         "controller": "robust",
@@ -63,14 +271,21 @@ def load_launch(path: str | Path) -> dict:
         "cmd_timeout": 0.5,
         "timeout": 300.0,
         "out": "runs",
-        **data,
+        "base": None,
+        "camera": None,
+        "goal": None,
+        "sim": None,
+        "start": None,
+        **{k: v for k, v in data.items() if k not in ("hosts", "nodes", "bus")},
+        "placement": placement,
     }
 
     def rel(v):
         q = Path(str(v)).expanduser()
         return str(q if q.is_absolute() else (p.parent / q))
 
-    out["goal"] = rel(out["goal"])
+    if out["goal"]:
+        out["goal"] = rel(out["goal"])
     out["out"] = rel(out["out"])
     if out["vision"]:
         out["vision"] = rel(out["vision"])
@@ -80,11 +295,11 @@ def load_launch(path: str | Path) -> dict:
         and not out["camera"].isdigit()
     ):
         out["camera"] = rel(out["camera"])
-    for k in ("base", "controller"):
+    for k in ("base", "controller", "sim"):
         cand = p.parent / str(out[k])
-        if cand.is_file():
+        if out[k] and cand.is_file():
             out[k] = str(cand)
-    if not Path(out["goal"]).is_dir():
+    if out["goal"] and not Path(out["goal"]).is_dir():
         raise LaunchError(f"{p}: field 'goal': {out['goal']} is not a goal folder")
     if not out["cmd_timeout"] > 0 or not out["timeout"] > 0:
         raise LaunchError(f"{p}: fields 'cmd_timeout' and 'timeout' must be > 0 s")
@@ -94,63 +309,235 @@ def load_launch(path: str | Path) -> dict:
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "run",
-        help="the servo on a real robot (processes from a launch file)",
+        help="the servo on a real robot (processes from a launch file; across machines with hosts:)",
         description=__doc__.split("\n\n")[0],
     )
     p.add_argument("--config", required=True, help="launch file (see config/launch/robot.yaml)")
     p.add_argument("--no-report", action="store_true", help="skip the report at the end")
+    add_placement_args(p)
+    add_viz_args(p)
     p.set_defaults(func=_run)
 
 
-def _run(args: argparse.Namespace) -> int:
-    from omniservo import messages as M
-    from omniservo.bus import new_run_id
-    from omniservo.launcher import Launcher, ProcSpec
+def add_placement_args(p) -> None:
+    p.add_argument("--host", help="across machines: which of the launch file's hosts this is (default: the "
+                   "one whose address this machine has)")
+    p.add_argument("--run-id", help="across machines: the run's id, the same on every host (default: new)")
+
+
+def add_viz_args(p) -> None:
+    p.add_argument("--viz", action="store_true",
+                   help="live view: a Foxglove WebSocket server on this machine while the run goes")
+    p.add_argument("--viz-port", type=int, default=8765, help="the live view's port (8765; 0: any free)")
+
+
+def local_addresses() -> set[str]:
+    """The IP addresses of this machine's (this network namespace's) interfaces."""
+    import psutil
+
+    out: set[str] = set()
+    for addrs in psutil.net_if_addrs().values():
+        for a in addrs:
+            if a.family in (socket.AF_INET, socket.AF_INET6):
+                out.add(a.address.split("%", 1)[0])
+    return out
+
+
+def this_host(pl: Placement, given: str | None, config: str) -> str:
+    """The host this command runs on: ``given`` (checked), else the one host whose address is local."""
+    if given is not None:
+        if given not in pl.hosts:
+            raise LaunchError(f"--host {given!r}: not one of the hosts of {config} ({', '.join(pl.hosts)})")
+        return given
+    mine = local_addresses()
+    cands = [h.name for h in pl.hosts.values()
+             if h.address in mine or h.listen.rsplit(":", 1)[0].strip("[]") in mine]
+    if len(cands) != 1:
+        why = "none of their addresses is this machine's" if not cands else f"{', '.join(cands)} all match"
+        raise LaunchError(f"{config}: cannot tell which host this is ({why}); give --host "
+                          f"({' or '.join(pl.hosts)})")
+    return cands[0]
+
+
+def probe(host: Host, timeout: float = 1.0) -> str:
+    """Whether a TCP connection to a host's bus port opens: "open", or why not."""
+    try:
+        with socket.create_connection((host.address, host.port), timeout=timeout):
+            return "open"
+    except OSError as e:
+        return e.strerror or type(e).__name__
+
+
+# ----------------------------------------------------------------------------------------------------
+# the processes of a run
+# ----------------------------------------------------------------------------------------------------
+
+
+def render_goal(scenario: str, folder: Path) -> Path:
+    """SIL: the goal folder of a scenario, rendered at the goal pose (what ``omniservo sim`` does)."""
+    from sim_hw.omnicam import OmniRenderer
+    from sim_hw.scenario import GOAL_POSE, load_scenario
+    from vision.camera import load_calibration
+    from vision.goal import save_goal
+
+    sc = load_scenario(scenario)
+    ren = OmniRenderer(sc.camera_path(), sc.scene())
+    return save_goal(folder, ren.render(tuple(GOAL_POSE)), load_calibration(sc.camera_path()),
+                     pose=tuple(GOAL_POSE), source=f"sim: {sc.name} rendered at the goal pose",
+                     overwrite=True)
+
+
+def build_specs(cfg: dict, config: str, run_dir: Path, names: list[str] | None = None):
+    """The processes of a run (or of ``names`` only, with ``simbase`` where the driver is), and the base
+    and controller configuration files. A ``sim`` run renders its goal folder into ``run_dir``."""
+    from omniservo.launcher import ProcSpec, kind
     from omniservo.paths import resolve_config
 
+    sim = cfg["sim"]
+    scen = None
+    if sim:
+        from omniservo.sil import _PIONEER_CONFIGS
+        from sim_hw.scenario import load_scenario
+
+        scen = load_scenario(sim)
+        base_name = cfg["base"] or _PIONEER_CONFIGS.get(scen.base, "pioneer3dx")
+    else:
+        base_name = cfg["base"]
+    base_cfg = resolve_config(base_name, "bases")
+    ctrl_cfg = resolve_config(cfg["controller"], "controller")
+    wanted = list(names) if names is not None else list(cfg["placement"].nodes if cfg["placement"] else NODES)
+    needs_goal = any(kind(n) in ("vision", "recorder") for n in wanted)
+    if cfg["goal"]:
+        goal = Path(cfg["goal"])
+    elif needs_goal:
+        goal = render_goal(sim, run_dir / "goal")
+    else:
+        goal = run_dir / "goal"
+    specs = []
+    tty = run_dir / "pioneer.tty"
+    for name in wanted:
+        k = kind(name)
+        if k == "recorder":
+            label = name.partition(".")[2]
+            rec = ["--out", str(run_dir / (f"run.{label}.mcap" if label else "run.mcap")),
+                   "--meta", f"base={base_cfg.name}", "--meta", "mode=sim" if sim else "mode=robot",
+                   "--attach", f"launch.yaml={config}", "--attach", f"base.yaml={base_cfg}",
+                   "--attach", f"controller.yaml={ctrl_cfg}",
+                   "--attach", f"camera.yaml={goal / 'camera.yaml'}",
+                   "--attach", f"goal.png={goal / 'image.png'}"]
+            if scen is not None:
+                rec += ["--attach", f"scenario.yaml={scen.source}", "--meta", f"scenario={scen.name}"]
+            if label:
+                rec += ["--node-name", name]
+            specs.append(ProcSpec(name, "omniservo.nodes.recorder_node", rec))
+        elif k == "camera":
+            src = ["--scenario", str(scen.source)] if scen is not None else ["--source", str(cfg["camera"])]
+            specs.append(ProcSpec("camera", "omniservo.nodes.camera_node", src))
+        elif k == "vision":
+            vision = ["--goal", str(goal)] + (["--config", cfg["vision"]] if cfg["vision"] else [])
+            specs.append(ProcSpec("vision", "omniservo.nodes.vision_node", vision))
+        elif k == "controller":
+            specs.append(ProcSpec("controller", "omniservo.nodes.controller_node",
+                                  ["--config", str(ctrl_cfg), "--base-config", str(base_cfg)]))
+        elif k == "driver":
+            if scen is not None:
+                start = [repr(float(v)) for v in (cfg["start"] or scen.start)]
+                specs.append(ProcSpec("simbase", "omniservo.nodes.simbase_node",
+                                      ["--scenario", str(scen.source), "--base", "pioneer", "--start", *start,
+                                       "--pioneer-link", str(tty)]))
+            driver = ["--base", str(base_cfg), "--cmd-timeout", str(cfg["cmd_timeout"])]
+            port = str(tty) if scen is not None else cfg["port"]
+            if port:
+                driver += ["--port", port]
+            specs.append(ProcSpec("driver", "omniservo.nodes.driver_node", driver))
+    return specs, base_cfg, ctrl_cfg
+
+
+# ----------------------------------------------------------------------------------------------------
+# the command
+# ----------------------------------------------------------------------------------------------------
+
+
+def _run(args: argparse.Namespace) -> int:
     try:
         cfg = load_launch(args.config)
-        base_cfg = resolve_config(cfg["base"], "bases")
-        ctrl_cfg = resolve_config(cfg["controller"], "controller")
-    except (LaunchError, FileNotFoundError) as e:
+        if cfg["placement"] is None:
+            if args.host or args.run_id:
+                raise LaunchError(f"{args.config}: --host and --run-id are for a launch file with 'hosts:'")
+            from omniservo.bus import new_run_id
+
+            run_id = new_run_id()
+            run_dir = Path(cfg["out"]) / run_id
+            specs, _, _ = build_specs(cfg, args.config, run_dir)
+            return _follow(args, cfg, run_id, run_dir, specs, launcher_kw={}, me=None)
+        return run_placed(args, cfg, only=None)
+    except (LaunchError, FileNotFoundError, ValueError) as e:
         print(f"omniservo run: {e}", file=sys.stderr)
         return 2
-    run_id = new_run_id()
-    run_dir = Path(cfg["out"]) / run_id
-    goal = Path(cfg["goal"])
-    rec = [
-        "--out",
-        str(run_dir / "run.mcap"),
-        "--meta",
-        f"base={base_cfg.name}",
-        "--meta",
-        "mode=robot",
-        "--attach",
-        f"launch.yaml={args.config}",
-        "--attach",
-        f"base.yaml={base_cfg}",
-        "--attach",
-        f"controller.yaml={ctrl_cfg}",
-        "--attach",
-        f"camera.yaml={goal / 'camera.yaml'}",
-        "--attach",
-        f"goal.png={goal / 'image.png'}",
-    ]
-    vision = ["--goal", str(goal)] + (["--config", cfg["vision"]] if cfg["vision"] else [])
-    driver = ["--base", str(base_cfg), "--cmd-timeout", str(cfg["cmd_timeout"])]
-    if cfg["port"]:
-        driver += ["--port", cfg["port"]]
-    specs = [
-        ProcSpec("recorder", "omniservo.nodes.recorder_node", rec),
-        ProcSpec("camera", "omniservo.nodes.camera_node", ["--source", str(cfg["camera"])]),
-        ProcSpec("vision", "omniservo.nodes.vision_node", vision),
-        ProcSpec(
-            "controller",
-            "omniservo.nodes.controller_node",
-            ["--config", str(ctrl_cfg), "--base-config", str(base_cfg)],
-        ),
-        ProcSpec("driver", "omniservo.nodes.driver_node", driver),
-    ]
+
+
+def run_placed(args, cfg: dict, only: str | None) -> int:
+    """``omniservo run`` on one host of a run across machines (``only`` None), or ``omniservo node ONLY``."""
+    from omniservo.bus import BusConfig, BusError, check_run_id, free_port, new_run_id
+    from omniservo.certs import CertError, check_host_files
+
+    cmd = "omniservo node" if only else "omniservo run"
+    pl: Placement = cfg["placement"]
+    if only is not None:
+        if only not in pl.nodes:
+            raise LaunchError(f"{args.config}: no node {only!r} (nodes: {', '.join(pl.nodes)})")
+        me = pl.nodes[only]
+        if args.host and args.host != me:
+            raise LaunchError(f"{args.config}: node {only!r} runs on host {me!r}, not {args.host!r}")
+        if not args.run_id:
+            raise LaunchError("omniservo node: give --run-id (the id of the run it joins, printed by "
+                              "omniservo run)")
+    else:
+        me = this_host(pl, args.host, args.config)
+    run_id = check_run_id(args.run_id) if args.run_id else new_run_id()
+    run_dir = Path(cfg["out"]) / run_id / me
+    names = [only] if only else pl.on(me)
+    tls = pl.tls(me)
+    host = pl.hosts[me]
+    if tls is not None:
+        try:
+            check_host_files(tls, names=host.names if only is None else ())
+        except CertError as e:
+            raise LaunchError(str(e)) from None
+    if only is None:
+        if run_dir.exists():
+            raise LaunchError(f"run folder {run_dir} exists: run id {run_id!r} was used on host {me!r} "
+                              "before; give a new --run-id")
+        loop = f"tcp/127.0.0.1:{free_port()}"
+        listen = (loop,) + ((host.listen_endpoint(pl.proto),) if len(pl.hosts) > 1 else ())
+        bus = BusConfig(run_id=run_id, mode="router", listen=listen,
+                        connect=tuple(h.endpoint(pl.proto) for h in pl.before(me)), tls=tls)
+        node_bus = None
+    else:
+        if (run_dir / f"{only}.log").exists():
+            raise LaunchError(f"{run_dir / (only + '.log')} exists: node {only!r} already ran in run "
+                              f"{run_id!r} on this host")
+        via_name = args.via or next((h for h in pl.hosts if h != me), me)
+        if via_name not in pl.hosts:
+            raise LaunchError(f"--via {via_name!r}: not one of the hosts ({', '.join(pl.hosts)})")
+        via = pl.hosts[via_name]
+        bus = BusConfig(run_id=run_id, mode="client", connect=(via.endpoint(pl.proto),), tls=tls,
+                        connect_timeout=pl.wait)
+        node_bus = bus
+    specs, _, _ = build_specs(cfg, args.config, run_dir, names)
+    try:
+        return _follow(args, cfg, run_id, run_dir, specs, me=me, cmd=cmd,
+                       launcher_kw={"bus": bus, "node_bus": node_bus, "link_timeout": pl.link_timeout})
+    except BusError as e:
+        print(f"{cmd}: {e}", file=sys.stderr)
+        return 2
+
+
+def _follow(args, cfg: dict, run_id: str, run_dir: Path, specs, launcher_kw: dict, me: str | None,
+            cmd: str = "omniservo run") -> int:
+    from omniservo.launcher import Failure, Launcher
+
+    pl: Placement | None = cfg["placement"]
     state = {"phase": "-", "y1": math.nan, "y2": math.nan, "s": math.nan, "d_hat": math.nan, "done": None}
 
     def on_state(_t, m):
@@ -158,13 +545,50 @@ def _run(args: argparse.Namespace) -> int:
         if m.phase == "done" and state["done"] is None:
             state["done"] = time.monotonic()
 
-    print(f"omniservo run: run {run_id}, folder {run_dir}", file=sys.stderr)
+    where = f" on host {me!r}" if me else ""
+    print(f"{cmd}: run {run_id}{where}, folder {run_dir}", file=sys.stderr)
     outcome, failure = "", None
     t0 = time.monotonic()
-    with Launcher(run_id, run_dir) as la:
+    run_dir.parent.mkdir(parents=True, exist_ok=True)
+    lines: list[str] = []
+    local = {s.name for s in specs}
+    with Launcher(run_id, run_dir, **launcher_kw) as la:
+        if pl is not None:
+            others = {n: h for n, h in pl.nodes.items() if n not in local}
+            if "driver" in others:
+                others["simbase"] = others["driver"]  # a sim run's fake base lives with the driver
+            if not cfg["sim"]:
+                others.pop("simbase", None)
+            la.watch(others)
+            if me is not None and cmd == "omniservo run":
+                rest = [h for h in pl.hosts if h != me and pl.on(h)]
+                if rest:
+                    print(f"{cmd}: on {', '.join(rest)}: omniservo run --config {args.config} --run-id "
+                          f"{run_id} (or omniservo node NAME ... for one node)", file=sys.stderr)
+            dup = _already_running(la, local)
+            if dup:
+                name, pid = dup
+                print(f"{cmd}: run id {run_id!r} is already running: node {name!r} (pid {pid}) answers on "
+                      "the bus; two runs cannot share a run id", file=sys.stderr)
+                return 2
         la.bus.subscribe_messages("controller/state", on_state)
+        viz = None
+        if getattr(args, "viz", False):
+            from omniservo.viz import LiveView
+
+            viz = LiveView(run_id, la.endpoint, port=args.viz_port,
+                           mode="client" if la.bus_cfg.mode == "router" else "peer")
+            print(f"{cmd}: live view: connect Foxglove to {viz.url}", file=sys.stderr)
+        last_wait = [0.0]
+
+        def on_wait(missing):
+            if time.monotonic() - last_wait[0] >= 5.0:
+                last_wait[0] = time.monotonic()
+                text = "; ".join(f"{', '.join(n)} on {h}" for h, n in missing.items())
+                print(f"{cmd}: waiting for {text}", file=sys.stderr)
+
         try:
-            failure = la.start_all(specs)
+            failure = la.start_all(specs, remote_wait=pl.wait if pl else 0.0, on_wait=on_wait)
             while failure is None:
                 failure = la.check()
                 if state["done"] is not None and time.monotonic() - state["done"] > 1.0:
@@ -182,7 +606,11 @@ def _run(args: argparse.Namespace) -> int:
         except KeyboardInterrupt:
             outcome = "interrupted (Ctrl-C)"
         finally:
+            if failure is not None and failure.host and state["done"] is not None:
+                outcome, failure = "done", None  # the other host ended a run that was done
             lines = la.stop(str(failure) if failure else outcome)
+            if viz is not None:
+                viz.close()
         frames = int(la.counter("vision", "frames_processed"))
         dropped = int(la.counter("vision", "frames_dropped"))
         sent = int(la.counter("driver", "commands_sent"))
@@ -190,9 +618,13 @@ def _run(args: argparse.Namespace) -> int:
     for ln in lines:
         print(f"  {ln}", file=sys.stderr)
     if failure is not None:
-        print(
-            f"omniservo run: FAILED: {failure}\n  " + failure.log_tail.replace("\n", "\n  "), file=sys.stderr
-        )
+        text = str(failure)
+        if failure.host and pl is not None and failure.host in pl.hosts and "not heard within" in text:
+            h = pl.hosts[failure.host]
+            text += f"; {h.endpoint(pl.proto)}: {probe(h)}"
+        print(f"{cmd}: FAILED: {text}" + ("\n  " + failure.log_tail.replace("\n", "\n  ")
+                                          if failure.log_tail else ""), file=sys.stderr)
+    logs = sorted(run_dir.glob("run*.mcap"))
     report = "-"
     if not args.no_report and (run_dir / "run.mcap").exists():
         try:
@@ -207,10 +639,27 @@ def _run(args: argparse.Namespace) -> int:
         ("time", f"{time.monotonic() - t0:.1f} s"),
         ("frames", f"{frames} processed, {dropped} dropped"),
         ("commands sent", str(sent)),
-        ("log", str(run_dir / "run.mcap")),
+        ("log", ", ".join(str(q) for q in logs if not q.stem.split(".")[0].startswith("run_"))
+         if logs else str(run_dir / "run.mcap")),
         ("report", report),
     ]
     for k, v in rows:
         print(f"{k:<14} {v}")
-    del M
+    del Failure
     return 0 if outcome == "done" else 1
+
+
+def _already_running(la, names: set[str], listen_s: float = 1.0) -> tuple[str, int] | None:
+    """A node of ``names`` already heartbeating under this run id (another run with the same id): the
+    launcher listens for ``listen_s`` s (five heartbeat periods) once its links are up."""
+    deadline = time.monotonic() + 3.0
+    while la.bus_cfg.connect and not la.bus.peers() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(listen_s)
+    with la._lock:
+        seen = dict(la.seen)
+    for n in sorted(names):
+        hb = seen.get(n)
+        if hb is not None and hb.pid != os.getpid():
+            return n, hb.pid
+    return None

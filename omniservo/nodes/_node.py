@@ -25,7 +25,8 @@ class Node:
     """
 
     def __init__(self, name: str, args: argparse.Namespace):
-        self.name = name
+        # ``--node-name``: a second process of one kind in a run (``recorder.robot``: a recorder per host)
+        self.name = getattr(args, "node_name", None) or name
         self.args = args
         self.stop = threading.Event()
         self.stop_reason = ""
@@ -132,6 +133,8 @@ def relay_signals(signums: tuple[int, ...], on_signal: Callable[[int, object], N
 def parser(name: str, description: str) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=f"python -m omniservo.nodes.{name}", description=description)
     add_bus_args(p)
+    p.add_argument("--node-name", metavar=f"{name}.LABEL",
+                   help=f"this process's name in the run (heartbeat, log lines; default {name})")
     return p
 
 
