@@ -62,6 +62,10 @@ def _certs(args: argparse.Namespace) -> int:
                 return 2
             for h in pl.hosts.values():
                 hosts[h.name] = h.names[1:]
+        given = [n for n, _ in parse_hosts(args.hosts or "")]
+        dup = sorted({n for n in given if given.count(n) > 1})
+        if dup:
+            raise CertError(f"--hosts names {', '.join(dup)} twice")
         for name, addrs in parse_hosts(args.hosts or ""):
             hosts.setdefault(name, [])
             hosts[name] += [a for a in addrs if a not in hosts[name]]
