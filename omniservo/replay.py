@@ -158,6 +158,10 @@ def register_arguments(p) -> None:
     p.add_argument("--listen", default="tcp/127.0.0.1:7447", help="zenoh endpoint to listen on")
     p.add_argument("--connect", action="append", default=[], help="zenoh endpoint to connect to")
     p.add_argument("--wait", type=float, default=1.0, help="s to wait for subscribers before publishing")
+    p.add_argument("--bus-certs", metavar="DIR", help="to another host: the run's certificates folder "
+                   "(omniservo bus certs), for tls/ endpoints")
+    p.add_argument("--as", dest="as_host", metavar="NAME", help="with --bus-certs: this host's certificate "
+                   "name (NAME.crt, NAME.key)")
     p.add_argument("--viz", action="store_true", help="also serve it to Foxglove (WebSocket, port 8765)")
 
 
@@ -186,7 +190,14 @@ def run_command(args) -> int:
         return 0
     run_id = args.run_id or log.metadata.get("run", {}).get("run_id") or "replay"
     try:
-        bus = Bus(BusConfig(run_id=run_id, listen=(args.listen,), connect=tuple(args.connect)))
+        tls = None
+        if getattr(args, "bus_certs", None):  # replay to another host: over the authenticated bus
+            from omniservo.certs import TlsFiles
+
+            if not args.as_host:
+                raise BusError("--bus-certs needs --as NAME (this host's certificate in the folder)")
+            tls = TlsFiles.in_dir(args.bus_certs, args.as_host)
+        bus = Bus(BusConfig(run_id=run_id, listen=(args.listen,), connect=tuple(args.connect), tls=tls))
     except BusError as e:
         print(f"omniservo replay: {e}", file=sys.stderr)
         return 2

@@ -262,3 +262,44 @@ def test_a_client_that_cannot_reach_its_router_says_so_in_one_line(certs):
         Bus(BusConfig(run_id="r", mode="client", connect=(f"tls/127.0.0.1:{port}",),
                       tls=TlsFiles.in_dir(certs, "ops"), connect_timeout=1.0))
     assert time.monotonic() - t0 < 30
+
+
+def test_replay_to_another_host_goes_over_tls_and_never_in_the_clear(tmp_path, certs):
+    """`omniservo replay LOG --connect tls/HOST:PORT --bus-certs DIR --as NAME`: the logged bytes reach a
+    subscriber behind the other host's router; without the certificates, or over plain TCP off loopback,
+    the replay refuses in one line and publishes nothing."""
+    from omniservo.recorder import McapLogWriter
+
+    log = tmp_path / "c.mcap"
+    w = McapLogWriter(log)
+    sent = []
+    for i in range(20):
+        m = M.VelocityCommand(stamp=1_800_000_000_000_000_000 + i, seq=i, u1=0.01 * i, u2=0.0)
+        sent.append(M.encode(m))
+        w.write("controller/cmd_vel", sent[-1], "VelocityCommand", i, m.stamp, m.stamp)
+    w.close()
+    tport, lport = free_port(), free_port()
+    router = Bus(BusConfig(run_id="rp", mode="router",
+                           listen=(f"tls/127.0.0.1:{tport}", f"tcp/127.0.0.1:{lport}"),
+                           tls=TlsFiles.in_dir(certs, "station")))
+    sub = Bus(BusConfig(run_id="rp", mode="client", connect=(f"tcp/127.0.0.1:{lport}",)))
+    got = []
+    sub.subscribe("controller/cmd_vel", lambda r: got.append(r.payload))
+    try:
+        for bad, word in ((["--connect", f"tls/127.0.0.1:{tport}"], "needs the run's certificates"),
+                          (["--connect", "tcp/10.0.0.2:7447"], "not a loopback address"),
+                          (["--connect", f"tls/127.0.0.1:{tport}", "--bus-certs", str(certs)], "needs --as")):
+            p = omniservo("replay", str(log), "--run-id", "rp", "--listen", f"tcp/127.0.0.1:{free_port()}",
+                          *bad)
+            assert p.returncode == 2 and word in p.stderr and "published" not in p.stderr, p.stderr
+        p = omniservo("replay", str(log), "--run-id", "rp", "--speed", "0", "--listen",
+                      f"tcp/127.0.0.1:{free_port()}", "--connect", f"tls/127.0.0.1:{tport}", "--bus-certs",
+                      str(certs), "--as", "ops", "--wait", "2")
+        assert p.returncode == 0, p.stderr
+        deadline = time.monotonic() + 10
+        while len(got) < len(sent) and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        sub.close()
+        router.close()
+    assert got == sent

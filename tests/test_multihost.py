@@ -137,3 +137,17 @@ def test_an_unreachable_host_and_a_second_run_with_the_same_id_are_named_and_not
     finally:
         live.terminate()
         live.communicate(timeout=60)
+
+
+def test_the_example_two_host_launch_file_places_every_node(tmp_path):
+    text = (ROOT / "config" / "launch" / "two_hosts.yaml").read_text()
+    (tmp_path / "goal").mkdir()
+    f = tmp_path / "two_hosts.yaml"
+    f.write_text(text.replace("goal: ../../goals/lab", "goal: goal"))
+    from omniservo.commands.run import load_launch
+
+    pl = load_launch(f)["placement"]
+    assert list(pl.hosts) == ["robot", "station"] and pl.before("station") == [pl.hosts["robot"]]
+    assert pl.on("robot") == ["driver", "camera", "vision", "recorder.robot"]
+    assert pl.hosts["station"].endpoint(pl.proto) == "tls/192.168.1.20:7447"
+    assert pl.certs == tmp_path / "../../certs/lab"

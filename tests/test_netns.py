@@ -228,6 +228,34 @@ asyncio.run(main(sys.argv[1]))
 """
 
 
+WATCH = r"""
+import sys, time
+from pathlib import Path
+from omniservo.bus import Bus, BusConfig
+folder = Path(sys.argv[1])
+while not (folder / "bus.txt").exists():
+    time.sleep(0.1)
+endpoint, run = (folder / "bus.txt").read_text().split()
+bus = Bus(BusConfig(run_id=run, mode="client", connect=(endpoint,)))
+st = {"phase": "", "since": None}
+def on_state(_t, m):
+    st["phase"] = m.phase
+def on_gt(_t, g):
+    moving = st["phase"] == "step1" and abs(g.v_target) > 0.02
+    if not moving:
+        st["since"] = None
+    elif st["since"] is None:
+        st["since"] = time.monotonic()
+    elif time.monotonic() - st["since"] > 0.3:
+        print("moving", flush=True)
+        st["since"] = float("inf")
+bus.subscribe_messages("controller/state", on_state)
+bus.subscribe_messages("sim/ground_truth", on_gt)
+while True:
+    time.sleep(1)
+"""
+
+
 def test_the_paper_scenario_reaches_its_goal_over_a_slow_lossy_link_and_strangers_are_refused(net):
     """Paper start, robot and station across the 20 ms ± 5 ms, 1 % loss link: the run reaches the goal;
     meanwhile peers without a certificate of the run (plain TCP, TLS without a certificate, certificates
@@ -291,14 +319,16 @@ def test_a_cut_link_stops_the_base_in_time_the_run_resumes_and_a_remote_stop_rea
     robot, rlines = net.run("robot", launch, "net-cut")
     station, slines = net.run("station", launch, "net-cut")
     stop_out = None
+    watch = net.hosts.popen("robot", [PY, "-c", WATCH, str(net.tmp / "runs" / "net-cut" / "robot")],
+                            stdout=subprocess.PIPE, text=True, cwd=ROOT)
     try:
-        _wait(lambda: any("] step1" in ln for ln in slines), 150, "step 1")
-        time.sleep(0.5)
+        # on the robot's side: step 1 and the base driving (a phase change can pause it)
+        got = []
+        threading.Thread(target=lambda: got.append(watch.stdout.readline()), daemon=True).start()
+        _wait(lambda: got, 150, "the robot driving in step 1")
         t_cut = net.relay_cmd("cut")
         time.sleep(2.0)
         t_back = net.relay_cmd("restore")
-        _wait(lambda: len([ln for ln in slines if re.search(r"\] (step1|align|step2)", ln)]) > 0
-              and time.monotonic() > 0, 5, "progress")
         time.sleep(3.0)  # commands flow again: the robot moves on
         t_stop = time.time_ns()
         stop = net.hosts.run("ops", [PY, "-m", "omniservo", "stop", "--config", str(launch), "--run-id",
