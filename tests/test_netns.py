@@ -119,8 +119,9 @@ def _wait(pred, timeout, what):
 
 
 def _finish(p: subprocess.Popen, timeout=120) -> str:
-    out, _ = p.communicate(timeout=timeout)
-    return out
+    """Wait for a run and return its stdout (the summary; stderr belongs to the reader thread)."""
+    p.wait(timeout=timeout)
+    return p.stdout.read()
 
 
 def _no_key_in_any_file(net: Net, folders: list[Path]):
