@@ -476,6 +476,9 @@ def summary_table(s: dict[str, Any]) -> str:
             f"({s['frames_rendered']} rendered)",
         ),
         ("commands sent", str(s["commands_sent"])),
+        ("clock", "wall (real time)" if s.get("clock") != "simulated" else
+         f"simulated (lockstep): {num(s.get('sim_time_s'), '.1f')} s simulated"
+         + (f" in {s['wall_s']:.1f} s" if s.get("wall_s") else "")),
         ("stood still", "-" if s.get("standstill_s") is None
          else f"{s['standstill_s']:.2f} s after the driver stopped"),
         ("log", s["log"]),
@@ -535,13 +538,22 @@ def add_run_arguments(p) -> None:
     p.add_argument("--no-guard", action="store_true",
                    help="switch the driver's obstacle guard off (it warns: nothing stops the robot before an "
                         "obstacle)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="run the whole loop in one process on a simulated clock: deterministic, faster than "
+                        "real time (omniservo.lockstep); the same summary, log and report")
+    p.add_argument("--seed", type=int, default=None,
+                   help="--lockstep: seed of the world's wheel slip and the camera's noise (default: the "
+                        "scenario's)")
+    p.add_argument("--timing", action="append", default=[], metavar="KEY=VALUE",
+                   help="--lockstep: change the timing model (e.g. vision_s=0.03, vision_s=cpu, "
+                        "serial_baud=9600, camera_delay_s=0.02; see omniservo.lockstep.run.Timing)")
 
 
 def run_command(args) -> int:
     """``omniservo sim``: one SIL run with a live progress line, a summary table, the log and the report."""
     import sys
 
-    opts = SilOptions(
+    fields = dict(
         scenario=args.scenario,
         base=args.base,
         start=tuple(args.start) if args.start else None,
@@ -556,7 +568,29 @@ def run_command(args) -> int:
         viz_port=args.viz_port,
     )
     if args.controller_set is not None:
-        opts.controller_set = list(args.controller_set)
+        fields["controller_set"] = list(args.controller_set)
+    if args.lockstep:
+        from omniservo.lockstep.run import LockstepOptions, LockstepRun, Timing
+
+        if args.viz:
+            print("omniservo sim: --viz needs the live processes; a --lockstep run has no bus to watch "
+                  "(open its log in Foxglove afterwards)", file=sys.stderr)
+            return 2
+        try:
+            timing = Timing.from_overrides(args.timing)
+        except ValueError as e:
+            print(f"omniservo sim: {e}", file=sys.stderr)
+            return 2
+        opts: SilOptions = LockstepOptions(**fields, seed=args.seed, timing=timing)
+        runner = LockstepRun
+    else:
+        for flag, given in (("--seed", args.seed is not None), ("--timing", bool(args.timing))):
+            if given:
+                print(f"omniservo sim: {flag} is for --lockstep runs (a real-time run's timing is the "
+                      "machine's)", file=sys.stderr)
+                return 2
+        opts = SilOptions(**fields)
+        runner = SilRun
     tty = sys.stderr.isatty()
     last = [0.0]
 
@@ -572,12 +606,16 @@ def run_command(args) -> int:
             print(line, file=sys.stderr, flush=True)
 
     try:
-        run = SilRun(opts, progress=progress)
+        run = runner(opts, progress=progress)
+        how = "lockstep, simulated clock" if args.lockstep else "real time"
         print(
-            f"omniservo sim: {opts.scenario} on the {opts.base} fake, run folder {run.out}", file=sys.stderr
+            f"omniservo sim: {opts.scenario} on the {opts.base} fake ({how}), run folder {run.out}",
+            file=sys.stderr,
         )
+        t_wall = time.monotonic()
         run.prepare()
         summary = run.run()
+        summary["wall_s"] = time.monotonic() - t_wall
     except (FileNotFoundError, ValueError) as e:
         print(f"omniservo sim: {e}", file=sys.stderr)
         return 2

@@ -99,7 +99,7 @@ class Line:
         if self.baud is None:
             return now + self.latency_ns
         start = max(now, self._free_ns[direction])
-        end = start + (n * 10 * NS) // self.baud
+        end = start + -(-(n * 10 * NS) // self.baud)  # whole ns, rounded up: never sooner than the wire
         self._free_ns[direction] = end
         return end + self.latency_ns
 

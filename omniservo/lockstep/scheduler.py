@@ -75,8 +75,10 @@ class Process:
         return self.scheduler.at(self.scheduler.t_ns + to_ns(seconds), fn, process=self, timer=timer)
 
     def every(self, period_s: float, fn: Callable[[], None], first_s: float = 0.0) -> Callable[[], None]:
-        """Run ``fn`` every ``period_s`` from ``first_s`` (s from now) on; a tick that falls while the
-        process is inside a blocking call runs when it returns (late, not twice). Returns a stopper."""
+        """Run ``fn`` every ``period_s`` from ``first_s`` (s from now) on, as a live loop does: a step that
+        ran late is followed at once by the next, and the period counts on from there (no burst of
+        catch-up steps); a tick that falls while the process is inside a blocking call runs when it
+        returns. Returns a stopper."""
         period = to_ns(period_s)
         if period <= 0:
             raise ValueError(f"{self.name}: period must be > 0 s, got {period_s}")
@@ -88,8 +90,8 @@ class Process:
             fn()
             nxt = state["next"] + period
             now = self.scheduler.t_ns
-            if nxt <= now:  # late: no burst of catch-up ticks
-                nxt = now + period
+            if nxt <= now:  # late: once at once, then on from there (no burst of catch-up ticks)
+                nxt = now
             state["next"] = nxt
             state["ev"] = self.at(nxt, tick)
 
