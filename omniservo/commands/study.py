@@ -1,4 +1,5 @@
-"""``omniservo study paper|convergence``: closed-loop studies of the servo law without processes."""
+"""``omniservo study paper|convergence|sil``: closed-loop studies — of the servo law without processes
+(paper, convergence), and of the whole loop through rendered images in lockstep SIL (sil)."""
 
 from __future__ import annotations
 
@@ -34,6 +35,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     pc.add_argument("--out", default="out/study", help="output folder for the outcome map")
     pc.add_argument("--json", action="store_true", help="one JSON object per start, then the summary")
     pc.set_defaults(func=_convergence)
+    from omniservo.study.sil import register as register_sil
+
+    register_sil(sub)
 
 
 def _paper(args: argparse.Namespace) -> int:

@@ -167,6 +167,9 @@ class LockstepRun(SilRun):
         self.opts: LockstepOptions = opts
         self._counters: dict[str, dict[str, float]] = {}
         self.failures: list[Failure] = []
+        #: what a campaign needs to say why a run failed: phase changes (t, phase, distance to the goal),
+        #: measurement qualities (t, quality), the driver's state every 0.5 s (t, state)
+        self.trace: dict[str, list] = {"phases": [], "qualities": [], "driver": []}
 
     # -- identity: the same run gives the same id (the id is in the log) --------------------------
     def make_run_id(self) -> str:
@@ -385,6 +388,7 @@ class LockstepRun(SilRun):
         def done() -> None:
             self._vis_busy = False
             core.publish(meas, frame.stamp, age, 0.0, cpu, took)
+            self._trace_measurement(meas.quality)
             self._vision_next()
 
         self.p_vis.after(took, done, timer=False)
@@ -434,6 +438,21 @@ class LockstepRun(SilRun):
         self.drv_ticker.start()
 
     # -- following the run (SilRun's callbacks, on simulated time) ---------------------------------
+    def _on_state(self, t: str, m: M.Message) -> None:
+        was = self.state.phase
+        super()._on_state(t, m)
+        assert isinstance(m, M.ControllerState)
+        if m.phase != was:
+            self.trace["phases"].append((round(self.sched.t, 3), m.phase, round(self.state.distance, 4)))
+
+    def _trace_measurement(self, quality: str) -> None:
+        self.trace["qualities"].append((round(self.sched.t, 3), quality))
+
+    def _trace_driver(self) -> None:
+        core = self.driver_core
+        if core is not None:
+            self.trace["driver"].append((round(self.sched.t, 3), core.state))
+
     def _emit_progress(self) -> None:
         if self.progress_cb is None:
             return
@@ -455,6 +474,7 @@ class LockstepRun(SilRun):
         self._build()
         self.p_drv.at(0, self._driver_connect, timer=False)
         self.ctl_ticker.start()
+        self.sched.process("monitor").every(0.5, self._trace_driver, first_s=0.5)
         t_run = 0.0
         end_ns = to_ns(o.timeout)
         step_ns = to_ns(0.02)
