@@ -357,8 +357,14 @@ def _dask(tasks: list[Task], address: str, wall_limit: float) -> Iterator[dict[s
     except ImportError:
         raise CampaignError("--executor dask://...: dask.distributed is not installed (pip install "
                             "'omniservo[cluster]')") from None
-    try:
+    import socket
+
+    host, _, port = address.rpartition(":")
+    try:  # a refused or unroutable address fails here at once, not after the client's timeout
+        socket.create_connection((host.strip("[]") or "127.0.0.1", int(port)), timeout=5.0).close()
         client = Client(address, timeout="10s")
+    except ValueError:
+        raise CampaignError(f"--executor dask://{address}: expected dask://HOST:PORT") from None
     except (OSError, TimeoutError) as e:
         raise CampaignError(f"--executor dask://{address}: cannot reach the Dask scheduler: {e}") from None
     try:
