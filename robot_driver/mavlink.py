@@ -9,14 +9,34 @@ The driver is a ground station (system 255, component 190) talking to the vehicl
 anything else        a serial port through pyserial's ``serial_for_url`` (``/dev/ttyUSB0``, a
                      pseudo-terminal, ``socket://host:port``, ``rfc2217://...``) at ``baud``.
 
-Connection sequence (:meth:`MavlinkBase.connect`): heartbeat at 1 Hz from the loop that owns the
-link (no thread: when the owner stops polling, the heartbeats stop and the vehicle's GCS failsafe can
-act), wait for the autopilot's heartbeat (source component 1, autopilot != INVALID), ask for
-LOCAL_POSITION_NED, ATTITUDE, SYS_STATUS and BATTERY_STATUS with MAV_CMD_SET_MESSAGE_INTERVAL
-(DENIED / unsupported / unanswered → the legacy REQUEST_DATA_STREAM of that message's group), set
-GUIDED (custom mode 15) while still disarmed, arm with retries until accepted (every refusal's
-STATUSTEXT goes into the error if ``timeout`` runs out). A vehicle that is already armed in another
+Connection sequence (:meth:`MavlinkBase.connect`), in named phases reported to ``on_progress``
+(:class:`ConnectProgress`): **link** (open it), **vehicle found** (the autopilot's heartbeat: source
+component 1, autopilot != INVALID; heartbeats of our own at 1 Hz from the loop that owns the link, no
+thread: when the owner stops polling they stop and the vehicle's GCS failsafe can act), **telemetry**
+(LOCAL_POSITION_NED, ATTITUDE, SYS_STATUS and BATTERY_STATUS with MAV_CMD_SET_MESSAGE_INTERVAL; DENIED /
+unsupported / unanswered → the legacy REQUEST_DATA_STREAM of that message's group; EKF_STATUS_REPORT and
+GPS_RAW_INT where the vehicle has them, to tell what it waits for), all within ``timeout``; then **mode
+GUIDED**, **pre-arm wait** and **armed**, within ``arm_timeout`` (90 s by default: an ArduPilot Rover
+that has just been switched on refuses to arm in GUIDED for about 40 s, until its EKF has a position).
+
+While connecting the driver is in charge of the mode: whenever the vehicle's heartbeat shows another
+mode (ArduPilot resets the mode to INITIAL_MODE, MANUAL by default, at the end of its boot, even when a
+ground station set GUIDED during it) it asks for GUIDED again, at most every ``mode_retry_period`` s.
+It sends ARM only while the latest heartbeat shows GUIDED and disarmed, at most every
+``arm_retry_period`` s; a vehicle found armed in another mode right after our ARM is disarmed at once
+(ours, armed in the wrong mode) and the wait goes on. The decision is the pure :func:`arming_action`.
+A timeout names the most recent distinct ``Arm:`` / ``PreArm:`` reasons the vehicle gave, its EKF and
+GPS state (:class:`PrearmState`), never just the last text. A vehicle that is already armed in another
 mode is someone else's: connect refuses it rather than switching it to GUIDED.
+:meth:`MavlinkBase.check_armable` runs the same phases without arming (MAV_CMD_RUN_PREARM_CHECKS and
+SYS_STATUS's MAV_SYS_STATUS_PREARM_CHECK health bit, in GUIDED) and says whether the vehicle is armable
+now and why not.
+
+Once :meth:`connect` has returned (armed in GUIDED) the mode is the pilot's: a heartbeat in any other
+mode (the pilot's switch, a failsafe) stops the setpoints at once (the next :meth:`send_velocity` sends
+none; ArduPilot sends a heartbeat the moment its mode changes), is latched in :attr:`status` with the
+vehicle's latest text as the likely reason, and is not fought: the driver never asks for GUIDED again
+until :meth:`MavlinkBase.resume` is called.
 
 Link loss: no vehicle heartbeat for ``link_timeout`` s, a serial device that vanishes or a TCP link
 that closes → :class:`~robot_driver.base.BaseDisconnected` from :meth:`MavlinkBase.poll` /
@@ -35,12 +55,15 @@ the origin and the start yaw psi0 (rad, clockwise from north):
 ``v = cos(psi) vn + sin(psi) ve`` (forward speed, m/s), ``w = -yawspeed`` (rad/s, CCW positive).
 A vehicle that starts facing north gets x = north, y = west.
 
-Leaving GUIDED (a failsafe switching to HOLD, the pilot taking over) or being disarmed by someone
-else is reported in :attr:`MavlinkBase.status` (``ready=False`` and a fault text) and latched; the
-driver does not try to win the vehicle back, and from then on sends only zero setpoints until
-:meth:`MavlinkBase.resume` is called. :meth:`stop` is a zero setpoint (the vehicle stays armed in
-GUIDED, ready for the next command); :meth:`estop` force-disarms (latched); :meth:`close` sends zero,
-disarms and closes the link.
+Setpoints go out only while the latest heartbeat shows GUIDED: never in another mode. Disarmed by
+someone else, or back in GUIDED after leaving it, the driver sends only zero setpoints until
+:meth:`MavlinkBase.resume`. :meth:`stop` is a zero setpoint (the vehicle stays armed in GUIDED, ready
+for the next command); :meth:`estop` force-disarms (latched), whatever the mode; :meth:`close` sends
+zero, disarms a vehicle still in GUIDED (one that left GUIDED is left to whoever took it) and closes
+the link.
+
+Time: read only through ``clock`` (:data:`robot_driver.clock.WALL` by default): stamps, timeouts,
+heartbeat periods, waits; the I/O is behind the ``_Link`` objects.
 
 Signing (optional): a 32-byte secret key from a file (32 raw bytes or 64 hex digits) or from an
 environment variable (64 hex digits). Every outgoing frame is signed, unsigned or badly signed
@@ -56,9 +79,8 @@ import math
 import os
 import select
 import socket
-import time
 import types
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -77,6 +99,7 @@ from robot_driver.base import (  # noqa: E402
     Limits,
     Odometry,
 )
+from robot_driver.clock import WALL, Clock  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -98,6 +121,7 @@ MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 0x01
 MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_CMD_RUN_PREARM_CHECKS = 401
 MAV_CMD_REQUEST_MESSAGE = 512
 FORCE_ARM_DISARM_MAGIC = 21196  # ArduPilot: param2 of ARM_DISARM to force a disarm
 
@@ -141,7 +165,9 @@ ROVER_MODES = {
     16: "INITIALISING",
 }
 GUIDED = 15
+INITIALISING = 16
 
+MSG_HEARTBEAT = 0
 MSG_SYS_STATUS = 1
 MSG_ATTITUDE = 30
 MSG_LOCAL_POSITION_NED = 32
@@ -170,7 +196,61 @@ SENSOR_NAMES = {
     0x2000000 * 2: "battery",
 }
 
+#: SYS_STATUS onboard_control_sensors_*: the vehicle's pre-arm checks (healthy = they pass in this mode)
+MAV_SYS_STATUS_PREARM_CHECK = 0x10000000
+
+MSG_GPS_RAW_INT = 24
+MSG_EKF_STATUS_REPORT = 193
+#: Asked for where the vehicle has them (no legacy fallback: it would slow the group they share with
+#: required telemetry), to say what the vehicle waits for before it can arm.
+STATE_TELEMETRY = {"EKF_STATUS_REPORT": MSG_EKF_STATUS_REPORT, "GPS_RAW_INT": MSG_GPS_RAW_INT}
+STATE_TELEMETRY_RATE = 2.0  # Hz
+
+#: EKF_STATUS_REPORT flags (ESTIMATOR_STATUS_FLAGS)
+EKF_ATTITUDE = 1
+EKF_VELOCITY_HORIZ = 2
+EKF_VELOCITY_VERT = 4
+EKF_POS_HORIZ_REL = 8
+EKF_POS_HORIZ_ABS = 16
+EKF_POS_VERT_ABS = 32
+EKF_POS_VERT_AGL = 64
+EKF_CONST_POS_MODE = 128
+EKF_PRED_POS_HORIZ_REL = 256
+EKF_PRED_POS_HORIZ_ABS = 512
+EKF_UNINITIALIZED = 1024
+EKF_GPS_GLITCHING = 32768
+
+#: GPS_RAW_INT fix_type (GPS_FIX_TYPE)
+GPS_FIX_NAMES = {
+    0: "no GPS",
+    1: "no fix",
+    2: "2D fix",
+    3: "3D fix",
+    4: "DGPS",
+    5: "RTK float",
+    6: "RTK fixed",
+    7: "static",
+    8: "PPP",
+}
+
 HEARTBEAT_PERIOD = 1.0  # s
+#: s after an accepted ARM to wait for the heartbeat that shows it before asking again
+ARM_CONFIRM_PERIOD = 1.5
+#: s between ARMs once the vehicle reports its pre-arm checks passing (no need to wait arm_retry_period)
+ARMABLE_RETRY_PERIOD = 0.25
+#: consecutive DENIED / UNSUPPORTED answers to GUIDED (outside INITIALISING) that end the wait at once
+MODE_REFUSALS_FATAL = 3
+
+#: s a vehicle must have shown GUIDED before its SYS_STATUS pre-arm bit counts for GUIDED (ArduPilot
+#: runs its pre-arm checks about once a second, for the mode it is in)
+PREARM_SETTLE = 1.2
+#: s :meth:`MavlinkBase.check_armable` looks at the vehicle when it is not asked to wait
+PROBE_PERIOD = 3.0
+#: s between two MAV_CMD_RUN_PREARM_CHECKS while it looks
+PROBE_RUN_PERIOD = 5.0
+
+#: The phases of :meth:`MavlinkBase.connect`, in order (:attr:`ConnectProgress.phase`).
+CONNECT_PHASES = ("link", "vehicle found", "telemetry", "mode GUIDED", "pre-arm wait", "armed")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -294,6 +374,180 @@ def check_signature_first(mav: Any, msgbuf: bytearray, src_system: int, src_comp
 
 
 # --------------------------------------------------------------------------------------------------
+# Pure decision logic and readings of the vehicle's state (no I/O, no clock)
+
+
+def arm_reason(text: str) -> str | None:
+    """The reason in an ArduPilot arming-check text: ``Arm: X`` (an arming attempt) and ``PreArm: X``
+    (the periodic check, MAV_CMD_RUN_PREARM_CHECKS) both give ``X``; any other text gives None."""
+    for prefix in ("PreArm: ", "Arm: "):
+        if text.startswith(prefix):
+            reason = text[len(prefix) :].strip()
+            return reason or None
+    return None
+
+
+def recent_reasons(
+    events: Sequence[tuple[float, str]], now: float, limit: int = 4, window: float = 6.0
+) -> list[str]:
+    """The vehicle's current reasons from ``events`` ((time s, reason), oldest first): the distinct
+    reasons last heard within ``window`` s of the newest one (the last arming attempt or two; older
+    ones were resolved or no longer checked), newest first, at most ``limit``. A reason heard more than
+    10 s before ``now`` says how old it is ("X (25 s ago)")."""
+    if not events:
+        return []
+    newest = events[-1][0]
+    seen: set[str] = set()
+    out: list[str] = []
+    for t, reason in reversed(events):
+        if newest - t > window or len(out) >= limit:
+            break
+        if reason in seen:
+            continue
+        seen.add(reason)
+        age = now - t
+        out.append(reason if age <= 10.0 else f"{reason} ({age:.0f} s ago)")
+    return out
+
+
+def ekf_has_position(flags: int, armed: bool = False) -> bool:
+    """ArduPilot Rover's own test (``ekf_position_ok``): disarmed, a predicted horizontal position
+    (absolute or relative) is enough; armed, it needs a horizontal position and no constant-position
+    mode."""
+    if flags & EKF_UNINITIALIZED:
+        return False
+    if not armed:
+        return bool(flags & (EKF_PRED_POS_HORIZ_ABS | EKF_PRED_POS_HORIZ_REL))
+    return bool(flags & (EKF_POS_HORIZ_ABS | EKF_POS_HORIZ_REL)) and not flags & EKF_CONST_POS_MODE
+
+
+def ekf_summary(flags: int | None) -> str:
+    """EKF_STATUS_REPORT flags in words: what the estimate has, and the position it lacks."""
+    if flags is None:
+        return "not reported"
+    if flags & EKF_UNINITIALIZED or not flags & EKF_ATTITUDE:
+        return "not initialised"
+    has = ["attitude"]
+    if flags & EKF_VELOCITY_HORIZ:
+        has.append("velocity")
+    if flags & EKF_POS_HORIZ_ABS:
+        has.append("position (absolute)")
+    elif flags & EKF_POS_HORIZ_REL:
+        has.append("position (relative)")
+    text = ", ".join(has)
+    if not flags & (EKF_POS_HORIZ_ABS | EKF_POS_HORIZ_REL):
+        text += "; no horizontal position"
+    if flags & EKF_CONST_POS_MODE:
+        text += " (constant-position mode)"
+    if flags & EKF_GPS_GLITCHING:
+        text += "; GPS glitching"
+    return text
+
+
+def gps_summary(fix_type: int | None, satellites: int | None) -> str:
+    """GPS_RAW_INT in words: ``3D fix, 10 satellites``, ``no fix, 0 satellites``, ``no GPS``."""
+    if fix_type is None:
+        return "not reported"
+    name = GPS_FIX_NAMES.get(fix_type, f"fix type {fix_type}")
+    if fix_type == 0 or satellites is None or satellites == 255:
+        return name
+    return f"{name}, {satellites} satellites"
+
+
+@dataclass(frozen=True)
+class ArmView:
+    """What :func:`arming_action` decides from: the latest heartbeat and our own requests (times in s
+    on one clock; -inf = never)."""
+
+    now: float
+    mode: int | None  #: custom mode of the latest vehicle heartbeat (None: none yet)
+    armed: bool  #: its SAFETY_ARMED flag
+    last_mode_request: float  #: when we last asked for GUIDED
+    last_arm_request: float  #: when we last sent ARM
+    arm_answer: int | None  #: the final COMMAND_ACK result to that ARM, None while unanswered
+    arm_answer_time: float  #: when that answer came
+    last_disarm_request: float  #: when we last sent a disarm from this loop
+    we_sent_arm: bool  #: we sent at least one ARM in this wait
+    armable: bool  #: the vehicle reports its pre-arm checks passing in GUIDED (:class:`PrearmState`)
+    mode_retry_period: float
+    arm_retry_period: float
+    ack_timeout: float
+
+
+def arming_action(v: ArmView) -> str:
+    """The next step of the wait for "armed in GUIDED": ``done``; ``set_mode`` (ask for GUIDED);
+    ``arm``; ``disarm`` (armed in another mode right after our ARM: ours, in the wrong mode);
+    ``foreign`` (armed in another mode and we never sent ARM: someone else's vehicle); ``wait``.
+
+    ARM only while the latest heartbeat shows GUIDED and disarmed, never while an earlier ARM is
+    unanswered or accepted but not yet shown; GUIDED is asked for whenever the heartbeat shows another
+    mode, at most every ``mode_retry_period``; ARM at most every ``arm_retry_period``, or every
+    :data:`ARMABLE_RETRY_PERIOD` once the vehicle reports its pre-arm checks passing."""
+    if v.armed:
+        if v.mode == GUIDED:
+            return "done"
+        if not v.we_sent_arm:
+            return "foreign"
+        return "disarm" if v.now - v.last_disarm_request >= v.ack_timeout else "wait"
+    if v.mode != GUIDED:
+        return "set_mode" if v.now - v.last_mode_request >= v.mode_retry_period else "wait"
+    if v.last_arm_request > -math.inf:
+        if v.arm_answer is None and v.now - v.last_arm_request < v.ack_timeout:
+            return "wait"  # the answer is on its way
+        if v.arm_answer == MAV_RESULT_ACCEPTED and v.now - v.arm_answer_time < ARM_CONFIRM_PERIOD:
+            return "wait"  # accepted: the heartbeat will show it
+    period = min(v.arm_retry_period, ARMABLE_RETRY_PERIOD) if v.armable else v.arm_retry_period
+    return "arm" if v.now - v.last_arm_request >= period else "wait"
+
+
+@dataclass(frozen=True)
+class PrearmState:
+    """What the vehicle says about arming, in words (:meth:`MavlinkBase.prearm_state`)."""
+
+    mode: str  #: its flight mode now ("" before the first heartbeat)
+    armed: bool
+    armable: bool | None  #: its pre-arm checks pass now in GUIDED (None: not known yet)
+    reasons: tuple[str, ...]  #: the most recent distinct Arm:/PreArm: reasons, newest first
+    ekf: str  #: :func:`ekf_summary` of the latest EKF_STATUS_REPORT
+    gps: str  #: :func:`gps_summary` of the latest GPS_RAW_INT
+    prearm_check: bool | None  #: SYS_STATUS MAV_SYS_STATUS_PREARM_CHECK healthy (None: not reported)
+
+    def summary(self) -> str:
+        """One line: mode, the reasons, EKF, GPS."""
+        parts = [f"{self.mode or 'no heartbeat'}, {'armed' if self.armed else 'disarmed'}"]
+        if self.armable is True:
+            parts.append("armable")
+        elif self.prearm_check is False:
+            parts.append("pre-arm checks failing")
+        if self.reasons:
+            parts.append("vehicle says: " + "; ".join(self.reasons))
+        parts.append(f"EKF: {self.ekf}")
+        parts.append(f"GPS: {self.gps}")
+        return " | ".join(parts)
+
+
+@dataclass(frozen=True)
+class ConnectProgress:
+    """One progress report of :meth:`MavlinkBase.connect` / :meth:`MavlinkBase.check_armable`."""
+
+    phase: str  #: one of :data:`CONNECT_PHASES`
+    elapsed: float  #: s since the call began
+    waited: float  #: s spent in the phase's budget (the link phases or the arming wait)
+    budget: float  #: that budget, s
+    detail: str = ""  #: what the vehicle says, one line
+
+    def line(self) -> str:
+        """``[ 12.3 s] pre-arm wait (12/90 s): GUIDED, disarmed | vehicle says: ...``"""
+        head = f"[{self.elapsed:5.1f} s] {self.phase}"
+        if self.phase not in ("link", "armed"):
+            head += f" ({self.waited:.0f}/{self.budget:.0f} s)"
+        return head + (f": {self.detail}" if self.detail else "")
+
+
+ProgressCallback = Callable[[ConnectProgress], None]
+
+
+# --------------------------------------------------------------------------------------------------
 # Links: bytes in, bytes out. Every failure is a BaseDisconnected naming the URL.
 
 
@@ -311,8 +565,9 @@ class _Link:
 
 
 class _SerialLink(_Link):
-    def __init__(self, url: str, baud: int) -> None:
+    def __init__(self, url: str, baud: int, clock: Clock = WALL) -> None:
         self.url = url
+        self._clock = clock
         try:
             self._port = serial.serial_for_url(
                 url, baudrate=baud, timeout=0, write_timeout=1.0, dsrdtr=False, rtscts=False, xonxoff=False
@@ -333,7 +588,7 @@ class _SerialLink(_Link):
                 # readable: read at least one byte, so a vanished device raises instead of spinning
                 return self._port.read(max(1, self._port.in_waiting))
             if timeout > 0 and not self._port.in_waiting:
-                time.sleep(min(timeout, 0.005))
+                self._clock.sleep(min(timeout, 0.005))
             n = self._port.in_waiting
             return self._port.read(n) if n else b""
         except (serial.SerialException, OSError, ValueError) as e:
@@ -445,7 +700,7 @@ class _TcpLink(_Link):
         self._sock.close()
 
 
-def open_link(url: str, baud: int = 115200, timeout: float = 5.0) -> _Link:
+def open_link(url: str, baud: int = 115200, timeout: float = 5.0, clock: Clock = WALL) -> _Link:
     """Open a link by URL (see the module docstring); ``timeout`` (s) bounds a TCP connect."""
     scheme, sep, rest = url.partition(":")
     if sep and scheme in ("udpin", "udp"):
@@ -459,7 +714,7 @@ def open_link(url: str, baud: int = 115200, timeout: float = 5.0) -> _Link:
             f"link URL {url!r}: scheme {scheme!r} is not supported "
             "(use udpin:, udpout:, tcp: or a serial port)"
         )
-    return _SerialLink(url, baud)
+    return _SerialLink(url, baud, clock)
 
 
 class _LinkFile:
@@ -499,7 +754,10 @@ class MavlinkBase(Base):
     ``signing_key``: 32-byte MAVLink 2 secret key or None; ``telemetry_rate``: Hz asked for each
     telemetry message; ``keepalive_period``: s between setpoints the caller must keep (≤ 0.2);
     ``link_timeout``: s without a vehicle heartbeat after which the link counts as lost;
-    ``arm_retry_period``: s between arming attempts; ``ack_timeout``: s to wait for a COMMAND_ACK.
+    ``arm_retry_period``: s between arming attempts; ``ack_timeout``: s to wait for a COMMAND_ACK;
+    ``arm_timeout``: s :meth:`connect` waits for "armed in GUIDED" after the telemetry requests (the
+    default of its ``arm_timeout``); ``mode_retry_period``: s between two requests for GUIDED while
+    the vehicle shows another mode; ``clock``: where time is read (:data:`robot_driver.clock.WALL`).
     """
 
     def __init__(
@@ -518,7 +776,10 @@ class MavlinkBase(Base):
         link_timeout: float = 3.0,
         arm_retry_period: float = 1.0,
         ack_timeout: float = 1.0,
+        arm_timeout: float = 90.0,
+        mode_retry_period: float = 1.0,
         name: str = "",
+        clock: Clock = WALL,
     ) -> None:
         if not 0.0 < keepalive_period <= 0.2:
             raise BaseError(
@@ -528,6 +789,10 @@ class MavlinkBase(Base):
             raise BaseError(f"telemetry_rate must be > 0 Hz, got {telemetry_rate}")
         if signing_key is not None and len(signing_key) != 32:
             raise BaseError(f"signing key must be 32 bytes, got {len(signing_key)}")
+        for what, value in (("arm_timeout", arm_timeout), ("mode_retry_period", mode_retry_period)):
+            if not 0.0 < value < math.inf:
+                raise BaseError(f"{what} must be a finite number of seconds > 0, got {value!r}")
+        self._clock = clock
         self.url = url
         self.baud = int(baud)
         self.limits = limits
@@ -541,6 +806,8 @@ class MavlinkBase(Base):
         self.link_timeout = float(link_timeout)
         self.arm_retry_period = float(arm_retry_period)
         self.ack_timeout = float(ack_timeout)
+        self.arm_timeout = float(arm_timeout)
+        self.mode_retry_period = float(mode_retry_period)
         self.__key = signing_key  # name-mangled; never part of repr, logs or messages
         self._link: _Link | None = None
         self._mav: Any = None
@@ -563,6 +830,7 @@ class MavlinkBase(Base):
         config: Mapping[str, Any] | str | os.PathLike[str],
         port: str | None = None,
         baud: int | None = None,
+        clock: Clock = WALL,
     ) -> MavlinkBase:
         """A base from a ``config/bases/*.yaml`` mapping (or a path to one). ``port`` and ``baud``
         override the file's ``url`` and ``baud``. A relative ``signing.key_file`` is relative to the
@@ -622,6 +890,8 @@ class MavlinkBase(Base):
             "link_timeout",
             "arm_retry_period",
             "ack_timeout",
+            "arm_timeout",
+            "mode_retry_period",
         )
         opts = {k: config[k] for k in keys if k in config}
         for k, v in opts.items():
@@ -633,23 +903,25 @@ class MavlinkBase(Base):
         baud = baud or config.get("baud", 115200)
         if isinstance(baud, bool) or not isinstance(baud, int) or not 0 < baud <= 100_000_000:
             raise BaseError(f"{where}: field 'baud' must be a positive integer (bit/s), got {_shown(baud)}")
-        return cls(url, baud=baud, limits=limits, signing_key=key, **opts)
+        return cls(url, baud=baud, limits=limits, signing_key=key, clock=clock, **opts)
 
     # ---------------------------------------------------------------- state
 
     def _reset_state(self) -> None:
-        self._t0 = time.monotonic()
+        self._t0 = self._clock.monotonic()
         self._last_hb_sent = -math.inf
         self._last_vehicle_hb = -math.inf
         self._vehicle_type: int | None = None
         self._autopilot: int | None = None
         self._custom_mode: int | None = None
+        self._guided_since = math.inf  # when the heartbeats began to show GUIDED (inf: they do not)
         self._armed = False
-        self._engaged = False  # connect() finished: GUIDED + armed by us
+        self._engaged = False  # connect() finished: GUIDED + armed by us; from now on the mode is the pilot's
         self._latched: list[str] = []
         self._lost = False
         self._acks: collections.deque[tuple[int, int, float]] = collections.deque(maxlen=64)
-        self._statustext: collections.deque[str] = collections.deque(maxlen=20)
+        self._texts: collections.deque[tuple[float, str]] = collections.deque(maxlen=32)
+        self._reasons: collections.deque[tuple[float, str]] = collections.deque(maxlen=64)
         self._origin: NedOrigin | None = None
         self._lpos: Any = None
         self._att: Any = None
@@ -659,11 +931,20 @@ class MavlinkBase(Base):
         self._remaining_sys = math.nan
         self._remaining_bat = math.nan
         self._unhealthy = 0
+        self._prearm_health: bool | None = None  # SYS_STATUS MAV_SYS_STATUS_PREARM_CHECK
+        self._sys_status_t = -math.inf
+        self._ekf_flags: int | None = None
+        self._gps_fix: int | None = None
+        self._gps_sats: int | None = None
         #: message name → how it was requested and what the vehicle answered
         self.telemetry_requests: dict[str, str] = {}
+        #: EKF_STATUS_REPORT, GPS_RAW_INT → what the vehicle answered (optional: no warning when refused)
+        self.state_requests: dict[str, str] = {}
         self.rx_errors = 0  #: frames dropped: junk, bad CRC, bad or missing signature
         self.rx_bytes = 0
         self.rx_frames = 0  #: good frames from the vehicle's autopilot
+        self.arm_requests = 0  #: ARM commands sent by the last connect()/resume()
+        self.mode_requests = 0  #: GUIDED requests sent by the last connect()/resume()/check_armable()
         self._firmware = ""
         self._info: BaseInfo | None = None
         self._others: set[tuple[int, int]] = set()  # (system, component) of other senders seen
@@ -685,11 +966,11 @@ class MavlinkBase(Base):
     @property
     def recent_statustext(self) -> list[str]:
         """The vehicle's latest STATUSTEXT messages, oldest first."""
-        return list(self._statustext)
+        return [text for _, text in self._texts]
 
     @property
     def info(self) -> BaseInfo | None:
-        """What :meth:`connect` returned, None before."""
+        """What :meth:`connect` (or :meth:`check_armable`) found, None before."""
         return self._info
 
     @property
@@ -728,7 +1009,7 @@ class MavlinkBase(Base):
             connected and self._engaged and self._armed and self._custom_mode == GUIDED and not self._latched
         )
         return BaseStatus(
-            stamp_ns=time.time_ns(),
+            stamp_ns=self._clock.time_ns(),
             connected=connected,
             battery_v=battery,
             motors_enabled=self._armed,
@@ -737,10 +1018,34 @@ class MavlinkBase(Base):
             faults=tuple(faults),
         )
 
+    def prearm_state(self) -> PrearmState:
+        """What the vehicle says about arming now: its mode, the most recent distinct ``Arm:`` /
+        ``PreArm:`` reasons, EKF and GPS state, and whether it is armable in GUIDED (known once it has
+        shown GUIDED for :data:`PREARM_SETTLE` s and sent a SYS_STATUS since, where the vehicle reports
+        MAV_SYS_STATUS_PREARM_CHECK)."""
+        now = self._clock.monotonic()
+        armable = None
+        if (
+            not self._armed
+            and self._custom_mode == GUIDED
+            and self._prearm_health is not None
+            and self._sys_status_t >= self._guided_since + PREARM_SETTLE
+        ):
+            armable = self._prearm_health
+        return PrearmState(
+            mode=self.mode,
+            armed=self._armed,
+            armable=armable,
+            reasons=tuple(recent_reasons(self._reasons, now)),
+            ekf=ekf_summary(self._ekf_flags),
+            gps=gps_summary(self._gps_fix, self._gps_sats),
+            prearm_check=self._prearm_health,
+        )
+
     # ---------------------------------------------------------------- link plumbing
 
     def _open(self, timeout: float) -> None:
-        self._link = open_link(self.url, self.baud, timeout)
+        self._link = open_link(self.url, self.baud, timeout, self._clock)
         mav = mavlink2.MAVLink(
             _LinkFile(self._link), srcSystem=self.gcs_system_id, srcComponent=self.gcs_component_id
         )
@@ -751,7 +1056,7 @@ class MavlinkBase(Base):
             mav.signing.allow_unsigned_callback = None  # unsigned / badly signed frames are rejected
             mav.signing.link_id = 0
             # 10 us units since 2015-01-01 (MAVLink signing epoch)
-            mav.signing.timestamp = int((max(time.time(), 1420070400) - 1420070400) * 100_000)
+            mav.signing.timestamp = int((max(self._clock.time_ns() / 1e9, 1420070400) - 1420070400) * 100_000)
             mav.check_signature = types.MethodType(check_signature_first, mav)
         self._mav = mav
 
@@ -761,17 +1066,17 @@ class MavlinkBase(Base):
         return self._mav
 
     def _now_ms(self) -> int:
-        return int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF
+        return int((self._clock.monotonic() - self._t0) * 1000) & 0xFFFFFFFF
 
     def _heartbeat_if_due(self) -> None:
-        now = time.monotonic()
+        now = self._clock.monotonic()
         if now - self._last_hb_sent >= HEARTBEAT_PERIOD:
             self._last_hb_sent = now
             self._mav.heartbeat_send(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE)
 
     def _command(self, command: int, *params: float, confirmation: int = 0) -> float:
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
-        sent = time.monotonic()
+        sent = self._clock.monotonic()
         self._require_link().command_long_send(self.system_id, self.component_id, command, confirmation, *p)
         return sent
 
@@ -781,11 +1086,11 @@ class MavlinkBase(Base):
         mav = self._require_link()
         link = self._link
         assert link is not None
-        end = time.monotonic() + max(0.0, timeout)
+        end = self._clock.monotonic() + max(0.0, timeout)
         new = False
         while True:
             self._heartbeat_if_due()
-            remaining = end - time.monotonic()
+            remaining = end - self._clock.monotonic()
             if remaining <= 0:
                 for _ in range(256):  # drain what is already there, bounded
                     data = link.read(0.0)
@@ -793,7 +1098,7 @@ class MavlinkBase(Base):
                         break
                     new |= self._feed(mav, data)
                 break
-            next_hb = self._last_hb_sent + HEARTBEAT_PERIOD - time.monotonic()
+            next_hb = self._last_hb_sent + HEARTBEAT_PERIOD - self._clock.monotonic()
             data = link.read(min(remaining, max(0.0, next_hb)))
             if data:
                 new |= self._feed(mav, data)
@@ -810,7 +1115,7 @@ class MavlinkBase(Base):
         return new
 
     def _check_link(self) -> None:
-        silent = time.monotonic() - self._last_vehicle_hb
+        silent = self._clock.monotonic() - self._last_vehicle_hb
         if self._last_vehicle_hb > -math.inf and silent > self.link_timeout:
             if not self._lost:
                 log.warning("MAVLink %s: no vehicle heartbeat for %.1f s", self.url, silent)
@@ -831,15 +1136,20 @@ class MavlinkBase(Base):
         confirm = getattr(self._link, "confirm_peer", None)
         if confirm is not None:
             confirm()
+        now = self._clock.monotonic()
         if mtype == "HEARTBEAT":
             if msg.autopilot != MAV_AUTOPILOT_INVALID:
                 self._on_heartbeat(msg)
         elif mtype == "COMMAND_ACK":
             if getattr(msg, "target_system", 0) in (0, self.gcs_system_id):
-                self._acks.append((msg.command, msg.result, time.monotonic()))
+                self._acks.append((msg.command, msg.result, now))
         elif mtype == "STATUSTEXT":
             text = msg.text if isinstance(msg.text, str) else msg.text.decode("utf-8", "replace")
-            self._statustext.append(text.rstrip("\x00"))
+            text = text.rstrip("\x00")
+            self._texts.append((now, text))
+            reason = arm_reason(text)
+            if reason is not None:
+                self._reasons.append((now, reason))
         elif mtype == "LOCAL_POSITION_NED":
             if not all(math.isfinite(v) for v in (msg.x, msg.y, msg.vx, msg.vy)):
                 self.rx_errors += 1  # a broken estimate is not odometry
@@ -857,11 +1167,16 @@ class MavlinkBase(Base):
                 self._battery_v = msg.voltage_battery / 1000.0
             if msg.battery_remaining >= 0:
                 self._remaining_sys = float(msg.battery_remaining)
-            self._unhealthy = (
-                msg.onboard_control_sensors_present
-                & msg.onboard_control_sensors_enabled
-                & ~msg.onboard_control_sensors_health
-            )
+            watched = msg.onboard_control_sensors_present & msg.onboard_control_sensors_enabled
+            self._unhealthy = watched & ~msg.onboard_control_sensors_health & ~MAV_SYS_STATUS_PREARM_CHECK
+            if watched & MAV_SYS_STATUS_PREARM_CHECK:
+                self._prearm_health = bool(msg.onboard_control_sensors_health & MAV_SYS_STATUS_PREARM_CHECK)
+            self._sys_status_t = now
+        elif mtype == "EKF_STATUS_REPORT":
+            self._ekf_flags = int(msg.flags)
+        elif mtype == "GPS_RAW_INT":
+            self._gps_fix = int(msg.fix_type)
+            self._gps_sats = int(msg.satellites_visible)
         elif mtype == "BATTERY_STATUS":
             if msg.id == 0:
                 cells = [c for c in msg.voltages if c != UINT16_UNKNOWN]
@@ -880,24 +1195,40 @@ class MavlinkBase(Base):
         return False
 
     def _on_heartbeat(self, msg: Any) -> None:
-        self._last_vehicle_hb = time.monotonic()
+        now = self._clock.monotonic()
+        self._last_vehicle_hb = now
         if self._lost:
             log.info("MAVLink %s: vehicle heartbeat back", self.url)
         self._lost = False
         self._vehicle_type = msg.type
         self._autopilot = msg.autopilot
+        if msg.custom_mode != GUIDED:
+            self._guided_since = math.inf
+        elif self._custom_mode != GUIDED:
+            self._guided_since = now
         self._custom_mode = msg.custom_mode
         armed = bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
         if self._engaged:
             left = any(f.startswith("vehicle left GUIDED") for f in self._latched)
             if msg.custom_mode != GUIDED and not left:
-                text = f"vehicle left GUIDED: now {self.mode}"
-                log.warning("MAVLink %s: %s; not re-entering it", self.url, text)
+                state = "armed" if armed else "disarmed"
+                text = (
+                    f"vehicle left GUIDED while {state}: now {self.mode} (the pilot's switch or a "
+                    f"failsafe); setpoints stopped, not taking it back{self._said_lately(now)}"
+                )
+                log.warning("MAVLink %s: %s", self.url, text)
                 self._latched.append(text)
             if self._armed and not armed and not any("disarmed" in f for f in self._latched):
                 log.warning("MAVLink %s: vehicle disarmed", self.url)
-                self._latched.append("vehicle disarmed")
+                self._latched.append(f"vehicle disarmed{self._said_lately(now)}")
         self._armed = armed
+
+    def _said_lately(self, now: float, within: float = 3.0) -> str:
+        """``; vehicle said: '...'`` for its latest text of the last ``within`` s (the likely reason of a
+        change it made), else ""."""
+        if self._texts and now - self._texts[-1][0] <= within:
+            return f"; vehicle said: {self._texts[-1][1]!r}"
+        return ""
 
     def _update_odometry(self) -> bool:
         lp, at = self._lpos, self._att
@@ -906,67 +1237,129 @@ class MavlinkBase(Base):
         if self._origin is None:
             self._origin = NedOrigin(lp.x, lp.y, at.yaw)
         x, y, th, v, w = ned_to_odometry(self._origin, lp.x, lp.y, at.yaw, lp.vx, lp.vy, at.yawspeed)
-        self._odom = Odometry(stamp_ns=time.time_ns(), x=x, y=y, theta=th, v=v, w=w)
+        self._odom = Odometry(stamp_ns=self._clock.time_ns(), x=x, y=y, theta=th, v=v, w=w)
         return True
 
     # ---------------------------------------------------------------- waits
 
+    def _answer(self, command: int, since: float) -> tuple[int, float] | None:
+        """The first final COMMAND_ACK (result, time) for ``command`` received at or after ``since``."""
+        for cmd, result, t in self._acks:
+            if cmd == command and t >= since and result != MAV_RESULT_IN_PROGRESS:
+                return result, t
+        return None
+
     def _wait_ack(self, command: int, since: float, timeout: float) -> int | None:
         """The first final COMMAND_ACK result for ``command`` received after ``since``, or None."""
-        end = time.monotonic() + timeout
+        end = self._clock.monotonic() + timeout
         while True:
-            for cmd, result, t in self._acks:
-                if cmd == command and t >= since and result != MAV_RESULT_IN_PROGRESS:
-                    return result
-            remaining = end - time.monotonic()
+            answer = self._answer(command, since)
+            if answer is not None:
+                return answer[0]
+            remaining = end - self._clock.monotonic()
             if remaining <= 0:
                 return None
             self._pump(min(remaining, 0.02))
 
     def _wait_until(self, predicate: Any, timeout: float) -> bool:
-        end = time.monotonic() + timeout
+        end = self._clock.monotonic() + timeout
         while not predicate():
-            remaining = end - time.monotonic()
+            remaining = end - self._clock.monotonic()
             if remaining <= 0:
                 return False
             self._pump(min(remaining, 0.02))
         return True
 
     def _left(self, deadline: float) -> float:
-        return max(0.0, deadline - time.monotonic())
+        return max(0.0, deadline - self._clock.monotonic())
 
     def _last_text(self) -> str:
-        return f"; vehicle said: {self._statustext[-1]!r}" if self._statustext else ""
+        return f"; vehicle said: {self._texts[-1][1]!r}" if self._texts else ""
+
+    def _reporter(self, t0: float, on_progress: ProgressCallback | None) -> Callable[..., None]:
+        """report(phase, budget_start, budget, detail="") → one ConnectProgress to ``on_progress``."""
+
+        def report(phase: str, since: float, budget: float, detail: str = "") -> None:
+            if on_progress is None:
+                return
+            now = self._clock.monotonic()
+            on_progress(ConnectProgress(phase, now - t0, now - since, budget, detail))
+
+        return report
 
     # ---------------------------------------------------------------- Base
 
-    def connect(self, timeout: float = 10.0) -> BaseInfo:
-        """Open the link, find the vehicle, request telemetry, GUIDED, arm (retrying until
-        ``timeout`` s). Raises BaseError naming the link and the step that failed."""
+    def connect(
+        self,
+        timeout: float = 10.0,
+        *,
+        arm_timeout: float | None = None,
+        on_progress: ProgressCallback | None = None,
+    ) -> BaseInfo:
+        """Open the link, find the vehicle, request telemetry (within ``timeout`` s), then hold GUIDED
+        and arm in it (within ``arm_timeout`` s, default :attr:`arm_timeout`): the phases of
+        :data:`CONNECT_PHASES`, each reported to ``on_progress`` (a :class:`ConnectProgress`; during the
+        pre-arm wait also once a second). Raises BaseError naming the link and the phase that failed;
+        a timeout in the pre-arm wait names the vehicle's reasons (:class:`PrearmState`). An exception
+        raised by ``on_progress`` ends the attempt (the vehicle is left disarmed, the link closed)."""
+        budget = self.arm_timeout if arm_timeout is None else float(arm_timeout)
+        if not 0.0 < budget < math.inf:
+            raise BaseError(f"arm_timeout must be a finite number of seconds > 0, got {arm_timeout!r}")
         self.close()
         self._reset_state()
-        deadline = time.monotonic() + timeout
+        t0 = self._clock.monotonic()
+        report = self._reporter(t0, on_progress)
+        deadline = t0 + timeout
+        report("link", t0, timeout, self.url)
         self._open(timeout)
         try:
             self._find_vehicle(deadline)
+            report("vehicle found", t0, timeout, self._found_line())
             self._request_telemetry(deadline)
             self._request_version(deadline)
+            report("telemetry", t0, timeout, self._telemetry_line())
             if self._armed and self._custom_mode != GUIDED:
                 raise BaseError(
                     f"MAVLink vehicle on {self.url} is armed in {self.mode}: someone else is driving it; "
                     "disarm it (or switch it to GUIDED) first"
                 )
-            self._set_guided(deadline)
-            self._arm(deadline)
+            self._arm_in_guided(budget, report)
             self._engaged = True
             self.send_velocity(0.0, 0.0)
-        except BaseError:
-            self._close_link()
+            report("armed", t0, timeout, f"{self.mode}, armed")
+        except BaseException:
+            self._abandon()
             raise
         assert self._info is not None
         i = self._info
         self._info = BaseInfo(i.protocol, i.name, i.robot_class, i.subclass, self._firmware)
         return self._info
+
+    def _abandon(self) -> None:
+        """A connect or resume that did not finish: never leave the vehicle armed by us (one armed by
+        someone else is left as it is), close."""
+        self._engaged = False
+        if self._link is not None and self._armed and self.arm_requests and not self._lost:
+            try:
+                self._disarm(force=False)
+            except BaseError:
+                pass
+        self._close_link()
+
+    def _found_line(self) -> str:
+        i = self._info
+        who = f"{i.robot_class} {i.subclass}" if i is not None else "vehicle"
+        return f"{who} system {self.system_id}, {self.mode or '?'}, {'armed' if self._armed else 'disarmed'}"
+
+    def _telemetry_line(self) -> str:
+        refused = [name for name, how in self.telemetry_requests.items() if not how.endswith("ACCEPTED")]
+        text = f"{len(self.telemetry_requests) - len(refused)} of {len(self.telemetry_requests)} streams set"
+        if refused:
+            text += f"; {', '.join(refused)} by the legacy stream groups"
+        missing = [name for name, how in self.state_requests.items() if not how.endswith("ACCEPTED")]
+        if missing:
+            text += f"; not offered: {', '.join(missing)}"
+        return text
 
     def _find_vehicle(self, deadline: float) -> None:
         if not self._wait_until(lambda: self._last_vehicle_hb > -math.inf, self._left(deadline)):
@@ -1006,18 +1399,22 @@ class MavlinkBase(Base):
             subclass=_enum_name("MAV_AUTOPILOT", self._autopilot),
         )
 
+    def _set_interval(self, msg_id: int, rate: float, deadline: float) -> int | None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL (two tries): the vehicle's answer, None if unanswered."""
+        result = None
+        for attempt in range(2):
+            budget = min(self.ack_timeout, self._left(deadline))
+            if budget <= 0:
+                break
+            sent = self._command(MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / rate, confirmation=attempt)
+            result = self._wait_ack(MAV_CMD_SET_MESSAGE_INTERVAL, sent, budget)
+            if result is not None:
+                break
+        return result
+
     def _request_telemetry(self, deadline: float) -> None:
-        interval_us = 1e6 / self.telemetry_rate
         for name, (msg_id, stream) in TELEMETRY.items():
-            result = None
-            for attempt in range(2):
-                budget = min(self.ack_timeout, self._left(deadline))
-                if budget <= 0:
-                    break
-                sent = self._command(MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us, confirmation=attempt)
-                result = self._wait_ack(MAV_CMD_SET_MESSAGE_INTERVAL, sent, budget)
-                if result is not None:
-                    break
+            result = self._set_interval(msg_id, self.telemetry_rate, deadline)
             if result == MAV_RESULT_ACCEPTED:
                 self.telemetry_requests[name] = f"SET_MESSAGE_INTERVAL {self.telemetry_rate:g} Hz: ACCEPTED"
                 continue
@@ -1033,6 +1430,9 @@ class MavlinkBase(Base):
                 _said(result),
                 stream,
             )
+        for name, msg_id in STATE_TELEMETRY.items():
+            result = self._set_interval(msg_id, STATE_TELEMETRY_RATE, deadline)
+            self.state_requests[name] = f"SET_MESSAGE_INTERVAL {STATE_TELEMETRY_RATE:g} Hz: {_said(result)}"
 
     def _request_version(self, deadline: float) -> None:
         """AUTOPILOT_VERSION for BaseInfo.firmware, if the vehicle offers it (short, never fatal)."""
@@ -1049,62 +1449,208 @@ class MavlinkBase(Base):
 
         self._wait_until(done, budget)
 
-    def _set_guided(self, deadline: float) -> None:
-        attempts, last = 0, None
-        while self._custom_mode != GUIDED:
-            if time.monotonic() >= deadline:
-                state = "armed" if self._armed else "disarmed"
-                raise BaseError(
-                    f"MAVLink vehicle on {self.url} did not enter GUIDED after {attempts} requests "
-                    f"(now {self.mode}, {state}; last answer {_said(last)}){self._last_text()}"
+    def _arm_in_guided(self, budget: float, report: Callable[..., None]) -> None:
+        """Hold GUIDED and arm in it within ``budget`` s (the loop around :func:`arming_action`)."""
+        start = self._clock.monotonic()
+        deadline = start + budget
+        last_mode = last_arm = last_disarm = -math.inf
+        mode_answered_for = arm_answered_for = -math.inf
+        refusals = 0  # consecutive DENIED / UNSUPPORTED answers to GUIDED
+        refused = 0  # ARM answers other than ACCEPTED
+        last_mode_answer: int | None = None
+        last_arm_answer: int | None = None
+        we_sent_arm = False
+        phase = ""
+        next_report = start
+        while True:
+            now = self._clock.monotonic()
+            answer = self._answer(MAV_CMD_DO_SET_MODE, last_mode) if last_mode > -math.inf else None
+            if answer is not None and mode_answered_for != last_mode:
+                mode_answered_for = last_mode
+                last_mode_answer = answer[0]
+                definitive = answer[0] in (MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED)
+                refusals = refusals + 1 if definitive and self._custom_mode != INITIALISING else 0
+                if refusals >= MODE_REFUSALS_FATAL:
+                    raise BaseError(
+                        f"MAVLink vehicle on {self.url} refuses GUIDED: answered {_said(answer[0])} "
+                        f"{refusals} times in a row (now {self.mode}){self._last_text()}"
+                    )
+            arm = self._answer(MAV_CMD_COMPONENT_ARM_DISARM, last_arm) if last_arm > -math.inf else None
+            if arm is not None and arm_answered_for != last_arm:
+                arm_answered_for = last_arm
+                last_arm_answer = arm[0]
+                if arm[0] != MAV_RESULT_ACCEPTED:
+                    refused += 1
+                    log.info("MAVLink %s: arming refused (%s)%s", self.url, _said(arm[0]), self._last_text())
+                else:  # a heartbeat now rather than within a second shows it armed (and its mode)
+                    self._command(MAV_CMD_REQUEST_MESSAGE, MSG_HEARTBEAT)
+            action = arming_action(
+                ArmView(
+                    now=now,
+                    mode=self._custom_mode,
+                    armed=self._armed,
+                    last_mode_request=last_mode,
+                    last_arm_request=last_arm,
+                    arm_answer=None if arm is None else arm[0],
+                    arm_answer_time=-math.inf if arm is None else arm[1],
+                    last_disarm_request=last_disarm,
+                    we_sent_arm=we_sent_arm,
+                    armable=self.prearm_state().armable is True,
+                    mode_retry_period=self.mode_retry_period,
+                    arm_retry_period=self.arm_retry_period,
+                    ack_timeout=self.ack_timeout,
                 )
-            sent = self._command(
-                MAV_CMD_DO_SET_MODE,
-                MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                GUIDED,
-                confirmation=min(attempts, 255),
             )
-            attempts += 1
-            last = self._wait_ack(MAV_CMD_DO_SET_MODE, sent, min(self.ack_timeout, self._left(deadline)))
-            if last == MAV_RESULT_ACCEPTED:
-                # the next heartbeat confirms; allow a little over one heartbeat period
-                self._wait_until(lambda: self._custom_mode == GUIDED, min(1.5, self._left(deadline)))
-            elif last is not None:
-                self._pump(min(self.arm_retry_period, self._left(deadline)))
+            if action == "done":
+                return
+            current = "pre-arm wait" if self._custom_mode == GUIDED and not self._armed else "mode GUIDED"
+            if current != phase or now >= next_report:
+                phase, next_report = current, now + 1.0
+                report(current, start, budget, self.prearm_state().summary())
+            if now >= deadline:
+                raise BaseError(self._not_armed(budget, refused, last_arm_answer, last_mode_answer))
+            if action == "foreign":
+                raise BaseError(
+                    f"MAVLink vehicle on {self.url} was armed in {self.mode} by someone else while the "
+                    "driver waited to arm it in GUIDED: not taking it over"
+                )
+            if action == "set_mode":
+                last_mode = self._command(
+                    MAV_CMD_DO_SET_MODE,
+                    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                    GUIDED,
+                    confirmation=min(self.mode_requests, 255),
+                )
+                self.mode_requests += 1
+            elif action == "arm":
+                last_arm = self._command(MAV_CMD_COMPONENT_ARM_DISARM, 1.0, confirmation=min(refused, 255))
+                self.arm_requests += 1
+                we_sent_arm = True
+            elif action == "disarm":
+                log.warning("MAVLink %s: armed in %s, not GUIDED: disarming it", self.url, self.mode)
+                last_disarm = self._command(MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
+            self._pump(min(0.02, self._left(deadline)))
 
-    def _arm(self, deadline: float) -> None:
-        refused, last = 0, None
-        while not self._armed:
-            if time.monotonic() >= deadline:
-                raise BaseError(
-                    f"MAVLink vehicle on {self.url} not armed: refused {refused} times "
-                    f"(last answer {_said(last)}){self._last_text()}"
-                )
-            sent = self._command(MAV_CMD_COMPONENT_ARM_DISARM, 1.0, confirmation=min(refused, 255))
-            answer = self._wait_ack(
-                MAV_CMD_COMPONENT_ARM_DISARM, sent, min(self.ack_timeout, self._left(deadline))
+    def _not_armed(self, budget: float, refused: int, arm_answer: int | None, mode_answer: int | None) -> str:
+        """The pre-arm timeout's message: what the vehicle said it waits for, never just its last text."""
+        st = self.prearm_state()
+        if self.arm_requests:
+            tried = (
+                f"{self.arm_requests} arming attempts, refused {refused} times "
+                f"(last answer {_said(arm_answer)})"
             )
-            if answer == MAV_RESULT_ACCEPTED:
-                self._wait_until(lambda: self._armed, min(1.5, self._left(deadline)))
-            elif answer is not None:
-                # keep the last real answer: an attempt cut short by the deadline says nothing new
-                last = answer
-                refused += 1
-                log.info("MAVLink %s: arming refused (%s)%s", self.url, _said(last), self._last_text())
-                self._pump(min(self.arm_retry_period, self._left(deadline)))
-        if self._custom_mode != GUIDED:
-            raise BaseError(
-                f"MAVLink vehicle on {self.url} armed but left GUIDED (now {self.mode}){self._last_text()}"
+        else:
+            tried = "no arming attempt: it never stayed in GUIDED"
+        head = (
+            f"MAVLink vehicle on {self.url} not armed in GUIDED within {budget:g} s of pre-arm wait: "
+            f"{tried}; "
+            f"{self.mode_requests} requests for GUIDED (last answer {_said(mode_answer)}), now "
+            f"{self.mode or 'no heartbeat'}, {'armed' if self._armed else 'disarmed'}"
+        )
+        if st.reasons:
+            said = "vehicle says: " + "; ".join(st.reasons)
+        else:
+            said = "no Arm:/PreArm: reason from the vehicle" + (
+                f" (last text {self._texts[-1][1]!r})" if self._texts else ""
             )
+        if st.prearm_check is False:
+            said += " (pre-arm checks failing)"
+        return (
+            f"{head}; {said}; EKF: {st.ekf}; GPS: {st.gps} (a vehicle just switched on may need a minute: "
+            "raise arm_timeout in the base file or --arm-timeout)"
+        )
+
+    def check_armable(
+        self,
+        timeout: float = 10.0,
+        *,
+        wait: float = 0.0,
+        on_progress: ProgressCallback | None = None,
+    ) -> PrearmState:
+        """Whether the vehicle is armable in GUIDED now, and why not, without arming it: the link phases
+        of :meth:`connect` (within ``timeout`` s), then GUIDED (held as :meth:`connect` does) and
+        MAV_CMD_RUN_PREARM_CHECKS (the vehicle answers with ``PreArm:`` texts) while watching
+        SYS_STATUS's pre-arm health bit, EKF_STATUS_REPORT and GPS_RAW_INT, for :data:`PROBE_PERIOD` s
+        or, with ``wait`` > 0, until it is armable or ``wait`` s have passed. The vehicle is put back
+        in the mode it was found in (unless it was still INITIALISING) and never armed; an armed vehicle
+        is only looked at. The link stays open (:attr:`status`, :attr:`odometry`, :attr:`info`):
+        :meth:`close` it."""
+        self.close()
+        self._reset_state()
+        t0 = self._clock.monotonic()
+        report = self._reporter(t0, on_progress)
+        deadline = t0 + timeout
+        report("link", t0, timeout, self.url)
+        self._open(timeout)
+        try:
+            self._find_vehicle(deadline)
+            report("vehicle found", t0, timeout, self._found_line())
+            self._request_telemetry(deadline)
+            self._request_version(deadline)
+            report("telemetry", t0, timeout, self._telemetry_line())
+            i = self._info
+            assert i is not None
+            self._info = BaseInfo(i.protocol, i.name, i.robot_class, i.subclass, self._firmware)
+            if self._armed:
+                return self.prearm_state()
+            found = self._custom_mode
+            state = self._probe(max(PROBE_PERIOD, wait), wait > 0, report)
+            if (
+                found is not None
+                and found not in (GUIDED, INITIALISING)
+                and found in ROVER_MODES
+                and self._custom_mode == GUIDED
+                and not self._armed
+            ):
+                sent = self._command(MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, found)
+                self._wait_ack(MAV_CMD_DO_SET_MODE, sent, self.ack_timeout)
+            return state
+        except BaseException:
+            self._abandon()
+            raise
+
+    def _probe(self, budget: float, until_armable: bool, report: Callable[..., None]) -> PrearmState:
+        start = self._clock.monotonic()
+        end = start + budget
+        last_mode = last_run = -math.inf
+        phase = ""
+        next_report = start
+        while True:
+            now = self._clock.monotonic()
+            st = self.prearm_state()
+            if self._armed:
+                return st  # someone armed it meanwhile: nothing more to learn here
+            if self._custom_mode != GUIDED:
+                if now - last_mode >= self.mode_retry_period:
+                    last_mode = self._command(MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED)
+                    self.mode_requests += 1
+            elif now - self._guided_since >= 0.2 and now - last_run >= PROBE_RUN_PERIOD:
+                last_run = self._command(MAV_CMD_RUN_PREARM_CHECKS)
+            heard = now - last_run >= 0.5  # the texts of the last RUN_PREARM_CHECKS are in
+            if st.armable is True and heard:
+                report("pre-arm wait", start, budget, st.summary())
+                return st
+            if st.armable is False and heard and not until_armable:
+                return st
+            if now >= end:
+                return st
+            current = "pre-arm wait" if self._custom_mode == GUIDED else "mode GUIDED"
+            if current != phase or now >= next_report:
+                phase, next_report = current, now + 1.0
+                report(current, start, budget, st.summary())
+            self._pump(min(0.02, max(0.0, end - now)))
 
     def send_velocity(self, u1: float, u2: float) -> None:
-        """Send one setpoint (u1 m/s forward, u2 rad/s CCW) and a heartbeat when due. While the base is
-        not ready (left GUIDED, disarmed, e-stopped, link lost) the setpoint sent is zero."""
+        """Send one setpoint (u1 m/s forward, u2 rad/s CCW) and a heartbeat when due. No setpoint at all
+        unless the latest heartbeat shows GUIDED; while the base is not ready (disarmed, e-stopped,
+        back in GUIDED after leaving it, link lost) the setpoint sent is zero."""
         fields = setpoint_fields(u1, u2)
         mav = self._require_link()
+        self._heartbeat_if_due()
+        if self._custom_mode != GUIDED:
+            return  # never command a vehicle in another mode: the pilot's or a failsafe's
         if not self.status.ready:
             fields = setpoint_fields(0.0, 0.0)
-        self._heartbeat_if_due()
         mav.set_position_target_local_ned_send(
             self._now_ms(),
             self.system_id,
@@ -1163,31 +1709,37 @@ class MavlinkBase(Base):
         except BaseDisconnected:
             return False
 
-    def resume(self, timeout: float = 10.0) -> None:
+    def resume(self, timeout: float = 10.0, *, on_progress: ProgressCallback | None = None) -> None:
         """After a latched fault (left GUIDED, disarmed, e-stop): clear it, set GUIDED while disarmed and
-        arm again — an explicit decision of the caller, never automatic."""
+        arm again within ``timeout`` s — an explicit decision of the caller, never automatic."""
         self._require_link()
-        deadline = time.monotonic() + timeout
+        t0 = self._clock.monotonic()
+        deadline = t0 + timeout
         self._engaged = False
         self._latched.clear()
-        since = time.monotonic()
+        self.arm_requests = self.mode_requests = 0
+        since = self._clock.monotonic()
         if not self._wait_until(lambda: self._last_vehicle_hb >= since, min(2.0, self._left(deadline))):
             raise BaseError(f"MAVLink vehicle on {self.url}: no heartbeat, cannot resume")
         if self._armed and self._custom_mode != GUIDED:
             self._disarm(force=False)
-        self._set_guided(deadline)
-        self._arm(deadline)
+        self._arm_in_guided(max(self._left(deadline), 1e-3), self._reporter(t0, on_progress))
         self._engaged = True
         self.send_velocity(0.0, 0.0)
 
     def close(self) -> None:
-        """Zero setpoint, disarm if armed, close the link. Safe twice and after a lost link (then the
-        disarm is sent once without waiting for an answer)."""
+        """Zero setpoint, disarm if armed in GUIDED, close the link. Safe twice and after a lost link
+        (then the disarm is sent once without waiting for an answer). A vehicle that has left GUIDED is
+        the pilot's or a failsafe's: it is left armed in its mode (a disarm would take it from the
+        pilot); :meth:`estop` disarms whatever the mode."""
         if self._link is None:
             return
         self._engaged = False  # our own disarm is not a fault
         try:
-            if self._armed and not self._lost:
+            if self._armed and not self._lost and self._custom_mode != GUIDED:
+                log.warning("MAVLink %s: closing; the vehicle is armed in %s, not GUIDED: left to whoever "
+                            "switched it (not disarmed)", self.url, self.mode)
+            elif self._armed and not self._lost:
                 self._disarm(force=False)
             elif self._armed:
                 try:

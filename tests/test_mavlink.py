@@ -527,7 +527,8 @@ def test_connect_sequence_over_udp(udp_rover) -> None:
         cmds = [f.values for f in frames if f.name == "COMMAND_LONG"]
         assert all(c[8:10] == (1, 1) for c in cmds)  # target system 1, component 1
         intervals = [(int(c[0]), c[1]) for c in cmds if c[7] == 511]
-        assert intervals == [(32, 100000.0), (30, 100000.0), (1, 100000.0), (147, 100000.0)]
+        assert intervals == [(32, 100000.0), (30, 100000.0), (1, 100000.0), (147, 100000.0),
+                             (193, 500000.0), (24, 500000.0)]  # then EKF_STATUS_REPORT, GPS_RAW_INT at 2 Hz
         # DENIED BATTERY_STATUS → the legacy stream request for its group (EXTRA3 = 12)
         rds = [f.values for f in frames if f.name == "REQUEST_DATA_STREAM"]
         assert [(v[3], v[4]) for v in rds] == [(12, 1)] and rds[0][0] == 10
@@ -587,9 +588,11 @@ def test_refuses_a_vehicle_that_is_not_a_rover(udp_rover) -> None:
 def test_arming_never_accepted_gives_a_clear_error(udp_rover) -> None:
     rover, base = udp_rover(refuse_arm=10**6)
     t = time.monotonic()
-    with pytest.raises(BaseError, match=r"not armed: refused \d+ times.*FAILED.*PreArm: EKF3"):
-        base.connect(timeout=1.5)
-    assert time.monotonic() - t < 3.0
+    with pytest.raises(BaseError, match=r"not armed in GUIDED within 1.5 s of pre-arm wait: \d+ arming "
+                       r"attempts, refused \d+ times \(last answer FAILED\).*vehicle says: EKF3 waiting"):
+        base.connect(timeout=3.0, arm_timeout=1.5)
+    assert time.monotonic() - t < 4.5
+    assert not rover.armed
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -760,8 +763,9 @@ def test_hold_fallback_is_reported_not_fought(udp_rover) -> None:
         assert not s.ready and s.mode == "HOLD" and s.connected
         assert any("left GUIDED" in f and "HOLD" in f for f in s.faults)
         assert rover.commands(176, since=t_hold) == []  # never tried to take the vehicle back
-        later = rover.received("SET_POSITION_TARGET_LOCAL_NED", since=t_hold + 0.25)
-        assert later and all(r.frame.values[4] == 0.0 for r in later)  # only zero setpoints
+        # not a single setpoint once the driver has heard the heartbeat in HOLD (heartbeats every 0.1 s)
+        assert rover.received("SET_POSITION_TARGET_LOCAL_NED", since=t_hold + 0.25) == []
+        assert rover.received("HEARTBEAT", since=t_hold + 0.25)  # still talking to it
         # the pilot puts it back into GUIDED: still latched, still zero
         with rover.lock:
             rover.mode = GUIDED

@@ -14,6 +14,9 @@ telemetry_rate: 10.0      # Hz asked for LOCAL_POSITION_NED, ATTITUDE, SYS_STATU
 keepalive_period: 0.1     # s between setpoints (>= 5 Hz; Rover stops after 3 s without one)
 link_timeout: 3.0         # s without a vehicle heartbeat = link lost
 arm_retry_period: 2.0     # s between arming attempts (ArduPilot refuses until the EKF has a position)
+arm_timeout: 90.0         # s to wait until it arms in GUIDED (from power-on a Rover needs ~40 s with GPS)
+mode_retry_period: 1.0    # s between requests for GUIDED while it shows another mode (the end of its boot
+                          # resets the mode to INITIAL_MODE, MANUAL by default)
 ack_timeout: 1.0          # s to wait for a COMMAND_ACK
 # Applied by the driver loop, last, whatever the controller asked (SI units).
 limits:
