@@ -6,9 +6,23 @@ vehicle logic is its own, written from the ArduPilot Rover facts:
 * system 1, component 1, HEARTBEAT at 1 Hz: type GROUND_ROVER, autopilot ARDUPILOTMEGA, base_mode =
   CUSTOM_MODE_ENABLED | GUIDED_ENABLED (in GUIDED) | SAFETY_ARMED (armed), custom_mode = the Rover
   mode number (MANUAL 0, ACRO 1, STEERING 3, HOLD 4, LOITER 5, ... AUTO 10, RTL 11, GUIDED 15).
-* not "ready" (no EKF origin) for ``ready_delay`` s: arming is refused (COMMAND_ACK FAILED plus a
-  PreArm STATUSTEXT) unless forced (param2 2989 / 21196); setpoints are ignored; once armed, modes
-  that need a position (GUIDED, AUTO, ...) are refused until ready (when disarmed any mode goes).
+* the boot (:class:`RoverBoot`, times in s since power-on = :meth:`start`): INITIALISING (custom mode
+  16) for ``initialising_s`` (a mode asked for meanwhile is accepted and shown), then ``ArduPilot
+  Ready`` and ``initial_mode`` (MANUAL by default), which resets a mode asked for during the boot with
+  ``Flight mode change failed``; arming refused in every mode until ``manual_arm_s`` (``Arm: Accels
+  inconsistent``, ``Arm: Gyros inconsistent``) and in the modes that need a position (GUIDED, AUTO,
+  ...) until ``prearm_s`` (``Arm: AHRS: waiting for home``, ``Arm: AHRS: not using configured AHRS
+  type``), each refusal a COMMAND_ACK FAILED (4) after its texts; forced arming (param2 2989 / 21196)
+  skips the checks. Failing checks are also reported unasked as ``PreArm: ...`` every
+  ``prearm_report_s`` and on MAV_CMD_RUN_PREARM_CHECKS (401; TEMPORARILY_REJECTED when armed).
+  SYS_STATUS (MAV_SYS_STATUS_PREARM_CHECK healthy when the checks pass in the current mode; GPS and
+  AHRS health), EKF_STATUS_REPORT (uninitialised; attitude and velocity in constant-position mode; then
+  a position) and GPS_RAW_INT (no fix, then a 3D fix) follow the same phases. Without ``boot`` the
+  fake keeps its first model: no INITIALISING, arming refused in every mode until ``ready_delay``.
+  Setpoints are ignored until ``prearm_s``; once armed, modes that need a position are refused until
+  then (when disarmed any mode goes).
+* every mode change (a ground station's, the pilot's :meth:`FakeRover.pilot_set_mode`, a failsafe, the
+  end of the boot) is announced at once with a HEARTBEAT, as ArduPilot's ``set_mode`` does.
 * SET_POSITION_TARGET_LOCAL_NED: ignored outside GUIDED and before ready; frames 1, 7, 8, 9 only;
   rejected with the STATUSTEXT ``Ignoring SET_POSITION_TARGET_LOCAL_NED; set ACC_IGNORE in mask``
   (two chunks) unless the three acceleration-ignore bits are set; position wins over velocity;
@@ -30,29 +44,39 @@ vehicle logic is its own, written from the ArduPilot Rover facts:
 * optional MAVLink 2 signing: outgoing frames signed; unsigned incoming frames dropped unless
   ``accept_unsigned`` (ArduPilot's channel 0 does accept them).
 
+Time is read only through ``clock`` (:data:`robot_driver.clock.WALL` by default); the vehicle's logic of
+one iteration is :meth:`FakeRover._tick` (and ``_handle`` for what arrived), the thread loop
+(:meth:`FakeRover._run`) only waits on the links.
+
+For tests: :attr:`FakeRover.arm_events` (time, mode) of every arming, :attr:`FakeRover.mode_changes`,
+:attr:`FakeRover.setpoints` (time, mode, armed, vx, yaw rate) of every SET_POSITION_TARGET_LOCAL_NED
+received.
+
 Run it in a thread: ``with FakeRover(world, udp_port=14551) as r: ...``.
 """
 
 from __future__ import annotations
 
+import collections
 import hashlib
 import math
 import select
 import sys
 import threading
-import time
 import types
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from robot_driver.clock import WALL, Clock
 from sim_hw.fake_base import FakeBase
 from sim_hw.faults import FaultConfig, FaultRunner, FaultyLink
 from sim_hw.links import Link, PtyLink, TcpServerLink, UdpLink
 from sim_hw.world import DiffDriveWorld, wrap_angle
 
-__all__ = ["FakeRover", "ROVER_MODES"]
+__all__ = ["FakeRover", "ROVER_MODES", "RoverBoot"]
 
 ROVER_MODES = {"MANUAL": 0, "ACRO": 1, "STEERING": 3, "HOLD": 4, "LOITER": 5, "FOLLOW": 6, "SIMPLE": 7,
                "DOCK": 8, "CIRCLE": 9, "AUTO": 10, "RTL": 11, "SMART_RTL": 12, "GUIDED": 15,
@@ -60,10 +84,12 @@ ROVER_MODES = {"MANUAL": 0, "ACRO": 1, "STEERING": 3, "HOLD": 4, "LOITER": 5, "F
 MODE_NAMES = {v: k for k, v in ROVER_MODES.items()}
 GUIDED = 15
 HOLD = 4
+INITIALISING = 16
 NEEDS_POSITION = {5, 6, 8, 9, 10, 11, 12, 15}
 SETTABLE = set(ROVER_MODES.values()) - {16}
 
 MAV_RESULT_ACCEPTED = 0
+MAV_RESULT_TEMPORARILY_REJECTED = 1
 MAV_RESULT_DENIED = 2
 MAV_RESULT_UNSUPPORTED = 3
 MAV_RESULT_FAILED = 4
@@ -80,17 +106,93 @@ BODY_FRAMES = (8, 9)
 
 MSG_HEARTBEAT = 0
 MSG_SYS_STATUS = 1
+MSG_GPS_RAW_INT = 24
 MSG_ATTITUDE = 30
 MSG_LOCAL_POSITION_NED = 32
 MSG_BATTERY_STATUS = 147
 MSG_AUTOPILOT_VERSION = 148
-STREAMABLE = (MSG_HEARTBEAT, MSG_SYS_STATUS, MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_BATTERY_STATUS)
-DATA_STREAM_GROUPS = {0: (MSG_SYS_STATUS, MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_BATTERY_STATUS),
-                      2: (MSG_SYS_STATUS,), 6: (MSG_LOCAL_POSITION_NED,), 10: (MSG_ATTITUDE,),
-                      12: (MSG_BATTERY_STATUS,)}
+MSG_EKF_STATUS_REPORT = 193
+STREAMABLE = (MSG_HEARTBEAT, MSG_SYS_STATUS, MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_BATTERY_STATUS,
+              MSG_GPS_RAW_INT, MSG_EKF_STATUS_REPORT)
+#: ArduPilot's legacy stream groups: EXTENDED_STATUS (2) carries GPS_RAW_INT, EXTRA3 (12) the EKF report
+DATA_STREAM_GROUPS = {0: (MSG_SYS_STATUS, MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_BATTERY_STATUS,
+                          MSG_GPS_RAW_INT, MSG_EKF_STATUS_REPORT),
+                      2: (MSG_SYS_STATUS, MSG_GPS_RAW_INT), 6: (MSG_LOCAL_POSITION_NED,), 10: (MSG_ATTITUDE,),
+                      12: (MSG_BATTERY_STATUS, MSG_EKF_STATUS_REPORT)}
 DEFAULT_RATES = {MSG_HEARTBEAT: 1.0, MSG_SYS_STATUS: 1.0, MSG_ATTITUDE: 4.0, MSG_BATTERY_STATUS: 1.0,
-                 MSG_LOCAL_POSITION_NED: 0.0}
+                 MSG_LOCAL_POSITION_NED: 0.0, MSG_GPS_RAW_INT: 1.0, MSG_EKF_STATUS_REPORT: 1.0}
+MAV_CMD_RUN_PREARM_CHECKS = 401
+PREARM_CHECK_BIT = 0x10000000  #: MAV_SYS_STATUS_PREARM_CHECK
+AHRS_BIT = 0x200000  #: MAV_SYS_STATUS_AHRS
+#: EKF_STATUS_REPORT flags by boot phase: uninitialised; attitude + velocity + vertical position in
+#: constant-position mode (no GPS yet); horizontal position (relative, absolute, predicted) as well
+EKF_BOOTING = 1024
+EKF_NO_POSITION = 1 | 2 | 4 | 32 | 128
+EKF_POSITION = 1 | 2 | 4 | 8 | 16 | 32 | 256 | 512
+HOME = (43.7199, 10.4080)  #: deg, where the fake's GPS says it is (any fixed point does)
 SIGNING_EPOCH = 1420070400  #: 2015-01-01, the MAVLink signing timestamp's origin (s)
+
+
+@dataclass(frozen=True)
+class RoverBoot:
+    """How the fake comes up after power-on, in s since :meth:`FakeRover.start` (see the module
+    docstring): ``initialising_s`` (mode INITIALISING), ``manual_arm_s`` (until then no arming in any
+    mode), ``prearm_s`` (until then no arming in a mode that needs a position, GUIDED included),
+    ``prearm_report_s`` (period of the unasked ``PreArm:`` texts; ArduPilot: 30 s). The defaults are a
+    fast but complete boot; :data:`SITL_BOOT` is what ArduPilot Rover SITL does from power-on."""
+
+    initialising_s: float = 0.5
+    manual_arm_s: float = 1.0
+    prearm_s: float = 2.0
+    prearm_report_s: float = 30.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not 0.0 <= v <= 3600.0:
+                raise ValueError(f"rover boot: {f.name} must be a number of seconds in [0, 3600], got {v!r}")
+        if not self.initialising_s <= self.manual_arm_s <= self.prearm_s:
+            raise ValueError(f"rover boot: expected initialising_s <= manual_arm_s <= prearm_s, got "
+                             f"{self.initialising_s:g}, {self.manual_arm_s:g}, {self.prearm_s:g}")
+        if self.prearm_report_s <= 0:
+            raise ValueError(f"rover boot: prearm_report_s must be > 0 s, got {self.prearm_report_s!r}")
+
+    @classmethod
+    def from_value(cls, value: Any, source: str = "rover_boot") -> RoverBoot:
+        """A boot model from a mapping of its fields, or the name ``sitl`` (:data:`SITL_BOOT`); errors
+        (ValueError) name ``source`` and the field."""
+        if isinstance(value, str):
+            if value == "sitl":
+                return SITL_BOOT
+            raise ValueError(f"{source}: expected a mapping of {', '.join(f.name for f in fields(cls))} "
+                             f"or 'sitl', got {value!r}")
+        if not isinstance(value, Mapping):
+            raise ValueError(f"{source}: expected a mapping of boot times (s), got {type(value).__name__}")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(str(k) for k in value if k not in known)
+        if unknown:
+            raise ValueError(f"{source}: unknown field(s) {', '.join(unknown)}; "
+                             f"known: {', '.join(sorted(known))}")
+        try:
+            return cls(**{str(k): v for k, v in value.items()})
+        except ValueError as exc:
+            raise ValueError(f"{source}: {str(exc).removeprefix('rover boot: ')}") from None
+
+    def phase(self, t: float) -> str:
+        """``initialising``, ``settling`` (no arming), ``no position`` (MANUAL arms, GUIDED does not),
+        ``ready``."""
+        if t < self.initialising_s:
+            return "initialising"
+        if t < self.manual_arm_s:
+            return "settling"
+        if t < self.prearm_s:
+            return "no position"
+        return "ready"
+
+
+#: ArduPilot Rover SITL (rover-skid, default parameters) from power-on, as observed: INITIALISING about
+#: 1.3 s, MANUAL arms after about 25 s, GUIDED after about 41 s (the EKF uses the GPS).
+SITL_BOOT = RoverBoot(initialising_s=1.3, manual_arm_s=25.0, prearm_s=41.0, prearm_report_s=30.0)
 
 
 def _signature_then_timestamp(mav: Any, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
@@ -127,12 +229,14 @@ class FakeRover(FakeBase):
 
     Links (at least one): ``udp_port`` (listen, answer the last sender), ``udp_out`` ((host, port) to
     send to, a ground station listening with ``udpin``), ``tcp_port`` (server, one client; 0 = any
-    free port), ``pty`` / ``symlink`` (pseudo-terminal). Behaviour: ``ready_delay`` (s until arming
-    is possible), ``wp_speed`` (m/s, WP_SPEED), ``max_turn_rate`` (rad/s), ``guided_timeout`` (s),
-    ``initial_mode`` (Rover mode number), ``gcs_failsafe`` (FS_GCS_ENABLE), ``gcs_sysid`` (255),
-    ``fs_gcs_timeout`` / ``fs_timeout`` (s), ``signing_key`` (32 bytes; enables signing),
-    ``accept_unsigned``, ``stream_rates`` ({msg id: Hz} over the defaults), ``battery_v`` (V),
-    ``faults``, ``step_world``, ``log``. Life cycle (``start``, ``stop``, ``with``, ``where``,
+    free port), ``pty`` / ``symlink`` (pseudo-terminal). Behaviour: ``boot`` (a :class:`RoverBoot`, a
+    mapping of its fields or ``"sitl"``; None: the first model, no INITIALISING and no arming in any
+    mode for ``ready_delay`` s), ``wp_speed`` (m/s, WP_SPEED), ``max_turn_rate`` (rad/s),
+    ``guided_timeout`` (s), ``initial_mode`` (Rover mode number, INITIAL_MODE), ``gcs_failsafe``
+    (FS_GCS_ENABLE), ``gcs_sysid`` (255), ``fs_gcs_timeout`` / ``fs_timeout`` (s), ``signing_key`` (32
+    bytes; enables signing), ``accept_unsigned``, ``stream_rates`` ({msg id: Hz} over the defaults),
+    ``battery_v`` (V), ``faults``, ``step_world``, ``log``, ``clock``
+    (:data:`robot_driver.clock.WALL`). Life cycle (``start``, ``stop``, ``with``, ``where``,
     ``pty_path``, ``tcp_port``): :class:`FakeBase`.
     """
 
@@ -147,7 +251,8 @@ class FakeRover(FakeBase):
                  signing_key: bytes | None = None, accept_unsigned: bool = False,
                  stream_rates: dict[int, float] | None = None, battery_v: float = 12.6,
                  faults: FaultConfig | dict[str, Any] | None = None, step_world: bool = True,
-                 log=None) -> None:
+                 log=None, boot: RoverBoot | Mapping[str, Any] | str | None = None,
+                 clock: Clock = WALL) -> None:
         super().__init__()
         self.world = world
         self.log = log if log is not None else (lambda m: print(f"fake rover: {m}", file=sys.stderr))
@@ -156,7 +261,14 @@ class FakeRover(FakeBase):
                              f"({', '.join(f'{k}={v}' for k, v in ROVER_MODES.items())})")
         if signing_key is not None and len(signing_key) != 32:
             raise ValueError(f"FakeRover: signing_key must be 32 bytes, got {len(signing_key)}")
-        self.ready_delay = ready_delay
+        self.clock = clock
+        if boot is None:
+            d = max(0.0, float(ready_delay))
+            self.boot = RoverBoot(initialising_s=0.0, manual_arm_s=d, prearm_s=d, prearm_report_s=30.0)
+        else:
+            self.boot = boot if isinstance(boot, RoverBoot) else RoverBoot.from_value(boot, "FakeRover boot")
+        self.ready_delay = self.boot.prearm_s
+        self.initial_mode = initial_mode
         self.wp_speed = wp_speed
         self.max_turn_rate = max_turn_rate
         self.guided_timeout = guided_timeout
@@ -185,15 +297,19 @@ class FakeRover(FakeBase):
             raise
         if not raw:
             raise ValueError("FakeRover: give udp_port, udp_out, tcp_port or pty/symlink")
-        self.links = [FaultyLink(lk, self.fault_config) for lk in raw]
+        self.links = [FaultyLink(lk, self.fault_config, clock=clock.monotonic) for lk in raw]
         self._peers = [self._new_peer(lk) for lk in self.links]
         self._faults = FaultRunner(self.fault_config, self, log=self.log)
         self._lock = threading.RLock()
-        self._t0 = time.monotonic()
+        self._t0 = clock.monotonic()
         # vehicle state
-        self.mode = initial_mode
+        self.mode = INITIALISING if self.boot.initialising_s > 0 else initial_mode
+        self._booted = self.boot.initialising_s <= 0
         self.armed = False
-        self.ready = ready_delay <= 0
+        self.ready = self.boot.prearm_s <= 0
+        self._arm_attempts = 0
+        self._last_prearm_report = 0.0
+        self._gps_detected = False
         self._sub = "stop"  #: guided sub-mode: stop, turn_rate_speed, heading_speed, position
         self._target: tuple[float, ...] = ()
         self._last_target = 0.0
@@ -202,6 +318,12 @@ class FakeRover(FakeBase):
         self._statustext_id = 0
         self.statustexts: list[str] = []  #: every STATUSTEXT sent (for tests and the status line)
         self.acks: list[tuple[int, int]] = []  #: (command, result) sent
+        self.arm_events: list[tuple[float, int]] = []  #: (s since power-on, mode) of every arming
+        self.mode_changes: list[tuple[float, int, int, str]] = []  #: (s, from, to, who: gcs/pilot/...)
+        #: (s since power-on, mode, armed, vx m/s, yaw_rate rad/s) of every SET_POSITION_TARGET_LOCAL_NED
+        #: for us, whatever the fake did with it (the last 4096)
+        self.setpoints: collections.deque[tuple[float, int, bool, float, float]] = collections.deque(
+            maxlen=4096)
 
     # ------------------------------------------------------------------ life cycle
     def _new_peer(self, link: FaultyLink) -> _Peer:
@@ -211,7 +333,7 @@ class FakeRover(FakeBase):
             mav.signing.secret_key = self.signing_key
             mav.signing.sign_outgoing = True
             mav.signing.link_id = 0
-            mav.signing.timestamp = int((time.time() - SIGNING_EPOCH) * 1e5)
+            mav.signing.timestamp = int((self.clock.time_ns() / 1e9 - SIGNING_EPOCH) * 1e5)
             mav.signing.allow_unsigned_callback = self._allow_unsigned
             mav.check_signature = types.MethodType(_signature_then_timestamp, mav)
         return _Peer(link, mav)
@@ -227,13 +349,27 @@ class FakeRover(FakeBase):
         return None
 
     def _on_start(self) -> None:
-        self._t0 = time.monotonic()
+        self._t0 = self.clock.monotonic()  # power-on: the boot's times count from here
 
     def set_stop_button(self, pressed: bool) -> None:
         """A hardware kill switch: disarms (the fault runner's ``stop_button``)."""
         if pressed:
             with self._lock:
                 self._disarm("kill switch")
+
+    def pilot_set_mode(self, mode: int | str) -> float:
+        """The pilot's mode switch (an RC channel): the mode changes now, armed or not, announced at once
+        with a heartbeat; a mode that needs a position is refused while there is none (``Flight mode
+        change failed``). Returns the fake's time of the change (s since power-on)."""
+        number = ROVER_MODES[mode] if isinstance(mode, str) else int(mode)
+        with self._lock:
+            self._set_mode(number, "pilot")
+            return self._now()
+
+    def say(self, text: str, severity: int = 6) -> None:
+        """Send a STATUSTEXT now (boot chatter, a test's own text)."""
+        with self._lock:
+            self._text(severity, text)
 
     # ------------------------------------------------------------------ status
     @property
@@ -243,6 +379,7 @@ class FakeRover(FakeBase):
     def status(self) -> dict[str, Any]:
         with self._lock:
             return {"mode": self.mode_name, "armed": self.armed, "ready": self.ready,
+                    "boot": self.boot.phase(self._now()),
                     "failsafe": self.failsafe, "guided": self._sub, "true_pose": tuple(self.world.true_pose),
                     "true_velocity": self.world.true_velocity,
                     "rx_errors": sum(p.rx_errors for p in self._peers),
@@ -253,20 +390,20 @@ class FakeRover(FakeBase):
         x, y, th = s["true_pose"]
         v, w = s["true_velocity"]
         arm = "ARMED" if s["armed"] else "disarmed"
-        ready = "" if s["ready"] else " (not ready)"
+        ready = "" if s["ready"] else f" ({s['boot']})"
         return (f"{s['mode']:8s} {arm:8s}{ready} {s['guided']:15s} v={v:+.3f} m/s w={w:+.3f} rad/s "
                 f"truth x={x:+.3f} y={y:+.3f} th={math.degrees(th):+7.1f}° frames {s['frames']} "
                 f"bad {s['rx_errors']}")
 
     # ------------------------------------------------------------------ loop
     def _now(self) -> float:
-        return time.monotonic() - self._t0
+        return self.clock.monotonic() - self._t0
 
     def _run(self) -> None:
-        last = time.monotonic()
+        last = self.clock.monotonic()
         try:
             while self._running.is_set():
-                now_m = time.monotonic()
+                now_m = self.clock.monotonic()
                 if self.step_world and now_m > last:
                     self.world.step(min(now_m - last, 1.0))
                 last = now_m
@@ -274,9 +411,9 @@ class FakeRover(FakeBase):
                 self._faults.update(t)
                 fds = [fd for lk in self.links for fd in lk.fds()]
                 try:
-                    select.select(fds, [], [], 0.01) if fds else time.sleep(0.01)
+                    select.select(fds, [], [], 0.01) if fds else self.clock.sleep(0.01)
                 except (OSError, ValueError):
-                    time.sleep(0.01)
+                    self.clock.sleep(0.01)
                 for i, p in enumerate(self._peers):
                     for ev in p.link.poll(0.0):
                         if ev.kind == "connected" and isinstance(p.link.inner, TcpServerLink):
@@ -291,9 +428,7 @@ class FakeRover(FakeBase):
             raise
 
     def _tick(self, t: float) -> None:
-        if not self.ready and t >= self.ready_delay:
-            self.ready = True
-            self._text(6, "EKF3 IMU0 is using GPS")
+        self._boot_tick(t)
         if self.mode == GUIDED and self._sub in ("turn_rate_speed", "heading_speed"):
             if t - self._last_target > self.guided_timeout:
                 self._text(4, "target not received last 3secs, stopping")
@@ -305,7 +440,7 @@ class FakeRover(FakeBase):
                 self.failsafe = True
                 self._text(2, "Failsafe: GCS")
                 if self.mode != HOLD:
-                    self._set_mode(HOLD)
+                    self._set_mode(HOLD, "failsafe")
         self._control()
         for p in self._peers:
             if not p.link.has_client:
@@ -318,6 +453,48 @@ class FakeRover(FakeBase):
                 if t >= due:
                     p.next_due[msg_id] = max(due + 1.0 / hz, t)
                     self._send(p, self._telemetry(p, msg_id, t))
+
+    # ------------------------------------------------------------------ the boot
+    def _boot_tick(self, t: float) -> None:
+        b = self.boot
+        if not self._booted and t >= b.initialising_s:
+            self._booted = True
+            if self.mode != INITIALISING:
+                self._text(4, "Flight mode change failed")  # what was asked during the boot is lost
+            self._set_mode(self.initial_mode, "boot")
+            self._text(6, "ArduPilot Ready")
+        if not self._gps_detected and self._booted and t >= max(b.initialising_s, 0.25 * b.prearm_s):
+            self._gps_detected = True
+            if b.prearm_s > 0:
+                self._text(6, "GPS 1: detected u-blox")
+        if not self.ready and t >= b.prearm_s:
+            self.ready = True
+            self._text(6, "EKF3 IMU0 is using GPS")
+            self._text(6, "AHRS: EKF3 active")
+        if self._booted and not self.armed and t - self._last_prearm_report >= b.prearm_report_s:
+            self._last_prearm_report = t
+            for reason in self._failing_checks(t, self.mode):
+                self._text(2, f"PreArm: {reason}")
+
+    def _failing_checks(self, t: float, mode: int) -> list[str]:
+        """The arming checks that fail at ``t`` (s since power-on) in ``mode``, as ArduPilot words them
+        (without the ``Arm: `` / ``PreArm: `` prefix); empty when arming would be accepted."""
+        b = self.boot
+        if t < b.initialising_s:
+            return ["System not initialised"]
+        out = []
+        if t < b.manual_arm_s:
+            out += ["Accels inconsistent", "Gyros inconsistent"]
+        if t < b.prearm_s and mode in NEEDS_POSITION:
+            late = t >= b.manual_arm_s and self._arm_attempts % 2
+            out.append("AHRS: not using configured AHRS type" if late else "AHRS: waiting for home")
+        return out
+
+    def _gps_fix(self, t: float) -> tuple[int, int]:
+        """(GPS_RAW_INT fix type, satellites) at ``t``: no fix until half-way to ``prearm_s``."""
+        if self.ready or (self._booted and t >= 0.5 * self.boot.prearm_s):
+            return 3, 10
+        return 1, 0
 
     # ------------------------------------------------------------------ guided control
     def _yaw_ned(self) -> float:
@@ -352,6 +529,7 @@ class FakeRover(FakeBase):
         self.world.command(fwd, -rate_cw)
 
     def _setpoint(self, m: Any, t: float) -> None:
+        self.setpoints.append((t, self.mode, self.armed, float(m.vx), float(m.yaw_rate)))
         if self.mode != GUIDED or not self.ready:
             return  # silently ignored, as ArduPilot does
         if m.coordinate_frame not in ALLOWED_FRAMES:
@@ -457,7 +635,7 @@ class FakeRover(FakeBase):
         elif typ == "SET_MODE":
             if m.target_system not in (0, 1):
                 return
-            result = self._do_set_mode(m.base_mode, m.custom_mode)
+            result = self._do_set_mode(m.base_mode, m.custom_mode, t)
             self._ack(p, m, mavlink.MAVLINK_MSG_ID_SET_MODE, result)
         elif typ == "REQUEST_DATA_STREAM":
             if m.target_system not in (0, 1):
@@ -469,10 +647,16 @@ class FakeRover(FakeBase):
 
     def _command(self, p: _Peer, cmd: int, prm: tuple[float, ...], t: float) -> int:
         if cmd == mavlink.MAV_CMD_DO_SET_MODE:
-            return self._do_set_mode(int(prm[0]), int(prm[1]))
+            return self._do_set_mode(int(prm[0]), int(prm[1]), t)
+        if cmd == MAV_CMD_RUN_PREARM_CHECKS:
+            if self.armed:
+                return MAV_RESULT_TEMPORARILY_REJECTED
+            for reason in self._failing_checks(t, self.mode):
+                self._text(2, f"PreArm: {reason}")
+            return MAV_RESULT_ACCEPTED
         if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             if prm[0] == 1.0:
-                return self._arm(int(prm[1]) in FORCE_ARM)
+                return self._arm(int(prm[1]) in FORCE_ARM, t)
             if prm[0] == 0.0:
                 self._disarm("command")
                 return MAV_RESULT_ACCEPTED
@@ -507,12 +691,14 @@ class FakeRover(FakeBase):
             return MAV_RESULT_ACCEPTED
         return MAV_RESULT_UNSUPPORTED
 
-    def _do_set_mode(self, base_mode: int, custom_mode: int) -> int:
+    def _do_set_mode(self, base_mode: int, custom_mode: int, t: float) -> int:
         if not base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return MAV_RESULT_UNSUPPORTED
-        return MAV_RESULT_ACCEPTED if self._set_mode(custom_mode) else MAV_RESULT_FAILED
+        return MAV_RESULT_ACCEPTED if self._set_mode(custom_mode, "gcs") else MAV_RESULT_FAILED
 
-    def _set_mode(self, mode: int) -> bool:
+    def _set_mode(self, mode: int, who: str) -> bool:
+        """Change the mode (``who``: gcs, pilot, failsafe, boot); a change is announced at once with a
+        heartbeat to every client, as ArduPilot's ``set_mode`` does."""
         if mode not in SETTABLE:
             self._text(4, "Flight mode change failed")
             return False
@@ -520,24 +706,31 @@ class FakeRover(FakeBase):
             self._text(4, "Flight mode change failed")
             return False
         if mode != self.mode:
+            self.mode_changes.append((self._now(), self.mode, mode, who))
             self.mode = mode
             self._sub, self._target = "stop", ()
             self.world.stop()
+            self._broadcast(self._heartbeat)
         return True
 
-    def _arm(self, force: bool) -> int:
+    def _arm(self, force: bool, t: float) -> int:
         if self.armed:
             return MAV_RESULT_ACCEPTED
-        if not self.ready and not force:
-            self._text(3, "PreArm: AHRS: waiting for home")
-            return MAV_RESULT_FAILED
+        if not force:
+            failing = self._failing_checks(t, self.mode)
+            self._arm_attempts += 1
+            if failing:
+                for reason in failing:  # ArduPilot reports every failing check, then refuses
+                    self._text(2, f"Arm: {reason}")
+                return MAV_RESULT_FAILED
         self.armed = True
-        self._text(6, "Arming motors")
+        self.arm_events.append((t, self.mode))
+        self._text(6, "Throttle armed")
         return MAV_RESULT_ACCEPTED
 
     def _disarm(self, why: str) -> None:
         if self.armed:
-            self._text(6, "Disarming motors")
+            self._text(6, "Throttle disarmed")
         self.armed = False
         self._sub, self._target = "stop", ()
         self.world.emergency_stop()
@@ -605,10 +798,30 @@ class FakeRover(FakeBase):
         if msg_id == MSG_SYS_STATUS:
             sensors = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
                        | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_GPS
-                       | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY)
-            health = sensors if self.ready else sensors & ~mavlink.MAV_SYS_STATUS_SENSOR_GPS
+                       | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+                       | AHRS_BIT | PREARM_CHECK_BIT)
+            health = sensors
+            if not self.ready:
+                health &= ~mavlink.MAV_SYS_STATUS_SENSOR_GPS
+            if t < self.boot.manual_arm_s:
+                health &= ~AHRS_BIT
+            if not self.armed and self._failing_checks(t, self.mode):
+                health &= ~PREARM_CHECK_BIT  # ArduPilot: the checks of the mode it is in, passed or not
             return p.mav.sys_status_encode(sensors, sensors, health, 0, int(self.battery_v * 1000), -1,
                                            remaining, 0, 0, 0, 0, 0, 0)
+        if msg_id == MSG_EKF_STATUS_REPORT:
+            if not self._booted:
+                flags, pos_var = EKF_BOOTING, 0.0
+            elif not self.ready:
+                flags, pos_var = EKF_NO_POSITION, 1.0
+            else:
+                flags, pos_var = EKF_POSITION, 0.05
+            return p.mav.ekf_status_report_encode(flags, 0.05, pos_var, 0.05, 0.02, 0.0)
+        if msg_id == MSG_GPS_RAW_INT:
+            fix, sats = self._gps_fix(t)
+            lat, lon = (int(HOME[0] * 1e7), int(HOME[1] * 1e7)) if fix >= 2 else (0, 0)
+            eph = 121 if fix >= 2 else 65535
+            return p.mav.gps_raw_int_encode(int(t * 1e6), fix, lat, lon, 0, eph, eph, 0, 65535, sats)
         if msg_id == MSG_BATTERY_STATUS:
             cells = [int(self.battery_v * 1000)] + [65535] * 9
             return p.mav.battery_status_encode(0, 0, 0, 32767, cells, -1, -1, -1, remaining)

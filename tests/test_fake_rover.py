@@ -222,7 +222,8 @@ def test_heartbeat_identity_and_arming_refused_until_ready(rover):
     assert {(m[1], m[2]) for m in c.got if m[0] == 0} == {(1, 1)}
     c.command(ARM, 1)
     assert c.ack(ARM) == FAILED
-    assert any(t.startswith("PreArm") for t in c.texts())
+    # an arming attempt's reasons say "Arm: ", as ArduPilot's checks do while it tries to arm
+    assert "Arm: Accels inconsistent" in c.texts() and not any(t.startswith("PreArm") for t in c.texts())
     c.wait(0, lambda f: f[4] == 3, timeout=3.0)  # STANDBY: ready
     c.command(ARM, 1)
     assert c.ack(ARM) == ACCEPTED

@@ -90,4 +90,4 @@ def test_fake_rover_gcs_failsafe_to_hold_is_reported() -> None:
             assert rover.mode == 4  # and it stays there: the driver does not fight the failsafe
         finally:
             base.close()
-        assert not rover.armed
+        assert rover.armed and rover.mode == 4  # left to the failsafe: not disarmed behind its back
