@@ -66,8 +66,20 @@ def _add_mavlink(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--udp-in", type=int, metavar="PORT", help="listen on UDP 127.0.0.1:PORT")
     g.add_argument("--tcp", type=int, metavar="PORT", help="serve TCP on 127.0.0.1:PORT")
     g.add_argument("--pty", metavar="PATH", help="serve a pseudo-terminal with PATH a symlink to it")
-    p.add_argument("--ready-delay", type=float, default=5.0, metavar="S",
-                   help="seconds after boot before the EKF is ready and arming is allowed (default 5)")
+    p.add_argument("--ready-delay", type=float, default=None, metavar="S",
+                   help="seconds after power-on before the EKF has a position and arming in GUIDED is "
+                        "allowed (default 5; with --boot: the boot's prearm_s)")
+    p.add_argument("--boot", choices=("fast", "sitl"),
+                   help="model the boot as ArduPilot Rover does: INITIALISING, then INITIAL_MODE (MANUAL) "
+                        "resetting a mode asked for earlier, arming in MANUAL before GUIDED; 'fast' (0.5, "
+                        "1, 2 s) or 'sitl' (1.3, 25, 41 s, as Rover SITL from power-on). Default: no boot "
+                        "model (no arming in any mode for --ready-delay s)")
+    p.add_argument("--initialising", type=float, metavar="S",
+                   help="with a boot model: seconds in INITIALISING (implies --boot fast)")
+    p.add_argument("--manual-arm", type=float, metavar="S",
+                   help="with a boot model: seconds before arming in MANUAL is allowed (implies --boot fast)")
+    p.add_argument("--prearm-report", type=float, metavar="S",
+                   help="with a boot model: period of the unasked PreArm: texts (default 30, as ArduPilot)")
     p.add_argument("--wp-speed", type=float, default=1.0, metavar="M/S", help="WP_SPEED, the speed clamp")
     p.add_argument("--gcs-failsafe", action="store_true",
                    help="FS_GCS_ENABLE=1: HOLD when GCS heartbeats stop")
@@ -227,8 +239,23 @@ def run_mavlink(args: argparse.Namespace) -> int:
             kw["udp_out"] = (host or "127.0.0.1", int(port))
         except ValueError as exc:
             raise SystemExit(f"--udp: expected [HOST:]PORT, got {args.udp!r}") from exc
+    boot = None
+    overrides = {k: v for k, v in (("initialising_s", args.initialising), ("manual_arm_s", args.manual_arm),
+                                   ("prearm_report_s", args.prearm_report)) if v is not None}
+    if args.boot or overrides:
+        import dataclasses
+
+        from sim_hw.fake_rover import SITL_BOOT, RoverBoot
+
+        if args.ready_delay is not None:
+            overrides["prearm_s"] = args.ready_delay
+        try:
+            boot = dataclasses.replace(SITL_BOOT if args.boot == "sitl" else RoverBoot(), **overrides)
+        except ValueError as exc:
+            raise SystemExit(f"fake rover: {exc}") from exc
     try:
-        fake = FakeRover(world, ready_delay=args.ready_delay, wp_speed=args.wp_speed,
+        fake = FakeRover(world, ready_delay=5.0 if args.ready_delay is None else args.ready_delay, boot=boot,
+                         wp_speed=args.wp_speed,
                          gcs_failsafe=args.gcs_failsafe,
                          signing_key=_read_key(args.signing_key) if args.signing_key else None,
                          accept_unsigned=args.accept_unsigned, faults=_faults(args),

@@ -21,6 +21,10 @@ File layout::
                                          # noise_std and blur_sigma in grey levels / px, exposure,
                                          # exposure_jitter, seed). A real sensor never repeats a frame bit
                                          # for bit, so the vision process can tell a frozen camera.
+    rover_boot: {prearm_s: 40}           # optional, the fake rover's boot (sim_hw.fake_rover.RoverBoot:
+                                         # initialising_s, manual_arm_s, prearm_s, prearm_report_s, in s
+                                         # since power-on; or 'sitl'). Absent: the fast boot of SIL (arms
+                                         # 0.2 s after power-on).
 """
 
 from __future__ import annotations
@@ -51,6 +55,7 @@ _KEYS = {
     "scene",
     "camera_faults",
     "camera_sensor",
+    "rover_boot",
 }
 
 #: The fields of ``camera_sensor`` and their checks (all are OmniRenderer keyword arguments).
@@ -160,6 +165,7 @@ class Scenario:
     scene_config: dict = field(repr=False)
     camera_faults: dict = field(default_factory=dict, repr=False)
     camera_sensor: dict = field(default_factory=dict)  #: OmniRenderer keyword arguments (sensor model)
+    rover_boot: Any = None  #: sim_hw.fake_rover.RoverBoot for the fake rover, None: the fast SIL boot
     description: str = ""
     source: str = ""
 
@@ -278,6 +284,14 @@ def scenario_from_dict(data: Any, source: str = "<scenario>") -> Scenario:
                 f"{'(0' if key == 'exposure' else '[0'}, 255], got {value!r}"
             )
         sensor_checked[key] = v
+    rover_boot = None
+    if data.get("rover_boot") is not None:
+        from sim_hw.fake_rover import RoverBoot
+
+        try:
+            rover_boot = RoverBoot.from_value(data["rover_boot"], f"{source}: field 'rover_boot'")
+        except ValueError as exc:
+            raise ScenarioError(str(exc)) from exc
     # geometry checks without painting textures: the start and the goal must be free floor with margin
     try:
         probe = Scene.from_config(scene_cfg, source=f"{source}: scene", textures=False)
@@ -302,6 +316,7 @@ def scenario_from_dict(data: Any, source: str = "<scenario>") -> Scenario:
         scene_config=scene_cfg,
         camera_faults=faults,
         camera_sensor=sensor_checked,
+        rover_boot=rover_boot,
         description=str(desc),
         source=source,
     )

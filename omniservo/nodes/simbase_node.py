@@ -97,9 +97,11 @@ def run(args) -> int:
 
         if args.udp_port is None:
             raise SystemExit(f"{NAME}: --udp-port P is required with --base mavlink")
+        # the scenario's rover_boot models a vehicle switched on with the run; without it the rover
+        # arms 0.2 s after power-on, so SIL runs stay fast
+        boot = {"boot": sc.rover_boot} if sc.rover_boot is not None else {"ready_delay": 0.2}
         fake = FakeRover(
-            world, udp_port=args.udp_port, ready_delay=0.2, faults=faults,
-            log=lambda m: log(f"fake rover: {m}"),
+            world, udp_port=args.udp_port, faults=faults, log=lambda m: log(f"fake rover: {m}"), **boot,
         )
     fake.start()
     log(
