@@ -6,6 +6,14 @@ base's limits apply), stops, and prints the odometry before and after. ``--json`
 ``protocol``, ``name``, ``class``, ``subclass``, ``battery_v`` (V, null if unknown), ``motors_enabled``,
 ``pose`` [x m, y m, θ rad] (odometry frame), and for ``drive`` also ``pose_before`` and ``pose_after``.
 Errors are one line on stderr and exit status 1.
+
+MAVLink: ``check`` never arms. It sets GUIDED (the mode the driver uses; the vehicle is put back in
+the mode it was in), asks the vehicle to run its pre-arm checks and tells whether it is armable now and
+why not (``armable``, ``arm_blockers``, ``ekf``, ``gps`` in the JSON); exit status 0 when armable, 1
+when not (the report is still printed). ``--wait`` waits until it is armable, up to ``--arm-timeout``.
+``drive`` waits up to ``--arm-timeout`` s (default: the base file's ``arm_timeout``, 90 s) for the
+vehicle to arm in GUIDED, and stops at once if it leaves GUIDED while driving. Both print the connect
+phases and what the vehicle waits for on stderr, one line each.
 """
 
 from __future__ import annotations
@@ -15,6 +23,9 @@ import json
 import math
 import sys
 import time
+
+#: s between two progress lines of the same phase (a new phase is printed at once)
+PROGRESS_PERIOD = 5.0
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -30,10 +41,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "(required for ARCOS; MAVLink defaults to the configuration's url)")
         sp.add_argument("--baud", type=int, help="serial baud rate (default: the configuration's)")
         sp.add_argument("--timeout", type=float, default=10.0, help="connection timeout, s (default 10)")
+        sp.add_argument("--arm-timeout", type=float, metavar="S",
+                        help="MAVLink: how long to wait for the vehicle to become armable in GUIDED, s "
+                             "(default: the base file's arm_timeout, 90 s; a vehicle just switched on "
+                             "needs about a minute)")
         sp.add_argument("--json", action="store_true", help="print one JSON object")
 
-    c = actions.add_parser("check", help="connect, print model, firmware, battery, pose, flags; disconnect")
+    c = actions.add_parser("check", help="connect, print model, firmware, battery, pose, flags; disconnect "
+                                         "(MAVLink: whether it is armable now and why not, without arming)")
     common(c)
+    c.add_argument("--wait", action="store_true",
+                   help="MAVLink: wait until the vehicle is armable (up to --arm-timeout), printing what "
+                        "it waits for")
     c.set_defaults(base_func=_check)
     d = actions.add_parser("drive", help="drive at u1, u2 for T seconds, stop, print odometry before/after")
     common(d)
@@ -79,6 +98,40 @@ def _open(args: argparse.Namespace):
         return cfg, mavlink.MavlinkBase.from_config(cfg.path, port=args.port, baud=args.baud)
     except BaseError as e:
         raise _Fail(str(e)) from None
+
+
+def _arm_timeout(args: argparse.Namespace, cfg) -> float | None:
+    """--arm-timeout checked (None: the base file's); raises _Fail."""
+    v = args.arm_timeout
+    if v is None:
+        return None
+    if not (math.isfinite(v) and 0 < v <= 3600):
+        raise _Fail(f"--arm-timeout must be in (0, 3600] s, got {v}")
+    if cfg.protocol != "mavlink":
+        print(f"omniservo base {args.base_action}: warning: --arm-timeout applies to MAVLink bases only",
+              file=sys.stderr)
+    return v
+
+
+class _Progress:
+    """Prints the connect phases on stderr: a new phase at once, the same phase every
+    :data:`PROGRESS_PERIOD` s (or when what the vehicle says changes), one line each."""
+
+    def __init__(self, action: str) -> None:
+        self.action = action
+        self.phase = ""
+        self.detail = ""
+        self.last = -math.inf
+
+    def __call__(self, p) -> None:
+        now = time.monotonic()
+        same = p.phase == self.phase
+        if same and p.detail == self.detail and now - self.last < PROGRESS_PERIOD:
+            return
+        if same and now - self.last < 1.0:
+            return  # what it says changes fast (texts of one refusal): not more than a line a second
+        self.phase, self.detail, self.last = p.phase, p.detail, now
+        print(f"omniservo base {self.action}: {p.line()}", file=sys.stderr, flush=True)
 
 
 def _pose(odom) -> list[float] | None:
@@ -150,6 +203,14 @@ def _print_text(r: dict) -> None:
         rows += [("pose before", _fmt_pose(r["pose_before"])), ("pose after", _fmt_pose(r["pose_after"]))]
     else:
         rows.append(("pose", _fmt_pose(r["pose"])))
+    if "armable" in r:
+        if r["armed_already"]:
+            armable = "armed already"
+        else:
+            armable = {True: "yes", False: "NO", None: "unknown"}[r["armable"]]
+            if r["arm_blockers"]:
+                armable += ": " + "; ".join(r["arm_blockers"])
+        rows += [("armable", armable), ("EKF", r["ekf"]), ("GPS", r["gps"])]
     if r["faults"]:
         rows.append(("faults", "; ".join(r["faults"])))
     for k, v in rows:
@@ -175,8 +236,11 @@ def _check(args: argparse.Namespace) -> int:
 
     try:
         cfg, base = _open(args)
+        arm_timeout = _arm_timeout(args, cfg)
     except _Fail as e:
         return _fail(args, str(e))
+    if cfg.protocol == "mavlink":
+        return _check_mavlink(args, cfg, base, arm_timeout)
     try:
         info = base.connect(timeout=args.timeout)
         _settle(base, 0.3)
@@ -186,6 +250,34 @@ def _check(args: argparse.Namespace) -> int:
         return _fail(args, str(e))
     base.close()
     _emit(args, r)
+    return 0
+
+
+def _check_mavlink(args: argparse.Namespace, cfg, base, arm_timeout: float | None) -> int:
+    """Armable now, and why not, without arming (MavlinkBase.check_armable)."""
+    from robot_driver.base import BaseError
+
+    wait = (base.arm_timeout if arm_timeout is None else arm_timeout) if args.wait else 0.0
+    try:
+        st = base.check_armable(timeout=args.timeout, wait=wait, on_progress=_Progress(args.base_action))
+        _settle(base, 0.3)
+        r = _report(cfg, base, base.info)
+    except BaseError as e:
+        base.close()
+        return _fail(args, str(e))
+    base.close()
+    r.update(armable=st.armable, arm_blockers=list(st.reasons), ekf=st.ekf, gps=st.gps,
+             prearm_check=st.prearm_check, armed_already=st.armed)
+    _emit(args, r)
+    if st.armed:
+        return 0  # armed already (by someone else): nothing to check
+    if st.armable is not True:
+        why = "; ".join(st.reasons) or ("pre-arm checks failing" if st.prearm_check is False
+                                        else "the vehicle did not say")
+        waited = f" within {wait:g} s" if wait else " now"
+        print(f"omniservo base check: vehicle not armable in GUIDED{waited}: {why} (EKF: {st.ekf}; "
+              f"GPS: {st.gps})", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -199,6 +291,7 @@ def _drive(args: argparse.Namespace) -> int:
         return _fail(args, f"--seconds must be in (0, 3600], got {args.seconds}")
     try:
         cfg, base = _open(args)
+        arm_timeout = _arm_timeout(args, cfg)
     except _Fail as e:
         return _fail(args, str(e))
     lim = cfg.limits
@@ -206,7 +299,11 @@ def _drive(args: argparse.Namespace) -> int:
         print(f"omniservo base drive: warning: command limited to |u1| <= {lim.max_v} m/s, "
               f"|u2| <= {lim.max_w} rad/s ({cfg.name} limits)", file=sys.stderr)
     try:
-        info = base.connect(timeout=args.timeout)
+        if cfg.protocol == "mavlink":
+            info = base.connect(timeout=args.timeout, arm_timeout=arm_timeout,
+                                on_progress=_Progress(args.base_action))
+        else:
+            info = base.connect(timeout=args.timeout)
         _settle(base, 0.3)
     except BaseError as e:
         base.close()
@@ -215,6 +312,7 @@ def _drive(args: argparse.Namespace) -> int:
     loop = DriverLoop(base, lim, cmd_timeout=0.5, reconnect=False)
     restore = install_signal_handlers(loop.request_stop)
     error = ""
+    left = ""  # MAVLink: the vehicle left GUIDED (the pilot's switch, a failsafe): the driver let go
     try:
         t0 = time.monotonic()
         next_report = t0 + 1.0
@@ -223,6 +321,9 @@ def _drive(args: argparse.Namespace) -> int:
             r = loop.step()
             if not r.connected:
                 error = loop.last_error or r.event
+                break
+            if info.protocol == "mavlink" and r.status is not None and not r.status.ready:
+                left = "; ".join(r.status.faults) or f"not ready (mode {r.status.mode})"
                 break
             if time.monotonic() >= next_report and not args.json:
                 o = r.odometry
@@ -234,7 +335,7 @@ def _drive(args: argparse.Namespace) -> int:
         # stop and let the base come to rest so the final pose is the resting one
         loop.halt()
         settle_end = time.monotonic() + 2.0
-        while not error and time.monotonic() < settle_end:
+        while not error and not left and time.monotonic() < settle_end:
             r = loop.step()
             if not r.connected:
                 error = loop.last_error or r.event
@@ -250,6 +351,8 @@ def _drive(args: argparse.Namespace) -> int:
         restore()
     if error:
         return _fail(args, f"link lost while driving, base stopped: {error}")
+    if left:
+        return _fail(args, f"stopped commanding after {time.monotonic() - t0:.1f} s: {left}")
     rep["pose_before"] = before
     rep["pose_after"] = after
     rep["pose"] = after
