@@ -1036,7 +1036,8 @@ class MavlinkBase(Base):
             mode=self.mode,
             armed=self._armed,
             armable=armable,
-            reasons=tuple(recent_reasons(self._reasons, now)),
+            # once its checks pass, what it said before is resolved
+            reasons=() if armable else tuple(recent_reasons(self._reasons, now)),
             ekf=ekf_summary(self._ekf_flags),
             gps=gps_summary(self._gps_fix, self._gps_sats),
             prearm_check=self._prearm_health,
@@ -1613,6 +1614,7 @@ class MavlinkBase(Base):
         start = self._clock.monotonic()
         end = start + budget
         last_mode = last_run = -math.inf
+        armable_since = math.inf
         phase = ""
         next_report = start
         while True:
@@ -1620,6 +1622,7 @@ class MavlinkBase(Base):
             st = self.prearm_state()
             if self._armed:
                 return st  # someone armed it meanwhile: nothing more to learn here
+            armable_since = min(armable_since, now) if st.armable else math.inf
             if self._custom_mode != GUIDED:
                 if now - last_mode >= self.mode_retry_period:
                     last_mode = self._command(MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED)
@@ -1627,7 +1630,8 @@ class MavlinkBase(Base):
             elif now - self._guided_since >= 0.2 and now - last_run >= PROBE_RUN_PERIOD:
                 last_run = self._command(MAV_CMD_RUN_PREARM_CHECKS)
             heard = now - last_run >= 0.5  # the texts of the last RUN_PREARM_CHECKS are in
-            if st.armable is True and heard:
+            # armable: one more EKF / GPS report, so that what is printed is of the same moment
+            if st.armable is True and heard and now - armable_since >= 1.2 / STATE_TELEMETRY_RATE:
                 report("pre-arm wait", start, budget, st.summary())
                 return st
             if st.armable is False and heard and not until_armable:

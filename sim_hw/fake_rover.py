@@ -363,8 +363,9 @@ class FakeRover(FakeBase):
         change failed``). Returns the fake's time of the change (s since power-on)."""
         number = ROVER_MODES[mode] if isinstance(mode, str) else int(mode)
         with self._lock:
+            n = len(self.mode_changes)
             self._set_mode(number, "pilot")
-            return self._now()
+            return self.mode_changes[-1][0] if len(self.mode_changes) > n else self._now()
 
     def say(self, text: str, severity: int = 6) -> None:
         """Send a STATUSTEXT now (boot chatter, a test's own text)."""

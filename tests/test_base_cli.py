@@ -1,6 +1,7 @@
 """``omniservo base check`` / ``drive`` against the in-test ARCOS server over a real pty and TCP, and
 the one-line errors for a wrong port, a wrong baud (garbage bytes), a silent device and a device that
-speaks MAVLink."""
+speaks MAVLink; against sim_hw's fake rover from power-on: the check that never arms, --wait,
+--arm-timeout, the progress lines, the pilot taking the vehicle while driving."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import json
 import math
 import os
 import random
+import re
 import subprocess
 import sys
 import threading
@@ -205,3 +207,104 @@ def test_mavlink_base_goes_through_the_same_command(capsys):
     assert code == 0, err
     r = json.loads(out)
     assert r["pose_after"][0] - r["pose_before"][0] > 0.05
+
+
+def _booting_rover(**boot):
+    from sim_hw.fake_rover import FakeRover, RoverBoot
+    from sim_hw.world import DiffDriveWorld, WorldConfig
+
+    world = DiffDriveWorld(WorldConfig(slip_std=0.0, encoder_noise_std=0.0))
+    return FakeRover(world, tcp_port=0, boot=RoverBoot(**boot), log=lambda m: None)
+
+
+def _phases(err: str) -> list[str]:
+    """The phases of the progress lines ("omniservo base drive: [  1.2 s] pre-arm wait (1/90 s): ...")."""
+    out = []
+    for line in err.splitlines():
+        if "] " in line and line.startswith("omniservo base "):
+            out.append(line.split("] ", 1)[1].split(" (")[0].split(":")[0])
+    return out
+
+
+@pytest.mark.slow
+def test_mavlink_check_says_why_it_is_not_armable_without_arming_then_waits_until_it_is(capsys):
+    # no INITIALISING phase here: the vehicle is found in MANUAL, the mode check puts it back in
+    with _booting_rover(initialising_s=0.0, manual_arm_s=0.5, prearm_s=5.0, prearm_report_s=30.0) as rv:
+        port = f"tcp:127.0.0.1:{rv.tcp_port}"
+        code, out, err = _run(capsys, "check", "--base", "ardurover", "--port", port, "--json")
+        assert code == 1, err
+        r = json.loads(out)
+        assert r["armable"] is False and r["motors_enabled"] is False and r["prearm_check"] is False
+        assert "AHRS: waiting for home" in r["arm_blockers"]
+        assert r["ekf"].startswith("attitude, velocity; no horizontal position")
+        assert err.splitlines()[-1].startswith("omniservo base check: vehicle not armable in GUIDED now: ")
+        assert {"link", "vehicle found", "telemetry", "pre-arm wait"} <= set(_phases(err))
+        code, out, err = _run(capsys, "check", "--base", "ardurover", "--port", port, "--wait",
+                              "--arm-timeout", "20")
+        assert code == 0, err
+        assert "armable      yes" in out and "EKF          attitude, velocity, position (absolute)" in out
+        assert "/20 s)" in err  # waited in the pre-arm phase, within --arm-timeout
+        assert rv.arm_events == []  # checked twice, never armed
+        assert rv.mode == 0  # and left in the mode it was found in (MANUAL)
+        assert [who for *_, who in rv.mode_changes] == ["gcs"] * 4  # GUIDED, back, GUIDED, back
+
+
+@pytest.mark.slow
+def test_mavlink_drive_from_power_on_waits_to_arm_with_progress_and_arm_timeout(capsys):
+    with _booting_rover(initialising_s=0.5, manual_arm_s=0.8, prearm_s=2.0, prearm_report_s=30.0) as rv:
+        port = f"tcp:127.0.0.1:{rv.tcp_port}"
+        code, out, err = _run(capsys, "drive", "--base", "ardurover", "--port", port, "--u1", "0.3", "--u2",
+                              "0", "--seconds", "1.0", "--arm-timeout", "30", "--json")
+        assert code == 0, err
+        r = json.loads(out)
+        assert r["pose_after"][0] - r["pose_before"][0] > 0.05
+        assert [m for _, m in rv.arm_events] == [15]  # armed once, in GUIDED
+        phases = _phases(err)
+        assert phases[0] == "link" and phases[-1] == "armed" and "pre-arm wait" in phases
+        assert "(0/30 s)" in err  # the pre-arm wait's own budget, from --arm-timeout
+
+
+@pytest.mark.slow
+def test_mavlink_drive_arm_timeout_names_the_reason(capsys):
+    with _booting_rover(initialising_s=0.2, manual_arm_s=0.3, prearm_s=300.0, prearm_report_s=30.0) as rv:
+        port = f"tcp:127.0.0.1:{rv.tcp_port}"
+        code, out, err = _run(capsys, "drive", "--base", "ardurover", "--port", port, "--u1", "0.3",
+                              "--u2", "0", "--seconds", "1", "--arm-timeout", "2.5")
+        assert code == 1 and out == ""
+        last = err.splitlines()[-1]
+        assert last.startswith("omniservo base drive: error: ") and "within 2.5 s of pre-arm wait" in last
+        assert re.search(r"vehicle says: .*AHRS: (waiting for home|not using configured AHRS type)", last)
+        assert "EKF: attitude, velocity; no horizontal position" in last and "--arm-timeout" in last
+        assert rv.arm_events == [] and not rv.armed
+
+
+@pytest.mark.slow
+def test_mavlink_drive_stops_when_the_pilot_takes_the_vehicle(capsys):
+    with _booting_rover(initialising_s=0.0, manual_arm_s=0.0, prearm_s=0.2, prearm_report_s=30.0) as rv:
+
+        def pilot() -> None:
+            deadline = time.monotonic() + 20
+            while time.monotonic() < deadline and not (rv.armed and len(rv.setpoints) > 10):
+                time.sleep(0.02)
+            rv.pilot_set_mode("MANUAL")
+
+        th = threading.Thread(target=pilot, daemon=True)
+        th.start()
+        port = f"tcp:127.0.0.1:{rv.tcp_port}"
+        code, out, err = _run(capsys, "drive", "--base", "ardurover", "--port", port, "--u1", "0.3",
+                              "--u2", "0", "--seconds", "20")
+        th.join(5)
+        assert code == 1, err
+        last = err.splitlines()[-1]
+        assert "stopped commanding after" in last and "left GUIDED while armed: now MANUAL" in last
+        assert rv.armed and rv.mode == 0  # left to the pilot, armed: not disarmed behind the pilot's back
+
+
+def test_arm_timeout_is_checked_and_said_to_be_mavlink_only(capsys):
+    code, out, err = _run(capsys, "drive", "--base", "ardurover", "--port", "udpin:127.0.0.1:1", "--u1", "0",
+                          "--u2", "0", "--seconds", "1", "--arm-timeout", "-1")
+    assert code == 1 and "--arm-timeout must be in (0, 3600] s" in err
+    with MiniArcos("pty") as srv:
+        code, out, err = _run(capsys, "check", "--base", "pioneer3dx", "--port", srv.url,
+                              "--arm-timeout", "5")
+    assert code == 0 and "--arm-timeout applies to MAVLink bases only" in err

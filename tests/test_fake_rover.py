@@ -5,15 +5,17 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import socket
 import struct
 import threading
 import time
+from pathlib import Path
 
 import pytest
 import serial
 
-from sim_hw.fake_rover import FakeRover
+from sim_hw.fake_rover import SITL_BOOT, FakeRover, RoverBoot
 from sim_hw.world import DiffDriveWorld, WorldConfig
 
 # --------------------------------------------------------------------------- the test's own MAVLink 2
@@ -30,6 +32,8 @@ MSGS = {
     84: (143, "<IfffffffffffHBBB"),  # SET_POSITION_TARGET_LOCAL_NED
     253: (83, "<B50sHB"),  # STATUSTEXT severity text id chunk_seq
     1: (124, "<IIIHHhHHHHHHbIII"),  # SYS_STATUS
+    24: (24, "<QiiiHHHHBB"),  # GPS_RAW_INT time_usec lat lon alt eph epv vel cog fix_type satellites
+    193: (71, "<fffffH"),  # EKF_STATUS_REPORT variances (velocity, pos_h, pos_v, compass, terrain) flags
     147: (154, "<iihHhBBBbiBHBI"),  # BATTERY_STATUS (first 10 voltages folded in below)
 }
 
@@ -463,3 +467,126 @@ def test_a_client_that_stops_reading_neither_blocks_nor_deafens_the_fake():
         c.close()
     assert not t.is_alive(), "stop() blocked"
     assert not r.running
+
+
+# --------------------------------------------------------------------------- the boot, from power-on
+
+INITIALISING, RUN_PREARM_CHECKS = 16, 401
+PREARM_BIT, TEMPORARILY_REJECTED = 0x10000000, 1
+
+
+def _sys_status(c: Conn, timeout: float = 3.0) -> tuple:
+    return c.wait(1, timeout=timeout)
+
+
+def test_the_boot_initialising_then_manual_resetting_a_guided_asked_for_during_it():
+    boot = RoverBoot(initialising_s=1.5, manual_arm_s=2.0, prearm_s=3.5, prearm_report_s=30.0)
+    with FakeRover(DiffDriveWorld(WorldConfig(**FAST)), udp_port=0, boot=boot, log=lambda m: None) as r:
+        c = Conn("udp", r.udp_port)
+        c.heartbeat()
+        assert c.wait(0)[0] == INITIALISING
+        c.command(ARM, 1)
+        assert c.ack(ARM) == FAILED and "Arm: System not initialised" in c.texts()
+        c.command(DO_SET_MODE, 1, GUIDED)  # accepted during the boot, and shown at once
+        assert c.ack(DO_SET_MODE) == ACCEPTED
+        c.read(0.1)
+        assert r._now() < boot.initialising_s, "the machine is too slow for this boot"
+        assert [m for m in c.got if m[0] == 0][-1][3][0] == GUIDED  # a heartbeat on the change
+        # the end of the boot: "Flight mode change failed", then INITIAL_MODE (MANUAL)
+        c.wait(0, lambda f: f[0] == MANUAL, timeout=3.0)
+        texts = c.texts()
+        assert texts.index("Flight mode change failed") < texts.index("ArduPilot Ready")
+        c.command(ARM, 1)  # the IMUs still settle: no arming in any mode
+        assert c.ack(ARM) == FAILED and "Arm: Accels inconsistent" in c.texts()
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and r._now() < boot.manual_arm_s:
+            c.read(0.05)
+        # MANUAL arms before GUIDED can: GUIDED needs a position
+        c.command(DO_SET_MODE, 1, GUIDED)
+        assert c.ack(DO_SET_MODE) == ACCEPTED
+        n = len(c.texts())
+        c.command(ARM, 1)
+        assert c.ack(ARM) == FAILED
+        assert [t for t in c.texts()[n:] if t.startswith("Arm: AHRS")]
+        c.command(DO_SET_MODE, 1, MANUAL)
+        assert c.ack(DO_SET_MODE) == ACCEPTED
+        c.command(ARM, 1)
+        assert c.ack(ARM) == ACCEPTED and r.arm_events[-1][1] == MANUAL
+        assert r.arm_events[-1][0] < boot.prearm_s
+        c.close()
+
+
+def test_prearm_state_in_sys_status_ekf_report_gps_and_run_prearm_checks():
+    boot = RoverBoot(initialising_s=0.5, manual_arm_s=0.6, prearm_s=3.0, prearm_report_s=0.5)
+    with FakeRover(DiffDriveWorld(WorldConfig(**FAST)), udp_port=0, boot=boot, log=lambda m: None) as r:
+        c = Conn("udp", r.udp_port)
+        c.heartbeat()
+        for msg_id in (1, 24, 193):  # SYS_STATUS, GPS_RAW_INT, EKF_STATUS_REPORT at 10 Hz
+            c.command(SET_INTERVAL, msg_id, 100_000)
+            assert c.ack(SET_INTERVAL) == ACCEPTED
+        assert c.wait(193)[5] == 1024  # EKF_STATUS_REPORT: uninitialised while INITIALISING
+        c.wait(0, lambda f: f[0] == MANUAL, timeout=3.0)
+        c.command(DO_SET_MODE, 1, GUIDED)
+        assert c.ack(DO_SET_MODE) == ACCEPTED
+        c.read(0.15)
+        status = _sys_status(c)  # present, enabled, health
+        assert r._now() < boot.prearm_s, "the machine is too slow for this boot"
+        assert status[0] & PREARM_BIT and status[1] & PREARM_BIT and not status[2] & PREARM_BIT
+        ekf = c.wait(193)[5]
+        assert ekf & 1 and ekf & 128 and not ekf & (8 | 16)  # attitude, constant-position, no position
+        assert c.wait(24)[8] <= 1  # GPS_RAW_INT: no fix yet
+        n = len(c.texts())
+        c.command(RUN_PREARM_CHECKS)
+        assert c.ack(RUN_PREARM_CHECKS) == ACCEPTED
+        assert any(t.startswith("PreArm: AHRS") for t in c.texts()[n:])
+        c.read(0.6)  # and unasked every prearm_report_s while they fail
+        assert sum(t.startswith("PreArm: ") for t in c.texts()) >= 2
+        c.wait(0, lambda f: f[4] == 3, timeout=3.0)  # STANDBY: the EKF has a position
+        assert _sys_status(c)[2] & PREARM_BIT
+        assert c.wait(193)[5] & 16 and c.wait(24)[8] == 3  # position (absolute), 3D fix
+        assert {"EKF3 IMU0 is using GPS", "AHRS: EKF3 active"} <= set(c.texts())
+        c.command(ARM, 1)
+        assert c.ack(ARM) == ACCEPTED and r.arm_events == [(pytest.approx(r.arm_events[0][0]), GUIDED)]
+        c.command(RUN_PREARM_CHECKS)
+        assert c.ack(RUN_PREARM_CHECKS) == TEMPORARILY_REJECTED  # armed
+        t = r.pilot_set_mode("MANUAL")  # the pilot's switch: a heartbeat at once, still armed
+        hb = c.wait(0, lambda f: f[0] == MANUAL, timeout=0.5)
+        assert hb[3] & 0x80 and r.mode_changes[-1] == (t, GUIDED, MANUAL, "pilot")
+        c.close()
+
+
+def test_the_first_model_without_a_boot_and_the_boot_s_checks():
+    r = FakeRover(DiffDriveWorld(WorldConfig(**FAST)), udp_port=0, ready_delay=0.7, log=lambda m: None)
+    try:
+        assert r.mode == MANUAL and r.boot.initialising_s == 0 and r.boot.manual_arm_s == 0.7
+    finally:
+        r.stop()
+    assert RoverBoot.from_value("sitl") == SITL_BOOT and SITL_BOOT.prearm_s == 41.0
+    assert RoverBoot.from_value({"prearm_s": 5}).prearm_s == 5
+    for bad, what in (({"prearm": 3}, "unknown field(s) prearm"), ({"prearm_s": -1}, "prearm_s"),
+                      ({"manual_arm_s": 9}, "initialising_s <= manual_arm_s <= prearm_s"),
+                      ({"prearm_s": "soon"}, "prearm_s"), ({"prearm_report_s": 0}, "prearm_report_s"),
+                      ("fast", "'sitl'"), ([1], "mapping")):
+        with pytest.raises(ValueError, match=re.escape(what)) as e:
+            RoverBoot.from_value(bad, "s.yaml: field 'rover_boot'")
+        assert str(e.value).startswith("s.yaml: field 'rover_boot'")
+    assert [SITL_BOOT.phase(t) for t in (0.5, 10, 30, 45)] == ["initialising", "settling", "no position",
+                                                                 "ready"]
+
+
+def test_a_scenario_sets_the_rover_boot(tmp_path):
+    import yaml
+
+    from sim_hw.scenario import ScenarioError, load_scenario
+
+    root = Path(__file__).resolve().parent.parent
+    d = yaml.safe_load((root / "config/scenarios/close_start.yaml").read_text())
+    assert load_scenario(root / "config/scenarios/close_start.yaml").rover_boot is None  # SIL stays fast
+    p = tmp_path / "boot.yaml"
+    p.write_text(yaml.safe_dump({**d, "camera": str(root / "config/cameras" / (d["camera"] + ".yaml")),
+                                 "rover_boot": {"initialising_s": 1, "manual_arm_s": 2, "prearm_s": 40}}))
+    assert load_scenario(p).rover_boot == RoverBoot(1, 2, 40)
+    p.write_text(yaml.safe_dump({**d, "camera": str(root / "config/cameras" / (d["camera"] + ".yaml")),
+                                 "rover_boot": {"prearm_s": -2}}))
+    with pytest.raises(ScenarioError, match=re.escape(f"{p}: field 'rover_boot': prearm_s")):
+        load_scenario(p)

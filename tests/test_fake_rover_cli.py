@@ -1,4 +1,5 @@
-"""``omniservo sim base mavlink`` as a real process: UDP out to a listening ground station, and TCP."""
+"""``omniservo sim base mavlink`` as a real process: UDP out to a listening ground station, TCP, the boot
+options."""
 
 from __future__ import annotations
 
@@ -81,3 +82,43 @@ def test_sim_base_mavlink_tcp():
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=10)
     assert proc.returncode == 0, out
+
+
+def test_sim_base_mavlink_boot_options():
+    port = _free_port(socket.SOCK_STREAM)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "omniservo", "sim", "base", "mavlink", "--tcp", str(port), "--boot", "sitl",
+         "--initialising", "3", "--manual-arm", "3.5", "--ready-delay", "30", "--prearm-report", "0.5",
+         "--status-period", "0.5", "--quiet"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        end = time.monotonic() + 10
+        c = None
+        while c is None and time.monotonic() < end:
+            try:
+                c = Conn("tcp", port)
+            except ConnectionRefusedError:
+                time.sleep(0.05)
+        assert c is not None
+        assert c.wait(0, timeout=3)[0] == 16  # INITIALISING (--initialising), not MANUAL yet
+        c.wait(0, lambda f: f[0] == 0, timeout=8)  # then MANUAL
+        c.read(1.0)
+        texts = c.texts()
+        assert "ArduPilot Ready" in texts
+        assert "PreArm: Accels inconsistent" in texts  # unasked, every --prearm-report s while settling
+        assert "PreArm: AHRS: waiting for home" not in texts  # MANUAL needs no position...
+        c.command(ARM, 1)
+        assert c.ack(ARM) == 0  # ...and arms after --manual-arm, long before --ready-delay (30 s)
+        c.close()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=10)
+    assert proc.returncode == 0, out
+    assert "(initialising)" in out  # the status line says where the boot is
+
+
+def test_sim_base_mavlink_rejects_a_boot_out_of_order():
+    p = subprocess.run([sys.executable, "-m", "sim_hw.cli", "mavlink", "--tcp", "0", "--boot", "fast",
+                        "--manual-arm", "9", "--duration", "1"], capture_output=True, text=True, timeout=30)
+    assert p.returncode != 0
+    assert "initialising_s <= manual_arm_s <= prearm_s" in p.stderr

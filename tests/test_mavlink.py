@@ -30,12 +30,29 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from robot_driver.base import BaseDisconnected, BaseError
+from robot_driver.clock import Clock
 from robot_driver.mavlink import (
+    EKF_ATTITUDE,
+    EKF_CONST_POS_MODE,
+    EKF_POS_HORIZ_ABS,
+    EKF_POS_HORIZ_REL,
+    EKF_PRED_POS_HORIZ_ABS,
+    EKF_PRED_POS_HORIZ_REL,
+    EKF_UNINITIALIZED,
+    EKF_VELOCITY_HORIZ,
+    ArmView,
+    ConnectProgress,
     MavlinkBase,
     NedOrigin,
+    arm_reason,
+    arming_action,
+    ekf_has_position,
+    ekf_summary,
+    gps_summary,
     load_signing_key,
     ned_to_odometry,
     parse_signing_key,
+    recent_reasons,
     setpoint_fields,
 )
 
@@ -319,6 +336,10 @@ class Rover:
     streams: dict = field(default_factory=dict)  # msgid → period s
     silent: bool = False
     pause_telemetry: bool = False
+    after_refusal: str = ""  # a text sent after each arming refusal (a vehicle's boot chatter)
+    reset_to_manual_at: float | None = None  # s after start: the end of a boot that resets the mode
+    guided_arm_after: float = 0.0  # s after start before ARM in GUIDED is accepted (MANUAL: any time)
+    arms: list = field(default_factory=list)  # (s after start, mode) of every arming
 
     def __post_init__(self) -> None:
         self.parser = Parser()
@@ -405,11 +426,16 @@ class Rover:
                     self.ack(176, 0)
             elif cmd == 400:
                 if p[0] == 1.0:
-                    if self.refuse_arm > 0:
-                        self.refuse_arm -= 1
-                        self.ack(400, 4)
+                    early = self.mode == GUIDED and now - self.t0 < self.guided_arm_after
+                    if self.refuse_arm > 0 or early:
+                        self.refuse_arm = max(0, self.refuse_arm - 1)
                         self.text("PreArm: EKF3 waiting for GPS")
+                        self.ack(400, 4)
+                        if self.after_refusal:
+                            self.text(self.after_refusal, 6)
                     else:
+                        if not self.armed:
+                            self.arms.append((now - self.t0, self.mode))
                         self.armed = True
                         self.ack(400, 0)
                 else:
@@ -439,6 +465,10 @@ class Rover:
                         self.handle(f)
                 now = time.monotonic()
                 dt, last = now - last, now
+                if self.reset_to_manual_at is not None and now - self.t0 >= self.reset_to_manual_at:
+                    self.reset_to_manual_at = None
+                    self.mode = MANUAL  # the boot ends in INITIAL_MODE, whatever was asked before
+                    self.text("Flight mode change failed", 4)
                 if now - self.last_setpoint > 3.0 or self.mode != GUIDED or not self.armed:
                     self.v = self.yaw_rate = 0.0
                 self.yaw = math.remainder(self.yaw + self.yaw_rate * dt, 2 * math.pi)
@@ -1074,3 +1104,194 @@ def test_ardurover_config(tmp_path, monkeypatch) -> None:
     cfg.write_text("protocol: mavlink\nurl: udpin:0.0.0.0:1\nlimits: {max_v: 1}\n")
     with pytest.raises(BaseError, match=str(cfg) + ".*max_w"):
         MavlinkBase.from_config(cfg)
+
+
+# ---------------------------------------------------------------------------------------------------
+# A vehicle from power-on: the pre-arm wait, the mode it resets to, the reasons it gives
+
+MODES = st.one_of(st.none(), st.sampled_from([0, 1, 3, 4, 5, 10, 11, 15, 16]))
+TIMES = st.one_of(st.just(-math.inf), st.floats(0.0, 100.0))
+
+
+@st.composite
+def arm_views(draw) -> ArmView:
+    return ArmView(
+        now=draw(st.floats(0.0, 100.0)),
+        mode=draw(MODES),
+        armed=draw(st.booleans()),
+        last_mode_request=draw(TIMES),
+        last_arm_request=draw(TIMES),
+        arm_answer=draw(st.one_of(st.none(), st.sampled_from([0, 1, 2, 3, 4]))),
+        arm_answer_time=draw(TIMES),
+        last_disarm_request=draw(TIMES),
+        we_sent_arm=draw(st.booleans()),
+        armable=draw(st.booleans()),
+        mode_retry_period=draw(st.floats(0.05, 5.0)),
+        arm_retry_period=draw(st.floats(0.05, 5.0)),
+        ack_timeout=draw(st.floats(0.05, 5.0)),
+    )
+
+
+@given(v=arm_views())
+def test_arming_action_arms_only_a_disarmed_vehicle_in_guided_and_never_more_often_than_asked(v) -> None:
+    a = arming_action(v)
+    assert a in ("done", "set_mode", "arm", "disarm", "foreign", "wait")
+    assert (a == "done") == (v.armed and v.mode == 15)
+    if a == "arm":
+        assert v.mode == 15 and not v.armed
+        assert v.now - v.last_arm_request >= min(v.arm_retry_period, 0.25)
+        if not v.armable:
+            assert v.now - v.last_arm_request >= v.arm_retry_period
+        if v.last_arm_request > -math.inf and v.arm_answer is None:
+            assert v.now - v.last_arm_request >= v.ack_timeout  # not while the answer is on its way
+    if a == "set_mode":
+        assert v.mode != 15 and not v.armed and v.now - v.last_mode_request >= v.mode_retry_period
+    if a == "disarm":  # ours, armed in the wrong mode
+        assert v.armed and v.mode != 15 and v.we_sent_arm
+    if a == "foreign":  # armed in another mode by someone else: never touched
+        assert v.armed and v.mode != 15 and not v.we_sent_arm
+
+
+def test_arming_action_in_the_order_of_a_boot() -> None:
+    from dataclasses import replace
+
+    v = ArmView(now=0.0, mode=16, armed=False, last_mode_request=-math.inf, last_arm_request=-math.inf,
+                arm_answer=None, arm_answer_time=-math.inf, last_disarm_request=-math.inf, we_sent_arm=False,
+                armable=False, mode_retry_period=1.0, arm_retry_period=2.0, ack_timeout=1.0)
+    assert arming_action(v) == "set_mode"  # INITIALISING: ask for GUIDED
+    assert arming_action(replace(v, now=0.5, last_mode_request=0.0)) == "wait"
+    g = replace(v, now=0.6, mode=15, last_mode_request=0.0)
+    assert arming_action(g) == "arm"
+    # the boot ends in MANUAL 0.7 s later: GUIDED again, once a second, and no ARM meanwhile
+    m = replace(g, now=1.3, mode=0, last_arm_request=0.6, arm_answer=4, arm_answer_time=0.61,
+                we_sent_arm=True)
+    assert arming_action(m) == "set_mode"
+    assert arming_action(replace(m, now=1.35, last_mode_request=1.3)) == "wait"
+    # GUIDED, refused 0.9 s ago: the retry period runs; reported armable: ARM at once
+    r = replace(m, now=1.5, mode=15, last_mode_request=1.3)
+    assert arming_action(r) == "wait"
+    assert arming_action(replace(r, armable=True)) == "arm"
+    # accepted: wait for the heartbeat; armed in MANUAL after our ARM: disarm it
+    ok = replace(r, now=3.0, last_arm_request=2.7, arm_answer=0, arm_answer_time=2.75)
+    assert arming_action(ok) == "wait"
+    assert arming_action(replace(ok, armed=True, mode=0)) == "disarm"
+    assert arming_action(replace(ok, armed=True)) == "done"
+
+
+def test_arm_reasons_texts_and_states_in_words() -> None:
+    assert arm_reason("Arm: AHRS: waiting for home") == "AHRS: waiting for home"
+    assert arm_reason("PreArm: AHRS: waiting for home") == "AHRS: waiting for home"
+    assert arm_reason("GPS 1: detected u-blox") is None and arm_reason("Arm: ") is None
+    ev = [(0.0, "Accels inconsistent"), (10.0, "AHRS: waiting for home"), (12.0, "Gyros inconsistent"),
+          (14.0, "AHRS: waiting for home"), (14.1, "AHRS: not using configured AHRS type")]
+    # the last burst, distinct, newest first; what was last heard 14 s before the newest is gone
+    assert recent_reasons(ev, now=15.0) == ["AHRS: not using configured AHRS type", "AHRS: waiting for home",
+                                            "Gyros inconsistent"]
+    assert recent_reasons(ev, now=40.0)[0] == "AHRS: not using configured AHRS type (26 s ago)"
+    assert recent_reasons(ev, now=15.0, limit=1) == ["AHRS: not using configured AHRS type"]
+    assert recent_reasons([], now=1.0) == []
+    booting = EKF_ATTITUDE | EKF_VELOCITY_HORIZ | EKF_CONST_POS_MODE
+    assert ekf_summary(booting) == "attitude, velocity; no horizontal position (constant-position mode)"
+    assert ekf_summary(EKF_UNINITIALIZED) == "not initialised" and ekf_summary(None) == "not reported"
+    assert ekf_summary(EKF_ATTITUDE | EKF_VELOCITY_HORIZ | EKF_POS_HORIZ_ABS) == (
+        "attitude, velocity, position (absolute)")
+    # Rover's own rule: disarmed a predicted position will do; armed it needs one, out of constant-position
+    assert not ekf_has_position(booting) and ekf_has_position(EKF_ATTITUDE | EKF_PRED_POS_HORIZ_REL)
+    assert not ekf_has_position(EKF_ATTITUDE | EKF_PRED_POS_HORIZ_ABS, armed=True)
+    assert ekf_has_position(EKF_ATTITUDE | EKF_POS_HORIZ_REL, armed=True)
+    assert not ekf_has_position(EKF_ATTITUDE | EKF_POS_HORIZ_REL | EKF_CONST_POS_MODE, armed=True)
+    assert gps_summary(3, 10) == "3D fix, 10 satellites" and gps_summary(1, 0) == "no fix, 0 satellites"
+    assert gps_summary(0, 0) == "no GPS" and gps_summary(None, None) == "not reported"
+    line = ConnectProgress("pre-arm wait", 12.34, 12.0, 90.0, "GUIDED, disarmed").line()
+    assert line == "[ 12.3 s] pre-arm wait (12/90 s): GUIDED, disarmed"
+
+
+def test_the_timeout_names_the_refusal_reason_not_the_last_text(udp_rover) -> None:
+    """The first failure of a real Rover from power-on: every refusal was followed by boot chatter,
+    and the error named the chatter ('GPS 1: detected u-blox'), not why it refused."""
+    rover, base = udp_rover(refuse_arm=10**6, after_refusal="GPS 1: detected u-blox")
+    with pytest.raises(BaseError) as e:
+        base.connect(timeout=3.0, arm_timeout=1.0)
+    msg = str(e.value)
+    assert base.recent_statustext[-1] == "GPS 1: detected u-blox"  # the last text is the chatter...
+    assert "vehicle says: EKF3 waiting for GPS" in msg  # ...the error names the reason
+    assert "within 1 s of pre-arm wait" in msg and "--arm-timeout" in msg
+    assert "EKF: not reported" in msg and "GPS: not reported" in msg  # this vehicle sends neither
+    assert not rover.armed
+
+
+def test_a_mode_reset_after_guided_is_asked_again_and_it_arms_only_in_guided(udp_rover) -> None:
+    """The second failure: GUIDED accepted during the boot, then the boot's end put the vehicle in
+    MANUAL, where it arms earlier than in GUIDED; the driver armed it in MANUAL. Now it asks for GUIDED
+    again and arms only there."""
+    rover, base = udp_rover(mode=16, reset_to_manual_at=0.6, guided_arm_after=1.5)
+    base.mode_retry_period = 0.2
+    phases: list[str] = []
+    base.connect(timeout=3.0, arm_timeout=8.0, on_progress=lambda p: phases.append(p.phase))
+    try:
+        assert rover.arms and all(mode == GUIDED for _, mode in rover.arms)  # never armed in MANUAL
+        assert rover.arms[0][0] >= 1.5
+        assert base.status.ready and base.mode == "GUIDED"
+        guided = [c for c in rover.commands(176) if int(c[1]) == GUIDED]
+        assert len(guided) >= 2  # asked again after the reset
+        assert phases[:3] == ["link", "vehicle found", "telemetry"] and phases[-1] == "armed"
+        i = phases.index("pre-arm wait")
+        assert "mode GUIDED" in phases[i:]  # the reset sent it back to the mode phase
+    finally:
+        base.close()
+
+
+def test_left_guided_while_armed_no_setpoint_follows_and_close_leaves_it_to_the_pilot(udp_rover) -> None:
+    rover, base = udp_rover()
+    base.connect(timeout=5.0)
+    drive(base, 0.4, 0.0, 0.3)
+    with rover.lock:
+        rover.mode = MANUAL  # the pilot's switch, the vehicle still armed
+    end = time.monotonic() + 3.0
+    while base.status.ready and time.monotonic() < end:
+        base.send_velocity(0.4, 0.0)
+        base.poll(base.keepalive_period)
+    seen = time.monotonic()
+    fault = [f for f in base.status.faults if "left GUIDED" in f]
+    assert fault and "while armed: now MANUAL" in fault[0] and "setpoints stopped" in fault[0]
+    drive(base, 0.4, 0.0, 0.5)
+    assert rover.received("SET_POSITION_TARGET_LOCAL_NED", since=seen) == []
+    assert rover.commands(176, since=seen) == []  # and GUIDED is not asked for again
+    t = time.monotonic()
+    base.close()
+    assert rover.armed and rover.commands(400, since=t) == []  # not disarmed behind the pilot's back
+
+
+class OffsetClock(Clock):
+    """The wall clock 1000 s later (monotonic) and a day later (stamps): what the base reads must move."""
+
+    def monotonic(self) -> float:
+        return super().monotonic() + 1000.0
+
+    def time_ns(self) -> int:
+        return super().time_ns() + 86_400 * 10**9
+
+
+def test_the_base_reads_time_through_its_clock(udp_rover) -> None:
+    rover, _ = udp_rover()
+    base = fast_base(f"udpout:127.0.0.1:{rover.end.port}", clock=OffsetClock())
+    base.connect(timeout=5.0)
+    try:
+        drive(base, 0.1, 0.0, 0.3)
+        day = 86_400 * 10**9
+        assert base.status.stamp_ns > time.time_ns() + day - 60 * 10**9
+        assert base.odometry is not None and base.odometry.stamp_ns > time.time_ns() + day - 60 * 10**9
+    finally:
+        base.close()
+
+
+@pytest.mark.parametrize("path", ["robot_driver/mavlink.py", "sim_hw/fake_rover.py"])
+def test_no_direct_reads_of_the_time_module(path) -> None:
+    """The clock rule on the source: no time.monotonic / time.time / time.sleep / time.time_ns."""
+    import ast
+    from pathlib import Path
+
+    tree = ast.parse((Path(__file__).resolve().parent.parent / path).read_text())
+    bad = [n.lineno for n in ast.walk(tree) if isinstance(n, ast.Attribute) and isinstance(n.value, ast.Name)
+           and n.value.id == "time" and n.attr in ("monotonic", "time", "sleep", "time_ns", "perf_counter")]
+    assert not bad, f"{path}: direct time reads at lines {bad}"
