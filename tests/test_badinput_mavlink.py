@@ -11,6 +11,7 @@ setpoint); its status stays ready in GUIDED and its odometry stays where the rov
 from __future__ import annotations
 
 import math
+import threading
 import time
 
 import pytest
@@ -21,7 +22,7 @@ from test_badinput_arcos import Relay
 
 from robot_driver.base import BaseDisconnected
 from robot_driver.mavlink import MavlinkBase
-from sim_hw.fake_rover import FakeRover
+from sim_hw.fake_rover import FakeRover, RoverBoot
 from sim_hw.world import DiffDriveWorld, WorldConfig
 
 
@@ -48,6 +49,10 @@ def forged(sysid: int, compid: int, kind: str) -> bytes:
         msg = m.heartbeat_encode(10, 3, 0x81, 4, 4, 3)
     elif kind == "disarmed":
         msg = m.heartbeat_encode(10, 3, 0x01, 15, 4, 3)
+    elif kind == "armed_guided":  # "I am armed in GUIDED": would end a pre-arm wait that believed it
+        msg = m.heartbeat_encode(10, 3, 0x89, 15, 4, 3)
+    elif kind == "prearm_ok":  # SYS_STATUS with every health bit set, the pre-arm check's included
+        msg = m.sys_status_encode(0x1FFFFFFF, 0x1FFFFFFF, 0x1FFFFFFF, 0, 12000, -1, 90, 0, 0, 0, 0, 0, 0)
     elif kind == "position":
         msg = m.local_position_ned_encode(1, 1e6, -1e6, 0.0, 50.0, 50.0, 0.0)
     elif kind == "attitude":
@@ -178,3 +183,36 @@ def test_non_finite_telemetry_from_the_vehicle_is_not_odometry(rig):
         o = rig.base.odometry
         assert all(math.isfinite(v) for v in (o.x, o.y, o.theta, o.v, o.w))
     assert rig.base.rx_errors >= errors + 6
+
+
+@pytest.mark.slow
+def test_forged_frames_during_the_prearm_wait_neither_end_it_nor_make_it_arm_early():
+    """While a vehicle just switched on refuses to arm, frames claiming "armed in GUIDED", "pre-arm
+    checks pass" or "ARM accepted" from other systems and components, or from the vehicle's own ids
+    with a bad CRC, change nothing: connect returns when the vehicle itself armed, in GUIDED."""
+    world = DiffDriveWorld(WorldConfig(slip_std=0.0, encoder_noise_std=0.0))
+    boot = RoverBoot(initialising_s=0.4, manual_arm_s=0.5, prearm_s=2.5, prearm_report_s=30.0)
+    fake = FakeRover(world, tcp_port=0, boot=boot, log=lambda m: None).start()
+    relay = Relay(fake.tcp_port)
+    stop = threading.Event()
+    lies = b"".join(forged(1, 50, k) + forged(7, 1, k) + bad_crc(forged(1, 1, k))
+                    for k in ("armed_guided", "prearm_ok", "ack"))
+
+    def forge() -> None:
+        while not stop.wait(0.05):
+            relay.inject(lies)
+
+    th = threading.Thread(target=forge, daemon=True)
+    th.start()
+    base = MavlinkBase(relay.path, arm_retry_period=0.2, ack_timeout=0.5)
+    try:
+        base.connect(timeout=5.0, arm_timeout=20.0)
+        assert fake.armed and fake.mode == 15 and base.status.ready
+        assert [mode for _, mode in fake.arm_events] == [15] and fake.arm_events[0][0] >= boot.prearm_s
+        assert base.rx_errors > 0 and len(base._others) >= 2  # the lies were read, and not believed
+    finally:
+        stop.set()
+        th.join(2.0)
+        base.close()
+        relay.close()
+        fake.stop()

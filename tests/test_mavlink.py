@@ -1091,6 +1091,7 @@ def test_ardurover_config(tmp_path, monkeypatch) -> None:
     assert (
         lim is not None and 0 < lim.max_v <= 5 and 0 < lim.max_w and 0 < lim.max_acc_v and 0 < lim.max_acc_w
     )
+    assert (base.arm_timeout, base.mode_retry_period) == (90.0, 1.0)  # from power-on a Rover needs ~40 s
     base = MavlinkBase.from_config(path, port="/dev/ttyUSB0", baud=57600)
     assert (base.url, base.baud) == ("/dev/ttyUSB0", 57600)
     (tmp_path / "k.key").write_bytes(KEY)
@@ -1101,6 +1102,12 @@ def test_ardurover_config(tmp_path, monkeypatch) -> None:
     cfg.write_text("protocol: arcos\n")
     with pytest.raises(BaseError, match="expected 'mavlink'"):
         MavlinkBase.from_config(cfg)
+    for field_, value in (("arm_timeout", "0"), ("mode_retry_period", ".inf"), ("arm_timeout", "soon")):
+        cfg.write_text(f"protocol: mavlink\nurl: udpin:0.0.0.0:1\n{field_}: {value}\n")
+        with pytest.raises(BaseError, match=f"{cfg}: field '{field_}' must be a finite number > 0"):
+            MavlinkBase.from_config(cfg)
+    cfg.write_text("protocol: mavlink\nurl: udpin:0.0.0.0:1\narm_timeout: 12.5\n")
+    assert MavlinkBase.from_config(cfg).arm_timeout == 12.5
     cfg.write_text("protocol: mavlink\nurl: udpin:0.0.0.0:1\nlimits: {max_v: 1}\n")
     with pytest.raises(BaseError, match=str(cfg) + ".*max_w"):
         MavlinkBase.from_config(cfg)
