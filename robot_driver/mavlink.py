@@ -1224,11 +1224,14 @@ class MavlinkBase(Base):
                 self._latched.append(f"vehicle disarmed{self._said_lately(now)}")
         self._armed = armed
 
-    def _said_lately(self, now: float, within: float = 3.0) -> str:
-        """``; vehicle said: '...'`` for its latest text of the last ``within`` s (the likely reason of a
-        change it made), else ""."""
-        if self._texts and now - self._texts[-1][0] <= within:
-            return f"; vehicle said: {self._texts[-1][1]!r}"
+    def _said_lately(self, now: float, within: float = 1.0) -> str:
+        """``; vehicle said: '...'`` for its latest text of the last ``within`` s that is not about
+        arming (a failsafe announces itself just before it switches the mode), else ""."""
+        for t, text in reversed(self._texts):
+            if now - t > within:
+                break
+            if arm_reason(text) is None and not text.startswith("Throttle "):
+                return f"; vehicle said: {text!r}"
         return ""
 
     def _update_odometry(self) -> bool:

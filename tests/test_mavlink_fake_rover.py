@@ -90,6 +90,8 @@ def test_fake_rover_gcs_failsafe_to_hold_is_reported() -> None:
             s = base.status
             assert rover.mode == 4 and "Failsafe: GCS" in rover.statustexts
             assert not s.ready and s.mode == "HOLD" and any("left GUIDED" in f for f in s.faults)
+            # the reason, as the vehicle gave it just before it switched
+            assert any("now HOLD" in f and "vehicle said: 'Failsafe: GCS'" in f for f in s.faults), s.faults
             assert rover.mode == 4  # and it stays there: the driver does not fight the failsafe
         finally:
             base.close()
