@@ -1219,7 +1219,7 @@ class MavlinkBase(Base):
                 )
                 log.warning("MAVLink %s: %s", self.url, text)
                 self._latched.append(text)
-            if self._armed and not armed and not any("disarmed" in f for f in self._latched):
+            if self._armed and not armed and not any(f.startswith("vehicle disarmed") for f in self._latched):
                 log.warning("MAVLink %s: vehicle disarmed", self.url)
                 self._latched.append(f"vehicle disarmed{self._said_lately(now)}")
         self._armed = armed

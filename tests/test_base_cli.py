@@ -306,5 +306,6 @@ def test_arm_timeout_is_checked_and_said_to_be_mavlink_only(capsys):
     assert code == 1 and "--arm-timeout must be in (0, 3600] s" in err
     with MiniArcos("pty") as srv:
         code, out, err = _run(capsys, "check", "--base", "pioneer3dx", "--port", srv.url,
-                              "--arm-timeout", "5")
+                              "--arm-timeout", "5", "--wait")
     assert code == 0 and "--arm-timeout applies to MAVLink bases only" in err
+    assert "--wait applies to MAVLink bases only" in err

@@ -241,6 +241,8 @@ def _check(args: argparse.Namespace) -> int:
         return _fail(args, str(e))
     if cfg.protocol == "mavlink":
         return _check_mavlink(args, cfg, base, arm_timeout)
+    if args.wait:
+        print("omniservo base check: warning: --wait applies to MAVLink bases only", file=sys.stderr)
     try:
         info = base.connect(timeout=args.timeout)
         _settle(base, 0.3)
