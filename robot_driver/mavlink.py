@@ -63,7 +63,7 @@ zero, disarms a vehicle still in GUIDED (one that left GUIDED is left to whoever
 the link.
 
 Time: read only through ``clock`` (:data:`robot_driver.clock.WALL` by default): stamps, timeouts,
-heartbeat periods, waits; the I/O is behind the ``_Link`` objects.
+heartbeat periods, waits; the I/O, and the waiting for it, is behind the ``_Link`` objects.
 
 Signing (optional): a 32-byte secret key from a file (32 raw bytes or 64 hex digits) or from an
 environment variable (64 hex digits). Every outgoing frame is signed, unsigned or badly signed
@@ -565,9 +565,8 @@ class _Link:
 
 
 class _SerialLink(_Link):
-    def __init__(self, url: str, baud: int, clock: Clock = WALL) -> None:
+    def __init__(self, url: str, baud: int) -> None:
         self.url = url
-        self._clock = clock
         try:
             self._port = serial.serial_for_url(
                 url, baudrate=baud, timeout=0, write_timeout=1.0, dsrdtr=False, rtscts=False, xonxoff=False
@@ -587,9 +586,17 @@ class _SerialLink(_Link):
                     return b""
                 # readable: read at least one byte, so a vanished device raises instead of spinning
                 return self._port.read(max(1, self._port.in_waiting))
-            if timeout > 0 and not self._port.in_waiting:
-                self._clock.sleep(min(timeout, 0.005))
             n = self._port.in_waiting
+            if not n and timeout > 0:  # no descriptor to select on (socket://, rfc2217://): wait in read
+                self._port.timeout = min(timeout, 0.005)
+                try:
+                    first = self._port.read(1)
+                finally:
+                    self._port.timeout = 0
+                if not first:
+                    return b""
+                n = self._port.in_waiting
+                return first + (self._port.read(n) if n else b"")
             return self._port.read(n) if n else b""
         except (serial.SerialException, OSError, ValueError) as e:
             raise BaseDisconnected(f"serial port {self.url}: read failed ({e})") from None
@@ -700,7 +707,7 @@ class _TcpLink(_Link):
         self._sock.close()
 
 
-def open_link(url: str, baud: int = 115200, timeout: float = 5.0, clock: Clock = WALL) -> _Link:
+def open_link(url: str, baud: int = 115200, timeout: float = 5.0) -> _Link:
     """Open a link by URL (see the module docstring); ``timeout`` (s) bounds a TCP connect."""
     scheme, sep, rest = url.partition(":")
     if sep and scheme in ("udpin", "udp"):
@@ -714,7 +721,7 @@ def open_link(url: str, baud: int = 115200, timeout: float = 5.0, clock: Clock =
             f"link URL {url!r}: scheme {scheme!r} is not supported "
             "(use udpin:, udpout:, tcp: or a serial port)"
         )
-    return _SerialLink(url, baud, clock)
+    return _SerialLink(url, baud)
 
 
 class _LinkFile:
@@ -920,7 +927,7 @@ class MavlinkBase(Base):
         self._latched: list[str] = []
         self._lost = False
         self._acks: collections.deque[tuple[int, int, float]] = collections.deque(maxlen=64)
-        self._texts: collections.deque[tuple[float, str]] = collections.deque(maxlen=32)
+        self._texts: collections.deque[tuple[float, str]] = collections.deque(maxlen=20)
         self._reasons: collections.deque[tuple[float, str]] = collections.deque(maxlen=64)
         self._origin: NedOrigin | None = None
         self._lpos: Any = None
@@ -1046,7 +1053,7 @@ class MavlinkBase(Base):
     # ---------------------------------------------------------------- link plumbing
 
     def _open(self, timeout: float) -> None:
-        self._link = open_link(self.url, self.baud, timeout, self._clock)
+        self._link = open_link(self.url, self.baud, timeout)
         mav = mavlink2.MAVLink(
             _LinkFile(self._link), srcSystem=self.gcs_system_id, srcComponent=self.gcs_component_id
         )
