@@ -479,6 +479,7 @@ def _sys_status(c: Conn, timeout: float = 3.0) -> tuple:
     return c.wait(1, timeout=timeout)
 
 
+@pytest.mark.slow
 def test_the_boot_initialising_then_manual_resetting_a_guided_asked_for_during_it():
     boot = RoverBoot(initialising_s=1.5, manual_arm_s=2.0, prearm_s=3.5, prearm_report_s=30.0)
     with FakeRover(DiffDriveWorld(WorldConfig(**FAST)), udp_port=0, boot=boot, log=lambda m: None) as r:
@@ -516,6 +517,7 @@ def test_the_boot_initialising_then_manual_resetting_a_guided_asked_for_during_i
         c.close()
 
 
+@pytest.mark.slow
 def test_prearm_state_in_sys_status_ekf_report_gps_and_run_prearm_checks():
     boot = RoverBoot(initialising_s=0.5, manual_arm_s=0.6, prearm_s=3.0, prearm_report_s=0.5)
     with FakeRover(DiffDriveWorld(WorldConfig(**FAST)), udp_port=0, boot=boot, log=lambda m: None) as r:

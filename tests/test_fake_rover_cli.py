@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 
+import pytest
 from test_fake_rover import ARM, FAILED, Conn, Mav
 
 
@@ -84,6 +85,7 @@ def test_sim_base_mavlink_tcp():
     assert proc.returncode == 0, out
 
 
+@pytest.mark.slow
 def test_sim_base_mavlink_boot_options():
     port = _free_port(socket.SOCK_STREAM)
     proc = subprocess.Popen(
