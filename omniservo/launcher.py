@@ -304,13 +304,28 @@ class Launcher:
                                f"{', '.join(nodes)} missing)", host=host)
         return self.failure
 
+    def _connecting(self, st: ProcState, now: float) -> bool:
+        """A process not running yet that heartbeats ``connecting``: it waits for its hardware (a
+        vehicle that has just been switched on may take its arming timeout, 90 s). The startup timeout
+        does not apply to it; its own connect timeout bounds the wait, and its heartbeat must go on."""
+        seen = st.last_heartbeat
+        return (not st.running and st.heartbeat is not None and st.heartbeat.state == "connecting"
+                and seen is not None and now - seen <= self.heartbeat_timeout)
+
     def wait_running(self, timeout: float | None = None, on_wait=None) -> Failure | None:
-        """Wait until every process reports running; a failure (or the startup timeout) is returned."""
+        """Wait until every process reports running; a failure (or the startup timeout) is returned. A
+        process still connecting to its hardware (see :meth:`_connecting`) is waited for."""
         deadline = time.monotonic() + (timeout if timeout is not None else self.startup_timeout)
-        while time.monotonic() < deadline:
+        while True:
             f = self.check()
             if f is not None:
                 return f
+            now = time.monotonic()
+            if now >= deadline:
+                with self._lock:
+                    late = [st for st in self.procs.values() if not st.running]
+                if late and not all(self._connecting(st, now) for st in late):
+                    break
             with self._lock:
                 ok = all(st.running for st in self.procs.values())
             if ok:
@@ -376,7 +391,14 @@ class Launcher:
                     tail(st.log_path),
                 )
                 return self.failure
-            if not st.running and now - st.started > self.startup_timeout:
+            if not st.running and not self._connecting(st, now) and now - st.started > self.startup_timeout:
+                try:  # a process that gave up on its own is on its way out: say why it did
+                    code = st.popen.wait(timeout=1.0)
+                except subprocess.TimeoutExpired:
+                    code = None
+                if code is not None:
+                    self.failure = Failure(name, _describe_exit(code), tail(st.log_path))
+                    return self.failure
                 self.failure = Failure(
                     name, f"did not report running within {self.startup_timeout:g} s", tail(st.log_path)
                 )

@@ -190,3 +190,28 @@ def test_a_restarted_launcher_session_is_not_taken_for_silent_processes(tmp_path
         assert "stopped publishing" in failure.reason
         la.stop(str(failure))
     assert la.procs["recorder"].popen.returncode == 0
+
+
+def test_a_driver_still_connecting_to_its_base_is_waited_for_past_the_startup_timeout(tmp_path):
+    """A MAVLink vehicle that has just been switched on may need its arming timeout (90 s) before the
+    driver runs: a driver that heartbeats "connecting" is not failed by the launcher's startup timeout;
+    its own connect timeout ends the wait, with its own reason."""
+    with Launcher("launch-connecting", tmp_path, startup_timeout=60.0) as la:
+        la.start(ProcSpec("driver", "omniservo.nodes.driver_node",
+                          ["--base", "pioneer3dx", "--port", str(tmp_path / "no_such_tty"),
+                           "--connect-timeout", "6"]))
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline:  # the process is up (a slow machine takes seconds for that)
+            hb = la.procs["driver"].heartbeat
+            if hb is not None and hb.state == "connecting":
+                break
+            time.sleep(0.05)
+        assert hb is not None and hb.state == "connecting"
+        la.startup_timeout = 0.5  # it is past its startup time now, and still connecting
+        t0 = time.monotonic()
+        f = la.wait_running(timeout=0.5)
+        took = time.monotonic() - t0
+    assert f is not None and f.process == "driver"
+    assert "did not report running" not in f.reason, f
+    assert "cannot connect to the base within 6 s" in f.log_tail and "no such device" in f.log_tail
+    assert took > 0.5  # waited for the driver's own deadline, not the startup timeout

@@ -67,17 +67,41 @@ def open_base(base: str, port: str | None, baud: int | None, clock=None):
     return cfg, MavlinkBase.from_config(cfg.path, port=port, baud=baud)
 
 
+class _Stopped(Exception):
+    """The node was asked to stop while the base was still connecting."""
+
+
 def connect_with_retry(base, port: str | None, timeout: float, node: Node):
+    """Connect, retrying until ``timeout`` s; None if the node was stopped meanwhile.
+
+    A MAVLink vehicle that has just been switched on may take its arming timeout (the base file's
+    ``arm_timeout``, 90 s) before it arms: meanwhile the node heartbeats ``connecting`` (the launcher
+    waits for a process that does), logs each phase once, and stops at once when asked to."""
     from robot_driver.base import BaseError
 
     deadline = time.monotonic() + timeout
     last = ""
+    kwargs = {}
+    if hasattr(base, "arm_timeout"):  # a MAVLink base: its phases and its pre-arm wait
+        said: set[str] = set()
+
+        def on_progress(p) -> None:
+            if node.stop.is_set():
+                raise _Stopped()
+            node.heartbeat("connecting")
+            if p.phase not in said:
+                said.add(p.phase)
+                node.log(f"connecting: {p.line()}")
+
+        kwargs["on_progress"] = on_progress
     while not node.stop.is_set():
         if port and "://" not in port and ":" not in port and not Path(port).exists():
             last = f"{port}: no such device (yet)"
         else:
             try:
-                return base.connect(timeout=min(5.0, max(0.5, deadline - time.monotonic())))
+                return base.connect(timeout=min(5.0, max(0.5, deadline - time.monotonic())), **kwargs)
+            except _Stopped:
+                return None
             except BaseError as e:
                 last = str(e)
         node.heartbeat("connecting")
@@ -283,7 +307,12 @@ def run(args) -> int:
 
     node.bus.subscribe_messages("controller/cmd_vel", on_cmd)
     node.bus.subscribe_messages("estop", on_estop)
-    info = connect_with_retry(base, args.port, args.connect_timeout, node)
+    try:
+        info = connect_with_retry(base, args.port, args.connect_timeout, node)
+    except BaseException as e:
+        node.log(f"cannot start: {e}", level=40)
+        node.close()  # say so on the bus and leave it now, not at the interpreter's exit
+        raise
     if info is None:
         node.close()
         return 0
