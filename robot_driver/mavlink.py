@@ -707,9 +707,17 @@ class _TcpLink(_Link):
         self._sock.close()
 
 
+#: Link schemes registered by other packages: ``scheme -> factory(url) -> link`` (a link has ``url``,
+#: ``read(timeout)``, ``write(bytes)``, ``close()``). A lockstep run registers ``lockstep://`` here (its
+#: simulated datagram link), so the driver opens it through this same function.
+LINK_SCHEMES: dict[str, Callable[[str], Any]] = {}
+
+
 def open_link(url: str, baud: int = 115200, timeout: float = 5.0) -> _Link:
     """Open a link by URL (see the module docstring); ``timeout`` (s) bounds a TCP connect."""
     scheme, sep, rest = url.partition(":")
+    if sep and rest.startswith("//") and scheme in LINK_SCHEMES:
+        return LINK_SCHEMES[scheme](url)
     if sep and scheme in ("udpin", "udp"):
         return _UdpLink(url, True, *_host_port(rest, url))
     if sep and scheme == "udpout":

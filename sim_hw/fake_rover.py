@@ -252,7 +252,7 @@ class FakeRover(FakeBase):
                  stream_rates: dict[int, float] | None = None, battery_v: float = 12.6,
                  faults: FaultConfig | dict[str, Any] | None = None, step_world: bool = True,
                  log=None, boot: RoverBoot | Mapping[str, Any] | str | None = None,
-                 clock: Clock = WALL) -> None:
+                 clock: Clock = WALL, links: list[Link] | None = None) -> None:
         super().__init__()
         self.world = world
         self.log = log if log is not None else (lambda m: print(f"fake rover: {m}", file=sys.stderr))
@@ -283,7 +283,7 @@ class FakeRover(FakeBase):
         self.rates = dict(DEFAULT_RATES)
         self.rates.update(stream_rates or {})
         self.fault_config = faults if isinstance(faults, FaultConfig) else FaultConfig.from_dict(faults)
-        raw: list[Link] = []
+        raw: list[Link] = list(links or ())
         try:
             if udp_port is not None or udp_out is not None:
                 raw.append(UdpLink(udp_port, host, out=udp_out))
@@ -296,7 +296,7 @@ class FakeRover(FakeBase):
                 lk.close()
             raise
         if not raw:
-            raise ValueError("FakeRover: give udp_port, udp_out, tcp_port or pty/symlink")
+            raise ValueError("FakeRover: give udp_port, udp_out, tcp_port, pty/symlink or links")
         self.links = [FaultyLink(lk, self.fault_config, clock=clock.monotonic) for lk in raw]
         self._peers = [self._new_peer(lk) for lk in self.links]
         self._faults = FaultRunner(self.fault_config, self, log=self.log)
@@ -400,29 +400,48 @@ class FakeRover(FakeBase):
     def _now(self) -> float:
         return self.clock.monotonic() - self._t0
 
+    def begin(self) -> None:
+        """Power on and start the loop's clock (``start()`` does it for the thread; a lockstep run calls
+        it, then :meth:`tick`)."""
+        self._on_start()
+        self._last = self.clock.monotonic()
+
+    def _advance(self) -> None:
+        """Move the world to now and apply the scheduled faults."""
+        now_m = self.clock.monotonic()
+        if self.step_world and now_m > self._last:
+            self.world.step(min(now_m - self._last, 1.0))
+        self._last = now_m
+        self._faults.update(now_m - self._t0)
+
+    def _service(self) -> None:
+        """Take what the links brought, then one step of the vehicle (modes, targets, telemetry)."""
+        for i, p in enumerate(self._peers):
+            for ev in p.link.poll(0.0):
+                if ev.kind == "connected" and isinstance(p.link.inner, TcpServerLink):
+                    p = self._peers[i] = self._new_peer(p.link)
+                elif ev.kind == "data":
+                    self._receive(p, ev.data)
+        with self._lock:
+            self._tick(self._now())
+
+    def tick(self) -> None:
+        """One pass of the loop without waiting (a lockstep run calls it at its control period and when
+        a datagram arrives)."""
+        self._advance()
+        self._service()
+
     def _run(self) -> None:
-        last = self.clock.monotonic()
+        self._last = self.clock.monotonic()
         try:
             while self._running.is_set():
-                now_m = self.clock.monotonic()
-                if self.step_world and now_m > last:
-                    self.world.step(min(now_m - last, 1.0))
-                last = now_m
-                t = now_m - self._t0
-                self._faults.update(t)
+                self._advance()
                 fds = [fd for lk in self.links for fd in lk.fds()]
                 try:
                     select.select(fds, [], [], 0.01) if fds else self.clock.sleep(0.01)
                 except (OSError, ValueError):
                     self.clock.sleep(0.01)
-                for i, p in enumerate(self._peers):
-                    for ev in p.link.poll(0.0):
-                        if ev.kind == "connected" and isinstance(p.link.inner, TcpServerLink):
-                            p = self._peers[i] = self._new_peer(p.link)
-                        elif ev.kind == "data":
-                            self._receive(p, ev.data)
-                with self._lock:
-                    self._tick(self._now())
+                self._service()
         except Exception as exc:
             self.log(f"loop stopped by an error: {exc!r}")
             self.world.emergency_stop()

@@ -101,6 +101,22 @@ def test_two_runs_give_byte_identical_logs(tmp_path):
     assert c["run_id"] != a["run_id"]
 
 
+def test_the_mavlink_base_runs_in_lockstep_too_and_as_deterministically(tmp_path):
+    """The MAVLink driver and the fake rover (its own MAVLink logic) on a simulated datagram link: the
+    vehicle boots, arms in GUIDED, takes setpoints; two runs give the same bytes."""
+    a = run_lockstep(_opts(tmp_path / "a", base="mavlink", timeout=3.0, seed=2))
+    run_lockstep(_opts(tmp_path / "b", base="mavlink", timeout=3.0, seed=2))
+    da = (tmp_path / "a" / "run.mcap").read_bytes()
+    assert da == (tmp_path / "b" / "run.mcap").read_bytes()
+    assert a["base"] == "mavlink" and a["commands_sent"] > 20
+    log = read_log(tmp_path / "a" / "run.mcap")
+    st = log.decoded("base/status")
+    assert {m.protocol for m in st} == {"mavlink"}
+    assert any(m.mode == "GUIDED" and m.motors_enabled for m in st)
+    gt = log.decoded("sim/ground_truth")
+    assert max(abs(m.w) for m in gt) > 0.1  # the rover turned on the driver's setpoints
+
+
 def test_a_crashed_component_is_the_runs_failure_and_the_log_survives(tmp_path, monkeypatch):
     """An exception in a simulated process ends the run as that process's failure (like a process that
     died), the driver still stops the base, and the log is complete."""

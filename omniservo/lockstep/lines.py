@@ -151,3 +151,25 @@ class Line:
 
     def close(self) -> None:
         self.closed = True
+
+
+class DatagramPort:
+    """The driver's end of a datagram :class:`Line` as :func:`robot_driver.mavlink.open_link` opens
+    ``lockstep://NAME`` (registered in ``robot_driver.mavlink.LINK_SCHEMES``): ``read(timeout)`` lets
+    simulated time pass until a datagram has arrived."""
+
+    def __init__(self, url: str) -> None:
+        self.url = url
+        self._line = lookup(url)
+
+    def read(self, timeout: float) -> bytes:
+        line = self._line
+        if not line.in_waiting and timeout > 0:
+            line.wait_readable(timeout)
+        return line.read(1 << 16)
+
+    def write(self, buf: bytes) -> None:
+        self._line.to_base(bytes(buf))
+
+    def close(self) -> None:
+        pass

@@ -336,7 +336,23 @@ class LockstepRun(SilRun):
             self.base_ticker.start()
             self.port = f"lockstep://{name}"
         else:
-            raise ValueError(f"--base {o.base!r}: lockstep runs have the pioneer base only so far")
+            from sim_hw.fake_rover import FakeRover
+
+            line = Line(sched, name, latency_s=tm.udp_latency_s, datagrams=True,
+                        on_arrival=lambda: self.base_ticker.kick() if self.base_ticker else None,
+                        base_process=self.p_base, description=f"lockstep datagram link {name}")
+            register(name, line)
+            self.line = line
+            sc = self.scenario
+            # as the SIL's simbase: the scenario's rover_boot, else the rover arms 0.2 s after power-on
+            boot = {"boot": sc.rover_boot} if sc.rover_boot is not None else {"ready_delay": 0.2}
+            fake = FakeRover(self.world, links=[line.base], clock=sched,
+                             log=lambda m: base_log(f"fake rover: {m}"), **boot)
+            fake.begin()
+            self.fake = fake
+            self.base_ticker = _Ticker(self.p_base, tm.base_period_s, fake.tick)
+            self.base_ticker.start()
+            self.port = f"lockstep://{name}"
 
     # -- the processes' events --------------------------------------------------------------------
     def _publish_gt(self) -> None:

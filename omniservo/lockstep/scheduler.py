@@ -20,6 +20,7 @@ anyway (they only fill the process's queues, like a subscriber thread).
 from __future__ import annotations
 
 import heapq
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -35,6 +36,12 @@ NS = 1_000_000_000
 def to_ns(seconds: float) -> int:
     """Seconds → whole nanoseconds (rounded), for scheduling."""
     return int(round(seconds * NS))
+
+
+def _wait_ns(seconds: float) -> int:
+    """A wait of ``seconds`` > 0 in whole ns, rounded up and at least 1 ns: code that waits "the time
+    left" in a loop (remaining = end - now) must see time pass, or it would spin at one instant."""
+    return max(1, math.ceil(seconds * NS))
 
 
 class SimulationError(RuntimeError):
@@ -149,7 +156,7 @@ class Scheduler(Clock):
     def sleep(self, seconds: float) -> None:
         """Let ``seconds`` of simulated time pass, running what is due meanwhile."""
         if seconds > 0:
-            self.run_until(self.t_ns + to_ns(seconds))
+            self.run_until(self.t_ns + _wait_ns(seconds))
 
     @property
     def t(self) -> float:
@@ -214,7 +221,7 @@ class Scheduler(Clock):
 
     def wait_for(self, until: Callable[[], bool], timeout: float) -> bool:
         """Run events until ``until()`` holds (True) or ``timeout`` s of simulated time passed (False)."""
-        return self.run_until(self.t_ns + to_ns(max(0.0, timeout)), until)
+        return self.run_until(self.t_ns + (_wait_ns(timeout) if timeout > 0 else 0), until)
 
     def pending(self) -> int:
         return sum(1 for e in self._heap if not e.cancelled)
