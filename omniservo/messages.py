@@ -34,8 +34,6 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
-
 
 class MessageError(ValueError):
     """Bytes that are not the message they claim to be, or a field that cannot be encoded."""
@@ -869,21 +867,24 @@ _DECODERS: dict[str, Any] = {}
 
 
 def _codec(cls: type[Message]) -> tuple[Any, Any]:
-    enc = _ENCODERS.get(cls.ros_type)
-    if enc is None:
-        enc = serialize_dynamic(cls.ros_type, cls.schema_text)[cls.ros_type]
-        dec = generate_dynamic(cls.ros_type, cls.schema_text)[cls.ros_type]
-        _ENCODERS[cls.ros_type], _DECODERS[cls.ros_type] = enc, dec
-    return enc, _DECODERS[cls.ros_type]
+    """The type's codec (:class:`omniservo.cdr.Codec`: the same bytes as mcap_ros2's, with primitive arrays
+    in one call; tests/test_cdr.py holds it to mcap_ros2's on every type), as (encoder, decoder)."""
+    codec = _ENCODERS.get(cls.ros_type)
+    if codec is None:
+        from omniservo.cdr import Codec
+
+        codec = Codec(cls.ros_type, cls.schema_text)
+        _ENCODERS[cls.ros_type] = _DECODERS[cls.ros_type] = codec
+    return codec, codec
 
 
 def encode(msg: Message) -> bytes:
     """The CDR bytes of a message (what crosses the bus and what the log holds)."""
     if msg.seq < 0:
         raise MessageError(f"{type(msg).__name__}.seq must be >= 0, got {msg.seq}")
-    enc, _ = _codec(type(msg))
+    codec, _ = _codec(type(msg))
     try:
-        return enc(msg._to_ros())
+        return codec.encode(msg._to_ros())
     except (ValueError, TypeError, struct.error, OverflowError) as e:
         raise MessageError(f"cannot encode {type(msg).__name__}: {e}") from e
 
@@ -892,9 +893,9 @@ def decode(type_name: str | type[Message], data: bytes, seq: int = 0) -> Message
     """A message from its CDR bytes. ``seq`` is used for standard types (their seq is in the envelope);
     custom types carry their own. Raises :class:`MessageError` naming the type and the length."""
     cls = type_name if isinstance(type_name, type) else type_by_name(type_name)
-    _, dec = _codec(cls)
+    _, codec = _codec(cls)
     try:
-        m = dec(bytes(data))
+        m = codec.decode(bytes(data))
         return cls._from_ros(m, seq)
     except MessageError:
         raise
