@@ -21,6 +21,7 @@ then samples the scene's texture atlas with one ``cv2.remap``.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,7 +31,7 @@ import numpy as np
 import yaml
 
 from robot_driver.safe_yaml import load_yaml
-from sim_hw.scene import Box, Cylinder, Scene
+from sim_hw.scene import Board, Box, Cylinder, Scene
 
 _F = np.float32
 
@@ -549,7 +550,7 @@ class OmniRenderer:
             cb, sb = self._cb[sl], self._sb[sl]
             ca = cb * c - sb * s
             sa = sb * c + cb * s
-            _, col, row, q = self._trace(
+            rho, col, row, q = self._trace(
                 x,
                 y,
                 ca,
@@ -564,11 +565,79 @@ class OmniRenderer:
                 self._q_fc[sl],
             )
             vals[sl] = self._sample(col, row, q)
+            for board in sc.boards:
+                self._shade_board(board, x, y, ca, sa, self._k[sl], self._omega[sl], rho, vals[sl])
         img = self._img.copy()
         img[self._pix] = vals
         img = img.reshape(self.camera.height, self.camera.width)
         img = self._effects(img, frame_index)
         return cv2.cvtColor(img, cv2.COLOR_GRAY2BGR) if bgr else img
+
+    def _board_hit(
+        self, b: Board, ox: float, oy: float, ca: np.ndarray, sa: np.ndarray, k: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Rays from (ox, oy, h) with world directions (ca, sa, k) (horizontal unit vector, slope)
+        against the board's plane: horizontal distance rho (inf where the ray misses the board's
+        outline or runs away from its plane), board coordinates (s, t) (m, from inner corner (0, 0))
+        and n·d (< 0: the printed front is seen)."""
+        R = b.R
+        n = R[:, 2]
+        o = b.origin
+        ca, sa, k = ca.astype(np.float64), sa.astype(np.float64), k.astype(np.float64)
+        rel = o - np.array([ox, oy, self.camera.mount_height])
+        nd = n[0] * ca + n[1] * sa + n[2] * k
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rho = float(n @ rel) / nd
+        # the hit point relative to inner corner (0, 0)
+        px, py, pz = rho * ca - rel[0], rho * sa - rel[1], rho * k - rel[2]
+        s = R[0, 0] * px + R[1, 0] * py + R[2, 0] * pz
+        t = R[0, 1] * px + R[1, 1] * py + R[2, 1] * pz
+        s0, s1, t0, t1 = b.extent
+        inside = (rho > 0) & (s >= s0) & (s <= s1) & (t >= t0) & (t <= t1) & np.isfinite(rho)
+        return np.where(inside, rho, np.inf), s, t, nd
+
+    def _shade_board(self, b: Board, ox, oy, ca, sa, k, omega, rho, vals) -> None:
+        """Paint ``b`` over ``vals`` (uint8, in place) where it is nearer than ``rho`` (updated).
+
+        The checkerboard is shaded analytically: the pattern is a product of two square waves in the
+        board coordinates (s, t), each box-filtered over the pixel's footprint on the board (distance ×
+        angular pixel size, divided by the root of the cosine of incidence: the isotropic width of the
+        same area). A box filter is symmetric, so corners are not displaced; the square waves' filtered
+        values are closed-form (differences of their integrals, triangle waves)."""
+        hit_rho, s, t, nd = self._board_hit(b, ox, oy, ca, sa, k)
+        near = hit_rho < rho
+        if not near.any():
+            return
+        ii = np.flatnonzero(near)
+        kk = k[ii].astype(np.float64)
+        dist = hit_rho[ii] * np.sqrt(1.0 + kk * kk)
+        cos_inc = np.abs(nd[ii]) / np.sqrt(1.0 + kk * kk)
+        w = np.maximum(dist * omega[ii] / np.sqrt(np.maximum(cos_inc, 0.02)), 1e-9)
+        si, ti = s[ii], t[ii]
+        a = b.square
+
+        def tri(u: np.ndarray) -> np.ndarray:  # the integral of the square wave +1 on [0, 1), -1 on [1, 2)
+            m = np.mod(u, 2.0)
+            return np.where(m < 1.0, m, 2.0 - m)
+
+        def wave(u: np.ndarray) -> np.ndarray:  # box-filtered square wave (period 2a) at u (m)
+            return a * (tri((u + 0.5 * w) / a) - tri((u - 0.5 * w) / a)) / w
+
+        def cover(u: np.ndarray, lo: float, hi: float) -> np.ndarray:  # share of the footprint in [lo, hi]
+            return np.clip((np.minimum(u + 0.5 * w, hi) - np.maximum(u - 0.5 * w, lo)) / w, 0.0, 1.0)
+
+        # inner corner (0, 0) is the (+s, +t) corner of a black square: the black squares are those where
+        # both coordinates have the same sign of the wave shifted by one square
+        checker = wave(si + a) * wave(ti + a)  # +1 on black squares
+        mid, amp = 0.5 * (b.white + b.black), 0.5 * (b.white - b.black)
+        inner = cover(si, -a, b.cols * a) * cover(ti, -a, b.rows * a)
+        front = b.white + inner * ((mid - amp * checker) - b.white)
+        s0, s1, t0, t1 = b.extent
+        on = cover(si, s0, s1) * cover(ti, t0, t1)  # anti-aliased outline against what is behind it
+        shade = np.where(nd[ii] < 0, front, float(b.back))
+        old = vals[ii].astype(np.float64)
+        vals[ii] = np.clip(np.round(old + on * (shade - old)), 0, 255).astype(np.uint8)
+        rho[ii] = hit_rho[ii]
 
     def _sample(self, col: np.ndarray, row: np.ndarray, q: np.ndarray) -> np.ndarray:
         """Trilinear texture lookup: bilinear in the two pyramid levels around log2(footprint), blended."""
@@ -669,5 +738,81 @@ class OmniRenderer:
             ik = (1.0 / k).astype(_F)
         zeros = np.zeros(len(P), _F)
         rho, _, _, _ = self._trace(x, y, ca, sa, k.astype(_F), ik, rfc, zeros, zeros, None)
+        for board in self.scene.boards:
+            rho = np.minimum(rho, self._board_hit(board, x, y, ca, sa, k)[0])
         vis &= rho >= hdist * (1 - 1e-4) - 1e-4
         return uv, vis
+
+    def board_corners(self, pose: tuple[float, float, float], board: Board) -> tuple[np.ndarray, np.ndarray]:
+        """The inner corners of ``board`` (row by row, :meth:`Board.corners_world`) seen from ``pose``:
+        pixels (N, 2) and a mask, true where the corner is visible (:meth:`project_points`) and the
+        board's printed front faces the camera."""
+        P = board.corners_world()
+        uv, vis = self.project_points(pose, P)
+        focus = np.array([pose[0], pose[1], self.camera.mount_height])
+        vis &= (focus - P) @ board.R[:, 2] > 0
+        return uv, vis
+
+
+def calibration_boards(
+    count: int,
+    *,
+    cols: int = 8,
+    rows: int = 6,
+    square: float = 0.04,
+    camera_height: float = 0.5,
+    distance: tuple[float, float] = (0.35, 0.5),
+    seed: int = 0,
+) -> Iterator[Board]:
+    """An endless, deterministic sequence of checkerboards posed as a person calibrating an omnicamera
+    holds them: all around the camera (golden-angle azimuths), from the floor below it to above its
+    horizon (elevations cycling over -43°, -23°, -3° and +14° seen from the focus), at ``distance`` m
+    from the mirror's focus, tilted away from facing it (by up to about 27°) and turned about their
+    normal (up to ±29°). The first ``count`` are spread evenly over the azimuths; pass ``count`` = the
+    number you intend to keep. Boards may fall outside a room or the valid annulus: keep those that
+    :meth:`OmniRenderer.board_corners` sees whole."""
+    rng = np.random.default_rng(seed)
+    d0, d1 = distance
+    k = 0
+    while True:
+        az = 2.399963 * k + float(rng.uniform(-0.15, 0.15))  # golden angle
+        el = (-0.75, -0.4, -0.05, 0.25)[k % 4]
+        dist = d0 + (d1 - d0) * ((k * 0.618034 + 0.5 * (k // max(count, 1))) % 1.0)
+        c = np.array([dist * math.cos(az) * math.cos(el), dist * math.sin(az) * math.cos(el),
+                      camera_height + dist * math.sin(el)])
+        side = np.array([-math.sin(az), math.cos(az), 0.0])
+        up = np.array([0.0, 0.0, 1.0])
+        toward = np.array([0.0, 0.0, camera_height]) + 0.5 * dist * (math.cos(1.7 * k) * side
+                                                                     + math.sin(1.7 * k) * up)
+        yield Board.facing(cols, rows, square, c, toward, 0.5 * math.sin(2.3 * k), name=f"board{k}")
+        k += 1
+
+
+def render_calibration_views(
+    renderer: OmniRenderer,
+    count: int,
+    *,
+    pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    max_tries: int = 2000,
+    **board_kw: Any,
+) -> list[tuple[Board, np.ndarray, np.ndarray]]:
+    """``count`` rendered views of single checkerboards from :func:`calibration_boards`, each seen
+    whole from ``pose``: ``(board, image, corners)`` with the true pixels of the inner corners (row by
+    row). Frame ``i`` gets frame index ``i`` (its own noise)."""
+    out: list[tuple[Board, np.ndarray, np.ndarray]] = []
+    gen = calibration_boards(count, camera_height=renderer.camera.mount_height, **board_kw)
+    for _ in range(max_tries):
+        if len(out) >= count:
+            break
+        b = next(gen)
+        try:
+            r = renderer.for_scene(renderer.scene.with_boards([b]))
+        except ValueError:  # outside the room (SceneConfigError)
+            continue
+        uv, vis = r.board_corners(pose, b)
+        if not vis.all():
+            continue
+        out.append((b, r.render(pose, frame_index=len(out)), uv))
+    if len(out) < count:
+        raise ValueError(f"render_calibration_views: only {len(out)} of {count} boards are seen whole")
+    return out

@@ -19,6 +19,14 @@ Configuration (a mapping, e.g. the ``scene:`` section of a scenario)::
     posters:   [{wall: north, centre: [0.5, 1.5], size: [0.8, 0.6]}]    # centre: (along-wall, height)
     markers:   [{point: [3.999, 0.0, 1.2], radius: 0.04, value: 255}]   # discs on any surface
     landmarks: {count: 300}      # or {points: [[x, y, z], ...]}
+    boards:    [{board: [6, 7], square: 0.04, centre: [1.0, 0.0, 0.6], facing: [0.0, 0.0, 0.5]}]
+
+A board is a planar checkerboard (calibration target) at any pose: ``board`` counts its inner corners
+(columns, rows, as OpenCV does), ``square`` is the side of a square (m), ``margin`` the white border
+around the squares (m, default one square); its pose is ``centre`` (m) and either ``facing`` (a point
+its front faces; ``spin``, rad, turns it about its normal) or ``rpy`` (roll, pitch, yaw in rad,
+``R = Rz(yaw)·Ry(pitch)·Rx(roll)``; with 0, 0, 0 the board lies face up, columns along x). Boards are
+not part of the texture atlas: the renderer shades them analytically (see :class:`Board`).
 """
 
 from __future__ import annotations
@@ -166,6 +174,102 @@ class Marker:
     value: int
 
 
+def _rot_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    cr, sr, cp, sp, cy, sy = (f(a) for a in (roll, pitch, yaw) for f in (math.cos, math.sin))
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
+    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+    rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+    return rz @ ry @ rx
+
+
+@dataclass(frozen=True)
+class Board:
+    """A planar checkerboard (a calibration target) at a known pose (m, world frame).
+
+    ``cols`` x ``rows`` inner corners (OpenCV's count: a board of 7 x 8 squares has 6 x 7), squares of
+    side ``square`` (m), a white ``margin`` (m) around the squares. ``rotation`` (3 x 3, row-major
+    tuple) maps board coordinates to the world: its columns are the board's column axis s, its row axis
+    t and the normal of its printed front. Inner corner (row i, column j) is at ``origin + j·square·s +
+    i·square·t``, where ``origin`` is placed so that ``centre`` is the middle of the squares. The square
+    whose corner (+s, +t) is inner corner (0, 0) is black. Grey levels: ``black``, ``white``, and
+    ``back`` for the unprinted back.
+    """
+
+    cols: int
+    rows: int
+    square: float
+    centre: tuple[float, float, float]
+    rotation: tuple[float, ...]
+    margin: float
+    black: int = 30
+    white: int = 210
+    back: int = 90
+    name: str = ""
+
+    @classmethod
+    def facing(cls, cols: int, rows: int, square: float, centre, toward, spin: float = 0.0,
+               margin: float | None = None, **kw) -> Board:
+        """A board at ``centre`` whose front faces the point ``toward`` (m), turned by ``spin`` (rad)
+        about its normal; with spin 0 its column axis is horizontal (or along x when it faces up/down)."""
+        c = np.asarray(centre, np.float64)
+        n = np.asarray(toward, np.float64) - c
+        if not np.linalg.norm(n) > 0:
+            raise ValueError(f"Board.facing: the board at {tuple(c)} cannot face its own centre")
+        n /= np.linalg.norm(n)
+        ref = np.array([0.0, 0.0, 1.0]) if abs(n[2]) < 0.99 else np.array([0.0, 1.0, 0.0])
+        s = np.cross(ref, n)
+        s /= np.linalg.norm(s)
+        t = np.cross(n, s)
+        cs, ss = math.cos(spin), math.sin(spin)
+        s, t = cs * s + ss * t, -ss * s + cs * t
+        R = np.column_stack([s, t, n])
+        return cls(int(cols), int(rows), float(square), tuple(float(v) for v in c),
+                   tuple(float(v) for v in R.ravel()), float(square if margin is None else margin), **kw)
+
+    @classmethod
+    def from_rpy(cls, cols: int, rows: int, square: float, centre, rpy, margin: float | None = None,
+                 **kw) -> Board:
+        """A board at ``centre`` turned by roll, pitch, yaw (rad): ``R = Rz(yaw)·Ry(pitch)·Rx(roll)``."""
+        R = _rot_rpy(*(float(a) for a in rpy))
+        return cls(int(cols), int(rows), float(square), tuple(float(v) for v in centre),
+                   tuple(float(v) for v in R.ravel()), float(square if margin is None else margin), **kw)
+
+    @property
+    def R(self) -> np.ndarray:  # noqa: N802 (the name is the math)
+        """Board -> world rotation (3 x 3): columns s, t, normal."""
+        return np.asarray(self.rotation, np.float64).reshape(3, 3)
+
+    @property
+    def origin(self) -> np.ndarray:
+        """World position (m) of inner corner (0, 0)."""
+        R = self.R
+        return (np.asarray(self.centre, np.float64) - 0.5 * (self.cols - 1) * self.square * R[:, 0]
+                - 0.5 * (self.rows - 1) * self.square * R[:, 1])
+
+    @property
+    def extent(self) -> tuple[float, float, float, float]:
+        """(s0, s1, t0, t1): the board's outline in board coordinates (m) from inner corner (0, 0)."""
+        a, m = self.square, self.margin
+        return -a - m, self.cols * a + m, -a - m, self.rows * a + m
+
+    def object_points(self) -> np.ndarray:
+        """Inner corners in board coordinates (cols x rows, row by row), (N, 3), m, z = 0."""
+        jj, ii = np.meshgrid(np.arange(self.cols), np.arange(self.rows))
+        return np.column_stack([jj.ravel() * self.square, ii.ravel() * self.square,
+                                np.zeros(self.cols * self.rows)])
+
+    def corners_world(self) -> np.ndarray:
+        """Inner corners in the world (N, 3), m, row by row (the order of :meth:`object_points`)."""
+        return self.origin + self.object_points() @ self.R.T
+
+    def outline_world(self) -> np.ndarray:
+        """The board's four outline corners in the world (4, 3), m."""
+        s0, s1, t0, t1 = self.extent
+        R = self.R
+        return np.array([self.origin + s * R[:, 0] + t * R[:, 1] for s, t in
+                         ((s0, t0), (s1, t0), (s1, t1), (s0, t1))])
+
+
 @dataclass
 class Region:
     """Where a surface's texture lives in the atlas: local (s, t) in metres map to
@@ -259,10 +363,34 @@ def _paint_disc(img: np.ndarray, cs: float, ct: float, radius_px: float, value: 
 # ----------------------------------------------------------------------------- the scene
 
 
+def _board(b: Any, source: str, where: str) -> Board:
+    _check_keys(b, {"board", "square", "margin", "centre", "facing", "spin", "rpy", "name"}, source, where)
+    size = b.get("board")
+    if (not isinstance(size, list | tuple) or len(size) != 2
+            or not all(isinstance(v, int) and not isinstance(v, bool) and 2 <= v <= 100 for v in size)):
+        raise _fail(source, f"{where}.board", "[cols, rows]: inner corners, integers 2..100", size)
+    square = _num(b, "square", source, where)
+    margin = _num(b, "margin", source, where, square)
+    if not 0 < square <= 1 or not 0 <= margin <= 1:
+        raise _fail(source, where, "square in (0, 1] m and margin in [0, 1] m", b)
+    centre = _vec(b, "centre", 3, source, where)
+    name = str(b.get("name", ""))
+    if ("facing" in b) == ("rpy" in b):
+        raise _fail(source, where, "exactly one of 'facing' (a point) and 'rpy' (roll, pitch, yaw)", b)
+    if "facing" in b:
+        toward = _vec(b, "facing", 3, source, where)
+        if math.dist(toward, centre) == 0:
+            raise _fail(source, f"{where}.facing", "a point other than the board's centre", toward)
+        return Board.facing(size[0], size[1], square, centre, toward, _num(b, "spin", source, where, 0.0),
+                            margin, name=name)
+    return Board.from_rpy(size[0], size[1], square, centre, _vec(b, "rpy", 3, source, where), margin,
+                          name=name)
+
+
 class Scene:
     """A room with objects and its texture atlas (built on construction).
 
-    Attributes: ``room`` (:class:`Room`), ``boxes``, ``cylinders``, ``posters``, ``markers``,
+    Attributes: ``room`` (:class:`Room`), ``boxes``, ``cylinders``, ``posters``, ``markers``, ``boards``,
     ``texel`` (m), ``atlas`` (uint8, rows × cols), ``regions`` (name → :class:`Region`),
     ``landmarks`` ((N, 3) float64, m, world frame; empty if none configured).
     """
@@ -278,6 +406,7 @@ class Scene:
         posters: list[Poster] | tuple[Poster, ...] = (),
         markers: list[Marker] | tuple[Marker, ...] = (),
         *,
+        boards: list[Board] | tuple[Board, ...] = (),
         texel: float = 0.005,
         seed: int = 0,
         texture: str = "mosaic",
@@ -292,6 +421,7 @@ class Scene:
         self.cylinders = list(cylinders)
         self.posters = list(posters)
         self.markers = list(markers)
+        self.boards = list(boards)
         self.texel = float(texel)
         self.seed = int(seed)
         self.texture = texture
@@ -336,6 +466,7 @@ class Scene:
             "posters",
             "markers",
             "landmarks",
+            "boards",
         }
         cfg = _check_keys(cfg, allowed, source, "scene")
         seed = cfg.get("seed", 0)
@@ -428,12 +559,14 @@ class Scene:
                 ) from exc
             if not np.all(np.isfinite(points)):
                 raise _fail(source, "scene.landmarks.points", "finite coordinates", lm["points"])
+        boards = [_board(b, source, f"scene.boards[{i}]") for i, b in enumerate(items("boards"))]
         return cls(
             room,
             boxes,
             cylinders,
             posters,
             markers,
+            boards=boards,
             texel=texel,
             seed=seed,
             texture=kind,
@@ -456,6 +589,15 @@ class Scene:
             data = data["scene"]
         return cls.from_config(data, source=str(p))
 
+    def with_boards(self, boards: list[Board] | tuple[Board, ...]) -> Scene:
+        """The same room, objects and textures (shared, not copied) with these boards instead."""
+        import copy
+
+        other = copy.copy(self)
+        other.boards = list(boards)
+        other._validate()
+        return other
+
     def _validate(self) -> None:
         rm = self.room
         for obj in [*self.boxes, *self.cylinders]:
@@ -474,6 +616,12 @@ class Scene:
                 or hi[2] > rm.height
             ):
                 raise SceneConfigError(f"{self.source}: object {obj.name!r} is not inside the room {rm}")
+        for i, b in enumerate(self.boards):
+            out = b.outline_world()
+            lo, hi = out.min(axis=0), out.max(axis=0)
+            if (lo[0] < rm.x0 or lo[1] < rm.y0 or lo[2] < 0
+                    or hi[0] > rm.x1 or hi[1] > rm.y1 or hi[2] > rm.height):
+                raise SceneConfigError(f"{self.source}: board {b.name or i!r} is not inside the room {rm}")
 
     def _build_regions(self) -> None:
         rm, tx = self.room, self.texel

@@ -430,6 +430,34 @@ class DeviceSource(FrameSource):
         self._thread = threading.Thread(target=self._grab, name=f"grab {self.name}", daemon=True)
         self._thread.start()
 
+    #: The capture properties :meth:`properties` asks the device for (name -> cv2.CAP_PROP_* name).
+    PROPERTIES = {"width": "CAP_PROP_FRAME_WIDTH", "height": "CAP_PROP_FRAME_HEIGHT", "fps": "CAP_PROP_FPS",
+                  "fourcc": "CAP_PROP_FOURCC", "exposure": "CAP_PROP_EXPOSURE",
+                  "auto_exposure": "CAP_PROP_AUTO_EXPOSURE", "gain": "CAP_PROP_GAIN",
+                  "brightness": "CAP_PROP_BRIGHTNESS"}
+
+    def properties(self) -> dict[str, float | str | None]:
+        """What the device reports about itself (V4L2 controls through ``cv2.VideoCapture.get``): frame
+        size, nominal frame rate, pixel format (``fourcc``, text), exposure, auto exposure, gain,
+        brightness. A property the device does not report is None (OpenCV returns -1 or fails)."""
+        import cv2
+
+        out: dict[str, float | str | None] = {}
+        for key, prop in self.PROPERTIES.items():
+            try:
+                v = float(self._cap.get(getattr(cv2, prop)))
+            except (cv2.error, TypeError, ValueError, AttributeError):
+                v = -1.0
+            if not np.isfinite(v) or v == -1.0:
+                out[key] = None
+            elif key == "fourcc":
+                code = int(v)
+                text = "".join(chr((code >> (8 * i)) & 0xFF) for i in range(4))
+                out[key] = text if code and text.isprintable() else None
+            else:
+                out[key] = v
+        return out
+
     def _grab(self) -> None:
         import cv2
 
