@@ -71,10 +71,9 @@ MIN_VIEWS = 4
 CRITERIA = (3, 200, 1e-8)  # cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 200 iterations, 1e-8
 #: Outlier rules (see :func:`calibrate`).
 CORNER_SIGMAS = 5.0  #: a corner is an outlier beyond this many robust standard deviations ...
-CORNER_RMS = 3.0  #: ... and beyond this many times the fit's RMS ...
 CORNER_FLOOR = 0.5  #: ... and beyond this many px
 VIEW_OUTLIER_SHARE = 0.3  #: a view with more outlier corners than this share is dropped whole
-MAX_ROUNDS = 3  #: fits after the first
+MAX_ROUNDS = 5  #: fits after the first
 #: Coverage of the annulus: rings x sectors, and the share of cells below which a warning is given.
 COVERAGE_RINGS, COVERAGE_SECTORS, COVERAGE_WARN = 4, 12, 0.5
 #: A standard error of xi above this is reported: xi is then not determined by the corners.
@@ -749,21 +748,25 @@ def _std_errors(views: list[View], rvecs, tvecs, K, xi, D, ssr: float, fixed: tu
 
 def calibrate(views: list[View], image_size: tuple[int, int], *, reject: bool = True, flags: int = 0,
               progress=None) -> Calibration:
-    """Fit Mei's model (``cv2.omnidir.calibrate``, all of fx, fy, skew, cx, cy, xi, k1, k2, p1, p2) to
-    ``views``; then, with ``reject``, up to :data:`MAX_ROUNDS` times: drop the outliers and fit again
-    from the last solution.
+    """Fit Mei's model (``cv2.omnidir.calibrate``: fx, fy, skew, cx, cy, xi, k1, k2, p1, p2; ``flags`` as
+    OpenCV's, e.g. ``cv2.omnidir.CALIB_FIX_XI``) to ``views``; then, with ``reject``, up to
+    :data:`MAX_ROUNDS` times: drop outliers and fit again from the last solution.
 
-    Outliers: a corner whose re-projection error exceeds all of :data:`CORNER_SIGMAS` robust standard
-    deviations (the median error / 1.1774, the median of a 2-D Gaussian's error length), :data:`CORNER_RMS`
-    times the RMS and :data:`CORNER_FLOOR` px; a view with more than :data:`VIEW_OUTLIER_SHARE` of its
-    corners outliers is dropped whole, and so is one that OpenCV's initialisation leaves out. Never below
-    :data:`MIN_VIEWS` views. ``progress(text)`` is told each fit."""
+    Outliers: the threshold is :data:`CORNER_SIGMAS` robust standard deviations of the re-projection
+    errors (the median error / 1.1774: the median length of a 2-D Gaussian error is 1.1774 sigma;
+    robust, so that gross outliers cannot hide by inflating the RMS), at least :data:`CORNER_FLOOR` px.
+    Each round drops the corners beyond both the threshold and half the largest error (the worst first:
+    a few gross corners drag their view's pose, and the view's good corners would look bad too); a view
+    that has lost more than :data:`VIEW_OUTLIER_SHARE` of its corners, or keeps fewer than 4, is dropped
+    whole, and so is one that OpenCV's initialisation leaves out. It stops when no error is beyond the
+    threshold, and never goes below :data:`MIN_VIEWS` views. ``progress(text)`` is told each fit."""
     if len(views) < MIN_VIEWS:
         raise CalibrationFailed(f"{len(views)} view(s) with a board; at least {MIN_VIEWS} are needed")
     size = (int(image_size[0]), int(image_size[1]))
     active = [View(v.name, v.image_points.copy(), v.object_points.copy(), v.ids.copy(), v.source)
               for v in views]
     why: dict[str, str] = {}
+    lost: dict[str, int] = {}
     dropped: list[str] = []
     given = {v.name: len(v.image_points) for v in views}
     guess = None
@@ -775,37 +778,43 @@ def calibrate(views: list[View], image_size: tuple[int, int], *, reject: bool = 
         rms, K, xi, D, rvecs, tvecs, idx = _fit(active, size, flags, guess)
         if math.isnan(first_rms):
             first_rms = rms
+        in_fit = set(idx.tolist())
         used = [active[i] for i in idx]
         for i, v in enumerate(active):
-            if i not in set(idx.tolist()):
-                why[v.name] = "left out by OpenCV's initialisation"
-                dropped.append(f"{v.name}: view dropped: left out by OpenCV's initialisation")
+            if i not in in_fit:
+                why[v.name] = "view dropped: left out by OpenCV's initialisation"
+                dropped.append(f"{v.name}: {why[v.name]}")
         errs = [_residuals(v, rvecs[k], tvecs[k], K, xi, D) for k, v in enumerate(used)]
-        if not reject or rounds >= MAX_ROUNDS:
+        if not reject:
             break
         alle = np.concatenate(errs)
-        sigma = float(np.median(alle)) / 1.1774
-        thr = max(CORNER_SIGMAS * sigma, CORNER_RMS * rms, CORNER_FLOOR)
-        changed = len(used) != len(active)
+        thr = max(CORNER_SIGMAS * float(np.median(alle)) / 1.1774, CORNER_FLOOR)
+        cut = max(thr, 0.5 * float(alle.max()))
+        if alle.max() <= thr and len(used) == len(active):
+            break
+        if rounds >= MAX_ROUNDS:
+            dropped.append(f"stopped after {MAX_ROUNDS} rounds with errors up to {float(alle.max()):.2f} px "
+                           f"(threshold {thr:.2f} px)")
+            break
         new: list[View] = []
         for v, e in zip(used, errs, strict=True):
-            bad = e > thr
+            bad = e > cut
             if not bad.any():
                 new.append(v)
                 continue
-            changed = True
-            if bad.mean() > VIEW_OUTLIER_SHARE or (~bad).sum() < 4:
-                why[v.name] = f"view dropped: {int(bad.sum())} of {len(e)} corners beyond {thr:.2f} px"
+            lost[v.name] = lost.get(v.name, 0) + int(bad.sum())
+            keep = ~bad
+            if lost[v.name] > VIEW_OUTLIER_SHARE * given[v.name] or keep.sum() < 4:
+                why[v.name] = (f"view dropped: {lost[v.name]} of its {given[v.name]} corners beyond "
+                               f"{thr:.2f} px")
                 dropped.append(f"{v.name}: {why[v.name]} (view RMS {float(np.sqrt(np.mean(e**2))):.2f} px)")
                 continue
             worst = ", ".join(f"{float(x):.2f}" for x in np.sort(e[bad])[::-1][:3])
-            dropped.append(f"{v.name}: {int(bad.sum())} corner(s) dropped beyond {thr:.2f} px ({worst} px)")
-            why[v.name] = f"{int(bad.sum())} corner(s) beyond {thr:.2f} px"
-            new.append(View(v.name, v.image_points[~bad], v.object_points[~bad], v.ids[~bad], v.source))
-        if not changed:
-            break
+            dropped.append(f"{v.name}: {int(bad.sum())} corner(s) dropped beyond {cut:.2f} px ({worst} px)")
+            why[v.name] = f"{lost[v.name]} corner(s) dropped as outliers"
+            new.append(View(v.name, v.image_points[keep], v.object_points[keep], v.ids[keep], v.source))
         if len(new) < MIN_VIEWS:
-            dropped.append(f"outliers left {len(new)} views (< {MIN_VIEWS}): kept the last fit")
+            dropped.append(f"outliers would leave {len(new)} views (< {MIN_VIEWS}): kept the last fit")
             break
         active = new
         guess = (K, xi, D)
@@ -824,7 +833,7 @@ def calibrate(views: list[View], image_size: tuple[int, int], *, reject: bool = 
     fixed = ("xi",) if flags & cv2.omnidir.CALIB_FIX_XI else ()
     std, corr = _std_errors(used, rvecs, tvecs, K, xi, D, ssr, fixed)
     xi_v = float(np.ravel(xi)[0])
-    Dv = np.ravel(D).astype(float)
+    Dv = [float(x) for x in np.ravel(D)]
     if xi_v < 0:
         raise CalibrationFailed(f"the fit gave xi = {xi_v:.4f} < 0 (not a central catadioptric camera; more "
                                 "views of the board over the whole annulus may help)")

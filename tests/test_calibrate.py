@@ -1,0 +1,432 @@
+"""vision.calibrate and vision.annulus as pure functions, and the fake omnicamera's checkerboard.
+
+Corner-level tests use synthetic corners projected with this project's camera model (no rendering, so
+they are fast); detection tests render boards with the fake omnicamera; the real corners of
+``tests/data/omnidir/`` are fitted against ``cv2.omnidir.calibrate`` run by hand.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from sim_hw.omnicam import OmniRenderer, calibration_boards
+from sim_hw.scene import Board, Scene, SceneConfigError
+from vision import calibrate as cb
+from vision.annulus import Annulus, AnnulusError, find_annulus, radii_about
+from vision.camera import UnifiedCamera
+
+CAM640 = Path(__file__).resolve().parent.parent / "config" / "cameras" / "sim_paraboloid_640.yaml"
+ROOM = {"x": [-3.0, 3.0], "y": [-3.0, 3.0], "height": 2.8}
+BOARD = cb.BoardSpec(8, 6, 0.04)
+CRIT = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 200, 1e-8)
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    scene = Scene.from_config({"seed": 3, "texel": 0.01, "room": ROOM})
+    return OmniRenderer(str(CAM640), scene, noise_std=1.0, blur_sigma=0.5)
+
+
+def best_order(corners: np.ndarray, truth: np.ndarray, cols: int, rows: int) -> np.ndarray:
+    """The detector may start the grid at any of its four corners: the ordering nearest the truth."""
+    g = corners.reshape(rows, cols, 2)
+    cands = [g, g[::-1], g[:, ::-1], g[::-1, ::-1]]
+    return min((c.reshape(-1, 2) for c in cands), key=lambda c: float(np.nansum((c - truth) ** 2)))
+
+
+# --------------------------------------------------------------------------------- synthetic corners
+def synthetic_views(cam: UnifiedCamera, n: int, seed: int, noise: float = 0.05, board=BOARD):
+    """``n`` views of ``board`` around ``cam`` (sphere frame), projected with ``cam`` plus Gaussian noise;
+    with the true poses."""
+    rng = np.random.default_rng(seed)
+    obj = board.object_points()
+    centre = obj.mean(axis=0)
+    views, poses = [], []
+    while len(views) < n:
+        az = rng.uniform(0, 2 * math.pi)
+        z = rng.uniform(-0.35, 0.75)  # camera z points down: z > 0 below the horizon
+        d = np.array([math.sqrt(1 - z * z) * math.cos(az), math.sqrt(1 - z * z) * math.sin(az), z])
+        dist = rng.uniform(0.3, 0.55)
+        normal = -d + rng.normal(0, 0.35, 3)
+        normal /= np.linalg.norm(normal)
+        a = np.cross(normal, [0.0, 0.0, 1.0] if abs(normal[2]) < 0.9 else [1.0, 0.0, 0.0])
+        a /= np.linalg.norm(a)
+        b = np.cross(normal, a)
+        spin = rng.uniform(-0.6, 0.6)
+        ex, ey = math.cos(spin) * a + math.sin(spin) * b, -math.sin(spin) * a + math.cos(spin) * b
+        R = np.column_stack([ex, ey, normal])
+        t = dist * d - R @ centre
+        X = obj @ R.T + t
+        px, ok = cam.project(X)
+        if not ok.all():
+            continue
+        views.append(cb.View(f"v{len(views)}", px + rng.normal(0, noise, px.shape), obj.copy(),
+                             np.arange(board.n), "synthetic"))
+        poses.append((R, t))
+    return views, poses
+
+
+CAM = UnifiedCamera(xi=1.0, fx=300.0, fy=300.0, cx=639.5, cy=479.5, width=1280, height=960,
+                    r_min=60, r_max=476)
+
+
+def test_parse_board():
+    assert cb.parse_board("6x7") == (6, 7)
+    assert cb.parse_board("9X6") == (9, 6)
+    for bad in ("6by7", "6x", "1x7", "6x7x8", "-6x7", ""):
+        with pytest.raises(ValueError, match="COLSxROWS|2..200"):
+            cb.parse_board(bad)
+
+
+def test_synthetic_fit_recovers_the_camera_and_its_standard_errors_are_right():
+    """Ten noisy fits of fresh corners (0.1 px): the spread of the principal point and the focal length
+    matches the standard errors the fit reports (within a factor 2). A Jacobian assembled in the wrong
+    column order reports the skew's or xi's error for cx, off by far more than that."""
+    est = []
+    for seed in range(10):
+        views, _ = synthetic_views(CAM, 8, seed, noise=0.1)
+        cal = cb.calibrate(views, (1280, 960), reject=False, flags=cv2.omnidir.CALIB_FIX_XI)
+        c = cal.camera
+        est.append((c.cx, c.cy, c.fx, cal.std["cx"], cal.std["cy"], cal.std["fx"]))
+        assert abs(cal.rms - 0.1 * math.sqrt(2)) < 0.03  # 2-D error of 0.1 px per axis
+    e = np.array(est)
+    for k in range(3):
+        spread = float(np.std(e[:, k], ddof=1))
+        reported = float(np.mean(e[:, 3 + k]))
+        assert 0.5 < spread / reported < 2.0, (k, spread, reported)
+        truth = (639.5, 479.5, 300.0)[k]
+        assert abs(np.mean(e[:, k]) - truth) < 3 * spread / math.sqrt(len(e))  # no bias
+
+
+def test_free_xi_is_degenerate_with_fx_and_k1_and_the_fit_says_so():
+    """For xi near 1 the projection with xi + d, fx (1 + d/2), k1 = d/2 is the same to a few 1e-4 px
+    over the whole annulus: the corners cannot fix xi. The free fit reports a large standard error and a
+    correlation of about 1 between xi and fx, and the check warns; the projection is still right."""
+    views, _ = synthetic_views(CAM, 10, 1, noise=0.05)
+    cal = cb.calibrate(views, (1280, 960), reject=False)
+    assert cal.std["xi"] > 0.05 and abs(cal.corr_xi_gamma) > 0.99
+    ck = cb.check_calibration(cal)
+    assert any("xi is not determined" in w and "--parabolic" in w for w in ck.warnings)
+    # the image of the sphere is right even though xi is not: every ray lands at its true distance from
+    # the (fitted) principal point, within 0.2 px, from the blind spot to the rim
+    c = cal.camera
+    a = np.linspace(0, 2 * math.pi, 90, endpoint=False)
+    for r in (80.0, 200.0, 300.0, 450.0):
+        px = np.column_stack([639.5 + r * np.cos(a), 479.5 + r * np.sin(a)])
+        rays, _ = CAM.lift(px)
+        back, _ = c.project(rays)
+        assert np.max(np.abs(np.hypot(back[:, 0] - c.cx, back[:, 1] - c.cy) - r)) < 0.2
+
+
+def test_outlier_corners_and_views_are_dropped_and_said():
+    views, _ = synthetic_views(CAM, 9, 2, noise=0.05)
+    views[1].image_points[[3, 17, 30]] += [6.0, -4.0]  # three bad corners
+    views[5].image_points += np.random.default_rng(1).normal(0, 1.5, (BOARD.n, 2))  # a badly blurred view
+    rng = np.random.default_rng(0)
+    views[4].image_points[:] = views[4].image_points[rng.permutation(BOARD.n)]  # a view of the wrong board
+    cal = cb.calibrate(views, (1280, 960))
+    assert cal.first_rms > 0.3 and cal.rms < 0.1  # the noise is 0.05 px a coordinate
+    res = {r.name: r for r in cal.views}
+    assert res["v1"].used == BOARD.n - 3 and res["v1"].dropped == "3 corner(s) dropped as outliers"
+    assert res["v4"].used == 0 and res["v4"].dropped == "view dropped: left out by OpenCV's initialisation"
+    assert res["v5"].used == 0 and res["v5"].dropped.startswith("view dropped: ")
+    assert all(res[f"v{i}"].used == BOARD.n and not res[f"v{i}"].dropped for i in (0, 2, 3, 6, 7, 8))
+    assert any(line.startswith("v1: 3 corner(s) dropped beyond") for line in cal.dropped)
+    assert any(line.startswith("v5: view dropped") for line in cal.dropped)
+    assert abs(cal.camera.cx - 639.5) < 0.3 and cal.corners_used == 6 * BOARD.n + BOARD.n - 3
+    # without rejection, only what OpenCV itself leaves out is out (the plain fit)
+    plain = cb.calibrate(views, (1280, 960), reject=False)
+    assert plain.rms == pytest.approx(cal.first_rms, rel=1e-9)
+    assert plain.dropped == ["v4: view dropped: left out by OpenCV's initialisation"]
+    assert plain.corners_used == 8 * BOARD.n
+
+
+def test_too_few_views_is_refused():
+    views, _ = synthetic_views(CAM, 3, 3)
+    with pytest.raises(cb.CalibrationFailed, match="at least 4"):
+        cb.calibrate(views, (1280, 960))
+
+
+def test_coverage_and_its_warning():
+    counts = cb.coverage(np.array([[100.0, 0.0], [0.0, 100.0], [-55.0, 0.0], [0.0, -190.0]]), 0.0, 0.0,
+                         50.0, 200.0, rings=3, sectors=4)
+    assert counts.tolist() == [[0, 0, 1, 0], [1, 1, 0, 0], [0, 0, 0, 1]]
+    # every view on one side of the camera: little of the annulus is covered
+    views, _ = synthetic_views(CAM, 40, 4)
+    one_side = [v for v in views if np.all(v.image_points[:, 0] > 700)][:6]
+    assert len(one_side) >= 4
+    cal = cb.calibrate(one_side, (1280, 960), flags=cv2.omnidir.CALIB_FIX_XI)
+    ck = cb.check_calibration(cal, CAM)
+    assert ck.coverage < cb.COVERAGE_WARN
+    assert any("cover" in w and "%" in w for w in ck.warnings)
+
+
+def test_check_lifts_every_corner_and_agrees_with_opencv():
+    views, _ = synthetic_views(CAM, 8, 5)
+    cal = cb.calibrate(views, (1280, 960), flags=cv2.omnidir.CALIB_FIX_XI)
+    ck = cb.check_calibration(cal)
+    assert ck.lift_failed == 0 and ck.lift_max_px < 1e-6 and ck.opencv_max_px < 1e-6
+    assert not ck.at_bound
+    # an annulus that excludes the outer corners: they are counted as not lifting
+    from dataclasses import replace
+
+    small = replace(cal.camera, r_min=0.0, r_max=250.0)
+    ck2 = cb.check_calibration(cal, small)
+    assert ck2.lift_failed > 0 and any("do not lift" in w for w in ck2.warnings)
+
+
+def test_a_parameter_at_a_bound_is_warned():
+    off = UnifiedCamera(xi=1.0, fx=300.0, fy=300.0, cx=250.0, cy=479.5, width=1280, height=960)
+    views, _ = synthetic_views(off, 8, 6)
+    cal = cb.calibrate(views, (1280, 960), flags=cv2.omnidir.CALIB_FIX_XI)
+    ck = cb.check_calibration(cal)
+    assert ck.at_bound == ["cx/width"]
+    assert any(w.startswith("cx/width = 0.19") for w in ck.warnings)
+
+
+# --------------------------------------------------------------------------------------- corner files
+def test_corner_file_round_trip(tmp_path):
+    views, _ = synthetic_views(CAM, 4, 7)
+    keep = np.ones(BOARD.n, bool)
+    keep[[0, 5, 40]] = False
+    ids = np.flatnonzero(keep)
+    views[2] = cb.View("partial.png", views[2].image_points[ids], BOARD.object_points(ids), ids)
+    f = tmp_path / "c.yaml"
+    cb.write_corner_file(f, views, BOARD, (1280, 960))
+    cs = cb.read_corner_file(f, BOARD)
+    assert cs.kind == "omniservo" and cs.image_size == (1280, 960) and cs.board == BOARD
+    assert [v.name for v in cs.views] == [v.name for v in views]
+    for a, b in zip(cs.views, views, strict=True):
+        np.testing.assert_allclose(a.image_points, b.image_points, atol=1e-4)
+        np.testing.assert_array_equal(a.ids, b.ids)
+        np.testing.assert_allclose(a.object_points, b.object_points)
+
+
+@pytest.mark.parametrize("text,expected", [
+    ("format: other\n", "field 'format'"),
+    ("format: omniservo-corners/1\nboard: {cols: 8, rows: 6}\n", "field 'board'"),
+    ("format: omniservo-corners/1\nboard: {cols: 8, rows: 6, square: 0.04}\nimage_size: [640]\nviews: []\n",
+     "field 'image_size'"),
+    ("format: omniservo-corners/1\nboard: {cols: 2, rows: 2, square: 0.04}\nimage_size: [640, 480]\n"
+     "views: [{image: a, corners: [[1, 2], [3, 4], [5, 6]]}]\n", "views[0].corners: expected 4 corners"),
+    ("format: omniservo-corners/1\nboard: {cols: 2, rows: 2, square: 0.04}\nimage_size: [640, 480]\n"
+     "views: [{image: a, corners: [[1, 2, 3], [3, 4, 5], [5, 6, 7], [7, 8, 9]]}]\n",
+     "views[0].corners: expected a list of [u, v]"),
+    ("format: omniservo-corners/1\nboard: {cols: 2, rows: 2, square: 0.04}\nimage_size: [640, 480]\n"
+     "views: [{image: a, ids: [0, 1, 2, 7], corners: [[1, 2], [3, 4], [5, 6], [7, 8]]}]\n",
+     "distinct grid indices 0..3"),
+    ("format: omniservo-corners/1\nboard: {cols: 2, rows: 2, square: 0.04}\nimage_size: [640, 480]\n"
+     "views: [{image: a, ids: [0, 1], corners: [[1, 2], [3, 4], [5, 6], [7, 8]]}]\n", "4 corners but 2 ids"),
+    ("format: omniservo-corners/1\nboard: {cols: 2, rows: 2, square: 0.04}\nimage_size: [640, 480]\n"
+     "views: [{image: a, corners: [[1, .nan], [3, 4], [5, 6], [7, 8]]}]\n", "non-finite"),
+    ("{{{{", "not a corner file"),
+])
+def test_corner_file_errors_name_the_file_and_field(tmp_path, text, expected):
+    f = tmp_path / "corners.yaml"
+    f.write_text(text)
+    with pytest.raises(cb.CornerFileError) as exc:
+        cb.read_corner_file(f)
+    assert str(f) in str(exc.value) and expected in str(exc.value)
+
+
+def test_opencv_corner_file_errors(tmp_path):
+    fs = cv2.FileStorage(str(tmp_path / "a.xml"), cv2.FILE_STORAGE_WRITE)
+    fs.startWriteStruct("objectPoints", cv2.FILE_NODE_SEQ)
+    fs.write("", np.zeros((4, 3)))
+    fs.endWriteStruct()
+    fs.startWriteStruct("imagePoints", cv2.FILE_NODE_SEQ)
+    fs.write("", np.zeros((5, 2)))
+    fs.endWriteStruct()
+    fs.release()
+    with pytest.raises(cb.CornerFileError, match=r"a\.xml: imagePoints\[0\]: expected 4 points"):
+        cb.read_corner_file(tmp_path / "a.xml")
+    fs = cv2.FileStorage(str(tmp_path / "b.yaml"), cv2.FILE_STORAGE_WRITE)
+    fs.write("imagePoints", np.zeros((4, 2)))
+    fs.release()
+    with pytest.raises(cb.CornerFileError, match=r"b\.yaml: field 'objectPoints' is missing"):
+        cb.read_corner_file(tmp_path / "b.yaml")
+
+
+def opencv_by_hand(data_dir, flags=0):
+    fs = cv2.FileStorage(str(data_dir / "omnidir" / "omni_calib_data.xml"), cv2.FILE_STORAGE_READ)
+
+    def views(key, dim):
+        node = fs.getNode(key)
+        return [np.ascontiguousarray(node.at(i).mat(), dtype=np.float64).reshape(-1, 1, dim)
+                for i in range(node.size())]
+
+    obj, img = views("objectPoints", 3), views("imagePoints", 2)
+    fs.release()
+    return cv2.omnidir.calibrate(obj, img, (1280, 960), None, None, None, flags, CRIT)
+
+
+def test_real_opencv_corners_give_opencv_result(data_dir):
+    """OpenCV's own omnidir calibration corners (a real catadioptric camera) through the corner-file path:
+    the plain fit is OpenCV's result; the outlier rounds then drop the worst corners and say so."""
+    rms, K, xi, D, _, _, idx = opencv_by_hand(data_dir)
+    cs = cb.read_corner_file(data_dir / "omnidir" / "omni_calib_data.xml", (9, 6))
+    assert cs.kind == "opencv" and cs.image_size == (1280, 960) and len(cs.views) == 15
+    plain = cb.calibrate(cs.views, cs.image_size, reject=False)
+    assert plain.rms == pytest.approx(rms, rel=0.01)
+    c = plain.camera
+    np.testing.assert_allclose([c.fx, c.fy, c.skew, c.cx, c.cy],
+                               [K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]], rtol=1e-6, atol=1e-6)
+    assert c.xi == pytest.approx(float(xi.ravel()[0]), rel=1e-6)
+    np.testing.assert_allclose(c.distortion, D.ravel(), rtol=1e-5, atol=1e-9)
+    assert len(plain.used_views) == len(np.ravel(idx))
+    robust = cb.calibrate(cs.views, cs.image_size)
+    assert robust.first_rms == pytest.approx(rms, rel=0.01)
+    assert robust.dropped and robust.rms < plain.rms
+    assert robust.corners_used < plain.corners_used
+    with pytest.raises(cb.CornerFileError, match="--board 6x7 means 42"):
+        cb.read_corner_file(data_dir / "omnidir" / "omni_calib_data.xml", (6, 7))
+
+
+# ------------------------------------------------------------------------------------------ detection
+def test_grid_problems():
+    jj, ii = np.meshgrid(np.arange(8.0), np.arange(6.0))
+    g = np.stack([100 + 20 * jj + 0.8 * ii**2, 100 + 20 * ii], axis=-1)  # gently curved rows
+    assert cb.grid_problem(g) == ""
+    swapped = g.copy()
+    swapped[2, 3], swapped[2, 4] = g[2, 4].copy(), g[2, 3].copy()
+    assert "folded" in cb.grid_problem(swapped) or "jump" in cb.grid_problem(swapped)
+    dup = g.copy()
+    dup[4, 4] = dup[4, 5] + 0.5
+    assert "apart" in cb.grid_problem(dup)
+    jump = g.copy()
+    jump[3, 2] += [0.0, 12.0]
+    assert cb.grid_problem(jump) != ""
+    nan = g.copy()
+    nan[0, 0] = np.nan
+    assert "finite" in cb.grid_problem(nan)
+
+
+def test_rendered_board_is_found_where_the_renderer_puts_its_corners(renderer):
+    """The board the fake camera renders, found by the detector, at the corners the renderer traces
+    through its mirror (independent code): 0.15 px RMS."""
+    b = Board.facing(8, 6, 0.04, (0.45, 0.1, 0.45), (0.0, 0.05, 0.6), spin=0.3)
+    r = renderer.for_scene(renderer.scene.with_boards([b]))
+    uv, vis = r.board_corners((0.0, 0.0, 0.0), b)
+    assert vis.all()
+    img = r.render((0.0, 0.0, 0.0))
+    d = cb.detect_board(img, BOARD, ring=(319.5, 239.5, 30.0, 238.0))
+    assert d.found and d.method == "full image" and d.keep.all()
+    c = best_order(d.corners, uv, 8, 6)
+    assert float(np.sqrt(np.mean(np.sum((c - uv) ** 2, axis=1)))) < 0.15
+
+
+def test_board_hidden_behind_an_object_and_its_back(renderer):
+    sc = Scene.from_config({"seed": 3, "texel": 0.01, "room": ROOM,
+                            "boxes": [{"x": [0.3, 0.35], "y": [-0.3, 0.3], "z": [0.0, 1.2]}]})
+    b = Board.facing(8, 6, 0.04, (0.6, 0.0, 0.5), (0.0, 0.0, 0.5))
+    r = renderer.for_scene(sc.with_boards([b]))
+    _, vis = r.board_corners((0.0, 0.0, 0.0), b)
+    assert not vis.any()  # the box stands between
+    assert not cb.detect_board(r.render((0.0, 0.0, 0.0)), BOARD).found
+    back = Board.facing(8, 6, 0.04, (-0.6, 0.0, 0.5), (-2.0, 0.0, 0.5))  # faces away from the camera
+    r2 = renderer.for_scene(renderer.scene.with_boards([back]))
+    _, vis2 = r2.board_corners((0.0, 0.0, 0.0), back)
+    assert not vis2.any()
+    img = r2.render((0.0, 0.0, 0.0))
+    assert not cb.detect_board(img, BOARD).found
+    px, _ = r2.project_points((0.0, 0.0, 0.0), back.corners_world())
+    vals = img[np.round(px[:, 1]).astype(int), np.round(px[:, 0]).astype(int)]
+    assert np.all(np.abs(vals.astype(int) - back.back) <= 5)  # the plain grey back
+
+
+def test_board_config(tmp_path):
+    board = {"board": [6, 7], "square": 0.05, "centre": [1.0, 0.0, 0.6], "facing": [0.0, 0.0, 0.5]}
+    cfg = {"seed": 1, "room": ROOM, "texture": {"kind": "flat", "value": 60}, "boards": [board]}
+    sc = Scene.from_config(cfg, source="s.yaml")
+    (b,) = sc.boards
+    assert (b.cols, b.rows, b.square, b.margin) == (6, 7, 0.05, 0.05)
+    np.testing.assert_allclose(b.corners_world().mean(axis=0), [1.0, 0.0, 0.6], atol=1e-12)
+    np.testing.assert_allclose(b.R[:, 2], [-0.99503719, 0.0, -0.09950372], atol=1e-7)  # faces the point
+    rpy = Scene.from_config({**cfg, "boards": [{"board": [6, 7], "square": 0.05, "centre": [1.0, 0.0, 0.2],
+                                                "rpy": [0.0, 0.0, 0.0]}]})
+    np.testing.assert_allclose(rpy.boards[0].R, np.eye(3))
+    for patch, field in [({"board": [1, 7]}, "boards[0].board"), ({"square": -1.0}, "boards[0]"),
+                         ({"rpy": [0, 0, 0]}, "exactly one of"), ({"colour": 3}, "unknown key"),
+                         ({"centre": [5.0, 0.0, 0.6]}, "not inside the room")]:
+        bad = {**cfg["boards"][0], **patch}
+        with pytest.raises(SceneConfigError) as exc:
+            Scene.from_config({**cfg, "boards": [bad]}, source="s.yaml")
+        assert "s.yaml" in str(exc.value) and field in str(exc.value)
+
+
+def test_small_far_boards_are_found_on_a_magnified_perspective_view(renderer):
+    """A board too small in the mirror image for the whole-image detector (squares of about 4 px) is
+    found on a perspective view about it, twice the scale, with only a rough camera (xi = 1, gamma from
+    the rim, 6 % off); the corners, mapped back and refined in the mirror image, are within 0.2 px."""
+    b = Board.facing(8, 6, 0.03, (1.05, 0.35, 0.45), (0.0, 0.0, 0.5), spin=0.2)
+    r = renderer.for_scene(renderer.scene.with_boards([b]))
+    uv, vis = r.board_corners((0.0, 0.0, 0.0), b)
+    assert vis.all()
+    img = r.render((0.0, 0.0, 0.0))
+    ring = (319.5, 239.5, 30.0, 238.0)
+    plain = cb.detect_board(img, BOARD, ring=ring)
+    assert not plain.found and plain.reason == "no 8x6 board found"
+    guess = UnifiedCamera(xi=1.0, fx=0.7 * 238.0, fy=0.7 * 238.0, cx=319.5, cy=239.5)
+    d = cb.detect_board(img, BOARD, ring=ring, guess=guess)
+    assert d.found and d.method == "perspective view"
+    c = best_order(d.corners, uv, 8, 6)
+    assert float(np.sqrt(np.mean(np.sum((c - uv) ** 2, axis=1)))) < 0.2
+
+
+def test_calibration_boards_are_deterministic_and_spread():
+    a = [b.centre for _, b in zip(range(12), calibration_boards(12, seed=4), strict=False)]
+    b = [b.centre for _, b in zip(range(12), calibration_boards(12, seed=4), strict=False)]
+    assert a == b
+    az = np.mod([math.atan2(c[1], c[0]) for c in a], 2 * math.pi)
+    assert np.histogram(az, bins=4, range=(0, 2 * math.pi))[0].min() >= 2  # all around the camera
+
+
+# -------------------------------------------------------------------------------------------- annulus
+@pytest.mark.parametrize("cam", [
+    {},  # the shipped 640 camera
+    {"cx": 305.2, "cy": 251.8, "valid_annulus": {"r_min": 44.0, "r_max": 221.0}},  # off-centre, other radii
+])
+def test_find_annulus_on_rendered_frames(renderer, cam):
+    """The renderer's inner and outer radii, and its centre, from one noisy frame (within 1 px)."""
+    import yaml
+
+    base = yaml.safe_load(open(CAM640))
+    base.update(cam)
+    r = OmniRenderer(base, renderer.scene, noise_std=2.0)
+    img = r.render((0.3, -0.2, 0.7))
+    a = find_annulus(img)
+    ann = base["valid_annulus"]
+    assert abs(a.r_inner - ann["r_min"]) < 1.0 and abs(a.r_outer - ann["r_max"]) < 1.0
+    assert math.hypot(a.cx - base["cx"], a.cy - base["cy"]) < 0.5
+    assert a.concentricity < 1.0 and a.inner_support > 0.5 and a.outer_support > 0.5
+    assert a.r_min == pytest.approx(a.r_inner + 2.0) and a.r_max == pytest.approx(a.r_outer - 2.0)
+
+
+def test_find_annulus_refuses_images_without_a_ring():
+    with pytest.raises(AnnulusError, match="no contrast"):
+        find_annulus(np.zeros((240, 320), np.uint8))
+    with pytest.raises(AnnulusError, match="no contrast"):
+        find_annulus(np.full((240, 320), 128, np.uint8))
+    disc = np.zeros((240, 320), np.uint8)
+    cv2.circle(disc, (160, 120), 100, 200, -1)  # a bright disc: a rim but no blind spot
+    with pytest.raises(AnnulusError, match="no central blind spot"):
+        find_annulus(disc)
+    ring = np.full((240, 320), 200, np.uint8)
+    cv2.circle(ring, (160, 120), 60, 0, -1)  # a blind spot, but the ring fills the picture: no rim
+    with pytest.raises(AnnulusError, match="no mirror rim"):
+        find_annulus(ring)
+
+
+def test_radii_about_another_centre():
+    a = Annulus(cx=100.0, cy=100.0, r_inner=20.0, r_outer=90.0, inner_centre=(100, 100),
+                outer_centre=(100, 100), inner_rms=0.1, outer_rms=0.1, inner_support=1, outer_support=1,
+                margin=2.0)
+    assert radii_about(a, 103.0, 104.0) == pytest.approx((27.0, 83.0))
+    with pytest.raises(AnnulusError, match="no annulus about it"):
+        radii_about(a, 140.0, 100.0)
+
