@@ -79,6 +79,11 @@ COVERAGE_RINGS, COVERAGE_SECTORS, COVERAGE_WARN = 4, 12, 0.5
 #: A standard error of xi above this is reported: xi is then not determined by the corners.
 XI_STD_WARN = 0.05
 
+#: The perspective-view fallback: board-like places tried per image, and the largest view (px; at most
+#: 1.25 times the picture's larger side). On 19 rendered small boards (640 x 480) that the whole-image
+#: detector misses, 2 places and 800 px find 17 (1 place: 10; 1400 px: 18, at twice the time).
+VIEW_CANDIDATES, VIEW_MAX_PX = 2, 800
+
 INTRINSICS = ("fx", "fy", "skew", "cx", "cy", "xi", "k1", "k2", "p1", "p2")
 
 
@@ -189,9 +194,11 @@ def _gray(image: np.ndarray) -> np.ndarray:
 
 
 def _detector_flags() -> int:
+    """Exhaustive search and accuracy (the image up-sampled): on 53 rendered mirror images this pair
+    found 29 boards, exhaustive alone 24, and with OpenCV's image normalisation added 25."""
     import cv2
 
-    return cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY | cv2.CALIB_CB_NORMALIZE_IMAGE
+    return cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
 
 
 def _local_spacing(g: np.ndarray) -> np.ndarray:
@@ -331,7 +338,7 @@ def _find_in_views(gray: np.ndarray, cols: int, rows: int, camera: UnifiedCamera
     """The fallback: SB on perspective views about the saddle-point clusters; corners mapped back."""
     import cv2
 
-    for _u, _v, pts in board_candidates(gray, mask, cols * rows):
+    for _u, _v, pts in board_candidates(gray, mask, cols * rows, max_candidates=VIEW_CANDIDATES):
         rays, ok = camera.lift(pts)
         if ok.sum() < 4:
             continue
@@ -342,7 +349,8 @@ def _find_in_views(gray: np.ndarray, cols: int, rows: int, camera: UnifiedCamera
         half = float(np.clip(1.4 * np.percentile(ang, 90) + 0.1, math.radians(25), math.radians(75)))
         # the view's scale: twice the mirror image's at the board (small squares get enough pixels)
         ppr = float(camera.pixels_per_radian(centre[None, :])[0])
-        size = int(np.clip(4.0 * math.tan(half) * ppr, 320, 1400))
+        cap = min(VIEW_MAX_PX, int(1.25 * max(gray.shape)))
+        size = int(np.clip(4.0 * math.tan(half) * ppr, min(320, cap), cap))
         mx, my, basis = _perspective_view(camera, centre, half, size)
         view = cv2.remap(gray, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         found, c = cv2.findChessboardCornersSB(view, (cols, rows), flags=_detector_flags())
@@ -629,7 +637,7 @@ def write_corner_file(path: str | os.PathLike[str], views: list[View], board: Bo
         if len(v.ids) != board.n or not np.array_equal(v.ids, np.arange(board.n)):
             lines.append(f"    ids: [{', '.join(str(int(k)) for k in v.ids)}]")
         lines.append("    corners:")
-        lines += [f"      - [{float(a):.4f}, {float(b):.4f}]" for a, b in v.image_points]
+        lines += [f"      - [{float(a):.6f}, {float(b):.6f}]" for a, b in v.image_points]
     Path(path).write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 

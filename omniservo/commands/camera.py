@@ -21,6 +21,9 @@ import sys
 from pathlib import Path
 
 BAD_INPUT, FAILED = 2, 1
+#: The perspective-view search (seconds per picture) is given up when the first this many pictures it
+#: tries all give nothing (a wrong --board, or pictures without a board, need not cost that for each).
+GIVE_UP_AFTER = 3
 
 
 class InputError(ValueError):
@@ -358,14 +361,23 @@ def _calibrate_impl(args: argparse.Namespace) -> int:
                 guess = UnifiedCamera(xi=1.0, fx=0.7 * annulus.r_outer, fy=0.7 * annulus.r_outer,
                                       cx=annulus.cx, cy=annulus.cy)
             if guess is not None:
+                _progress(f"again on perspective views, {len(missing)} picture(s)")
+                tried = recovered = 0
                 for i in missing:
+                    if tried >= GIVE_UP_AFTER and not recovered:
+                        _progress(f"  none of the first {tried} gave a board: not trying the other "
+                                  f"{len(missing) - tried}")
+                        break
                     name = names[i]
                     t = time.monotonic()
                     d = cb.detect_board(images[name], board, name=name, ring=ring, guess=guess)
+                    tried += 1
                     if d.found:
+                        recovered += 1
                         detections[i] = d
-                        _progress(f"[{i + 1:>3}/{len(names)}] {name}: {int(d.keep.sum())} corners "
-                                  f"({d.method})  {time.monotonic() - t:.2f} s")
+                    _progress(f"[{i + 1:>3}/{len(names)}] {name}: " + (
+                        f"{int(d.keep.sum())} corners ({d.method})" if d.found else "nothing on perspective "
+                        "views") + f"  {time.monotonic() - t:.2f} s")
         _progress(f"detection: {sum(d.found for d in detections)} of {len(names)} pictures, "
                   f"{time.monotonic() - t0:.1f} s")
         views = [d.view(board) for d in detections if d.found]
