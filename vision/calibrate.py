@@ -375,9 +375,21 @@ def detect_board(image: np.ndarray, board: BoardSpec | tuple[int, int], *, name:
     cols, rows = (board.cols, board.rows) if isinstance(board, BoardSpec) else board
     gray = _gray(image)
     h, w = gray.shape
-    found, c = cv2.findChessboardCornersSB(gray, (cols, rows), flags=_detector_flags())
+    # the detector runs on the ring's bounding box (outside the rim there is nothing to find; a quarter
+    # fewer pixels for a rim inscribed in a 4:3 picture)
+    x0 = y0 = 0
+    sub = gray
+    if ring is not None:
+        m = ring[3] + 4.0
+        x0, y0 = max(0, int(ring[0] - m)), max(0, int(ring[1] - m))
+        x1, y1 = min(w, int(math.ceil(ring[0] + m)) + 1), min(h, int(math.ceil(ring[1] + m)) + 1)
+        if x1 - x0 > 16 and y1 - y0 > 16:
+            sub = np.ascontiguousarray(gray[y0:y1, x0:x1])
+        else:
+            x0 = y0 = 0
+    found, c = cv2.findChessboardCornersSB(sub, (cols, rows), flags=_detector_flags())
     method = "full image"
-    corners = c.reshape(-1, 2).astype(np.float64) if found else None
+    corners = c.reshape(-1, 2).astype(np.float64) + [x0, y0] if found else None
     if corners is None and guess is not None:
         mask = None
         if ring is not None:
