@@ -307,6 +307,7 @@ def test_bad_input_corner_files(data_dir, calibrated, tmp_path, capsys):
     assert "--board 6x7 means 42" in bad_calibrate(["--corners", xml, "--board", "6x7"], capsys, tmp_path)
     assert "the file's squares are 0.2" in bad_calibrate(["--corners", xml, "--board", "6x9", "--square",
                                                           "0.04"], capsys, tmp_path)
+    assert "--square says 0.05" in bad_calibrate(["--corners", xml, "--square", "0.05"], capsys, tmp_path)
     msg = bad_calibrate(["--corners", str(calibrated / "cam.corners.yaml"), "--board", "6x7"], capsys,
                         tmp_path)
     assert "the file's board is 8x6; --board says 6x7" in msg

@@ -62,6 +62,7 @@ __all__ = [
     "detect_board",
     "parse_board",
     "read_corner_file",
+    "square_of",
     "write_corner_file",
 ]
 
@@ -619,14 +620,14 @@ def read_corner_file(path: str | os.PathLike[str], board: BoardSpec | tuple[int,
             raise CornerFileError(f"{p}: the file's board is {cs.board.cols}x{cs.board.rows}; --board says "
                                   f"{cols}x{rows}")
         if isinstance(board, BoardSpec):
-            side = cs.board.square if cs.board is not None else _spacing(cs.views[0].object_points)
+            side = cs.board.square if cs.board is not None else square_of(cs.views[0].object_points)
             if not math.isclose(side, board.square, rel_tol=1e-6):
                 raise CornerFileError(f"{p}: the file's squares are {side:g} (board units); --square says "
                                       f"{board.square:g}")
     return cs
 
 
-def _spacing(obj: np.ndarray) -> float:
+def square_of(obj: np.ndarray) -> float:
     """Smallest distance between two object points (the square side of a full grid)."""
     d = np.linalg.norm(obj[:, None, :] - obj[None, :, :], axis=2)
     d[np.diag_indices_from(d)] = np.inf

@@ -281,6 +281,11 @@ def _calibrate_impl(args: argparse.Namespace) -> int:
         if dims is not None:
             board_arg = cb.BoardSpec(dims[0], dims[1], square) if square is not None else dims
         cs = cb.read_corner_file(args.corners, board_arg)
+        if square is not None and dims is None:
+            side = cs.board.square if cs.board is not None else cb.square_of(cs.views[0].object_points)
+            if not math.isclose(side, square, rel_tol=1e-6):
+                raise InputError(f"{args.corners}: the file's squares are {side:g} (board units); --square "
+                                 f"says {square:g}")
         views = cs.views
         board = cs.board
         size_wh = cs.image_size
