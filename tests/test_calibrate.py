@@ -359,6 +359,7 @@ def test_board_config(tmp_path):
         assert "s.yaml" in str(exc.value) and field in str(exc.value)
 
 
+@pytest.mark.slow
 def test_small_far_boards_are_found_on_a_magnified_perspective_view(renderer):
     """A board too small in the mirror image for the whole-image detector (squares of about 4 px) is
     found on a perspective view about it, twice the scale, with only a rough camera (xi = 1, gamma from

@@ -118,6 +118,7 @@ def true_projection_error(cam) -> float:
 
 
 # -------------------------------------------------------------------------------------------- calibrate
+@pytest.mark.slow
 def test_calibrate_recovers_the_renderer_camera(calibrated):
     """The full run on the rendered pictures: every board found, RMS <= 0.2 px, the principal point
     within 0.5 px, the horizon radius (gamma for xi = 1) within 0.5 %, and every ray of the annulus
@@ -265,6 +266,7 @@ def test_bad_input_pictures_of_different_sizes(tmp_path, capsys):
     assert "b.png: 80x60 px; expected 64x48" in msg
 
 
+@pytest.mark.slow
 def test_bad_input_board_in_no_picture_or_too_few(board_pictures, small_pictures, tmp_path, capsys):
     msg = bad_calibrate([str(small_pictures / "room" / "room_0.png"), "--board", "8x6", "--square", "0.04"],
                         capsys, tmp_path)
@@ -275,6 +277,7 @@ def test_bad_input_board_in_no_picture_or_too_few(board_pictures, small_pictures
     assert "found in 2 of 2 picture(s); at least 4 are needed" in msg
 
 
+@pytest.mark.slow
 def test_bad_input_wrong_board(small_pictures, tmp_path, capsys):
     files = [str(p) for p in sorted((small_pictures / "boards").iterdir())][:1]
     msg = bad_calibrate([*files, "--board", "9x7", "--square", "0.04"], capsys, tmp_path)
