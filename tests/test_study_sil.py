@@ -14,6 +14,7 @@ from dataclasses import replace
 
 import pytest
 
+from omniservo.recorder import read_log
 from omniservo.study import sil as S
 
 pytestmark = pytest.mark.slow
@@ -121,7 +122,7 @@ def test_the_command_writes_the_campaign_and_a_failure_re_runs_exactly(tmp_path)
                "--timeout", "1.0", "--jobs", "2", "--keep-logs", "all", "--out", str(out), "--json",
                "--controller", "robust", "--controller-set", "k_t=0.9", "--timing", "vision_s=0.02",
                "--pos-tol", "0.03", "--heading-tol-deg", "2", "--scenario", "paper_section6",
-               "--base", "pioneer", "--wall-limit", "600", cwd=tmp_path)
+               "--base", "mavlink", "--wall-limit", "600", cwd=tmp_path)
     assert r.returncode == 1, r.stderr  # every run timed out: not all reached
     lines = [json.loads(x) for x in r.stdout.splitlines()]
     runs, summary = lines[:-1], lines[-1]
@@ -130,14 +131,19 @@ def test_the_command_writes_the_campaign_and_a_failure_re_runs_exactly(tmp_path)
     assert "reached" in r.stderr and "2/2" in r.stderr  # the progress bar
     camp = json.loads((out / "campaign.json").read_text())
     st = camp["settings"]
-    assert (st["controller_set"], st["timing"], st["pos_tol_m"], st["heading_tol_deg"], st["jobs"],
-            st["keep_logs"], st["wall_limit"]) == (["k_t=0.9"], ["vision_s=0.02"], 0.03, 2.0, 2, "all", 600.0)
+    got = {k: st[k] for k in ("base", "controller_set", "timing", "pos_tol_m", "heading_tol_deg", "jobs",
+                              "keep_logs", "wall_limit")}
+    assert got == {"base": "mavlink", "controller_set": ["k_t=0.9"], "timing": ["vision_s=0.02"],
+                   "pos_tol_m": 0.03, "heading_tol_deg": 2.0, "jobs": 2, "keep_logs": "all",
+                   "wall_limit": 600.0}
     assert (out / "index.html").is_file() and (out / "campaign_outcome_map.png").is_file()
     recs = [json.loads(x) for x in (out / "runs.jsonl").read_text().splitlines()]
     assert [x["index"] for x in recs] == [0, 1]
     rec = recs[0]
     assert (out / rec["log"]).is_file() and (out / rec["report"]).is_file()  # kept (all), a failure's report
     assert "--controller-set k_t=0.9" in rec["rerun"] and "--timing vision_s=0.02" in rec["rerun"]
+    assert "--base mavlink" in rec["rerun"]
+    assert {m.protocol for m in read_log(out / rec["log"]).decoded("base/status")} == {"mavlink"}
     # the record's command repeats the run exactly
     cmd = rec["rerun"].split()[1:] + ["--json", "--no-report", "--out", str(tmp_path / "again")]
     again = subprocess.run([sys.executable, "-m", "omniservo", *cmd], capture_output=True, text=True,

@@ -2,7 +2,8 @@
 
 Time is an integer count of nanoseconds since the run began (``t_ns``), so event times add up exactly;
 ``time_ns()`` adds :data:`SIM_EPOCH_NS` (stamps in a lockstep log are simulated: 2000-01-01 + run time),
-``monotonic()`` is ``t_ns`` in seconds. Nothing here reads the wall clock.
+``monotonic()`` is ``t_ns`` in seconds. Nothing the run depends on reads the wall clock (with
+``profile`` on, for benchmarks, each process adds up the CPU time of its events, for the table only).
 
 Events are callables scheduled at a time; they run in (time, order of scheduling) order, one at a time,
 on the caller's thread, so a run is the same however fast the machine is. An event may schedule more
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import heapq
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -69,6 +71,7 @@ class Process:
         self.name = name
         self.depth = 0  #: > 0 while one of its events runs
         self.failed = False  #: one of its events raised: it runs no more events (a crashed process)
+        self.cpu_s = 0.0  #: CPU time of its events when the scheduler's ``profile`` is on (benchmarks)
         self._held: list[Callable[[], None]] = []
 
     @property
@@ -113,6 +116,7 @@ class Process:
 
     def _call(self, fn: Callable[[], None]) -> None:
         self.depth += 1
+        c0 = time.thread_time() if self.scheduler.profile and self.depth == 1 else None
         try:
             if not self.failed:
                 fn()
@@ -121,6 +125,8 @@ class Process:
             self.scheduler.fail(self.name, e)
         finally:
             self.depth -= 1
+            if c0 is not None:  # benchmarks only: where the CPU goes (never read by the run itself)
+                self.cpu_s += time.thread_time() - c0
 
     def _run(self, ev: Event) -> None:
         if ev.timer and self.depth > 0:
@@ -145,6 +151,8 @@ class Scheduler(Clock):
         self.stopped = False
         self.stop_reason = ""
         self.failures: list[tuple[str, str, str]] = []  #: (process, error, traceback) of crashed events
+        self.profile = False  #: benchmarks: add up each process's CPU time (a nested event counts once)
+        self.processes: list[Process] = []
 
     # -- the clock ------------------------------------------------------------------------------
     def monotonic(self) -> float:
@@ -165,7 +173,9 @@ class Scheduler(Clock):
 
     # -- scheduling -----------------------------------------------------------------------------
     def process(self, name: str) -> Process:
-        return Process(self, name)
+        p = Process(self, name)
+        self.processes.append(p)
+        return p
 
     def at(self, t_ns: int, fn: Callable[[], None], process: Process | None = None,
            timer: bool = False) -> Event:
