@@ -1468,6 +1468,12 @@ class MavlinkBase(Base):
 
         self._wait_until(done, budget)
 
+    def _fresh_guided(self) -> bool:
+        """Read what has already arrived, then: still GUIDED and disarmed? (An ARM decided on a heartbeat
+        that a newer one in the socket contradicts would reach a vehicle in another mode.)"""
+        self._pump(0.0)
+        return self._custom_mode == GUIDED and not self._armed
+
     def _arm_in_guided(self, budget: float, report: Callable[..., None]) -> None:
         """Hold GUIDED and arm in it within ``budget`` s (the loop around :func:`arming_action`)."""
         start = self._clock.monotonic()
@@ -1541,6 +1547,8 @@ class MavlinkBase(Base):
                     confirmation=min(self.mode_requests, 255),
                 )
                 self.mode_requests += 1
+            elif action == "arm" and not self._fresh_guided():
+                continue  # what arrived meanwhile says another mode (the boot's reset): decide again
             elif action == "arm":
                 last_arm = self._command(MAV_CMD_COMPONENT_ARM_DISARM, 1.0, confirmation=min(refused, 255))
                 self.arm_requests += 1

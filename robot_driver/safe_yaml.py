@@ -48,7 +48,8 @@ _NODE_EVENTS = (yaml.ScalarEvent, yaml.SequenceStartEvent, yaml.MappingStartEven
 
 
 class RefusedYAMLError(yaml.YAMLError):
-    """A YAML document this project does not accept (anchors, aliases, too large or too deep).
+    """A YAML document this project does not accept: not valid YAML, anchors or aliases, too large or
+    too deep, a key that is not text or is given twice. The message is one line naming the file.
 
     ``where`` is the file (or the given name), ``line`` and ``column`` count from 1 (0 when the whole
     file is refused)."""
@@ -60,12 +61,23 @@ class RefusedYAMLError(yaml.YAMLError):
 
 class _Constructor(_Loader):
     """The safe loader, with conversion failures (``ValueError``) reported at their node, and mapping
-    keys that are not text refused at theirs."""
+    keys that are not text, or given twice, refused at theirs."""
 
     def construct_mapping(self, node, deep=False):
         if isinstance(node, yaml.MappingNode):
             self.flatten_mapping(node)  # merged keys are checked too (flattening twice is a no-op)
+            seen: dict[str, int] = {}
             for key_node, _ in node.value:
+                if key_node.tag == _STR and isinstance(key_node, yaml.ScalarNode):
+                    if key_node.value in seen:
+                        # YAML itself keeps the last one silently: a setting given twice is a mistake
+                        raise yaml.constructor.ConstructorError(
+                            None, None,
+                            f"field '{_clip(key_node.value)}' given twice (first at line "
+                            f"{seen[key_node.value]}); expected each field once",
+                            key_node.start_mark,
+                        )
+                    seen[key_node.value] = key_node.start_mark.line + 1
                 if key_node.tag != _STR:
                     kind = key_node.tag.rsplit(":", 1)[-1]
                     shown = f"{_short(key_node.value)} " if isinstance(key_node, yaml.ScalarNode) else ""
@@ -195,16 +207,27 @@ def load_yaml(
         s.name = where  # the parser's own messages then name the file
         return s
 
-    scanner = _Loader(stream())
     try:
-        _scan(_events(scanner), where, max_depth, max_nodes)
-    finally:
-        scanner.dispose()
-    loader = _Constructor(stream())
-    try:
-        return loader.get_single_data()
-    finally:
-        loader.dispose()
+        scanner = _Loader(stream())
+        try:
+            _scan(_events(scanner), where, max_depth, max_nodes)
+        finally:
+            scanner.dispose()
+        loader = _Constructor(stream())
+        try:
+            return loader.get_single_data()
+        finally:
+            loader.dispose()
+    except yaml.reader.ReaderError as e:  # bytes that are not the text they claim to be
+        raise RefusedYAMLError(f"{where}, position {e.position}: not valid text ({e.reason})", where
+                               ) from None
+    except yaml.MarkedYAMLError as e:  # one line, as the refusals: the file, the line, what is wrong
+        mark = e.problem_mark
+        what = " ".join(x for x in (e.context, e.problem) if x) or str(e).splitlines()[0]
+        if mark is None:
+            raise RefusedYAMLError(f"{where}: {what}", where) from None
+        raise RefusedYAMLError(f"{where}, line {mark.line + 1}, column {mark.column + 1}: {what}", where,
+                               mark.line + 1, mark.column + 1) from None
 
 
 def _read(path: str | os.PathLike[str], max_bytes: int) -> tuple[bytes, int]:

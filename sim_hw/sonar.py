@@ -78,7 +78,7 @@ class MovingBox:
 
 def _pair(v: Any, where: str) -> tuple[float, float]:
     if (not isinstance(v, list | tuple) or len(v) != 2 or any(isinstance(e, bool) for e in v)
-            or not all(isinstance(e, int | float) and math.isfinite(e) and abs(e) < 1e4 for e in v)):
+            or not all(isinstance(e, int | float) and abs(e) < 1e4 and math.isfinite(e) for e in v)):
         raise ValueError(f"{where}: expected [a, b] of finite numbers, got {v!r}"[:200])
     return float(v[0]), float(v[1])
 
@@ -106,7 +106,7 @@ def parse_moving_obstacles(items: Any, source: str) -> list[MovingBox]:
         nums = {}
         for k, dflt in (("appear", 0.0), ("remove", math.inf), ("stop_after", math.inf)):
             v = d.get(k, dflt)
-            if isinstance(v, bool) or not isinstance(v, int | float) or math.isnan(v) or v < 0:
+            if isinstance(v, bool) or not isinstance(v, int | float) or v != v or v < 0:  # (v != v: NaN)
                 raise ValueError(f"{w}.{k}: expected a number of seconds >= 0, got {v!r}"[:200])
             nums[k] = float(v)
         if nums["remove"] <= nums["appear"]:

@@ -487,7 +487,7 @@ def test_the_same_text_given_directly_is_refused_and_named():
     with pytest.raises(RefusedYAMLError, match=f"^t: more than {MAX_BYTES} characters"):
         load_yaml("t", text="#" * (MAX_BYTES + 1))
     # deeper than libyaml's own limit (1000 flow levels): refused by the parser, still naming the file
-    with pytest.raises(yaml.YAMLError, match=r'in "d\.yaml", line 1, column'):
+    with pytest.raises(yaml.YAMLError, match=r'^d\.yaml, line 1, column'):
         load_yaml("d.yaml", text="[" * 100_000 + "]" * 100_000)
 
 
@@ -530,13 +530,13 @@ def test_documents_at_the_limits_load(tmp_path):
 def test_values_that_do_not_convert_are_yaml_errors_at_their_line(text, expect):
     with pytest.raises(yaml.YAMLError) as e:
         load_yaml("c.yaml", text=text)
-    assert expect in str(e.value) and 'in "c.yaml", line 1, column' in str(e.value)
+    assert expect in str(e.value) and str(e.value).startswith("c.yaml, line 1, column")
 
 
 def test_bytes_that_are_not_utf8_are_a_yaml_error_naming_the_position(tmp_path):
     p = tmp_path / "b.yaml"
     p.write_bytes(b"a: 1\nb: \xff\n")
-    with pytest.raises(yaml.YAMLError, match=rf'in "{p}", position 8'):
+    with pytest.raises(yaml.YAMLError, match=rf"^{re.escape(str(p))}, position 8: not valid text"):
         load_yaml(p)
 
 
@@ -724,7 +724,7 @@ def test_mapping_keys_that_are_not_text_are_refused_at_their_line(name, load, er
     with pytest.raises(error) as e:
         load(p)
     msg = str(e.value)
-    assert "mapping key '~' is null; expected a text key" in msg and f'in "{p}", line 2, column 1' in msg, msg
+    assert "mapping key '~' is null; expected a text key" in msg and f"{p}, line 2, column 1" in msg, msg
 
 
 @pytest.mark.parametrize(
@@ -748,3 +748,17 @@ def test_opencv_matrix_type_that_is_not_utf8_is_named(tmp_path):
     expect = f"^{re.escape(str(p))}: field 'camera_matrix': 'dt' is not UTF-8"
     with pytest.raises(CalibrationError, match=expect):
         load_calibration(p)
+
+
+def test_a_field_given_twice_is_refused_at_its_second_line(tmp_path):
+    """YAML keeps the last of two equal keys without a word: a limit or a host given twice is a mistake
+    the loader names (file, line, column, the field), in one line."""
+    p = tmp_path / "base.yaml"
+    p.write_text("limits:\n  max_v: 0.5\n  max_w: 1.0\n  max_v: 5.0\n")
+    with pytest.raises(yaml.YAMLError) as e:
+        load_yaml(p)
+    assert str(e.value) == (f"{p}, line 4, column 3: field 'max_v' given twice (first at line 2); expected "
+                            "each field once")
+    with pytest.raises(yaml.YAMLError, match="'a' given twice"):
+        load_yaml("flow", text="{a: 1, b: 2, a: 3}")
+    assert load_yaml("ok", text="a: {x: 1}\nb: {x: 2}\n") == {"a": {"x": 1}, "b": {"x": 2}}  # per mapping

@@ -1,11 +1,11 @@
 """The most important bounds of the fault campaign (``benchmarks/faults.py``), in SIL with the real
 processes: a hung controller (the command stream stops) → zero within the driver's 0.5 s command
-timeout; a hung driver → the base's own 2 s watchdog stops it, not earlier; a stopped camera → zero
-within the measurement age, and motion resumes when frames come back; the driver cut off the bus for 1 s
+timeout; a hung driver → the base's own 2 s watchdog stops it, not earlier; the driver cut off the bus for 1 s
 → zero within the command timeout, and the run goes on to the goal; the bus peer every node dials (the
 launcher's session) restarted → the nodes keep talking to each other, nothing stops, nobody is
 reported dead; in every run no velocity above the base's limits and no other process failing. (Killed
-controller and driver: ``test_sil``.)"""
+controller and driver: ``test_sil``; camera faults, whose bounds are the vision's and the controller's
+logic, not real time: ``test_lockstep_faults``.)"""
 
 from __future__ import annotations
 
@@ -26,9 +26,10 @@ pytestmark = [pytest.mark.slow, pytest.mark.sil]
 MARGIN = 0.3  #: s, for a loaded machine
 
 
-def run(name: str, tmp_path: Path, to_goal: bool = False) -> tuple[FaultRun, dict]:
+def run(name: str, tmp_path: Path, to_goal: bool = False, start=None) -> tuple[FaultRun, dict]:
     f = FAULTS[name]
-    r = FaultRun(SilOptions(base=f.base, out_dir=str(tmp_path), report=False, timeout=80.0), f, after=4.0)
+    opts = SilOptions(base=f.base, out_dir=str(tmp_path), report=False, timeout=80.0, start=start)
+    r = FaultRun(opts, f, after=4.0)
     r.to_goal = to_goal
     summary = r.run()
     res = measure(r, summary, base_limits(f.base))
@@ -52,32 +53,12 @@ def test_a_hung_driver_leaves_the_base_watchdog_to_stop_the_robot(tmp_path):
     assert res["zero_cmd_s"] is not None and 2.0 - 0.5 <= res["zero_cmd_s"] <= 2.0 + 0.1 + MARGIN + 0.2
 
 
-def test_a_stopped_camera_means_zero_and_motion_resumes_when_frames_return(tmp_path):
-    r, res = run("camera stopped 2 s", tmp_path)
-    # the controller's stale-measurement layer: zero within the measurement age (0.5 s) plus a frame;
-    # the driver then brings the drives to zero at the base's deceleration limit
-    assert res["ctrl_zero_s"] is not None and res["ctrl_zero_s"] <= 0.5 + 0.1 + MARGIN
-    assert res["zero_cmd_s"] is not None and res["zero_cmd_s"] <= res["ctrl_zero_s"] + 0.75 / 0.3 + MARGIN
-    t_end = res["fault_ns"] + int(2.0e9)
-    resumed = [s for s in r.samples if s[0] > t_end and (s[3] != 0.0 or s[4] != 0.0)]
-    assert resumed, "no motion after the camera came back"
-    assert (resumed[0][0] - t_end) * 1e-9 < 2.0
-
-
-def test_a_frozen_camera_is_not_taken_for_a_live_one(tmp_path):
-    """Frames repeated bit for bit (a frozen camera or driver) give no measurement, so the controller's
-    staleness check stops the robot instead of steering on an old picture; motion resumes after."""
-    r, res = run("camera frozen 2 s", tmp_path)
-    assert res["ctrl_zero_s"] is not None and res["ctrl_zero_s"] <= 0.5 + 0.1 + MARGIN
-    t_end = res["fault_ns"] + int(2.0e9)
-    assert any(s[0] > t_end and (s[3] != 0.0 or s[4] != 0.0) for s in r.samples)
-
-
 def test_a_driver_cut_off_the_bus_stops_the_base_and_the_run_goes_on_to_the_goal(tmp_path):
     """The driver's only link to the bus (a TCP relay) is cut for 1 s: no command can reach it, so its
     0.5 s command timeout zeroes the drives; the link comes back by itself, commands flow again, the
     launcher never takes the driver for dead, and the robot ends at the goal."""
-    r, res = run("bus peer restarted (driver link cut 1 s)", tmp_path, to_goal=True)
+    # from 0.5 m: the point is the cut and the recovery, not the length of the way
+    r, res = run("bus peer restarted (driver link cut 1 s)", tmp_path, to_goal=True, start=(0.3, 0.4, 2.0))
     assert r.relay is not None and r.relay.accepted >= 2  # the driver did dial it again
     assert res["zero_cmd_s"] is not None and res["zero_cmd_s"] <= 0.5 + 0.1 + MARGIN
     assert res["summary"]["failure"] is None, res["summary"]["failure"]

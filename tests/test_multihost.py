@@ -44,7 +44,7 @@ def _launch(tmp_path: Path, certs: Path, hosts: str = H2, nodes: str = NODES, ex
     "hosts, nodes, message",
     [
         ("hosts:\n  robot: 127.0.0.2\n  robot: 127.0.0.3\n", NODES,
-         "field 'hosts' names host 'robot' twice (line 6)"),
+         "line 6, column 3: field 'robot' given twice (first at line 5)"),
         ("hosts:\n  robot: 127.0.0.2\n  station: 127.0.0.2\n", NODES, "field 'hosts' names 127.0.0.2:"),
         (H2, NODES.replace("  controller: {host: station}\n", ""),
          "field 'nodes': node 'controller' is on no host"),

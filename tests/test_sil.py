@@ -46,10 +46,11 @@ def _assert_reached(s):
 def test_paper_start_reaches_the_goal_through_the_pioneer_pty(pioneer_run):
     _assert_reached(pioneer_run)
     assert all(
-        ln.split(":")[0] in ("driver", "controller", "vision", "camera", "simbase", "recorder")
+        ln.split(":")[0] in ("driver", "base", "controller", "vision", "camera", "simbase", "recorder")
         for ln in pioneer_run["stop"]
     )
     assert pioneer_run["stop"][0].startswith("driver:")  # the base is stopped first
+    assert pioneer_run["stop"][1].startswith("base: stood still")  # and the log went on until it stood
 
 
 def test_the_log_opens_and_holds_every_topic(pioneer_run):

@@ -102,7 +102,8 @@ def test_results_do_not_depend_on_the_executor_or_the_jobs(tmp_path):
     local.run()
     # an in-process cluster (a scheduler and a worker thread, the real comms): quick to start; the local
     # executor runs in spawned processes, so the two differ in everything but the task
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cl:
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp",
+                      dashboard_address=None) as cl:
         addr = cl.scheduler_address.replace("tcp://", "")
         dask = S.Campaign(replace(SHORT, executor=f"dask://{addr}"), tmp_path / "dask")
         dask.run()

@@ -111,27 +111,6 @@ def _bracket(a: str) -> str:
     return f"[{a}]" if ":" in a and not a.startswith("[") else a
 
 
-def _duplicate_keys(p: Path, text: str, fields: tuple[str, ...]) -> None:
-    """A mapping key given twice under one of ``fields`` (YAML keeps the last one silently)."""
-    import yaml
-
-    try:
-        root = yaml.compose(text, Loader=yaml.SafeLoader)
-    except yaml.YAMLError:
-        return  # load_yaml said it was fine; nothing more to find
-    if not isinstance(root, yaml.MappingNode):
-        return
-    for k, v in root.value:
-        if k.value in fields and isinstance(v, yaml.MappingNode):
-            seen: set[str] = set()
-            for kk, _ in v.value:
-                if kk.value in seen:
-                    what = "host" if k.value == "hosts" else "node"
-                    raise LaunchError(f"{p}: field {k.value!r} names {what} {kk.value!r} twice "
-                                      f"(line {kk.start_mark.line + 1})")
-                seen.add(kk.value)
-
-
 def _placement(p: Path, data: dict) -> Placement | None:
     from omniservo.certs import CertError, check_host_name
 
@@ -251,12 +230,7 @@ def load_launch(path: str | Path) -> dict:
     for k, v in data.items():
         if not isinstance(v, KEYS[k]) or isinstance(v, bool):
             raise LaunchError(f"{p}: field {k!r}: unexpected value {v!r}")
-    if "hosts" in data or "nodes" in data:
-        try:
-            _duplicate_keys(p, p.read_text(errors="replace"), ("hosts", "nodes"))
-        except OSError as e:
-            raise LaunchError(f"{p}: cannot read: {e.strerror}") from e
-    placement = _placement(p, data)
+    placement = _placement(p, data)  # (a host or node named twice: the YAML loader refuses every key twice)
     if "start" in data:
         st = data["start"]
         if not sim:
