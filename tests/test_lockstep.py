@@ -33,15 +33,16 @@ def _opts(out: Path, **kw) -> LockstepOptions:
 
 @pytest.fixture(scope="module")
 def close_run(tmp_path_factory):
-    """One whole lockstep run from a close start to the goal, with its report."""
+    """One whole lockstep run of the paper's Section VI start to the goal, with its report."""
     out = tmp_path_factory.mktemp("lockstep") / "run"
-    summary = run_lockstep(_opts(out, report=True, timeout=60.0))
+    summary = run_lockstep(_opts(out, start=None, report=True, timeout=60.0))
     return out, summary
 
 
-def test_a_lockstep_run_reaches_the_goal_and_says_its_clock_is_simulated(close_run):
+def test_the_papers_start_reaches_the_goal_in_lockstep_and_says_its_clock_is_simulated(close_run):
     out, s = close_run
     assert s["reached"], s["outcome"]
+    assert s["start"] == pytest.approx([math.sqrt(2), math.sqrt(2), math.pi / 2])
     assert s["final_position_error_m"] <= 0.02 and s["final_heading_error_deg"] <= 1.0
     assert s["clock"] == "simulated" and s["phase"] == "done"
     assert s["frames_processed"] > 50 and s["commands_sent"] > 50
@@ -76,28 +77,35 @@ def test_its_log_reads_like_a_live_log_with_simulated_stamps(close_run):
     assert math.hypot(odom[-1].x - odom[0].x, odom[-1].y - odom[0].y) > 0.3
 
 
-def test_report_and_an_exact_vision_rerun_work_on_a_lockstep_log(close_run):
+@pytest.fixture(scope="module")
+def short_runs(tmp_path_factory):
+    """Three 2.5 s runs from the same start: two with seed 5, one with seed 6."""
+    d = tmp_path_factory.mktemp("lockstep_short")
+    out = {}
+    for name, seed in (("a", 5), ("b", 5), ("c", 6)):
+        out[name] = (run_lockstep(_opts(d / name, timeout=2.5, seed=seed)), d / name / "run.mcap")
+    return out
+
+
+def test_a_report_and_an_exact_vision_rerun_work_on_lockstep_logs(close_run, short_runs):
     from omniservo.replay import rerun_vision
 
-    out, s = close_run
+    _out, s = close_run
     page = Path(s["report"])
     assert page.is_file() and "simulated (lockstep)" in page.read_text()
-    r = rerun_vision(read_log(out / "run.mcap"))
-    assert r.frames == s["frames_processed"]
-    assert r.identical == r.compared == s["frames_processed"]
+    summary, log = short_runs["a"]
+    r = rerun_vision(read_log(log))
+    assert r.frames == summary["frames_processed"] > 20
+    assert r.identical == r.compared == summary["frames_processed"]
 
 
-def test_two_runs_give_byte_identical_logs(tmp_path):
+def test_two_runs_give_byte_identical_logs(short_runs):
     """The same scenario, start, settings and seed give the same log, byte for byte (a wall-clock read,
     an unseeded random draw or a thread anywhere in the loop would make them differ)."""
-    a = run_lockstep(_opts(tmp_path / "a", timeout=2.5, seed=5))
-    b = run_lockstep(_opts(tmp_path / "b", timeout=2.5, seed=5))
-    assert b["frames_processed"] == a["frames_processed"]
-    da, db = (tmp_path / "a" / "run.mcap").read_bytes(), (tmp_path / "b" / "run.mcap").read_bytes()
-    assert a["frames_processed"] > 20
-    assert da == db
-    c = run_lockstep(_opts(tmp_path / "c", timeout=2.5, seed=6))  # another seed: other noise
-    assert (tmp_path / "c" / "run.mcap").read_bytes() != da
+    (a, la), (b, lb), (c, lc) = short_runs["a"], short_runs["b"], short_runs["c"]
+    assert a["frames_processed"] > 20 and b["frames_processed"] == a["frames_processed"]
+    assert la.read_bytes() == lb.read_bytes()
+    assert lc.read_bytes() != la.read_bytes()  # another seed: other noise
     assert c["run_id"] != a["run_id"]
 
 

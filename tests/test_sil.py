@@ -1,5 +1,7 @@
-"""Software-in-the-loop: the whole system as real processes, a real pseudo-terminal / UDP socket, rendered
-images; the paper's Section VI start must reach the goal. Ground truth comes from the fake base's world."""
+"""Software-in-the-loop in real time: the whole system as real processes, a real pseudo-terminal / UDP
+socket, rendered images: runs reach the goal through both bases, their logs and reports are whole, and
+killed processes, an e-stop and Ctrl-C stop the robot in time. Ground truth comes from the fake base's
+world. (The loop's logic, the paper's Section VI start among others: tests/test_lockstep.py.)"""
 
 from __future__ import annotations
 
@@ -27,24 +29,25 @@ HEADING_TOL = math.radians(1.0)
 
 
 @pytest.fixture(scope="module")
-def pioneer_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("sil_pioneer")
-    summary = SilRun(SilOptions(base="pioneer", out_dir=str(out), timeout=90.0, report=True)).run()
-    return summary
+def pioneer_run(sil_close_start_run):
+    """The real-time run of the whole system through the Pioneer pty (close_start: 0.5 m and 0.4 rad
+    from the goal; the paper's Section VI start goes through the same loop in tests/test_lockstep.py,
+    and over a slow link in tests/test_netns.py)."""
+    return sil_close_start_run
 
 
-def _assert_reached(s):
+def _assert_reached(s, way: float):
     assert s["failure"] is None, s["failure"]
     assert s["outcome"] == "done"
     assert s["final_position_error_m"] <= POS_TOL
     assert s["final_heading_error_rad"] <= HEADING_TOL
     assert s["reached"] is True
     assert s["frames_processed"] > 50 and s["commands_sent"] > 50
-    assert s["path_length_m"] > 2.0  # sqrt(2)^2 away: it really drove
+    assert s["path_length_m"] > way  # it really drove
 
 
-def test_paper_start_reaches_the_goal_through_the_pioneer_pty(pioneer_run):
-    _assert_reached(pioneer_run)
+def test_a_close_start_reaches_the_goal_through_the_pioneer_pty(pioneer_run):
+    _assert_reached(pioneer_run, 0.4)
     assert all(
         ln.split(":")[0] in ("driver", "base", "controller", "vision", "camera", "simbase", "recorder")
         for ln in pioneer_run["stop"]
@@ -113,8 +116,9 @@ def test_a_report_is_produced(pioneer_run):
         assert png in page.read_text()
 
 
-def test_paper_start_reaches_the_goal_through_the_mavlink_fake_via_the_command(tmp_path):
-    """``omniservo sim --base mavlink --json``: the whole command, its exit status and its JSON summary."""
+def test_a_start_reaches_the_goal_through_the_mavlink_fake_via_the_command(tmp_path):
+    """``omniservo sim --base mavlink --json``: the whole command, its exit status and its JSON summary
+    (the behind_goal start: 2 m straight behind the goal, a step 2 of its own)."""
     p = subprocess.run(
         [
             sys.executable,
@@ -123,6 +127,10 @@ def test_paper_start_reaches_the_goal_through_the_mavlink_fake_via_the_command(t
             "sim",
             "--base",
             "mavlink",
+            "--start",
+            "0.05",
+            "-1.0",
+            "1.5707963267948966",
             "--json",
             "--no-report",
             "--timeout",
@@ -148,7 +156,7 @@ def test_paper_start_reaches_the_goal_through_the_mavlink_fake_via_the_command(t
         "report",
     ):
         assert key in s, key
-    _assert_reached(s)
+    _assert_reached(s, 0.8)
     assert p.returncode == 0, p.stderr[-2000:]
     assert "goal" in p.stderr  # the progress lines
     assert read_log(s["log"]).metadata["run"]["base"] == "mavlink"

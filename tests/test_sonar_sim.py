@@ -87,25 +87,36 @@ def test_moving_box_appears_moves_and_goes():
         sn.parse_moving_obstacles([{"x": [1], "y": [0, 1]}], "s.yaml")
 
 
-def _clearance_by_sampling(o, pose, fp, n=400):
-    """Reference: the footprint's outline sampled densely against each box's outline sampled densely."""
+def _clearance_every_box(o, pose, fp):
+    """Reference: the distance between the footprint's outline and every box's outline, every pair of
+    edges, no box skipped (0 where two edges cross; else two rectangles are nearest at a corner of one
+    and an edge of the other)."""
     front, rear, width = fp
     x, y, th = pose
     c, s = math.cos(th), math.sin(th)
-    u = np.linspace(0.0, 1.0, n)
-    local = np.concatenate([
-        np.stack([np.full(n, front), -width / 2 + width * u], 1),
-        np.stack([np.full(n, -rear), -width / 2 + width * u], 1),
-        np.stack([-rear + (front + rear) * u, np.full(n, width / 2)], 1),
-        np.stack([-rear + (front + rear) * u, np.full(n, -width / 2)], 1)])
-    robot = np.stack([x + c * local[:, 0] - s * local[:, 1], y + s * local[:, 0] + c * local[:, 1]], 1)
+    local = [(front, width / 2), (front, -width / 2), (-rear, -width / 2), (-rear, width / 2)]
+    robot = [(x + c * a - s * b, y + s * a + c * b) for a, b in local]
+
+    def seg(p, a, b):
+        ab = np.subtract(b, a)
+        u = np.clip(np.dot(np.subtract(p, a), ab) / np.dot(ab, ab), 0.0, 1.0)
+        return float(np.hypot(*(np.subtract(p, a) - u * ab)))
+
+    def cross(a, b, p, q):  # do the segments a-b and p-q cross?
+        def side(u, v, w):
+            return np.sign((v[0] - u[0]) * (w[1] - u[1]) - (v[1] - u[1]) * (w[0] - u[0]))
+        return side(a, b, p) * side(a, b, q) < 0 and side(p, q, a) * side(p, q, b) < 0
+
     best = math.inf
     for x0, x1, y0, y1 in o.boxes:
-        xs, ys = x0 + (x1 - x0) * u, y0 + (y1 - y0) * u
-        outline = np.concatenate([np.stack([xs, np.full(n, y0)], 1), np.stack([xs, np.full(n, y1)], 1),
-                                  np.stack([np.full(n, x0), ys], 1), np.stack([np.full(n, x1), ys], 1)])
-        d = np.linalg.norm(robot[:, None, :] - outline[None, :, :], axis=2).min()
-        best = min(best, float(d))
+        box = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
+        edges = [(i, k) for i in range(4) for k in range(4)]
+        if any(cross(robot[i], robot[(i + 1) % 4], box[k], box[(k + 1) % 4]) for i, k in edges):
+            return 0.0
+        for pts, other in ((robot, box), (box, robot)):
+            for q in pts:
+                for k in range(4):
+                    best = min(best, seg(q, other[k], other[(k + 1) % 4]))
     return best
 
 
@@ -131,10 +142,10 @@ def test_clearance_skipping_far_boxes_equals_the_full_computation(seed):
     for _ in range(10):
         pose = (*rng.uniform(-3, 3, 2), rng.uniform(-math.pi, math.pi))
         got = sn.footprint_clearance(o, 0.0, pose, fp)
-        ref = _clearance_by_sampling(o, pose, fp)
+        ref = _clearance_every_box(o, pose, fp)
         if got > 0:
-            assert got == pytest.approx(ref, abs=0.01)
-        else:  # overlap: the outlines cross (sampled distance ~0), or one outline holds the other
+            assert got == pytest.approx(ref, abs=1e-9)
+        else:  # overlap: the outlines cross (distance 0), or one outline holds the other
             held = any(b[0] <= pose[0] <= b[1] and b[2] <= pose[1] <= b[3]
                        or _in_footprint(pose, fp, (b[0] + b[1]) / 2, (b[2] + b[3]) / 2) for b in boxes)
-            assert ref < 0.01 or held
+            assert ref < 1e-9 or held
