@@ -32,14 +32,3 @@ DATA = Path(__file__).resolve().parent / "data"
 def data_dir() -> Path:
     """``tests/data``: real calibration data (see ``tests/data/omnidir/SOURCE.md``)."""
     return DATA
-
-
-@pytest.fixture(scope="session")
-def sil_close_start_run(tmp_path_factory):
-    """One real-time SIL run of the close_start scenario, with its log, summary and report (about 25 s on a
-    busy 2-core machine), shared by the tests that read a real run's files. Tests using it are ``slow`` and
-    ``sil``."""
-    from omniservo.sil import SilOptions, SilRun
-
-    out = tmp_path_factory.mktemp("sil_close_start")
-    return SilRun(SilOptions(scenario="close_start", out_dir=str(out), timeout=60.0, report=True)).run()

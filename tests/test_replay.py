@@ -179,21 +179,6 @@ def test_rerun_vision_with_settings_reports_the_change(vision_log):
         rerun_vision(read_log(vision_log), ["no_such_setting=1"])
 
 
-@pytest.mark.slow
-@pytest.mark.sil
-def test_rerun_of_a_real_sil_log_repeats_every_measurement(sil_close_start_run):
-    """A real-time run (real processes, frames over the bus, drops decided by the machine's load): the
-    re-run takes the frames the vision process took, with the settings the run attached, and repeats
-    each of its measurements bit for bit."""
-    log = read_log(sil_close_start_run["log"])
-    assert "vision.yaml" in log.attachments
-    r = rerun_vision(log)
-    n = log.topics["vision/measurement"]
-    assert r.frames == r.compared == r.identical == n > 50
-    assert r.frames_logged == log.topics["camera/image"] >= n
-    assert r.missing == 0 and r.restarts == 0 and not r.first_difference
-
-
 def test_a_sil_run_attaches_the_vision_settings_it_runs_with(tmp_path):
     import yaml
 

@@ -160,31 +160,6 @@ def test_the_command_reports_a_log_and_a_run_folder(tmp_path, capsys):
     assert "neither a campaign folder (campaign.json) nor a run folder (run.mcap)" in capsys.readouterr().err
 
 
-@pytest.mark.slow
-@pytest.mark.sil
-def test_the_report_of_a_real_sil_run_reads_at_a_glance(sil_close_start_run):
-    s = sil_close_start_run
-    log = read_log(s["log"])
-    r = _rows(run_facts(log, s))
-    assert r["result"].startswith("REACHED" if s["reached"] else "NOT REACHED")
-    assert r["tolerances"] == "position 2.00 cm, heading 1.00° (run.yaml in the log)"
-    assert r["final position error"] == f"{s['final_position_error_m'] * 100:.2f} cm"
-    assert r["clock"] == "wall clock"
-    assert r["scenario"].startswith("close_start") and r["base"] == "pioneer"
-    assert r["base configuration"] == "pioneer3dx.yaml" and r["controller"] == "robust.yaml (mode robust)"
-    assert r["camera"] == "sim_paraboloid_640, unified model, 640×480 px"
-    assert r["frame rate, format"].startswith("15 Hz set") and r["frame rate, format"].endswith("jpeg")
-    hb = log.decoded("heartbeat/vision")[-1]
-    dropped = int(dict(zip(hb.counters, hb.values, strict=True))["frames_dropped"])
-    assert r["frames"].startswith(f"{log.topics['vision/measurement']} processed (measurements), "
-                                  f"{dropped} dropped by the vision")
-    assert [p for p, _, _ in phase_times(log.decoded("controller/state"))][:2] == ["start", "rotate"]
-    page = Path(s["report"]).read_text()
-    assert "REACHED" in page and "final_position_error_m" not in page
-    n = log.topics["camera/image"]
-    assert f"<code>camera/image</code></td><td>Frame</td><td class=n>{n}</td>" in page
-
-
 # ----------------------------------------------------------------------------------------------------
 # the campaign page
 

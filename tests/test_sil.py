@@ -29,11 +29,12 @@ HEADING_TOL = math.radians(1.0)
 
 
 @pytest.fixture(scope="module")
-def pioneer_run(sil_close_start_run):
-    """The real-time run of the whole system through the Pioneer pty (close_start: 0.5 m and 0.4 rad
-    from the goal; the paper's Section VI start goes through the same loop in tests/test_lockstep.py,
-    and over a slow link in tests/test_netns.py)."""
-    return sil_close_start_run
+def pioneer_run(tmp_path_factory):
+    """The real-time run of the whole system through the Pioneer pty, with its log and report, read by
+    the tests below (close_start: 0.5 m and 0.4 rad from the goal; the paper's Section VI start goes
+    through the same loop in tests/test_lockstep.py, and over a slow link in tests/test_netns.py)."""
+    out = tmp_path_factory.mktemp("sil_close_start")
+    return SilRun(SilOptions(scenario="close_start", out_dir=str(out), timeout=60.0, report=True)).run()
 
 
 def _assert_reached(s, way: float):
@@ -114,6 +115,48 @@ def test_a_report_is_produced(pioneer_run):
         f = page.parent / png
         assert f.is_file() and f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f.stat().st_size > 10_000
         assert png in page.read_text()
+
+
+def test_rerun_of_a_real_sil_log_repeats_every_measurement(pioneer_run):
+    """A real-time run (real processes, frames over the bus, drops decided by the machine's load): the
+    re-run takes the frames the vision process took, with the settings the run attached, and repeats
+    each of its measurements bit for bit."""
+    from omniservo.replay import rerun_vision
+
+    log = read_log(pioneer_run["log"])
+    assert "vision.yaml" in log.attachments
+    r = rerun_vision(log)
+    n = log.topics["vision/measurement"]
+    assert r.frames == r.compared == r.identical == n > 50
+    assert r.frames_logged == log.topics["camera/image"] >= n
+    assert r.missing == 0 and r.restarts == 0 and not r.first_difference
+
+
+def test_the_report_of_a_real_sil_run_reads_at_a_glance(pioneer_run):
+    s = pioneer_run
+    log = read_log(s["log"])
+    from test_report import _rows
+
+    from omniservo.report import phase_times, run_facts
+
+    r = _rows(run_facts(log, s))
+    assert r["result"].startswith("REACHED" if s["reached"] else "NOT REACHED")
+    assert r["tolerances"] == "position 2.00 cm, heading 1.00° (run.yaml in the log)"
+    assert r["final position error"] == f"{s['final_position_error_m'] * 100:.2f} cm"
+    assert r["clock"] == "wall clock"
+    assert r["scenario"].startswith("close_start") and r["base"] == "pioneer"
+    assert r["base configuration"] == "pioneer3dx.yaml" and r["controller"] == "robust.yaml (mode robust)"
+    assert r["camera"] == "sim_paraboloid_640, unified model, 640×480 px"
+    assert r["frame rate, format"].startswith("15 Hz set") and r["frame rate, format"].endswith("jpeg")
+    hb = log.decoded("heartbeat/vision")[-1]
+    dropped = int(dict(zip(hb.counters, hb.values, strict=True))["frames_dropped"])
+    assert r["frames"].startswith(f"{log.topics['vision/measurement']} processed (measurements), "
+                                  f"{dropped} dropped by the vision")
+    assert [p for p, _, _ in phase_times(log.decoded("controller/state"))][:2] == ["start", "rotate"]
+    page = Path(s["report"]).read_text()
+    assert "REACHED" in page and "final_position_error_m" not in page
+    n = log.topics["camera/image"]
+    assert f"<code>camera/image</code></td><td>Frame</td><td class=n>{n}</td>" in page
 
 
 def test_a_start_reaches_the_goal_through_the_mavlink_fake_via_the_command(tmp_path):
