@@ -98,6 +98,7 @@ from robot_driver.base import (  # noqa: E402
     BaseStatus,
     Limits,
     Odometry,
+    RangeReading,
 )
 from robot_driver.clock import WALL, Clock  # noqa: E402
 
@@ -548,6 +549,180 @@ ProgressCallback = Callable[[ConnectProgress], None]
 
 
 # --------------------------------------------------------------------------------------------------
+# Range sensors: DISTANCE_SENSOR and OBSTACLE_DISTANCE → readings for the obstacle guard (pure)
+
+MSG_DISTANCE_SENSOR = 132
+MSG_OBSTACLE_DISTANCE = 330
+SENSOR_MESSAGES = ("DISTANCE_SENSOR", "OBSTACLE_DISTANCE")
+#: MAV_SENSOR_ORIENTATION values of a horizontal sensor → its heading, deg clockwise from ahead (FRD)
+SENSOR_YAW_DEG = {0: 0.0, 1: 45.0, 2: 90.0, 3: 135.0, 4: 180.0, 5: 225.0, 6: 270.0, 7: 315.0}
+#: deg: a DISTANCE_SENSOR whose orientation is farther than this from its configured heading is refused
+ORIENTATION_TOLERANCE_DEG = 22.5
+#: DISTANCE_SENSOR covariance (cm²) that means "unknown" (MAVLink: UINT8_MAX)
+COVARIANCE_UNKNOWN = 255
+SIGNAL_INVALID = 1  #: DISTANCE_SENSOR signal_quality: 0 unknown, 1 invalid signal, 100 perfect
+MAV_FRAME_GLOBAL = 0
+MAV_FRAME_LOCAL_NED = 1
+MAV_FRAME_BODY_FRD = 12
+SECTOR_DEG = 5.0  #: width of one OBSTACLE_DISTANCE sector of the base configuration (72 of them)
+
+
+@dataclass(frozen=True)
+class SensorDecode:
+    """What one DISTANCE_SENSOR or OBSTACLE_DISTANCE gives the guard.
+
+    ``readings``: (index in the base configuration's ``sensors.specs``, range m) — a range at or above
+    the spec's ``max_range`` is "no echo" (nothing along that beam within its range), one below
+    ``min_range`` an obstacle at least that close; ``errors``: values or packets counted and ignored
+    (out of range, malformed, refused); ``unused``: values the guard does not use (a sensor id or
+    sector the configuration does not name, an "unknown / not used" distance); ``reason``: why the
+    whole packet was refused ("" when it was not)."""
+
+    readings: tuple[tuple[int, float], ...] = ()
+    errors: int = 0
+    unused: int = 0
+    reason: str = ""
+
+
+def _cw_deg(heading_ccw_rad: float) -> float:
+    """A spec's heading (rad, counter-clockwise) as deg clockwise from ahead, in [0, 360)."""
+    return (-math.degrees(heading_ccw_rad)) % 360.0
+
+
+def _angle_diff(a: float, b: float) -> float:
+    """|a - b| in degrees, wrapped to [0, 180]."""
+    return abs((a - b + 180.0) % 360.0 - 180.0)
+
+
+def decode_distance_sensor(
+    sensors: Any, sensor_id: int, orientation: int, min_cm: int, max_cm: int, current_cm: int,
+    covariance: int = COVARIANCE_UNKNOWN, signal_quality: int = 0,
+) -> SensorDecode:
+    """One DISTANCE_SENSOR (distances in cm, as on the wire) for the rangefinders of ``sensors`` (a
+    :class:`robot_driver.models.BaseSensors`: ``rangefinder_index`` id → spec).
+
+    * an id the configuration does not list: unused (another sensor of the vehicle: downward, ...);
+    * refused and counted: an orientation that is not horizontal or is more than
+      :data:`ORIENTATION_TOLERANCE_DEG` from the configured heading (the wrong sensor, or the wrong
+      file), ``max_distance`` 0 or not above ``min_distance``, ``current_distance`` 65535, a
+      ``signal_quality`` of 1 (invalid signal);
+    * ``current_distance`` above ``max_distance``: no echo within the sensor's range — read as an
+      obstacle at ``max_distance`` when that is shorter than the configuration's ``max_range`` (never
+      "free" farther than the sensor sees);
+    * below ``min_distance`` (0 included): an obstacle that close (the guard counts it at its
+      ``min_range``);
+    * otherwise the distance less two standard deviations (``covariance`` is the variance in cm²;
+      255 = unknown: nothing taken off), never below 0."""
+    index = getattr(sensors, "rangefinder_index", {}) or {}
+    k = index.get(int(sensor_id))
+    if k is None:
+        return SensorDecode(unused=1)
+    spec = sensors.specs[k]
+    yaw = SENSOR_YAW_DEG.get(int(orientation))
+    if yaw is None:
+        return SensorDecode(errors=1, reason=f"rangefinder {sensor_id}: orientation {orientation} is not a "
+                                             f"horizontal one (MAV_SENSOR_ROTATION_NONE .. YAW_315)")
+    if _angle_diff(yaw, _cw_deg(spec.heading)) > ORIENTATION_TOLERANCE_DEG:
+        return SensorDecode(errors=1, reason=f"rangefinder {sensor_id}: orientation {yaw:g} deg clockwise, "
+                                             f"the base file says {_cw_deg(spec.heading):g} deg")
+    if max_cm <= 0 or min_cm >= max_cm:
+        return SensorDecode(errors=1, reason=f"rangefinder {sensor_id}: min_distance {min_cm} cm, "
+                                             f"max_distance {max_cm} cm (expected 0 <= min < max)")
+    if current_cm >= 0xFFFF or current_cm < 0:
+        return SensorDecode(errors=1, reason=f"rangefinder {sensor_id}: current_distance {current_cm} cm")
+    if signal_quality == SIGNAL_INVALID:
+        return SensorDecode(errors=1, reason=f"rangefinder {sensor_id}: signal quality 1 (invalid signal)")
+    if current_cm > max_cm:
+        r = min(max_cm / 100.0, spec.max_range)
+    else:
+        sigma = math.sqrt(covariance) if 0 <= covariance < COVARIANCE_UNKNOWN else 0.0
+        r = min(max(0.0, current_cm - 2.0 * sigma) / 100.0, spec.max_range)
+    return SensorDecode(readings=((k, r),))
+
+
+def sector_specs(sensors: Any) -> list[tuple[int, float]]:
+    """(spec index, centre deg clockwise from ahead) of the OBSTACLE_DISTANCE sectors of ``sensors``."""
+    sr = getattr(sensors, "sector_range", None)
+    if not sr:
+        return []
+    first, count = sr[0], sr[1]
+    return [(k, _cw_deg(sensors.specs[k].heading)) for k in range(first, first + count)]
+
+
+def decode_obstacle_distance(
+    sensors: Any, distances: Sequence[int], min_cm: int, max_cm: int, increment: int,
+    increment_f: float = 0.0, angle_offset: float = 0.0, frame: int = MAV_FRAME_GLOBAL,
+    yaw: float | None = None,
+) -> SensorDecode:
+    """One OBSTACLE_DISTANCE (distances in cm) for the sectors of ``sensors`` (``sector_range``:
+    :data:`SECTOR_DEG`-wide sectors, centre ``i·5°`` clockwise from ahead).
+
+    Element ``j`` lies at ``angle_offset + j·inc`` degrees clockwise (``inc`` = ``increment_f`` when
+    it is not 0, else ``increment``), from ahead in ``MAV_FRAME_BODY_FRD`` or from north in
+    ``MAV_FRAME_GLOBAL`` / ``LOCAL_NED`` (then the vehicle's ``yaw``, rad clockwise from north, turns it
+    into the body frame; refused without one). Its value: 65535 unknown / not used; ``max_distance +
+    1`` no obstacle; above that out of range (counted, that element ignored); 0 up to ``max_distance``
+    an obstacle at that distance (0: touching). A configured sector takes the nearest of the elements
+    that overlap it, and only when every one of them is known: a sector the scan does not cover is not
+    read (it goes stale in the guard: blocked, never free). "No obstacle" reads as the configuration's
+    ``max_range``, or the packet's ``max_distance`` when that is shorter. The whole packet is refused
+    (one error) when ``max_distance`` is 0 or not above ``min_distance``, the increment is 0, not finite
+    or so wide that the elements span more than a turn, the offset is not finite, or the frame another."""
+    targets = sector_specs(sensors)
+    if not targets:
+        return SensorDecode(unused=len(distances))
+
+    def refuse(why: str) -> SensorDecode:
+        return SensorDecode(errors=1, reason=f"OBSTACLE_DISTANCE: {why}")
+
+    if max_cm <= 0 or min_cm >= max_cm:
+        return refuse(f"min_distance {min_cm} cm, max_distance {max_cm} cm (expected 0 <= min < max)")
+    inc = float(increment_f) if increment_f else float(increment)
+    if not math.isfinite(inc) or inc == 0.0 or abs(inc) * len(distances) > 360.0 + 1e-6:
+        return refuse(f"increment {increment} / increment_f {increment_f!r} deg: expected a width in (0, "
+                      f"{360.0 / max(1, len(distances)):g}] deg")
+    if not math.isfinite(angle_offset):
+        return refuse(f"angle_offset {angle_offset!r}")
+    if frame == MAV_FRAME_BODY_FRD:
+        turn = 0.0
+    elif frame in (MAV_FRAME_GLOBAL, MAV_FRAME_LOCAL_NED):
+        if yaw is None or not math.isfinite(yaw):
+            return refuse(f"frame {frame} is north-aligned and the vehicle's heading is not known yet")
+        turn = math.degrees(yaw)
+    else:
+        return refuse(f"frame {frame}: expected {MAV_FRAME_GLOBAL}, {MAV_FRAME_LOCAL_NED} or "
+                      f"{MAV_FRAME_BODY_FRD}")
+    width = abs(inc)
+    reach = 0.5 * (width + SECTOR_DEG) - 1e-6  # an element overlaps a sector closer than this (deg)
+    values: list[tuple[float, float | None]] = []  # (angle deg clockwise from ahead, m; None = unknown)
+    errors = 0
+    for j, d in enumerate(distances):
+        a = (float(angle_offset) + j * inc - turn) % 360.0
+        d = int(d)
+        if d == 0xFFFF:
+            values.append((a, None))
+        elif d > max_cm + 1 or d < 0:
+            errors += 1
+            values.append((a, None))
+        elif d == max_cm + 1:
+            values.append((a, math.inf))
+        else:
+            values.append((a, d / 100.0))
+    readings = []
+    unused = 0
+    for k, centre in targets:
+        over = [r for a, r in values if _angle_diff(a, centre) < reach]
+        if not over or any(r is None for r in over):
+            unused += 1
+            continue
+        spec = sensors.specs[k]
+        near = min(over)
+        clear = min(spec.max_range, max_cm / 100.0)  # "no obstacle": as far as the sensor sees
+        readings.append((k, clear if math.isinf(near) else min(near, spec.max_range)))
+    return SensorDecode(readings=tuple(readings), errors=errors, unused=unused)
+
+
+# --------------------------------------------------------------------------------------------------
 # Links: bytes in, bytes out. Every failure is a BaseDisconnected naming the URL.
 
 
@@ -764,7 +939,16 @@ class MavlinkBase(Base):
     ``arm_retry_period``: s between arming attempts; ``ack_timeout``: s to wait for a COMMAND_ACK;
     ``arm_timeout``: s :meth:`connect` waits for "armed in GUIDED" after the telemetry requests (the
     default of its ``arm_timeout``); ``mode_retry_period``: s between two requests for GUIDED while
-    the vehicle shows another mode; ``clock``: where time is read (:data:`robot_driver.clock.WALL`).
+    the vehicle shows another mode; ``clock``: where time is read (:data:`robot_driver.clock.WALL`);
+    ``sensors``: the base configuration's :class:`robot_driver.models.BaseSensors` (its rangefinders
+    and OBSTACLE_DISTANCE sectors: the readings :meth:`take_ranges` gives the obstacle guard; None:
+    none read); ``sensor_rate``: Hz asked for DISTANCE_SENSOR when there are rangefinders.
+
+    Range sensors (see :func:`decode_distance_sensor`, :func:`decode_obstacle_distance`): DISTANCE_SENSOR
+    and OBSTACLE_DISTANCE are taken from any component of the vehicle's system (a companion computer's
+    proximity bridge, routed by the autopilot, sends them as its own component), each decoded into
+    readings of the configured sensors with their receive time; what is out of range or malformed is
+    counted (:attr:`sensor_errors`) and ignored, never read as free.
     """
 
     def __init__(
@@ -787,6 +971,8 @@ class MavlinkBase(Base):
         mode_retry_period: float = 1.0,
         name: str = "",
         clock: Clock = WALL,
+        sensors: Any = None,
+        sensor_rate: float = 20.0,
     ) -> None:
         if not 0.0 < keepalive_period <= 0.2:
             raise BaseError(
@@ -796,7 +982,8 @@ class MavlinkBase(Base):
             raise BaseError(f"telemetry_rate must be > 0 Hz, got {telemetry_rate}")
         if signing_key is not None and len(signing_key) != 32:
             raise BaseError(f"signing key must be 32 bytes, got {len(signing_key)}")
-        for what, value in (("arm_timeout", arm_timeout), ("mode_retry_period", mode_retry_period)):
+        for what, value in (("arm_timeout", arm_timeout), ("mode_retry_period", mode_retry_period),
+                            ("sensor_rate", sensor_rate)):
             if not 0.0 < value < math.inf:
                 raise BaseError(f"{what} must be a finite number of seconds > 0, got {value!r}")
         self._clock = clock
@@ -818,6 +1005,14 @@ class MavlinkBase(Base):
         self.__key = signing_key  # name-mangled; never part of repr, logs or messages
         self._link: _Link | None = None
         self._mav: Any = None
+        self.sensors = sensors
+        self.sensor_rate = float(sensor_rate)
+        self._sensor_errors = 0  #: sensor values and packets counted and ignored (all connections)
+        self.sensor_unused = 0  #: sensor values the guard does not use (other ids, unknown sectors)
+        self.sensor_readings = 0  #: readings passed on
+        self.sensor_refusals: collections.Counter[str] = collections.Counter()  #: why packets were refused
+        self.sensor_requests: dict[str, str] = {}  #: DISTANCE_SENSOR → what the vehicle answered
+        self._ranges: list[RangeReading] = []
         self._reset_state()
 
     def __repr__(self) -> str:
@@ -899,6 +1094,7 @@ class MavlinkBase(Base):
             "ack_timeout",
             "arm_timeout",
             "mode_retry_period",
+            "sensor_rate",
         )
         opts = {k: config[k] for k in keys if k in config}
         for k, v in opts.items():
@@ -910,7 +1106,15 @@ class MavlinkBase(Base):
         baud = baud or config.get("baud", 115200)
         if isinstance(baud, bool) or not isinstance(baud, int) or not 0 < baud <= 100_000_000:
             raise BaseError(f"{where}: field 'baud' must be a positive integer (bit/s), got {_shown(baud)}")
-        return cls(url, baud=baud, limits=limits, signing_key=key, clock=clock, **opts)
+        sensors = None
+        if any(k in config for k in ("footprint", "sensors", "guard")):
+            from robot_driver.models import ConfigError, parse_sensors
+
+            try:
+                sensors = parse_sensors(dict(config), where, "mavlink", limits or Limits(1.0, 1.0, 1.0, 1.0))
+            except ConfigError as e:
+                raise BaseError(str(e)) from None
+        return cls(url, baud=baud, limits=limits, signing_key=key, clock=clock, sensors=sensors, **opts)
 
     # ---------------------------------------------------------------- state
 
@@ -945,6 +1149,8 @@ class MavlinkBase(Base):
         self._gps_sats: int | None = None
         #: message name → how it was requested and what the vehicle answered
         self.telemetry_requests: dict[str, str] = {}
+        self.sensor_requests = {}
+        self._ranges = []
         #: EKF_STATUS_REPORT, GPS_RAW_INT → what the vehicle answered (optional: no warning when refused)
         self.state_requests: dict[str, str] = {}
         self.rx_errors = 0  #: frames dropped: junk, bad CRC, bad or missing signature
@@ -960,9 +1166,12 @@ class MavlinkBase(Base):
     def warnings(self) -> list[str]:
         """Things a user should know that do not stop the base: telemetry the vehicle refused to
         stream at the requested interval (then requested by the legacy stream groups)."""
-        return [
+        out = [
             f"{name}: {how}" for name, how in self.telemetry_requests.items() if not how.endswith("ACCEPTED")
         ]
+        out += [f"{name}: {how} (the obstacle guard needs it: its rangefinders go stale and block)"
+                for name, how in self.sensor_requests.items() if not how.endswith("ACCEPTED")]
+        return out
 
     @property
     def battery_remaining(self) -> float:
@@ -983,6 +1192,16 @@ class MavlinkBase(Base):
     @property
     def keepalive_period(self) -> float:
         return self._keepalive
+
+    def take_ranges(self) -> list[RangeReading]:
+        """The DISTANCE_SENSOR / OBSTACLE_DISTANCE readings decoded since the last call (and forget them)."""
+        out, self._ranges = self._ranges, []
+        return out
+
+    @property
+    def sensor_errors(self) -> int:
+        """Sensor values and packets counted and ignored (out of range, malformed, wrong orientation)."""
+        return self._sensor_errors
 
     @property
     def odometry(self) -> Odometry | None:
@@ -1137,6 +1356,9 @@ class MavlinkBase(Base):
             self.rx_errors += 1
             return False
         if msg.get_srcSystem() != self.system_id or msg.get_srcComponent() != self.component_id:
+            if mtype in SENSOR_MESSAGES and msg.get_srcSystem() == self.system_id:
+                self._on_sensor(msg, mtype)  # another component of the vehicle (a proximity bridge)
+                return False
             if len(self._others) < 16:
                 self._others.add((msg.get_srcSystem(), msg.get_srcComponent()))
             return False
@@ -1194,6 +1416,8 @@ class MavlinkBase(Base):
                     self._battery_status_v = sum(cells) / 1000.0
                 if msg.battery_remaining >= 0:
                     self._remaining_bat = float(msg.battery_remaining)
+        elif mtype in SENSOR_MESSAGES:
+            self._on_sensor(msg, mtype)
         elif mtype == "AUTOPILOT_VERSION":
             v = msg.flight_sw_version
             git = bytes(msg.flight_custom_version).rstrip(b"\x00").decode("ascii", "replace")
@@ -1230,6 +1454,37 @@ class MavlinkBase(Base):
                 log.warning("MAVLink %s: vehicle disarmed", self.url)
                 self._latched.append(f"vehicle disarmed{self._said_lately(now)}")
         self._armed = armed
+
+    def _on_sensor(self, msg: Any, mtype: str) -> None:
+        """A DISTANCE_SENSOR or OBSTACLE_DISTANCE: its readings for the guard, its errors counted."""
+        if self.sensors is None:
+            return
+        try:
+            if mtype == "DISTANCE_SENSOR":
+                d = decode_distance_sensor(self.sensors, msg.id, msg.orientation, msg.min_distance,
+                                           msg.max_distance, msg.current_distance, msg.covariance,
+                                           getattr(msg, "signal_quality", 0))
+            else:
+                yaw = None if self._att is None else float(self._att.yaw)
+                d = decode_obstacle_distance(
+                    self.sensors, list(msg.distances), msg.min_distance, msg.max_distance, msg.increment,
+                    getattr(msg, "increment_f", 0.0), getattr(msg, "angle_offset", 0.0),
+                    getattr(msg, "frame", 0), yaw)
+        except (TypeError, ValueError, OverflowError) as e:  # a field of the wrong kind: counted, ignored
+            d = SensorDecode(errors=1, reason=f"{mtype}: {e}")
+        self._sensor_errors += d.errors
+        self.sensor_unused += d.unused
+        if d.reason:
+            if not self.sensor_refusals[d.reason]:
+                log.warning("MAVLink %s: %s: ignored (counted)", self.url, d.reason)
+            self.sensor_refusals[d.reason] += 1
+            if len(self.sensor_refusals) > 32:  # a flood of distinct reasons: keep the most frequent
+                self.sensor_refusals = collections.Counter(dict(self.sensor_refusals.most_common(16)))
+        if d.readings:
+            mono, ns = self._clock.monotonic(), self._clock.time_ns()
+            self._ranges.extend(RangeReading(k, r, mono, ns) for k, r in d.readings)
+            self.sensor_readings += len(d.readings)
+            del self._ranges[:-1024]  # nobody reading: keep the newest
 
     def _said_lately(self, now: float, within: float = 1.0) -> str:
         """``; vehicle said: '...'`` for its latest text of the last ``within`` s that is not about
@@ -1444,6 +1699,11 @@ class MavlinkBase(Base):
         for name, msg_id in STATE_TELEMETRY.items():
             result = self._set_interval(msg_id, STATE_TELEMETRY_RATE, deadline)
             self.state_requests[name] = f"SET_MESSAGE_INTERVAL {STATE_TELEMETRY_RATE:g} Hz: {_said(result)}"
+        if self.sensors is not None and getattr(self.sensors, "rangefinder_index", None):
+            # the guard's rangefinders (OBSTACLE_DISTANCE comes from a proximity bridge at its own rate)
+            result = self._set_interval(MSG_DISTANCE_SENSOR, self.sensor_rate, deadline)
+            self.sensor_requests["DISTANCE_SENSOR"] = (
+                f"SET_MESSAGE_INTERVAL {self.sensor_rate:g} Hz: {_said(result)}")
 
     def _request_version(self, deadline: float) -> None:
         """AUTOPILOT_VERSION for BaseInfo.firmware, if the vehicle offers it (short, never fatal)."""

@@ -43,6 +43,18 @@ vehicle logic is its own, written from the ArduPilot Rover facts:
   after the last one → HOLD; it stays in HOLD after heartbeats resume.
 * optional MAVLink 2 signing: outgoing frames signed; unsigned incoming frames dropped unless
   ``accept_unsigned`` (ArduPilot's channel 0 does accept them).
+* range sensors (:class:`RoverSensors`), ray-cast against ``obstacles`` (a :class:`sim_hw.sonar.Obstacles`:
+  walls, boxes, pillars and a scenario's moving boxes, on the world's time) with :mod:`sim_hw.sonar`: a
+  forward rangefinder as the autopilot streams it, DISTANCE_SENSOR (id 0, orientation NONE, cm; not
+  streamed until asked with SET_MESSAGE_INTERVAL or the EXTRA3 stream group; no echo = max_distance +
+  1), and a planar lidar behind a proximity bridge, a companion computer the autopilot routes to the
+  ground station: OBSTACLE_DISTANCE from component 196 (MAV_COMP_ID_OBSTACLE_AVOIDANCE) at its own
+  ``scan_rate``, BODY_FRD, 5° elements from ``-fov/2`` (``angle_offset``) clockwise, UINT16_MAX where
+  the lidar does not look, max_distance + 1 where it sees nothing. Gaussian noise (seeded).
+* contact (the rover has no bumpers): the footprint touching an obstacle stops the vehicle at once (an
+  emergency stop of the world), is logged and counted (:attr:`FakeRover.contacts`), and while it lasts
+  the vehicle cannot drive further into it (it can back away or turn off it). Nothing tells the
+  ground station: ArduPilot does not know it hit something.
 
 Time is read only through ``clock`` (:data:`robot_driver.clock.WALL` by default); the vehicle's logic of
 one iteration is :meth:`FakeRover._tick` (and ``_handle`` for what arrived), the thread loop
@@ -68,15 +80,17 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from robot_driver.clock import WALL, Clock
+from sim_hw import sonar as sn
 from sim_hw.fake_base import FakeBase
 from sim_hw.faults import FaultConfig, FaultRunner, FaultyLink
 from sim_hw.links import Link, PtyLink, TcpServerLink, UdpLink
 from sim_hw.world import DiffDriveWorld, wrap_angle
 
-__all__ = ["FakeRover", "ROVER_MODES", "RoverBoot"]
+__all__ = ["FakeRover", "ROVER_MODES", "RoverBoot", "RoverSensors"]
 
 ROVER_MODES = {"MANUAL": 0, "ACRO": 1, "STEERING": 3, "HOLD": 4, "LOITER": 5, "FOLLOW": 6, "SIMPLE": 7,
                "DOCK": 8, "CIRCLE": 9, "AUTO": 10, "RTL": 11, "SMART_RTL": 12, "GUIDED": 15,
@@ -112,15 +126,17 @@ MSG_LOCAL_POSITION_NED = 32
 MSG_BATTERY_STATUS = 147
 MSG_AUTOPILOT_VERSION = 148
 MSG_EKF_STATUS_REPORT = 193
+MSG_DISTANCE_SENSOR = 132
 STREAMABLE = (MSG_HEARTBEAT, MSG_SYS_STATUS, MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_BATTERY_STATUS,
-              MSG_GPS_RAW_INT, MSG_EKF_STATUS_REPORT)
+              MSG_GPS_RAW_INT, MSG_EKF_STATUS_REPORT, MSG_DISTANCE_SENSOR)
 #: ArduPilot's legacy stream groups: EXTENDED_STATUS (2) carries GPS_RAW_INT, EXTRA3 (12) the EKF report
 DATA_STREAM_GROUPS = {0: (MSG_SYS_STATUS, MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_BATTERY_STATUS,
                           MSG_GPS_RAW_INT, MSG_EKF_STATUS_REPORT),
                       2: (MSG_SYS_STATUS, MSG_GPS_RAW_INT), 6: (MSG_LOCAL_POSITION_NED,), 10: (MSG_ATTITUDE,),
-                      12: (MSG_BATTERY_STATUS, MSG_EKF_STATUS_REPORT)}
+                      12: (MSG_BATTERY_STATUS, MSG_EKF_STATUS_REPORT, MSG_DISTANCE_SENSOR)}
 DEFAULT_RATES = {MSG_HEARTBEAT: 1.0, MSG_SYS_STATUS: 1.0, MSG_ATTITUDE: 4.0, MSG_BATTERY_STATUS: 1.0,
-                 MSG_LOCAL_POSITION_NED: 0.0, MSG_GPS_RAW_INT: 1.0, MSG_EKF_STATUS_REPORT: 1.0}
+                 MSG_LOCAL_POSITION_NED: 0.0, MSG_GPS_RAW_INT: 1.0, MSG_EKF_STATUS_REPORT: 1.0,
+                 MSG_DISTANCE_SENSOR: 0.0}
 MAV_CMD_RUN_PREARM_CHECKS = 401
 PREARM_CHECK_BIT = 0x10000000  #: MAV_SYS_STATUS_PREARM_CHECK
 AHRS_BIT = 0x200000  #: MAV_SYS_STATUS_AHRS
@@ -131,6 +147,40 @@ EKF_NO_POSITION = 1 | 2 | 4 | 32 | 128
 EKF_POSITION = 1 | 2 | 4 | 8 | 16 | 32 | 256 | 512
 HOME = (43.7199, 10.4080)  #: deg, where the fake's GPS says it is (any fixed point does)
 SIGNING_EPOCH = 1420070400  #: 2015-01-01, the MAVLink signing timestamp's origin (s)
+PROXIMITY_COMPONENT = 196  #: MAV_COMP_ID_OBSTACLE_AVOIDANCE: the proximity bridge's component id
+UINT16_MAX = 0xFFFF
+CONTACT_REACH = 0.005  #: m: the footprint this close to a surface touches it
+
+
+@dataclass(frozen=True)
+class RoverSensors:
+    """The fake rover's range sensors, body frame (x forward, y left; m, deg counter-clockwise), and its
+    footprint (front, rear, width m) for contact. ``rangefinder``: (x, y, heading_deg) or None;
+    ``scan_fov_deg`` 0 = no lidar. Distances go out in cm, as MAVLink has them."""
+
+    footprint: tuple[float, float, float] = sn.FOOTPRINTS["rover"]
+    rangefinder: tuple[float, float, float] | None = (0.25, 0.0, 0.0)
+    rangefinder_id: int = 0
+    rangefinder_fov_deg: float = 10.0
+    rangefinder_range: tuple[float, float] = (0.05, 8.0)  #: m, min and max
+    scan_origin: tuple[float, float] = (0.0, 0.0)  #: m, the lidar's position
+    scan_fov_deg: float = 180.0  #: deg, centred ahead; 0 = no lidar
+    scan_increment_deg: float = 5.0
+    scan_range: tuple[float, float] = (0.1, 8.0)  #: m
+    scan_rate: float = 10.0  #: Hz, the bridge's OBSTACLE_DISTANCE
+    noise_std: float = 0.01  #: m, per reading
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.scan_fov_deg <= 360.0 and 0.0 < self.scan_increment_deg <= 90.0
+                and self.scan_fov_deg / self.scan_increment_deg < 72.0 + 1e-9 or self.scan_fov_deg == 0.0):
+            raise ValueError(f"rover sensors: scan_fov_deg {self.scan_fov_deg} / scan_increment_deg "
+                             f"{self.scan_increment_deg}: at most 72 elements of OBSTACLE_DISTANCE")
+        for name in ("rangefinder_range", "scan_range"):
+            lo, hi = getattr(self, name)
+            if not 0.0 <= lo < hi <= 650.0:
+                raise ValueError(f"rover sensors: {name} {lo}, {hi} m: expected 0 <= min < max <= 650")
+        if not (self.scan_rate > 0 and self.noise_std >= 0):
+            raise ValueError("rover sensors: scan_rate must be > 0 Hz and noise_std >= 0 m")
 
 
 @dataclass(frozen=True)
@@ -218,6 +268,7 @@ def _signature_then_timestamp(mav: Any, msgbuf: bytearray, src_system: int, src_
 class _Peer:
     link: FaultyLink
     mav: Any
+    prox: Any = None  #: the proximity bridge's encoder (its own component id, same signing)
     rx_errors: int = 0
     frames: int = 0
     rates: dict[int, float] = field(default_factory=dict)  #: msg id → Hz (0 = off)
@@ -236,8 +287,9 @@ class FakeRover(FakeBase):
     (FS_GCS_ENABLE), ``gcs_sysid`` (255), ``fs_gcs_timeout`` / ``fs_timeout`` (s), ``signing_key`` (32
     bytes; enables signing), ``accept_unsigned``, ``stream_rates`` ({msg id: Hz} over the defaults),
     ``battery_v`` (V), ``faults``, ``step_world``, ``log``, ``clock``
-    (:data:`robot_driver.clock.WALL`). Life cycle (``start``, ``stop``, ``with``, ``where``,
-    ``pty_path``, ``tcp_port``): :class:`FakeBase`.
+    (:data:`robot_driver.clock.WALL`), ``obstacles`` (what the range sensors see and the footprint can
+    touch), ``sensors`` (a :class:`RoverSensors`; None: none fitted), ``seed`` (their noise). Life
+    cycle (``start``, ``stop``, ``with``, ``where``, ``pty_path``, ``tcp_port``): :class:`FakeBase`.
     """
 
     thread_name = "fake-rover"
@@ -252,7 +304,8 @@ class FakeRover(FakeBase):
                  stream_rates: dict[int, float] | None = None, battery_v: float = 12.6,
                  faults: FaultConfig | dict[str, Any] | None = None, step_world: bool = True,
                  log=None, boot: RoverBoot | Mapping[str, Any] | str | None = None,
-                 clock: Clock = WALL) -> None:
+                 clock: Clock = WALL, obstacles: sn.Obstacles | None = None,
+                 sensors: RoverSensors | None = RoverSensors(), seed: int = 0) -> None:
         super().__init__()
         self.world = world
         self.log = log if log is not None else (lambda m: print(f"fake rover: {m}", file=sys.stderr))
@@ -282,6 +335,15 @@ class FakeRover(FakeBase):
         self.step_world = step_world
         self.rates = dict(DEFAULT_RATES)
         self.rates.update(stream_rates or {})
+        self.obstacles = obstacles if obstacles is not None else sn.Obstacles()
+        self.sensors = sensors
+        self._rng = np.random.default_rng(seed)
+        self._next_scan = 0.0
+        self.contact = False  #: the footprint touches an obstacle now
+        self.contacts = 0  #: how many times it touched one
+        self.contact_events: list[tuple[float, float, float]] = []  #: (s since power-on, x, y) of each
+        self.scans_sent = 0
+        self.ranges_sent = 0
         self.fault_config = faults if isinstance(faults, FaultConfig) else FaultConfig.from_dict(faults)
         raw: list[Link] = []
         try:
@@ -336,7 +398,13 @@ class FakeRover(FakeBase):
             mav.signing.timestamp = int((self.clock.time_ns() / 1e9 - SIGNING_EPOCH) * 1e5)
             mav.signing.allow_unsigned_callback = self._allow_unsigned
             mav.check_signature = types.MethodType(_signature_then_timestamp, mav)
-        return _Peer(link, mav)
+        prox = mavlink.MAVLink(None, srcSystem=1, srcComponent=PROXIMITY_COMPONENT)
+        if self.signing_key is not None:
+            prox.signing.secret_key = self.signing_key
+            prox.signing.sign_outgoing = True
+            prox.signing.link_id = 0
+            prox.signing.timestamp = int((self.clock.time_ns() / 1e9 - SIGNING_EPOCH) * 1e5)
+        return _Peer(link, mav, prox)
 
     def _allow_unsigned(self, mav: Any, msg_id: int) -> bool:
         return self.accept_unsigned or msg_id == mavlink.MAVLINK_MSG_ID_RADIO_STATUS
@@ -384,7 +452,7 @@ class FakeRover(FakeBase):
                     "failsafe": self.failsafe, "guided": self._sub, "true_pose": tuple(self.world.true_pose),
                     "true_velocity": self.world.true_velocity,
                     "rx_errors": sum(p.rx_errors for p in self._peers),
-                    "frames": sum(p.frames for p in self._peers)}
+                    "frames": sum(p.frames for p in self._peers), "contacts": self.contacts}
 
     def status_line(self) -> str:
         s = self.status()
@@ -442,13 +510,15 @@ class FakeRover(FakeBase):
                 self._text(2, "Failsafe: GCS")
                 if self.mode != HOLD:
                     self._set_mode(HOLD, "failsafe")
+        self._touch(t)
         self._control()
+        self._scan(t)
         for p in self._peers:
             if not p.link.has_client:
                 continue
             for msg_id in STREAMABLE:
                 hz = p.rates.get(msg_id, self.rates.get(msg_id, 0.0))
-                if hz <= 0:
+                if hz <= 0 or (msg_id == MSG_DISTANCE_SENSOR and not self._has_rangefinder):
                     continue
                 due = p.next_due.get(msg_id, t)
                 if t >= due:
@@ -508,7 +578,7 @@ class FakeRover(FakeBase):
             return
         if self._sub == "turn_rate_speed":
             speed, yaw_rate_cw = self._target
-            self.world.command(speed, -yaw_rate_cw)
+            self._drive(speed, -yaw_rate_cw)
             return
         yaw = self._yaw_ned()
         if self._sub == "heading_speed":
@@ -527,7 +597,92 @@ class FakeRover(FakeBase):
         err = wrap_angle(heading - yaw)
         rate_cw = max(-self.max_turn_rate, min(self.max_turn_rate, 2.0 * err))
         fwd = speed * max(0.0, math.cos(err)) if speed >= 0 else speed * max(0.0, math.cos(err))
-        self.world.command(fwd, -rate_cw)
+        self._drive(fwd, -rate_cw)
+
+    def _drive(self, v: float, w: float) -> None:
+        """Command the world, except further into an obstacle the footprint touches."""
+        if self.contact and self._contact_side * v > 0:
+            v = 0.0
+        self.world.command(v, w)
+
+    # ------------------------------------------------------------------ sensors and contact
+    @property
+    def _has_rangefinder(self) -> bool:
+        return self.sensors is not None and self.sensors.rangefinder is not None
+
+    def _obstacles_present(self) -> bool:
+        o = self.obstacles
+        return bool(o.room or o.boxes or o.cylinders or o.moving)
+
+    def _touch(self, t: float) -> None:
+        """The footprint against the obstacles: a new contact stops the vehicle and is logged."""
+        if self.sensors is None or not self._obstacles_present():
+            return
+        w = self.world
+        pose, wt = w.true_pose, w.time
+        fp = self.sensors.footprint
+        if sn.footprint_clearance(self.obstacles, wt, pose, fp) > CONTACT_REACH:
+            self.contact = False
+            return
+        if not self.contact:
+            front, rear = sn.contact_bumpers(self.obstacles, wt, pose, fp, reach=CONTACT_REACH)
+            v = w.true_velocity[0]
+            if bool(front) != bool(rear):
+                self._contact_side = 1 if front else -1
+            else:
+                self._contact_side = 1 if v >= 0 else -1
+            self.contacts += 1
+            self.contact_events.append((t, pose[0], pose[1]))
+            self.log(f"contact: collision at ({pose[0]:+.3f}, {pose[1]:+.3f}) m, "
+                     f"{'front' if self._contact_side > 0 else 'rear'}, {v:+.2f} m/s: vehicle stopped")
+            w.emergency_stop()
+        self.contact = True
+
+    _contact_side = 1  #: +1 the contact is ahead, -1 behind
+
+    def _distance_sensor(self, p: _Peer, t: float) -> Any:
+        s = self.sensors
+        assert s is not None and s.rangefinder is not None
+        x, y, h = s.rangefinder
+        lo, hi = s.rangefinder_range
+        pose = tuple(self.world.true_pose)
+        r = sn.beam_range(self.obstacles, self.world.time, pose, (x, y, math.radians(h)),
+                          math.radians(s.rangefinder_fov_deg), lo, hi, s.noise_std, self._rng, rays=3)
+        min_cm, max_cm = round(lo * 100), round(hi * 100)
+        cm = max_cm + 1 if r >= hi else max(0, min(max_cm, round(r * 100)))
+        orientation = round(((-h) % 360.0) / 45.0) % 8  # MAV_SENSOR_ROTATION_YAW_*: clockwise, 45° steps
+        cov = min(254, round((s.noise_std * 100) ** 2))
+        self.ranges_sent += 1
+        quality = 100 if cm <= max_cm else 0
+        return p.mav.distance_sensor_encode(
+            int(t * 1000) & 0xFFFFFFFF, min_cm, max_cm, cm, mavlink.MAV_DISTANCE_SENSOR_LASER,
+            s.rangefinder_id, orientation, cov, math.radians(s.rangefinder_fov_deg), 0.0, (0, 0, 0, 0),
+            quality)
+
+    def _scan(self, t: float) -> None:
+        """The proximity bridge's OBSTACLE_DISTANCE, when due, to every client."""
+        s = self.sensors
+        if s is None or s.scan_fov_deg <= 0 or t < self._next_scan:
+            return
+        self._next_scan = max(self._next_scan + 1.0 / s.scan_rate, t)
+        if not any(p.link.has_client for p in self._peers):
+            return
+        inc = s.scan_increment_deg
+        n = min(72, int(round(s.scan_fov_deg / inc)) + (0 if s.scan_fov_deg >= 360.0 else 1))
+        offset = -0.5 * s.scan_fov_deg if s.scan_fov_deg < 360.0 else 0.0
+        bearings = [-math.radians(offset + j * inc) for j in range(n)]  # clockwise → counter-clockwise
+        lo, hi = s.scan_range
+        rs = sn.scan(self.obstacles, self.world.time, tuple(self.world.true_pose), s.scan_origin, bearings,
+                     math.radians(inc), lo, hi, s.noise_std, self._rng)
+        min_cm, max_cm = round(lo * 100), round(hi * 100)
+        dist = [max_cm + 1 if r >= hi else max(0, min(max_cm, round(r * 100))) for r in rs]
+        dist += [UINT16_MAX] * (72 - len(dist))  # where the lidar does not look
+        self.scans_sent += 1
+        for p in self._peers:
+            if p.link.has_client:
+                self._send(p, p.prox.obstacle_distance_encode(
+                    int(t * 1e6), mavlink.MAV_DISTANCE_SENSOR_LASER, dist, int(round(inc)), min_cm, max_cm,
+                    float(inc), float(offset), mavlink.MAV_FRAME_BODY_FRD))
 
     def _setpoint(self, m: Any, t: float) -> None:
         self.setpoints.append((t, self.mode, self.armed, float(m.vx), float(m.yaw_rate)))
@@ -823,6 +978,8 @@ class FakeRover(FakeBase):
             lat, lon = (int(HOME[0] * 1e7), int(HOME[1] * 1e7)) if fix >= 2 else (0, 0)
             eph = 121 if fix >= 2 else 65535
             return p.mav.gps_raw_int_encode(int(t * 1e6), fix, lat, lon, 0, eph, eph, 0, 65535, sats)
+        if msg_id == MSG_DISTANCE_SENSOR:
+            return self._distance_sensor(p, t)
         if msg_id == MSG_BATTERY_STATUS:
             cells = [int(self.battery_v * 1000)] + [65535] * 9
             return p.mav.battery_status_encode(0, 0, 0, 32767, cells, -1, -1, -1, remaining)

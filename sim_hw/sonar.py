@@ -17,7 +17,9 @@ cannot hide a bug of the other. Frames and units: world frame of the paper (m, r
   8–15 in parallel, one transducer of each bank every ``fire_interval`` s): the numbers fired since the
   last SIP, which is what one SIP carries.
 * :data:`RINGS` — the sonar rings of ARIA's robot parameter files (P2/P3-DX family, P3-AT), and the
-  footprints, in m and degrees.
+  footprints, in m and degrees (and the fake rover's, ``rover``).
+* :func:`scan` — what a planar scanner (a 2-D lidar) reads: one :func:`beam_range` per sector of
+  ``width`` rad at the given bearings.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["FOOTPRINTS", "RINGS", "MovingBox", "Obstacles", "SonarCycler", "beam_range", "contact_bumpers",
-           "parse_moving_obstacles", "ray_distance"]
+           "footprint_clearance", "parse_moving_obstacles", "ray_distance", "scan"]
 
 SENSOR_HEIGHT = 0.25  #: m, height of the sonar ring above the floor (objects below or above it are missed)
 
@@ -51,6 +53,7 @@ RINGS: dict[str, list[tuple[float, float, float]]] = {
 FOOTPRINTS: dict[str, tuple[float, float, float]] = {
     **{m: (0.210, 0.301, 0.425) for m in RINGS if m != "p3at"},
     "p3at": (0.313, 0.313, 0.505),
+    "rover": (0.25, 0.25, 0.40),  #: the fake rover (a small skid-steer rover)
 }
 
 
@@ -205,6 +208,17 @@ def beam_range(obs: Obstacles, t: float, pose: tuple[float, float, float], unit:
     if noise_std > 0 and rng is not None:
         best += float(rng.normal(0.0, noise_std))
     return min(max_range, max(min_range, best))
+
+
+def scan(obs: Obstacles, t: float, pose: tuple[float, float, float], origin: tuple[float, float],
+         bearings: Sequence[float], width: float, min_range: float, max_range: float, noise_std: float = 0.0,
+         rng: np.random.Generator | None = None, rays: int = 3) -> list[float]:
+    """What a planar scanner at ``origin`` (x, y m; body frame) on a robot at ``pose`` reads in each
+    sector: centre ``bearings`` (rad, counter-clockwise from the body x axis), ``width`` rad each, the
+    nearest surface over ``rays`` rays, with noise, in [min_range, max_range] (max_range: no echo)."""
+    unit_x, unit_y = origin
+    return [beam_range(obs, t, pose, (unit_x, unit_y, b), width, min_range, max_range, noise_std, rng, rays)
+            for b in bearings]
 
 
 def contact_bumpers(obs: Obstacles, t: float, pose: tuple[float, float, float],

@@ -33,13 +33,13 @@ def test_p3at_ring_differs():
     assert s.footprint.front == pytest.approx(0.313)
 
 
-def test_every_shipped_pioneer_has_the_guard_on():
-    for p in sorted(CONFIG.glob("pioneer*.yaml")):
+def test_every_shipped_base_has_the_guard_on():
+    for p in sorted(CONFIG.glob("*.yaml")):
         s = load_base_config(p).sensors
         assert s is not None and s.enabled and s.specs, p.name
-    # the MAVLink rover's geometry is there, the guard is off until its driver reads the sensors
+    # the MAVLink rover: its forward rangefinder and the 19 forward sectors of OBSTACLE_DISTANCE
     s = load_base_config("ardurover").sensors
-    assert s is not None and not s.enabled and s.specs
+    assert s.rangefinder_index == {0: 0} and s.sector_range[:2] == (1, 19)
 
 
 def _write(tmp_path, doc, name="b.yaml"):
