@@ -52,8 +52,9 @@ vehicle logic is its own, written from the ArduPilot Rover facts:
   ``scan_rate``, BODY_FRD, 5° elements from ``-fov/2`` (``angle_offset``) clockwise, UINT16_MAX where
   the lidar does not look, max_distance + 1 where it sees nothing. Gaussian noise (seeded).
 * contact (the rover has no bumpers): the footprint touching an obstacle stops the vehicle at once (an
-  emergency stop of the world), is logged and counted (:attr:`FakeRover.contacts`), and while it lasts
-  the vehicle cannot drive further into it (it can back away or turn off it). Nothing tells the
+  emergency stop of the world, its wheels held where it hit), is logged and counted
+  (:attr:`FakeRover.contacts`), and while it lasts the vehicle cannot drive further into it (it can back
+  away or turn off it). Nothing tells the
   ground station: ArduPilot does not know it hit something.
 
 Time is read only through ``clock`` (:data:`robot_driver.clock.WALL` by default); the vehicle's logic of
@@ -602,8 +603,14 @@ class FakeRover(FakeBase):
     def _drive(self, v: float, w: float) -> None:
         """Command the world, except further into an obstacle the footprint touches."""
         if self.contact and self._contact_side * v > 0:
-            v = 0.0
+            v = 0.0  # pushing against it: the wheels stay stalled
+        elif self._contact_stall and (v or w):
+            self._release_stall()  # backing away or turning off it
         self.world.command(v, w)
+
+    def _release_stall(self) -> None:
+        self._contact_stall = False
+        self.world.set_stall(False, False)
 
     # ------------------------------------------------------------------ sensors and contact
     @property
@@ -623,6 +630,8 @@ class FakeRover(FakeBase):
         fp = self.sensors.footprint
         if sn.footprint_clearance(self.obstacles, wt, pose, fp) > CONTACT_REACH:
             self.contact = False
+            if self._contact_stall:
+                self._release_stall()
             return
         if not self.contact:
             front, rear = sn.contact_bumpers(self.obstacles, wt, pose, fp, reach=CONTACT_REACH)
@@ -636,9 +645,12 @@ class FakeRover(FakeBase):
             self.log(f"contact: collision at ({pose[0]:+.3f}, {pose[1]:+.3f}) m, "
                      f"{'front' if self._contact_side > 0 else 'rear'}, {v:+.2f} m/s: vehicle stopped")
             w.emergency_stop()
+            w.set_stall(True, True)  # the obstacle holds it: it stops where it hit, not after braking
+            self._contact_stall = True
         self.contact = True
 
     _contact_side = 1  #: +1 the contact is ahead, -1 behind
+    _contact_stall = False  #: the wheels are held by the obstacle (released when it drives away)
 
     def _distance_sensor(self, p: _Peer, t: float) -> Any:
         s = self.sensors
@@ -682,7 +694,7 @@ class FakeRover(FakeBase):
             if p.link.has_client:
                 self._send(p, p.prox.obstacle_distance_encode(
                     int(t * 1e6), mavlink.MAV_DISTANCE_SENSOR_LASER, dist, int(round(inc)), min_cm, max_cm,
-                    float(inc), float(offset), mavlink.MAV_FRAME_BODY_FRD))
+                    float(inc), float(offset), mavlink.MAV_FRAME_BODY_FRD), p.prox)
 
     def _setpoint(self, m: Any, t: float) -> None:
         self.setpoints.append((t, self.mode, self.armed, float(m.vx), float(m.yaw_rate)))
@@ -892,9 +904,9 @@ class FakeRover(FakeBase):
         self.world.emergency_stop()
 
     # ------------------------------------------------------------------ messages out
-    def _send(self, p: _Peer, msg: Any) -> None:
+    def _send(self, p: _Peer, msg: Any, mav: Any = None) -> None:
         try:
-            p.link.send(msg.pack(p.mav))
+            p.link.send(msg.pack(p.mav if mav is None else mav))
         except Exception as exc:  # a message must never kill the loop
             self.log(f"cannot send {msg.get_type()}: {exc!r}")
 

@@ -15,7 +15,8 @@ from pathlib import Path
 import pytest
 import serial
 
-from sim_hw.fake_rover import SITL_BOOT, FakeRover, RoverBoot
+from sim_hw import sonar as sn
+from sim_hw.fake_rover import SITL_BOOT, FakeRover, RoverBoot, RoverSensors
 from sim_hw.world import DiffDriveWorld, WorldConfig
 
 # --------------------------------------------------------------------------- the test's own MAVLink 2
@@ -35,6 +36,10 @@ MSGS = {
     24: (24, "<QiiiHHHHBB"),  # GPS_RAW_INT time_usec lat lon alt eph epv vel cog fix_type satellites
     193: (71, "<fffffH"),  # EKF_STATUS_REPORT variances (velocity, pos_h, pos_v, compass, terrain) flags
     147: (154, "<iihHhBBBbiBHBI"),  # BATTERY_STATUS (first 10 voltages folded in below)
+    # DISTANCE_SENSOR time min max current (cm) type id orientation covariance hfov vfov q[4] signal_quality
+    132: (85, "<IHHHBBBBff4fB"),
+    # OBSTACLE_DISTANCE time_usec distances[72] (cm) min max sensor_type increment increment_f offset frame
+    330: (23, "<Q72HHHBBffB"),
 }
 
 
@@ -592,3 +597,76 @@ def test_a_scenario_sets_the_rover_boot(tmp_path):
                                  "rover_boot": {"prearm_s": -2}}))
     with pytest.raises(ScenarioError, match=re.escape(f"{p}: field 'rover_boot': prearm_s")):
         load_scenario(p)
+
+
+# --------------------------------------------------------------------------- range sensors and contact
+
+BOX_AHEAD = sn.Obstacles(room=(-5, 5, -5, 5), boxes=[(1.25, 1.6, -0.5, 0.5)])  # 1.0 m from the front edge
+
+
+def _sensing(**kw):
+    world = DiffDriveWorld(WorldConfig(**FAST))
+    log = kw.pop("log", lambda m: None)
+    return FakeRover(world, udp_port=0, ready_delay=0.0, obstacles=BOX_AHEAD, log=log, **kw), world
+
+
+def test_the_rangefinder_streams_when_asked_in_cm_and_reads_the_box():
+    fake, _ = _sensing()
+    with fake:
+        c = Conn("udp", fake.udp_port)
+        c.heartbeat()
+        c.read(0.5)
+        assert not [m for m in c.got if m[0] == 132]  # not streamed until asked
+        c.command(SET_INTERVAL, 132, 50000)  # 20 Hz
+        assert c.ack(SET_INTERVAL) == ACCEPTED
+        got = [m for m in c.read(1.0) if m[0] == 132]
+        assert len(got) >= 5
+        _, src, comp, f = got[-1]
+        assert (src, comp) == (1, 1)
+        t, lo, hi, cur, kind, sid, orient, cov = f[:8]
+        assert (lo, hi, kind, sid, orient) == (5, 800, 0, 0, 0)  # laser, id 0, facing ahead
+        assert abs(cur - 100) <= 4 and cov == 1  # 1.0 m, 1 cm noise
+        assert f[-1] == 100  # signal quality
+        c.close()
+
+
+def test_the_proximity_bridge_scans_the_front_half_with_unknown_behind_and_nothing_as_max_plus_1():
+    fake, world = _sensing(sensors=RoverSensors(scan_range=(0.1, 2.0)))
+    with fake:
+        c = Conn("udp", fake.udp_port)
+        c.heartbeat()
+        got = [m for m in c.read(1.0) if m[0] == 330]
+        assert len(got) >= 3  # 10 Hz, without being asked
+        _, src, comp, f = got[-1]
+        assert (src, comp) == (1, 196)  # MAV_COMP_ID_OBSTACLE_AVOIDANCE, routed by the autopilot
+        dist, (lo, hi, _type, inc, inc_f, offset, frame) = f[1:73], f[73:80]
+        assert (lo, hi, inc, frame) == (10, 200, 5, 12) and inc_f == 5.0 and offset == -90.0
+        assert set(dist[37:]) == {0xFFFF}  # behind: not looked at
+        assert abs(dist[18] - 125) <= 4  # element 18 = 0 deg: the box 1.25 m from the centre
+        assert dist[0] == 201 and dist[36] == 201  # 90 deg left and right: nothing within 2 m
+        c.close()
+
+
+def test_contact_stops_the_rover_is_logged_and_only_driving_further_in_is_blocked():
+    said = []
+    fake, world = _sensing(log=said.append)
+    with fake:
+        c = Conn("udp", fake.udp_port)
+        c.heartbeat()
+        ready_guided_armed(c)
+        end = time.monotonic() + 6.0
+        while time.monotonic() < end and not fake.contacts:
+            c.setpoint(8, VEL_YAWRATE, vx=0.8)
+            c.read(0.05)
+        assert fake.contacts == 1 and any("contact: collision" in m for m in said)
+        x_hit = world.true_pose.x
+        assert x_hit + 0.25 == pytest.approx(1.25, abs=0.02)
+        for _ in range(10):  # still asked forward: it does not go through the box
+            c.setpoint(8, VEL_YAWRATE, vx=0.8)
+            c.read(0.05)
+        assert world.true_pose.x <= x_hit + 0.006 and fake.contacts == 1
+        for _ in range(10):  # backing away is allowed
+            c.setpoint(8, VEL_YAWRATE, vx=-0.3, yaw_rate=0.001)
+            c.read(0.05)
+        assert world.true_pose.x < x_hit - 0.05 and not fake.contact
+        c.close()
