@@ -47,13 +47,16 @@ def test_check_text_over_tcp(capsys):
 
 
 def test_drive_json_moves_forward_and_stops(capsys):
+    # MiniArcos has no sonar ring: driving it needs the guard off (see the guard's tests below)
     with MiniArcos("pty") as srv:
         code, out, err = _run(capsys, "drive", "--base", "pioneer3dx", "--port", srv.url, "--u1", "0.2",
-                              "--u2", "0", "--seconds", "1.0", "--json")
+                              "--u2", "0", "--seconds", "1.0", "--json", "--no-guard")
         time.sleep(0.1)  # let the server read the last bytes
         assert srv.vel == 0.0 and not srv.open
     assert code == 0, err
+    assert "warning: obstacle guard OFF (--no-guard): nothing stops the robot" in err
     r = json.loads(out)
+    assert r["guard"] == {"enabled": False}
     assert r["pose_before"] == pytest.approx([0.0, 0.0, 0.0])
     dx = r["pose_after"][0] - r["pose_before"][0]
     # ramp at 0.3 m/s² to 0.2 m/s, 1 s: between 0.1 and 0.2 m; no turn
@@ -64,7 +67,7 @@ def test_drive_json_moves_forward_and_stops(capsys):
 def test_drive_is_limited_by_the_base_config(capsys):
     with MiniArcos("pty") as srv:
         code, _, err = _run(capsys, "drive", "--base", "pioneer3dx", "--port", srv.url, "--u1", "5",
-                            "--u2", "-9", "--seconds", "0.5", "--json")
+                            "--u2", "-9", "--seconds", "0.5", "--json", "--no-guard")
         rv = [a for _, a in srv.commands(21)]
     assert code == 0 and "limited" in err
     assert min(rv) >= -100  # 100 deg/s: the configured max_w
@@ -190,7 +193,8 @@ def test_sigint_during_drive_stops_the_base_before_exit():
 
     with MiniArcos("tcp") as srv:
         p = subprocess.Popen([sys.executable, "-m", "omniservo", "base", "drive", "--base", "pioneer3dx",
-                              "--port", srv.url, "--u1", "0.3", "--u2", "0", "--seconds", "30", "--json"],
+                              "--port", srv.url, "--u1", "0.3", "--u2", "0", "--seconds", "30", "--json",
+                              "--no-guard"],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         deadline = time.monotonic() + 20
         while srv.vel <= 0 and time.monotonic() < deadline:
@@ -330,3 +334,135 @@ def test_arm_timeout_is_checked_and_said_to_be_mavlink_only(capsys):
                               "--arm-timeout", "5", "--wait")
     assert code == 0 and "--arm-timeout applies to MAVLink bases only" in err
     assert "--wait applies to MAVLink bases only" in err
+
+
+# ------------------------------------------------------------------ the obstacle guard through the command
+
+
+def test_drive_without_sonar_readings_is_blocked_and_never_moves(capsys):
+    """MiniArcos sends SIPs without sonar readings: with the guard on, every sonar is stale, so the drive
+    does not start, says why, and exits 3."""
+    with MiniArcos("pty") as srv:
+        code, out, err = _run(capsys, "drive", "--base", "pioneer3dx", "--port", srv.url, "--u1", "0.2",
+                              "--u2", "0", "--seconds", "1.0", "--json")
+        vel = [a for _, a in srv.commands(11)]
+    assert code == 3, err
+    last = err.splitlines()[-1]
+    assert last.startswith("omniservo base drive: blocked by the obstacle guard after 0.0 s of 1 s: ")
+    assert "no reading from sonar0" in last and "stale sensors are blocked" in last
+    assert not any(v for v in vel if v)  # never a non-zero VEL
+    r = json.loads(out)
+    assert r["guard"]["blocked"] is True and r["sensors"]["front"]["range_m"] is None
+
+
+def _pioneer(obstacles=None, **kw):
+    from sim_hw.fake_pioneer import FakePioneer
+    from sim_hw.world import DiffDriveWorld, WorldConfig
+
+    world = DiffDriveWorld(WorldConfig(slip_std=0.0, encoder_noise_std=0.0))
+    return FakePioneer(world, "p3dx", pty=True, log=lambda m: None, obstacles=obstacles, **kw), world
+
+
+ROOM = (-4.0, 4.0, -4.0, 4.0)
+
+
+@pytest.mark.slow
+def test_check_shows_the_nearest_reading_per_side_and_what_the_guard_allows(capsys):
+    from sim_hw import sonar as sn
+
+    box = (0.21 + 0.08, 0.7, -0.4, 0.4)  # 8 cm ahead of the front edge: inside the 10 cm stop zone
+    fp, _ = _pioneer(sn.Obstacles(room=ROOM, boxes=[box]))
+    with fp:
+        code, out, err = _run(capsys, "check", "--base", "pioneer3dx", "--port", fp.pty_path, "--json")
+        assert code == 0, err
+        r = json.loads(out)
+        code, text, _ = _run(capsys, "check", "--base", "pioneer3dx", "--port", fp.pty_path)
+    front = r["sensors"]["front"]
+    assert front["echo"] and front["sensor"] in ("sonar3", "sonar4") and front["range_m"] < 0.2
+    assert r["sensors"]["rear"]["range_m"] > 3.0 and r["sensors"]["left"]["range_m"] > 0.2
+    g = r["guard"]
+    assert g["enabled"] and g["forward"].startswith("stopped: stop zone") and g["backward"] == "free"
+    assert g["stale"] == [] and g["invalid"] == 0 and g["readings"] >= 16 and g["nearest_m"] < 0.1
+    assert code == 0 and "sensors      front 0.1" in text
+    assert "guard        forward stopped: stop zone" in text
+
+
+@pytest.mark.slow
+def test_drive_into_a_box_is_stopped_by_the_guard_says_so_and_exits_3(capsys):
+    from sim_hw import sonar as sn
+
+    box = (1.0, 1.4, -0.5, 0.5)
+    fp, world = _pioneer(sn.Obstacles(room=ROOM, boxes=[box]))
+    with fp:
+        code, out, err = _run(capsys, "drive", "--base", "pioneer3dx", "--port", fp.pty_path, "--u1", "0.5",
+                              "--u2", "0", "--seconds", "20", "--json")
+        contacts = fp.contacts
+    assert code == 3, err
+    last = err.splitlines()[-1]
+    assert last.startswith("omniservo base drive: blocked by the obstacle guard after ") and "of 20 s" in last
+    assert "stopped: stop zone" in last
+    r = json.loads(out)
+    g = r["guard"]
+    assert g["blocked"] and g["states"]["slowing"] > 0.5 and "stopped" in g["states"]
+    assert contacts == 0
+    left = box[0] - (world.true_pose.x + 0.21)
+    assert 0.08 <= left < 0.5, left  # the stop margin (10 cm), less the ground truth's noise
+    assert r["pose_after"][0] > 0.4  # it did drive up to the box
+
+
+@pytest.mark.slow
+def test_drive_in_open_space_reports_the_guard_free_and_a_bumper_hit_latches_and_blocks(capsys):
+    from sim_hw import sonar as sn
+
+    fp, _ = _pioneer(sn.Obstacles(room=ROOM))
+    with fp:
+        code, out, err = _run(capsys, "drive", "--base", "pioneer3dx", "--port", fp.pty_path, "--u1", "0.2",
+                              "--u2", "0", "--seconds", "1.5", "--json")
+        assert code == 0, err
+        g = json.loads(out)["guard"]
+        assert g == {**g, "enabled": True, "blocked": False, "reason": "", "latched": False}
+        assert set(g["states"]) == {"free"} and g["states"]["free"] > 1.0
+    # a bumper pressed 1.5 s after the fake starts (the fault of sim_hw.faults) while driving
+    fp, world = _pioneer(sn.Obstacles(room=ROOM), faults={"events": [
+        {"at": 1.5, "action": "bump", "front": 4, "duration": 0.3}]})
+    with fp:
+        code, out, err = _run(capsys, "drive", "--base", "pioneer3dx", "--port", fp.pty_path, "--u1", "0.2",
+                              "--u2", "0", "--seconds", "20", "--json")
+    assert code == 3, err
+    assert "latched: bumper front 0x04" in err.splitlines()[-1]
+    g = json.loads(out)["guard"]
+    assert g["blocked"] and g["latched"] and "latched" in g["states"]
+
+
+def _rover_with(obstacles):
+    from sim_hw.fake_rover import FakeRover
+    from sim_hw.world import DiffDriveWorld, WorldConfig
+
+    world = DiffDriveWorld(WorldConfig(slip_std=0.0, encoder_noise_std=0.0))
+    return FakeRover(world, tcp_port=0, ready_delay=0.2, log=lambda m: None, obstacles=obstacles), world
+
+
+@pytest.mark.slow
+def test_mavlink_check_shows_the_rangefinder_and_scan_and_drive_into_a_box_is_blocked(capsys):
+    from sim_hw import sonar as sn
+
+    box = (1.25, 1.6, -0.6, 0.6)  # 1.0 m from the rover's front edge
+    rv, world = _rover_with(sn.Obstacles(room=(-6, 6, -6, 6), boxes=[box]))
+    with rv:
+        port = f"tcp:127.0.0.1:{rv.tcp_port}"
+        code, out, err = _run(capsys, "check", "--base", "ardurover", "--port", port, "--json")
+        assert code == 0, err
+        r = json.loads(out)
+        front = r["sensors"]["front"]
+        assert front["sensor"] in ("rangefinder0", "sector0", "sector1", "sector71")
+        assert front["range_m"] < 1.3
+        assert r["guard"]["forward"] == "free" and r["guard"]["stale"] == [] and r["sensor_errors"] == 0
+        assert r["sensors"]["rear"] is None  # the rover's file has no sensor looking back
+        code, out, err = _run(capsys, "drive", "--base", "ardurover", "--port", port, "--u1", "1.0",
+                              "--u2", "0", "--seconds", "20", "--json")
+        contacts = rv.contacts
+    assert code == 3, err
+    assert "blocked by the obstacle guard" in err.splitlines()[-1] and "stop zone" in err.splitlines()[-1]
+    assert contacts == 0
+    left = box[0] - (world.true_pose.x + 0.25)
+    assert 0.13 <= left < 0.6, left  # the rover's stop margin is 15 cm
