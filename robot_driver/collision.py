@@ -19,7 +19,10 @@ The zones (all measured from the footprint, along the motion the command asks fo
 * **stop** — the footprint grown by ``stop_margin`` ahead and behind and ``side_margin`` on the sides.
   A motion that would bring an obstacle point into it (or, for a point already inside, closer) is cut
   to zero: forward and backward travel each look at their own side, because only points the motion
-  approaches count.
+  approaches count. Once the stop zone has stopped travel in one direction, that direction's zone is
+  grown by ``stop_hysteresis`` until travel that way is allowed again: a reading that wavers by its
+  noise around the zone's edge does not let the robot creep on in centimetre steps (nor the state
+  flicker between stopped and moving).
 * **slow-down** — the footprint grown by ``slow_margin``: a point inside it that the motion approaches
   scales the command by ``slow_factor``.
 * **approach** — the speed is limited so that the robot could go on for ``approach_time`` s at the
@@ -112,6 +115,7 @@ class GuardConfig:
     deceleration: float = 0.3  #: m/s², the base's braking deceleration the approach counts on
     rotation_margin: float = 0.02
     rotation_deceleration: float = 1.7  #: rad/s²
+    stop_hysteresis: float = 0.03  #: m added to the stop zone of a direction it has stopped
     sensor_timeout: float = 1.0  #: s
     range_tolerance: float = 0.1  #: m above max_range still read as "no echo"
     beam_samples: int = 3  #: obstacle points per reading, spread over the middle half of the beam
@@ -119,7 +123,8 @@ class GuardConfig:
     latch_bumpers: bool = True
 
     def __post_init__(self) -> None:
-        for k in ("stop_margin", "side_margin", "slow_margin", "rotation_margin", "range_tolerance"):
+        for k in ("stop_margin", "side_margin", "slow_margin", "rotation_margin", "range_tolerance",
+                  "stop_hysteresis"):
             v = getattr(self, k)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise GuardConfigError(f"guard.{k} must be a finite number >= 0, got {v!r}")
@@ -243,9 +248,12 @@ def decide(
     contact_sides: frozenset[int] = frozenset(),
     latched: bool = False,
     latch_reason: str = "",
+    held: int = 0,
 ) -> Decision:
     """The allowed command for (u1 m/s, u2 rad/s) given obstacle ``points`` ((N, 2), m, body frame),
-    the sides (+1 front, -1 rear, 0 both) of stale sensors and of pressed bumpers, and the latch."""
+    the sides (+1 front, -1 rear, 0 both) of stale sensors and of pressed bumpers, and the latch.
+    ``held``: the direction of travel (+1 forward, -1 backward, 0 none) the stop zone stopped last:
+    its stop zone is grown by ``cfg.stop_hysteresis``."""
     pts = np.asarray(points, float).reshape(-1, 2)
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     px, py = pts[:, 0], pts[:, 1]
@@ -278,8 +286,9 @@ def decide(
         else:
             speed = max(abs(u1) + abs(u2) * fp.radius, 1e-9)
             t_max = cfg.horizon / speed
-            ahead = cfg.stop_margin if direction > 0 else 0.0
-            behind = cfg.stop_margin if direction < 0 else 0.0
+            margin = cfg.stop_margin + (cfg.stop_hysteresis if held == direction else 0.0)
+            ahead = margin if direction > 0 else 0.0
+            behind = margin if direction < 0 else 0.0
             t_stop = free_time(px, py, fp, u1, u2, t_max, ahead, behind, cfg.side_margin)
             if t_stop <= 0.0:
                 scale = 0.0
@@ -360,6 +369,7 @@ class CollisionMonitor:
         self.config = config
         self._last: list[tuple[float, float] | None] = [None] * len(self.sensors)  # (range m, time s)
         self._pressed = (0, 0)
+        self._held = 0  # the direction the stop zone stopped last (its zone grown by the hysteresis)
         self.status = GuardStatus()
 
     def reading(self, index: int, rng: float, t: float) -> bool:
@@ -432,7 +442,14 @@ class CollisionMonitor:
         names = [self.sensors[i].name for i in stale]
         shown = names if len(names) <= 4 else names[:4] + [f"+{len(names) - 4} more"]
         d = decide(u1, u2, pts, self.footprint, self.config, stale_sides=sides, stale_names=shown,
-                   contact_sides=contact, latched=self.status.latched, latch_reason=self.status.latch_reason)
+                   contact_sides=contact, latched=self.status.latched, latch_reason=self.status.latch_reason,
+                   held=self._held)
+        direction = 1 if u1 > 0 else -1 if u1 < 0 else 0
+        if direction and math.isfinite(u1) and not self.status.latched:
+            if d.u1 == 0.0 and d.reason.startswith("stop zone"):
+                self._held = direction
+            elif d.u1 != 0.0 and direction == self._held:
+                self._held = 0  # travel that way is allowed again
         self.status.decision = d
         self.status.stale = tuple(names)
         return d

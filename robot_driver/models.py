@@ -231,8 +231,9 @@ def parse_base_config(doc: Any, path: Path | str = "<config>") -> BaseConfig:
                       arcos=arcos, raw=dict(doc), v_quantum=v_quantum, w_quantum=w_quantum, sensors=sensors)
 
 
-_GUARD_FLOATS = ("stop_margin", "side_margin", "slow_margin", "slow_factor", "approach_time", "deceleration",
-                 "rotation_margin", "rotation_deceleration", "sensor_timeout", "range_tolerance", "horizon")
+_GUARD_FLOATS = ("stop_margin", "stop_hysteresis", "side_margin", "slow_margin", "slow_factor",
+                 "approach_time", "deceleration", "rotation_margin", "rotation_deceleration",
+                 "sensor_timeout", "range_tolerance", "horizon")
 OBSTACLE_SECTORS = 72  #: OBSTACLE_DISTANCE sectors (5° each)
 
 

@@ -217,3 +217,35 @@ def test_below_min_range_is_an_obstacle_at_min_range():
     mon = CollisionMonitor(FP, [s], CFG)
     mon.reading(0, 0.0, 0.0)  # 0: closer than the sonar can tell
     assert mon.limit(0.3, 0.0, 0.1).u1 == 0.0
+
+
+def _front_sonar_monitor():
+    s = SensorSpec("front", 0.21, 0.0, 0.0, 0.0, 0.02, 5.0)  # at the front edge, a pencil beam
+    return CollisionMonitor(FP, [s], GuardConfig(beam_samples=1))
+
+
+def test_a_stop_holds_until_the_obstacle_is_the_hysteresis_beyond_the_stop_zone():
+    """Noise around the stop zone's edge must not let the robot creep on: once stopped forward, the
+    forward stop zone is 3 cm larger until forward travel is allowed again; backward is not affected."""
+    cfg = GuardConfig(beam_samples=1)
+    mon = _front_sonar_monitor()
+    mon.reading(0, cfg.stop_margin - 0.01, 0.0)  # 1 cm inside the stop zone: stopped
+    assert mon.limit(0.3, 0.0, 0.0).state == STOPPED
+    for t, r in enumerate((cfg.stop_margin + 0.005, cfg.stop_margin + 0.02, cfg.stop_margin + 0.025)):
+        mon.reading(0, r, 0.1 * t)  # the reading wavers out of the zone: still within the hysteresis
+        d = mon.limit(0.3, 0.0, 0.1 * t)
+        assert d.u1 == 0.0 and d.state == STOPPED, r
+        assert mon.limit(-0.3, 0.0, 0.1 * t).u1 < 0.0  # backing away is another direction
+    mon.reading(0, cfg.stop_margin + cfg.stop_hysteresis + 0.02, 1.0)  # it has gone: travel again
+    assert mon.limit(0.3, 0.0, 1.0).u1 > 0.0
+    mon.reading(0, cfg.stop_margin + 0.02, 1.1)  # and the bare zone applies until the next stop
+    assert mon.limit(0.3, 0.0, 1.1).u1 > 0.0
+
+
+def test_without_a_stop_first_the_bare_stop_zone_applies():
+    cfg = GuardConfig(beam_samples=1)
+    mon = _front_sonar_monitor()
+    mon.reading(0, cfg.stop_margin + 0.02, 0.0)
+    assert mon.limit(0.3, 0.0, 0.0).u1 > 0.0
+    with pytest.raises(GuardConfigError, match="stop_hysteresis"):
+        GuardConfig(stop_hysteresis=-0.01)
