@@ -15,7 +15,12 @@ Figures (after Mariottini, Prattichizzo, Oriolo, Sec. VI):
 * ``fig8_step2.png`` — (a) s(t) (rad on the sphere) during step 2, (b) the trajectory of step 2;
 * ``fig9_experiment.png`` — (a) y1, y2 in degrees with the phases shaded, (b) s in pixels;
 * ``fig11_feature_motion.png`` — the motion of the matched features over the goal image, from their first
-  position (circle) to the goal's (cross).
+  position (circle) to the goal's (cross);
+* ``guard_ranges.png`` (when the log has range readings or the obstacle guard's state) — (a) every range
+  sensor's readings over time (``base/range/<sensor>``: sonars, rangefinders, OBSTACLE_DISTANCE sectors;
+  "no echo" drawn at the sensor's maximum), the nearest few in colour, (b) the guard's state
+  (``guard/state``: free, slowing, stopped, latched) and its nearest obstacle (m, clearance from the
+  footprint) over time.
 
 All times are seconds from the first controller state. Plots use matplotlib's Agg backend (no display).
 """
@@ -280,10 +285,112 @@ def make_report(
     fig.savefig(out / figs[-1][0], dpi=110)
     plt.close(fig)
 
+    if _guard_figure(log, out / "guard_ranges.png", tt, states, t0):
+        figs.append(("guard_ranges.png", "Obstacle guard — range readings per sensor, the guard's state and "
+                                         "the nearest obstacle"))
+
     summary, note = _summary_next_to(log_path, log)
     page = out / "index.html"
     page.write_text(_html(log_path, figs, run_facts(log, summary, note), topic_table(log)), encoding="utf-8")
     return page
+
+
+GUARD_STATES = ("free", "slowing", "stopped", "latched")
+GUARD_COLOURS = {"free": "tab:green", "slowing": "tab:orange", "stopped": "tab:red", "latched": "purple"}
+#: sensors drawn in colour (the nearest readings); the others in grey
+GUARD_COLOURED = 8
+
+
+def range_series(log: LogContents) -> dict[str, tuple[np.ndarray, np.ndarray, float]]:
+    """Sensor name -> (stamps ns, ranges m, max_range m) from the ``base/range/<sensor>`` topics."""
+    out = {}
+    for topic in sorted(t for t in log.topics if t.startswith("base/range/")):
+        msgs = log.decoded(topic)
+        if not msgs:
+            continue
+        name = topic.removeprefix("base/range/")
+        st = np.array([m.stamp for m in msgs], dtype=np.int64)
+        r = np.array([m.range for m in msgs], dtype=float)  # type: ignore[attr-defined]
+        out[name] = (st, r, float(msgs[-1].max_range))  # type: ignore[attr-defined]
+    return out
+
+
+def guard_durations(guard: list[M.Message]) -> dict[str, float]:
+    """s in each guard state, from the ``guard/state`` messages (a state lasts until the next message;
+    the last one gets no time)."""
+    out: dict[str, float] = {}
+    for a, b in zip(guard, guard[1:], strict=False):
+        out[a.state] = out.get(a.state, 0.0) + max(0.0, (b.stamp - a.stamp) * 1e-9)  # type: ignore[attr-defined]
+    if guard and guard[-1].state not in out:  # type: ignore[attr-defined]
+        out[guard[-1].state] = 0.0  # type: ignore[attr-defined]
+    return out
+
+
+def _guard_figure(log: LogContents, path: Path, tt, states, t0: int) -> bool:
+    """The obstacle guard's figure (see the module docstring); False (nothing written) when the log has
+    neither range readings nor guard states."""
+    import matplotlib.pyplot as plt
+
+    ranges = range_series(log)
+    guard = log.decoded("guard/state")
+    if not ranges and not guard:
+        return False
+    fig, (a, b) = plt.subplots(2, 1, figsize=(11, 6.6), sharex=True)
+
+    def closest(name: str) -> float:
+        _, r, rmax = ranges[name]
+        echo = r[np.isfinite(r) & (r < rmax)]
+        return float(echo.min()) if echo.size else math.inf
+
+    order = sorted(ranges, key=closest)  # the nearest sensors in colour
+    grey = 0
+    for k, name in enumerate(order):
+        st, r, rmax = ranges[name]
+        shown = np.minimum(r, rmax)
+        if k < GUARD_COLOURED and math.isfinite(closest(name)):
+            a.plot(tt(st), shown, ".-", ms=2, lw=0.7, label=name)
+        else:
+            a.plot(tt(st), shown, "-", lw=0.5, color="0.75")
+            grey += 1
+    _shade(a, states, t0)
+    title = "(a) range readings per sensor (m; no echo at the sensor's maximum)"
+    if grey:
+        title += f"; {grey} other sensors in grey"
+    a.set_ylabel("range (m)")
+    a.set_title(title, pad=12)
+    a.grid(alpha=0.3)
+    if ranges and len(order) > grey:
+        a.legend(fontsize=7, ncol=4, loc="upper right")
+    if guard:
+        gs = _series(guard, "nearest_m")
+        t = tt(gs["stamp"])
+        level = np.array([GUARD_STATES.index(m.state) if m.state in GUARD_STATES else -1  # type: ignore[attr-defined]
+                          for m in guard])
+        b.step(t, level, where="post", color="k", lw=1.0)
+        for i, name in enumerate(GUARD_STATES):
+            sel = level == i
+            if sel.any():
+                b.scatter(t[sel], level[sel], s=6, color=GUARD_COLOURS[name])
+        b.set_yticks(range(len(GUARD_STATES)), GUARD_STATES)
+        b.set_ylim(-0.5, len(GUARD_STATES) - 0.5)
+        c = b.twinx()
+        near = np.where(np.isfinite(gs["nearest_m"]), gs["nearest_m"], np.nan)
+        c.plot(t, near, color="tab:blue", lw=1.0)
+        c.set_ylabel("nearest obstacle (m)", color="tab:blue")
+        c.set_ylim(bottom=0)
+        dur = guard_durations(guard)
+        b.set_title(pad=12, label="(b) the guard's state (black) and its nearest obstacle (blue): "
+                    + " · ".join(f"{k} {v:.1f} s" for k, v in dur.items()))
+    else:
+        b.set_title("(b) no guard/state in the log (the guard off, or an older log)")
+    _shade(b, states, t0)
+    b.set(xlabel="t (s)")
+    b.grid(alpha=0.3)
+    fig.suptitle("Obstacle guard")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -518,7 +625,17 @@ def run_facts(log: LogContents, summary: dict[str, Any] | None = None, note: str
     )
     if _num(drv.get("rejected")):
         line += f", {_fmt(drv.get('rejected'), '.0f')} rejected by the driver"
-    facts.append(("Commands", [("velocity commands", line)]))
+    rows = [("velocity commands", line)]
+    guard = log.decoded("guard/state")
+    if guard:
+        last = guard[-1]
+        near = [m.nearest_m for m in guard if math.isfinite(m.nearest_m)]  # type: ignore[attr-defined]
+        text = " · ".join(f"{k} {v:.1f} s" for k, v in guard_durations(guard).items())
+        if near:
+            text += f"; nearest obstacle {min(near):.2f} m"
+        text += f"; {last.readings} readings, {last.invalid} invalid"  # type: ignore[attr-defined]
+        rows.append(("obstacle guard", text))
+    facts.append(("Commands", rows))
 
     # -- settings
     rows = []

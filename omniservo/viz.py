@@ -6,6 +6,13 @@ velocity commands, and plots of any field (y1, y2, s, d̂ of ``/controller/state
 The matched features go out as ``/vision/features`` (``foxglove.ImageAnnotations``: the current
 features yellow, their goal positions red), to overlay on the image. Connect Foxglove to ``ws://127.0.0.1:<port>``.
 
+The obstacle guard: its range readings (``/base/range/<sensor>``, ``sensor_msgs/Range``: plot
+``.range``) and its state (``/guard/state``: plot ``.nearest_m``) are forwarded like every topic; given
+the run's base configuration (``base=``), the live view also draws them in the 3D panel as
+``/guard/scene`` (``foxglove.SceneUpdate`` in frame ``base_link``, at most every 0.1 s): the footprint,
+its stop zone coloured by the guard's state, each sensor's latest reading as a ray from where it sits on
+the robot, and the state as text.
+
 The server listens on loopback only: a Foxglove WebSocket has no authentication, and the bus's rule is
 that nobody without the run's certificate reads the camera. Watch a run from a workstation by running
 the live view there (``omniservo run --viz`` on the workstation's host of the run), or reach a remote one
@@ -14,6 +21,7 @@ through an SSH tunnel.
 
 from __future__ import annotations
 
+import math
 import threading
 
 from omniservo import messages as M
@@ -33,7 +41,7 @@ class LiveView:
     """Subscribes to ``omniservo/<run_id>/**`` (connecting to ``endpoint``) and serves it on ``port``."""
 
     def __init__(self, run_id: str, endpoint: str | None = None, port: int = 8765, host: str = "127.0.0.1",
-                 mode: str = "peer"):
+                 mode: str = "peer", base: str | None = None):
         import foxglove
 
         from omniservo.bus import BusError, is_loopback
@@ -50,6 +58,21 @@ class LiveView:
         from foxglove.channels import ImageAnnotationsChannel
 
         self._features = ImageAnnotationsChannel("/vision/features")
+        self._guard_sensors = None  #: the base's range sensors and footprint, for /guard/scene
+        self._latest: dict[str, float] = {}  #: sensor name -> latest range (m)
+        self._guard_state = ("", "")  #: (state, reason) of the latest guard/state
+        self._next_scene = 0
+        self._scene = None
+        self.scenes_sent = 0  #: /guard/scene updates published
+        if base:
+            from robot_driver.models import load_base_config
+
+            sensors = load_base_config(base).sensors
+            if sensors is not None and sensors.specs:
+                from foxglove.channels import SceneUpdateChannel
+
+                self._guard_sensors = sensors
+                self._scene = SceneUpdateChannel("/guard/scene")
         self.bus = Bus(BusConfig(run_id=run_id, connect=(endpoint,) if endpoint else (), mode=self._mode))
         self.bus.subscribe("**", self._forward)
 
@@ -105,6 +128,8 @@ class LiveView:
         try:
             with self._lock:
                 self._channel(r.topic, r.type_name).log(r.payload, log_time=r.receive_ns)
+            if self._scene is not None and (r.topic.startswith("base/range/") or r.topic == "guard/state"):
+                self._guard_topic(r)
             if r.topic == "vision/measurement":
                 m = r.decode()
                 pts = [
@@ -128,9 +153,97 @@ class LiveView:
         except Exception:  # a viewer problem must never disturb the run
             pass
 
+    def _guard_topic(self, r) -> None:
+        """A range reading or a guard state: kept; the scene goes out at most every SCENE_PERIOD s."""
+        m = r.decode()
+        if r.topic == "guard/state":
+            self._guard_state = (m.state, m.reason)
+        else:
+            self._latest[r.topic.removeprefix("base/range/")] = float(m.range)
+        if r.receive_ns < self._next_scene:
+            return
+        self._next_scene = r.receive_ns + int(SCENE_PERIOD * 1e9)
+        scene = guard_scene(self._fg.messages, self._guard_sensors, self._latest, *self._guard_state,
+                            r.receive_ns)
+        self._scene.log(scene, log_time=r.receive_ns)
+        self.scenes_sent += 1
+
     def close(self) -> None:
         self.bus.close()
         try:
             self.server.stop()
         except Exception:
             pass
+
+
+# ---------------------------------------------------------------------------------------- the obstacle guard
+
+#: s between two ``/guard/scene`` updates (the readings come at up to a few hundred a second)
+SCENE_PERIOD = 0.1
+
+
+Ray = tuple[str, tuple[float, float], tuple[float, float], bool]
+
+
+def sensor_rays(sensors, latest: dict[str, float]) -> list[Ray]:
+    """One ray per sensor of ``sensors`` (a :class:`robot_driver.models.BaseSensors`) that has a reading in
+    ``latest`` (sensor name -> range m): (name, start (x, y), end (x, y), echo), body frame (m): from the
+    sensor along its heading to its range, at most its ``max_range`` (echo False: nothing within it)."""
+    out = []
+    for sp in sensors.specs:
+        r = latest.get(sp.name)
+        if r is None or not math.isfinite(r):
+            continue
+        echo = r < sp.max_range
+        d = max(min(r, sp.max_range), 0.0)
+        end = (sp.x + d * math.cos(sp.heading), sp.y + d * math.sin(sp.heading))
+        out.append((sp.name, (sp.x, sp.y), end, echo))
+    return out
+
+
+def footprint_outline(sensors, grow: float = 0.0, side: float = 0.0) -> list[tuple[float, float]]:
+    """The footprint's corners (body frame, m), grown by ``grow`` ahead and behind and ``side`` beside."""
+    fp = sensors.footprint
+    f, r, h = fp.front + grow, fp.rear + grow, fp.half_width + side
+    return [(f, h), (f, -h), (-r, -h), (-r, h)]
+
+
+_STATE_RGB = {"free": (0.1, 0.7, 0.2), "slowing": (1.0, 0.6, 0.0), "stopped": (0.9, 0.1, 0.1),
+              "latched": (0.6, 0.1, 0.7)}
+
+
+def guard_scene(fm, sensors, latest: dict[str, float], state: str, reason: str, stamp_ns: int):
+    """A ``foxglove.SceneUpdate`` in frame ``base_link``: the footprint (grey), its stop zone (coloured by
+    the guard's state), each sensor's latest reading as a ray (orange: an echo; green: nothing within
+    its range) and the state as text."""
+    ts = fm.Timestamp(sec=stamp_ns // 10**9, nsec=stamp_ns % 10**9)
+
+    def pt(xy, z=0.05):
+        return fm.Point3(x=float(xy[0]), y=float(xy[1]), z=z)
+
+    def rgb(c, a=1.0):
+        return fm.Color(r=c[0], g=c[1], b=c[2], a=a)
+
+    g = sensors.guard
+    colour = _STATE_RGB.get(state, (0.5, 0.5, 0.5))
+    lines = [
+        fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineLoop, thickness=0.01,
+                         points=[pt(p) for p in footprint_outline(sensors)], color=rgb((0.4, 0.4, 0.4))),
+        fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineLoop, thickness=0.005,
+                         points=[pt(p) for p in footprint_outline(sensors, g.stop_margin, g.side_margin)],
+                         color=rgb(colour, 0.8)),
+    ]
+    rays = sensor_rays(sensors, latest)
+    if rays:
+        pts, cols = [], []
+        for _name, a, b, echo in rays:
+            c = rgb((1.0, 0.5, 0.0) if echo else (0.2, 0.8, 0.3), 0.9 if echo else 0.35)
+            pts += [pt(a), pt(b)]
+            cols += [c, c]
+        lines.append(fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineList, thickness=0.008, points=pts,
+                                      colors=cols))
+    text = fm.TextPrimitive(pose=fm.Pose(position=fm.Vector3(x=0.0, y=0.0, z=0.4)), billboard=True,
+                            font_size=14.0, scale_invariant=True, color=rgb(colour),
+                            text=f"guard {state or '?'}" + (f": {reason}" if reason else ""))
+    entity = fm.SceneEntity(timestamp=ts, frame_id="base_link", id="guard", lines=lines, texts=[text])
+    return fm.SceneUpdate(entities=[entity])

@@ -359,3 +359,29 @@ def test_the_command_reports_a_campaign_folder(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.startswith("omniservo report: ") and "line 1: field 'reached'" in err
     assert len(err.splitlines()) == 1
+
+
+def test_a_guarded_run_has_the_guard_figure_and_its_state_times_in_one_row(tmp_path):
+    """Range readings and guard states in the log: the page gets ``guard_ranges.png`` and one row with
+    the time in each state, the nearest obstacle, readings and invalid; a log without them gets neither."""
+    plain = _write_log(tmp_path / "plain.mcap")
+    page = make_report(plain, tmp_path / "plain")
+    assert not (tmp_path / "plain" / "guard_ranges.png").exists() and "obstacle guard" not in page.read_text()
+    w = McapLogWriter(tmp_path / "g.mcap")
+    states = ["free"] * 10 + ["slowing"] * 5 + ["stopped"] * 20 + ["free"] * 3  # 10 Hz
+    for i, st in enumerate(states):
+        t = T0 + i * 100_000_000
+        g = M.GuardState(stamp=t, seq=i, state=st, nearest_m=1.0 - 0.02 * i if i < 35 else math.inf,
+                         readings=10 * i, invalid=2)
+        w.write("guard/state", M.encode(g), "GuardState", i, t, t)
+        for k, name in enumerate(("sonar3", "sonar4", "sonar9")):
+            r = M.Range(stamp=t, seq=0, frame_id=name, field_of_view=0.5, min_range=0.1, max_range=5.0,
+                        range=5.0 if name == "sonar9" else 1.2 - 0.02 * i)
+            w.write(f"base/range/{name}", M.encode(r), "Range", 3 * i + k, t, t)
+    w.close()
+    page = make_report(tmp_path / "g.mcap", tmp_path / "g")
+    png = tmp_path / "g" / "guard_ranges.png"
+    assert png.read_bytes().startswith(PNG) and 'src="guard_ranges.png"' in page.read_text()
+    row = _rows(run_facts(read_log(tmp_path / "g.mcap")))["obstacle guard"]
+    assert row == ("free 1.2 s · slowing 0.5 s · stopped 2.0 s; nearest obstacle 0.32 m; 370 readings, "
+                   "2 invalid")

@@ -1,7 +1,8 @@
-# A box on the path of step 2, removed after 6 s: the robot waits, then resumes and reaches the goal.
+# A box on the path of step 2, removed at 14 s: the guard stops the robot before it (about 10 s into the
+# run), the robot waits, then resumes and reaches the goal.
 # The box is seen by the fake base's range sensors and bumpers only (not drawn by the fake camera).
 name: obstacle_removed
-description: start 1.2 m behind the goal facing it, a box on the path removed at t = 6 s
+description: start 1.2 m behind the goal facing it, a box on the path removed at t = 14 s
 start: [0.05, -1.2, pi/2]
 camera: sim_paraboloid_640
 base: p3dx
@@ -22,4 +23,4 @@ scene:
     - {wall: south, centre: [-1.0, 1.4], size: [0.8, 0.6]}
   landmarks: {count: 300}
 obstacles:
-  - {name: box, x: [-0.3, 0.3], y: [-0.55, -0.35], remove: 6.0}   # s of world time
+  - {name: box, x: [-0.3, 0.3], y: [-0.55, -0.35], remove: 14.0}   # s of world time
