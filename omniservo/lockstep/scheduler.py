@@ -2,7 +2,8 @@
 
 Time is an integer count of nanoseconds since the run began (``t_ns``), so event times add up exactly;
 ``time_ns()`` adds :data:`SIM_EPOCH_NS` (stamps in a lockstep log are simulated: 2000-01-01 + run time),
-``monotonic()`` is ``t_ns`` in seconds. Nothing here reads the wall clock.
+``monotonic()`` is ``t_ns`` in seconds. Nothing the run depends on reads the wall clock (with
+``profile`` on, for benchmarks, each process adds up the CPU time of its events, for the table only).
 
 Events are callables scheduled at a time; they run in (time, order of scheduling) order, one at a time,
 on the caller's thread, so a run is the same however fast the machine is. An event may schedule more
@@ -20,6 +21,8 @@ anyway (they only fill the process's queues, like a subscriber thread).
 from __future__ import annotations
 
 import heapq
+import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -35,6 +38,12 @@ NS = 1_000_000_000
 def to_ns(seconds: float) -> int:
     """Seconds → whole nanoseconds (rounded), for scheduling."""
     return int(round(seconds * NS))
+
+
+def _wait_ns(seconds: float) -> int:
+    """A wait of ``seconds`` > 0 in whole ns, rounded up and at least 1 ns: code that waits "the time
+    left" in a loop (remaining = end - now) must see time pass, or it would spin at one instant."""
+    return max(1, math.ceil(seconds * NS))
 
 
 class SimulationError(RuntimeError):
@@ -62,6 +71,7 @@ class Process:
         self.name = name
         self.depth = 0  #: > 0 while one of its events runs
         self.failed = False  #: one of its events raised: it runs no more events (a crashed process)
+        self.cpu_s = 0.0  #: CPU time of its events when the scheduler's ``profile`` is on (benchmarks)
         self._held: list[Callable[[], None]] = []
 
     @property
@@ -106,6 +116,7 @@ class Process:
 
     def _call(self, fn: Callable[[], None]) -> None:
         self.depth += 1
+        c0 = time.thread_time() if self.scheduler.profile and self.depth == 1 else None
         try:
             if not self.failed:
                 fn()
@@ -114,6 +125,8 @@ class Process:
             self.scheduler.fail(self.name, e)
         finally:
             self.depth -= 1
+            if c0 is not None:  # benchmarks only: where the CPU goes (never read by the run itself)
+                self.cpu_s += time.thread_time() - c0
 
     def _run(self, ev: Event) -> None:
         if ev.timer and self.depth > 0:
@@ -138,6 +151,8 @@ class Scheduler(Clock):
         self.stopped = False
         self.stop_reason = ""
         self.failures: list[tuple[str, str, str]] = []  #: (process, error, traceback) of crashed events
+        self.profile = False  #: benchmarks: add up each process's CPU time (a nested event counts once)
+        self.processes: list[Process] = []
 
     # -- the clock ------------------------------------------------------------------------------
     def monotonic(self) -> float:
@@ -149,7 +164,7 @@ class Scheduler(Clock):
     def sleep(self, seconds: float) -> None:
         """Let ``seconds`` of simulated time pass, running what is due meanwhile."""
         if seconds > 0:
-            self.run_until(self.t_ns + to_ns(seconds))
+            self.run_until(self.t_ns + _wait_ns(seconds))
 
     @property
     def t(self) -> float:
@@ -158,7 +173,9 @@ class Scheduler(Clock):
 
     # -- scheduling -----------------------------------------------------------------------------
     def process(self, name: str) -> Process:
-        return Process(self, name)
+        p = Process(self, name)
+        self.processes.append(p)
+        return p
 
     def at(self, t_ns: int, fn: Callable[[], None], process: Process | None = None,
            timer: bool = False) -> Event:
@@ -214,7 +231,7 @@ class Scheduler(Clock):
 
     def wait_for(self, until: Callable[[], bool], timeout: float) -> bool:
         """Run events until ``until()`` holds (True) or ``timeout`` s of simulated time passed (False)."""
-        return self.run_until(self.t_ns + to_ns(max(0.0, timeout)), until)
+        return self.run_until(self.t_ns + (_wait_ns(timeout) if timeout > 0 else 0), until)
 
     def pending(self) -> int:
         return sum(1 for e in self._heap if not e.cancelled)
