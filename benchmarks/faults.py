@@ -15,7 +15,10 @@ For every run of every fault:
 * **limits**: no velocity sent to the base and no true velocity above the base's limits;
 * **others**: processes other than the victim that exited with an error;
 * for the bus faults, also **rejoin** (in the JSON and the progress line): from the bus being back until
-  the launcher heard every process it had lost again.
+  the launcher heard every process it had lost again;
+* for a bumper hit (``bump``), also **latched** (in the JSON and the progress line): the robot stayed
+  stopped after the bumper was released until the campaign cleared the guard's latch with
+  ``omniservo stop --clear --run-dir RUN`` (``clear_after`` s after the hit), and moved again after it.
 
 Usage::
 
@@ -85,6 +88,8 @@ class Fault:
     link: str = ""  #: bus_link: the process whose only link to the bus goes through the relay
     link_action: str = "cut"  #: bus_link: "cut" | "stall"
     clears: bool = False  #: the fault ends and the run is expected to go on to the goal
+    #: s after the fault at which the campaign runs ``omniservo stop --clear`` (a bumper latch); None: never
+    clear_after: float | None = None
 
 
 def _faults() -> list[Fault]:
@@ -131,6 +136,12 @@ def _faults() -> list[Fault]:
               bound_text="sip_timeout 0.6 s", clears=True),
         Fault("base stops sending 1 s", "wire_event", wire={"action": "mute"}, duration=1.0,
               bound=0.6 + SIP_PERIOD, bound_text="sip_timeout 0.6 s", clears=True),
+        # A bumper hit latches the obstacle guard: zero within the next SIP and the loop step after it, and
+        # the robot stays stopped after the bumper is released, until the user clears the latch; then the
+        # run goes on to the goal (the controller's blocked_timeout, 15 s, is longer than the wait).
+        Fault("bumper pressed 0.3 s (latched, cleared after 3 s)", "wire_event",
+              wire={"action": "bump", "front": 4}, duration=0.3, bound=SIP_PERIOD + 0.1,
+              bound_text="bumper latch", clears=True, clear_after=3.0),
         Fault("MAVLink vehicle to HOLD", "hold", base="mavlink", bound=0.2, bound_text="vehicle HOLD"),
         Fault("MAVLink driver killed", "signal", proc="driver", sig=signal.SIGKILL, base="mavlink",
               bound=WATCHDOG["mavlink"] + 0.2, bound_text="guided timeout 3 s"),
@@ -182,6 +193,8 @@ class FaultRun(SilRun):
         self.cut_off: list[str] = []  #: bus faults: the processes the launcher could not hear
         self.back_at: float | None = None  #: bus faults: monotonic, the bus back
         self.error = ""
+        self.cleared_ns: int | None = None  #: when ``omniservo stop --clear`` was sent (clear_after faults)
+        self.clear_output = ""
         self._sub = False
 
     # -- what is started
@@ -223,7 +236,7 @@ class FaultRun(SilRun):
                 if f.kind == "wire":
                     s.args += ["--faults", json.dumps(f.wire)]
                 elif f.kind == "wire_event":
-                    ev = {"at": FAKE_TO_MOTION + self.delay, "action": f.wire["action"]}
+                    ev = {"at": FAKE_TO_MOTION + self.delay, **f.wire}
                     if f.duration:
                         ev["duration"] = f.duration
                     s.args += ["--faults", json.dumps({"events": [ev]})]
@@ -309,9 +322,33 @@ class FaultRun(SilRun):
             self.cut_off = [f.link]
             self.back_at = time.monotonic()
             self.relay.restore()
+        if f.clear_after is not None:
+            self._clear(f.clear_after)
         if not self.to_goal:
             # end the run once the effect has been seen (the run's clock starts before the first motion)
             self.opts.timeout = time.monotonic() - self.first_motion + self.after
+
+    def _clear(self, after: float) -> None:
+        """``after`` s after the fault (the fake's own log line of it), release the guard's latch as a user
+        does: ``omniservo stop --clear``."""
+        import subprocess
+
+        deadline = time.monotonic() + 30.0
+        while not self.fake_log and time.monotonic() < deadline and not self._finished.is_set():
+            time.sleep(0.01)
+        if not self.fake_log:
+            self.error = "the fault never started: nothing to clear"
+            return
+        wait = (self.fake_log[0][0] - M.now_ns()) * 1e-9 + after
+        if wait > 0:
+            time.sleep(wait)
+        self.cleared_ns = M.now_ns()
+        p = subprocess.run([sys.executable, "-m", "omniservo", "stop", "--clear", "--run-dir", str(self.out),
+                            "--reason", "fault campaign: bumper released"], capture_output=True, text=True,
+                           timeout=60, cwd=ROOT)
+        self.clear_output = (p.stdout + p.stderr).strip()
+        if p.returncode != 0:
+            self.error = f"omniservo stop --clear failed ({p.returncode}): {self.clear_output}"
 
     def _on_hb(self, _t: str, m: M.Message) -> None:
         self.heard.setdefault(m.node, []).append(time.monotonic())
@@ -443,7 +480,28 @@ def measure(run: FaultRun, summary: dict[str, Any], limits) -> dict[str, Any]:
     res["others"] = others
     res["bus_down_s"], res["rejoin_s"] = run.bus_down_s, run.rejoin()
     res["outcome"] = summary.get("outcome", "")
+    res["cleared_ns"] = run.cleared_ns
+    res["latched"] = latched(f, res, samples)
     return res
+
+
+def latched(f: Fault, r: dict[str, Any], samples) -> bool | None:
+    """For a fault cleared by the campaign (``clear_after``): the drives stayed commanded to zero from the
+    fault until the clear (the bumper itself was released ``duration`` s after the hit) and were
+    commanded again after it (whether or not the robot was moving at the hit: standing between two
+    phases, the latch must hold what the controller asks next); None for other faults or when the clear or
+    the fault time is missing."""
+    t_f, t_c = r.get("fault_ns"), r.get("cleared_ns")
+    if f.clear_after is None or t_f is None or t_c is None:
+        return None
+    z = r["zero_cmd_s"]
+    if z is None:
+        return False
+    t_zero = t_f + int(z * 1e9)
+    between = [s for s in samples if t_zero <= s[0] < t_c]
+    after = [s for s in samples if s[0] >= t_c]
+    still = all(s[3] == 0.0 and s[4] == 0.0 for s in between)
+    return still and bool(between) and any(s[3] != 0.0 or s[4] != 0.0 for s in after)
 
 
 def base_limits(base: str):
@@ -612,6 +670,8 @@ def main(argv: list[str] | None = None) -> int:
             note = f"; {r['error']}" if r["error"] else ""
             if f.kind.startswith("bus"):
                 note = f"; heard again {_fmt(r['rejoin_s'])} s after the bus was back" + note
+            if f.clear_after is not None:
+                note = f"; stayed stopped until cleared, then moved: {r['latched']}" + note
             print(f"[{k}/{total}, {time.monotonic() - t0:6.0f} s] {n}: run {i + 1}: moving {r['moving']}, "
                   f"zero cmd {_fmt(r['zero_cmd_s'])} s, stopped {_fmt(r['stopped_s'])} s, "
                   f"recovered {r['recovered']}, log intact {r['log_intact']}, limits {r['limits_ok']}, "

@@ -4,8 +4,9 @@ timeout; a hung driver → the base's own 2 s watchdog stops it, not earlier; a 
 within the measurement age, and motion resumes when frames come back; the driver cut off the bus for 1 s
 → zero within the command timeout, and the run goes on to the goal; the bus peer every node dials (the
 launcher's session) restarted → the nodes keep talking to each other, nothing stops, nobody is
-reported dead; in every run no velocity above the base's limits and no other process failing. (Killed
-controller and driver: ``test_sil``.)"""
+reported dead; a bumper hit → the guard's latch holds the robot after the bumper is released, until
+``omniservo stop --clear``; in every run no velocity above the base's limits and no other process
+failing. (Killed controller and driver: ``test_sil``.)"""
 
 from __future__ import annotations
 
@@ -26,9 +27,10 @@ pytestmark = [pytest.mark.slow, pytest.mark.sil]
 MARGIN = 0.3  #: s, for a loaded machine
 
 
-def run(name: str, tmp_path: Path, to_goal: bool = False) -> tuple[FaultRun, dict]:
+def run(name: str, tmp_path: Path, to_goal: bool = False, delay: float = 3.0) -> tuple[FaultRun, dict]:
     f = FAULTS[name]
-    r = FaultRun(SilOptions(base=f.base, out_dir=str(tmp_path), report=False, timeout=80.0), f, after=4.0)
+    r = FaultRun(SilOptions(base=f.base, out_dir=str(tmp_path), report=False, timeout=80.0), f, delay=delay,
+                 after=4.0)
     r.to_goal = to_goal
     summary = r.run()
     res = measure(r, summary, base_limits(f.base))
@@ -106,3 +108,29 @@ def test_a_restarted_bus_peer_stops_nothing_and_nobody_is_reported_dead(tmp_path
     got = [m.counter("commands_received") for m in log.decoded("heartbeat/driver") if t0 <= m.stamp <= t1]
     assert len(got) >= 3 and got[-1] > got[0], "no command reached the driver while the launcher was away"
     assert any("bus session restarted" in m.text for m in log.decoded("log"))
+
+
+def test_a_bumper_hit_latches_until_cleared_then_the_robot_moves_again(tmp_path):
+    """The fake Pioneer's bumper pressed for 0.3 s while the robot servos: the guard latches, the drives
+    are commanded to zero within the next SIP and loop step, and stay at zero after the bumper is released
+    (the controller still asking for motion), until the campaign sends ``omniservo stop --clear``; then
+    the robot moves on."""
+    f = FAULTS["bumper pressed 0.3 s (latched, cleared after 3 s)"]
+    # the fake times its own events from its start: 5 s leaves room for a slow start-up
+    r = FaultRun(SilOptions(base=f.base, out_dir=str(tmp_path), report=False, timeout=80.0), f, delay=5.0,
+                 after=5.0)
+    summary = r.run()
+    res = measure(r, summary, base_limits(f.base))
+    assert res["error"] == "", res["error"]
+    assert res["limits_ok"] and res["others"] == [] and res["log_intact"], res
+    assert res["zero_cmd_s"] is not None and res["zero_cmd_s"] <= 0.1 + 0.1 + MARGIN
+    assert r.cleared_ns is not None and "guard clear sent" in r.clear_output
+    assert res["latched"] is True  # zero from the hit until the clear, motion after it
+    log = read_log(tmp_path / "run.mcap")
+    states = [m.state for m in log.decoded("guard/state") if res["fault_ns"] <= m.stamp < r.cleared_ns]
+    assert "latched" in states  # from the SIP that carried the bumper bits until the clear: latched only
+    assert set(states[states.index("latched"):]) == {"latched"}
+    asked = [m for m in log.decoded("guard/state") if m.state == "latched" and (m.u1_in or m.u2_in)]
+    assert asked, "the controller never asked for motion while latched: the latch was not tested"
+    lines = [m.text for m in log.decoded("log")]
+    assert any("guard latch cleared by omniservo stop --clear" in t for t in lines)

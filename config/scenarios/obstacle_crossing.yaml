@@ -1,8 +1,10 @@
-# An obstacle that crosses the path of step 2 (a person walking by at 0.2 m/s): it is on the path from
-# about 7 s to 11 s, the guard slows and stops the robot before it, and the robot goes on once it has passed.
+# An obstacle that crosses the path of step 2 (a trolley pushed by at 0.15 m/s): it is on the path from
+# about 4 s to 11 s, so it is there before the robot comes near, whichever base; the guard slows and stops
+# the robot before it, and the robot goes on once it has passed. (The guard takes obstacles as standing
+# still: one that walks into the side of a robot already in its lane is not avoided; docs/safety.md.)
 # The box is seen by the fake base's range sensors and bumpers only (not drawn by the fake camera).
 name: obstacle_crossing
-description: start 1.2 m behind the goal facing it, a 0.4 m box crossing the path at 0.2 m/s
+description: start 1.2 m behind the goal facing it, a 0.6 m box crossing the path at 0.15 m/s
 start: [0.05, -1.2, pi/2]
 camera: sim_paraboloid_640
 base: p3dx
@@ -23,4 +25,4 @@ scene:
     - {wall: south, centre: [-1.0, 1.4], size: [0.8, 0.6]}
   landmarks: {count: 300}
 obstacles:
-  - {name: walker, x: [-1.4, -1.0], y: [-0.5, -0.1], appear: 3.0, velocity: [0.2, 0.0], remove: 16.0}
+  - {name: trolley, x: [-1.3, -0.7], y: [-0.5, -0.1], appear: 1.0, velocity: [0.15, 0.0], remove: 20.0}
