@@ -177,3 +177,45 @@ def test_fake_pioneer_contact_presses_bumpers_and_latches_the_guard():
         loop.shutdown()
         assert r.guard.state == LATCHED and base.status.bumpers_front and fp.contacts == 1
         assert math.isclose(world.true_pose.x, 0.0, abs_tol=0.01)  # latched: it did not back away
+
+
+def _zero_after_box_appears(base, loop, world, obs, front, period, timeout=15.0):
+    """Drive at 0.1 m/s; once moving, put a box 3 cm ahead of the front edge (inside the stop zone). The
+    first loop step whose decision is the stop zone: (its result, the wire latency s from the earliest
+    reading it took to the zero written, the readings it took)."""
+    end = time.monotonic() + timeout
+    placed = False
+    while time.monotonic() < end:
+        loop.command(0.1, 0.0)
+        r = loop.step()
+        now = time.monotonic()
+        if not placed and world.true_velocity[0] > 0.05:
+            x = world.true_pose.x + front + 0.03
+            obs.boxes.append((x, x + 0.3, -0.4, 0.4))
+            placed = True
+        elif placed and r.guard is not None and r.guard.state == STOPPED and "stop zone" in r.guard.reason:
+            return r, now - min(x.mono for x in r.ranges), r.ranges
+        time.sleep(period)
+    raise AssertionError("the guard never stopped for the box")
+
+
+@pytest.mark.slow
+def test_a_reading_in_the_stop_zone_puts_zero_on_the_wire_in_the_same_loop_step():
+    """Real time over a real pty (timing is the point): a box appears inside the stop zone; the loop step
+    that takes the SIP with that reading writes the zero (VEL 0) in the same step, not a cycle later.
+    The latency from the reading's receive time to the write is printed (docs/benchmarks.md has its
+    distribution); asserted only against a bound no loaded machine reaches (0.5 s)."""
+    world = DiffDriveWorld(WorldConfig(slip_std=0.0, encoder_noise_std=0.0))
+    obs = sn.Obstacles(room=(-4, 4, -4, 4))
+    with FakePioneer(world, "p3dx", pty=True, log=lambda m: None, obstacles=obs) as fp:
+        base = ArcosBase(fp.pty_path, CFG)
+        base.connect(timeout=10)
+        loop = DriverLoop(base, CFG.limits, guard=CollisionMonitor.for_base(CFG))
+        try:
+            r, latency, ranges = _zero_after_box_appears(base, loop, world, obs, SEN.footprint.front, 0.02)
+        finally:
+            loop.shutdown()
+    assert ranges and r.sent and (r.u1, r.u2) == (0.0, 0.0)  # the zero went out in that very step
+    assert any(SEN.specs[x.sensor].name in ("sonar3", "sonar4") and x.range < 0.2 for x in ranges)
+    print(f"reading -> zero on the wire: {latency * 1000:.1f} ms")
+    assert latency < 0.5

@@ -302,3 +302,26 @@ def test_the_fake_rover_s_sensor_settings_are_checked():
         RoverSensors(scan_fov_deg=360.0, scan_increment_deg=2.5)
     with pytest.raises(ValueError, match="rangefinder_range"):
         RoverSensors(rangefinder_range=(5.0, 1.0))
+
+
+@pytest.mark.slow
+def test_a_rangefinder_reading_in_the_stop_zone_puts_zero_on_the_wire_in_the_same_loop_step():
+    """The same on the rover, real time over real UDP: the step that takes the DISTANCE_SENSOR (or scan)
+    showing a box 3 cm ahead sends the zero setpoint in that step."""
+    from test_driver_guard import _zero_after_box_appears
+
+    world = DiffDriveWorld(WorldConfig(slip_std=0.0, encoder_noise_std=0.0))
+    obs = sn.Obstacles(room=(-6, 6, -6, 6))
+    with FakeRover(world, udp_port=0, ready_delay=0.0, obstacles=obs, log=lambda m: None) as fake:
+        base = MavlinkBase.from_config(CFG.path, port=f"udpout:127.0.0.1:{fake.udp_port}")
+        base.arm_retry_period = 0.1
+        base.connect(timeout=8.0)
+        loop = DriverLoop(base, CFG.limits, guard=CollisionMonitor.for_base(CFG))
+        try:
+            r, latency, ranges = _zero_after_box_appears(base, loop, world, obs, SEN.footprint.front, 0.02)
+        finally:
+            loop.shutdown()
+    assert ranges and r.sent and (r.u1, r.u2) == (0.0, 0.0)
+    assert any(x.range < 0.2 for x in ranges if x.sensor in (RF, SECTORS[0]))
+    print(f"reading -> zero on the wire: {latency * 1000:.1f} ms")
+    assert latency < 0.5
