@@ -139,7 +139,7 @@ def _faults() -> list[Fault]:
         # A bumper hit latches the obstacle guard: zero within the next SIP and the loop step after it, and
         # the robot stays stopped after the bumper is released, until the user clears the latch; then the
         # run goes on to the goal (the controller's blocked_timeout, 15 s, is longer than the wait).
-        Fault("bumper pressed 0.3 s (latched, cleared after 3 s)", "wire_event",
+        Fault("bumper pressed 0.3 s (latched; cleared after 3 s)", "wire_event",
               wire={"action": "bump", "front": 4}, duration=0.3, bound=SIP_PERIOD + 0.1,
               bound_text="bumper latch", clears=True, clear_after=3.0),
         Fault("MAVLink vehicle to HOLD", "hold", base="mavlink", bound=0.2, bound_text="vehicle HOLD"),

@@ -115,7 +115,7 @@ def test_a_bumper_hit_latches_until_cleared_then_the_robot_moves_again(tmp_path)
     are commanded to zero within the next SIP and loop step, and stay at zero after the bumper is released
     (the controller still asking for motion), until the campaign sends ``omniservo stop --clear``; then
     the robot moves on."""
-    f = FAULTS["bumper pressed 0.3 s (latched, cleared after 3 s)"]
+    f = FAULTS["bumper pressed 0.3 s (latched; cleared after 3 s)"]
     # the fake times its own events from its start: 5 s leaves room for a slow start-up
     r = FaultRun(SilOptions(base=f.base, out_dir=str(tmp_path), report=False, timeout=80.0), f, delay=5.0,
                  after=5.0)
