@@ -204,7 +204,7 @@ def free_time(px: np.ndarray, py: np.ndarray, fp: Footprint, u1: float, u2: floa
     cx = 0.5 * (fp.front - fp.rear)
     core = np.hypot(mx - cx, my)
     in_zone = zone[0] < 0.0
-    inside = bare[0] <= 0.0
+    inside = bare[0] < 0.0  # strictly: a point on the edge must not come any closer to it
     closer = np.where(inside[None, :], core < core[0][None, :] - _EPS, bare < bare[0][None, :] - _EPS)
     hit = np.where(in_zone[None, :], closer, zone < 0.0)
     hit[0] = False

@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from robot_driver.collision import (
@@ -144,6 +144,9 @@ def test_never_increases_speed_nor_flips_sign(p, u1, u2):
 @settings(max_examples=150, deadline=None)
 @given(st.floats(0.0, CFG.stop_margin * 0.99), st.floats(-0.2, 0.2), st.floats(0.01, 1.5), vel,
        st.sampled_from([1, -1]))
+# a point exactly on the rear edge, backing slowly while turning: it was taken for a point inside the
+# footprint (only its distance to the centre checked), and the turn swept the edge into it
+@example(gap=0.0, y=0.125, speed=0.015625, u2=1.0, direction=-1)
 def test_never_moves_toward_an_obstacle_inside_the_stop_zone(gap, y, speed, u2, direction):
     """An obstacle in the stop zone on the side of travel: whatever comes out does not bring the
     footprint closer to it over the next few centimetres of motion."""
