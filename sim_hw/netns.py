@@ -8,6 +8,13 @@ them (:meth:`Hosts.popen`: ``ip netns exec NS ...``) and removes everything in :
 a failed test: use it as a context manager or a fixture finalizer): the processes it started (by their
 own pids), then the namespaces, which takes their veth ends with them. Nothing is changed outside the
 namespaces it made: addresses are on their own links, so they cannot clash with the machine's.
+
+**Each host has its own shared memory** (``/dev/shm``): every process started in a host sees that host's
+folder (``/dev/shm/<prefix>-<host>``, bind-mounted in the mount namespace ``ip netns exec`` makes for it)
+as ``/dev/shm``, as a process on another machine would. Without it, zenoh's shared-memory transport
+(payloads above 3 kB, e.g. camera frames, go through ``/dev/shm`` when both ends are on one machine)
+finds the other "machine" on the same memory and sends the frames through it: they never cross the
+link between the namespaces (measured: 2 MB through the relay in a run that published 35 MB of frames).
 """
 
 from __future__ import annotations
@@ -16,6 +23,9 @@ import os
 import shutil
 import subprocess
 import uuid
+from pathlib import Path
+
+SHM = Path("/dev/shm")
 
 
 class NetnsUnavailable(RuntimeError):
@@ -39,6 +49,7 @@ class Hosts:
         self.ip = require()
         self.prefix = f"os{uuid.uuid4().hex[:6]}"
         self.ns: dict[str, str] = {}
+        self.shm: dict[str, Path] = {}
         self.procs: list[subprocess.Popen] = []
         self._links = 0
         try:
@@ -47,6 +58,10 @@ class Hosts:
                 self._ip("netns", "add", full)
                 self.ns[n] = full
                 self._ip("-n", full, "link", "set", "lo", "up")
+                shm = SHM / full
+                shm.mkdir(mode=0o700)
+                os.chmod(shm, 0o1777)  # as /dev/shm itself
+                self.shm[n] = shm
         except Exception:
             self.close()
             raise
@@ -70,7 +85,10 @@ class Hosts:
         self._ip("-n", self.ns[host], "route", "add", net, "via", via)
 
     def cmd(self, host: str, argv: list[str]) -> list[str]:
-        return [self.ip, "netns", "exec", self.ns[host], *argv]
+        """``argv`` in ``host``: its network namespace and its own ``/dev/shm`` (the module docstring); the
+        shell execs ``argv``, so the pid of the process started is the program's."""
+        mount = f'mount --bind {self.shm[host]} {SHM} && exec "$@"'
+        return [self.ip, "netns", "exec", self.ns[host], "sh", "-c", mount, "sh", *argv]
 
     def popen(self, host: str, argv: list[str], **kw) -> subprocess.Popen:
         p = subprocess.Popen(self.cmd(host, argv), **kw)
@@ -91,6 +109,9 @@ class Hosts:
         for full in self.ns.values():
             subprocess.run([self.ip, "netns", "del", full], capture_output=True, timeout=30)
         self.ns = {}
+        for shm in self.shm.values():
+            shutil.rmtree(shm, ignore_errors=True)
+        self.shm = {}
 
     def __enter__(self) -> Hosts:
         return self

@@ -166,6 +166,7 @@ class _Direction:
                 if not r._flowing.is_set():
                     clock.sleep(0.01)
                     continue
+                r._late(clock.monotonic() - due)
                 self.dst.sendall(data)
                 with self.cv:
                     self.queue.popleft()
@@ -212,6 +213,9 @@ class TcpRelay:
         self.bytes_up = 0  #: client → target
         self.bytes_down = 0  #: target → client
         self.retransmits = 0  #: chunks delayed by a modelled loss
+        self.delivered = 0  #: chunks delivered
+        self.late_total = 0.0  #: s, sum over the chunks of how much later than due they were written
+        self.late_max = 0.0  #: s, the most (the relay's own queueing: a busy machine, a slow thread)
         self._thread = threading.Thread(target=self._accept, name="tcp-relay", daemon=True)
         self._thread.start()
 
@@ -292,6 +296,12 @@ class TcpRelay:
             for d in dirs:
                 d.start()
 
+    def _late(self, late: float) -> None:
+        with self._lock:
+            self.delivered += 1
+            self.late_total += late
+            self.late_max = max(self.late_max, late)
+
     def _pair_done(self, a: socket.socket, b: socket.socket) -> None:
         with self._lock:
             for pair in ((a, b), (b, a)):
@@ -348,8 +358,10 @@ def main(argv: list[str] | None = None) -> int:
                 getattr(relay, cmd)()
                 print(f"{cmd} {WALL.time_ns()}", flush=True)
             elif cmd == "stats":
+                late = relay.late_total / relay.delivered if relay.delivered else 0.0
                 print(f"stats accepted {relay.accepted} refused {relay.refused} up {relay.bytes_up} "
-                      f"down {relay.bytes_down} retransmits {relay.retransmits}", flush=True)
+                      f"down {relay.bytes_down} retransmits {relay.retransmits} chunks {relay.delivered} "
+                      f"late_mean_ms {late * 1e3:.2f} late_max_ms {relay.late_max * 1e3:.1f}", flush=True)
             elif cmd == "quit":
                 break
             elif cmd:
