@@ -34,6 +34,19 @@ host dialled is checked against its certificate (``verify_name_on_connect``). Th
 before the session opens (:func:`omniservo.certs.check_host_files`: expired, from another CA, a key
 readable by others, a key of another certificate: one line naming the file). ``0.0.0.0`` is not loopback.
 
+**Control traffic never waits behind camera frames** (:func:`topic_qos`, docs/design.md "Across
+machines"): every publication has a zenoh priority by its topic (the e-stop ``REAL_TIME``; measurements,
+velocity commands and restart requests ``INTERACTIVE_HIGH``, sent at once without batching, *express*;
+heartbeats ``DATA_HIGH``; camera frames ``DATA_LOW``, dropped rather than queued under congestion;
+the rest ``DATA``), so in every send queue the control messages go first. Between the hosts of a run
+that is not enough, because a TCP stream delivers in order: a measurement written after a frame waits
+until every segment of the frame has arrived, retransmissions included. So a router dials each other
+host's router over **two links** (:func:`priority_links`: ``?prio=1-5`` for everything from the e-stop
+down to ``DATA``, ``?prio=6-7`` for the frames), and a loss on the frames' link holds up only frames.
+And a router sends at most ``frames_hz`` camera frames per second over its TLS links (zenoh's
+downsampling on egress; :attr:`BusConfig.frames_hz`): the robot's own nodes get every frame, a
+workstation's recorder and live view as many as the run asks (``bus.frames`` of the launch file).
+
 Payloads are the CDR bytes of :mod:`omniservo.messages`; seq, stamp and type travel in the zenoh
 attachment (:func:`omniservo.messages.envelope`).
 """
@@ -68,8 +81,52 @@ RETRY_FACTOR = 2
 REOPEN_TIMEOUT = 5.0  #: s :meth:`Bus.restart` keeps trying to listen on its endpoints again
 
 _log_initialised = False
-#: Topics whose samples may be dropped under congestion (large and only useful when fresh).
-_DROP_TOPICS = frozenset({"camera/image"})
+
+#: The topic of the camera frames (large, useful only when fresh: low priority, dropped under congestion,
+#: rate-limited to other hosts).
+FRAMES = "camera/image"
+#: zenoh's priorities as numbers (1 highest): a link between two hosts' routers carries a range of them.
+CONTROL_PRIOS = "1-3"  #: REAL_TIME .. INTERACTIVE_LOW: the stop and the measurement → command path
+BULK_PRIOS = "4-7"  #: DATA_HIGH .. BACKGROUND: heartbeats, the guard's state, telemetry, the frames
+
+
+@dataclass(frozen=True)
+class TopicQos:
+    """How a topic's samples are sent: zenoh priority, express (no batching), dropped under congestion."""
+
+    priority: zenoh.Priority
+    express: bool = False
+    drop: bool = False
+
+
+_QOS: dict[str, TopicQos] = {
+    "estop": TopicQos(zenoh.Priority.REAL_TIME, express=True),
+    "controller/cmd_vel": TopicQos(zenoh.Priority.INTERACTIVE_HIGH, express=True),
+    "vision/measurement": TopicQos(zenoh.Priority.INTERACTIVE_HIGH, express=True),
+    "controller/restart": TopicQos(zenoh.Priority.INTERACTIVE_HIGH, express=True),
+    "guard/state": TopicQos(zenoh.Priority.DATA_HIGH),  # the controller holds on it (seconds)
+    FRAMES: TopicQos(zenoh.Priority.DATA_LOW, drop=True),
+}
+
+
+def topic_qos(topic: str) -> TopicQos:
+    """The priority, express flag and congestion control of a topic's publications (module docstring):
+    the stop and the measurement → command path first, then heartbeats (supervision), then the rest,
+    the camera frames last."""
+    q = _QOS.get(topic)
+    if q is not None:
+        return q
+    if topic.startswith("heartbeat/"):
+        return TopicQos(zenoh.Priority.DATA_HIGH)
+    return TopicQos(zenoh.Priority.DATA)
+
+
+def priority_links(endpoint: str) -> tuple[str, str]:
+    """The two endpoints a router dials for one other host's router: one link for the control traffic,
+    one for the frames (module docstring). An endpoint with its own ``?`` metadata is refused."""
+    if "?" in endpoint:
+        raise BusError(f"endpoint {endpoint!r}: expected no '?' metadata (the priorities are set here)")
+    return f"{endpoint}?prio={CONTROL_PRIOS}", f"{endpoint}?prio={BULK_PRIOS}"
 
 
 class BusError(RuntimeError):
@@ -163,10 +220,15 @@ class BusConfig:
     #: s to reach the ``connect`` endpoints at open before :class:`BusError` (None: keep trying, in the
     #: background for a peer or router; a client's open waits until it is connected)
     connect_timeout: float | None = None
+    #: camera frames per second this session sends over its TLS links (None: every frame; 0: none);
+    #: for a host's router, so another host gets fewer frames than the robot's own nodes
+    frames_hz: float | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise BusError(f"bus mode {self.mode!r}: expected one of {', '.join(MODES)}")
+        if self.frames_hz is not None and not (self.frames_hz >= 0 and self.frames_hz < float("inf")):
+            raise BusError(f"frames per second {self.frames_hz!r}: expected a finite number >= 0")
         if self.mode == "client":
             if not self.connect:
                 raise BusError("bus mode 'client' needs at least one endpoint to connect to")
@@ -190,6 +252,8 @@ class BusConfig:
             args += ["--bus-ca", str(t.ca), "--bus-cert", str(t.cert), "--bus-key", str(t.key)]
         if self.connect_timeout is not None:
             args += ["--bus-connect-timeout", repr(float(self.connect_timeout))]
+        if self.frames_hz is not None:
+            args += ["--bus-frames", repr(float(self.frames_hz))]
         return args
 
 
@@ -206,6 +270,8 @@ def add_bus_args(parser) -> None:
     )
     parser.add_argument("--bus-connect-timeout", type=float, metavar="S",
                         help="s to reach --connect at start before failing (default: keep trying)")
+    parser.add_argument("--bus-frames", type=float, metavar="HZ",
+                        help="camera frames per second sent over TLS links (default: every frame)")
     add_tls_args(parser)
 
 
@@ -235,6 +301,7 @@ def config_from_args(args) -> BusConfig:
         mode=mode,
         tls=tls_from_args(args),
         connect_timeout=getattr(args, "bus_connect_timeout", None),
+        frames_hz=getattr(args, "bus_frames", None),
     )
 
 
@@ -244,6 +311,16 @@ def _zenoh_config(cfg: BusConfig) -> zenoh.Config:
     conf.insert_json5("scouting/multicast/enabled", "false")
     if cfg.mode == "router":  # only the links the launch file names (see the module docstring)
         conf.insert_json5("scouting/gossip/enabled", "false")
+        # two links per other host's router: control and frames (priority_links)
+        conf.insert_json5("transport/unicast/max_links", "2")
+    if cfg.frames_hz is not None:
+        conf.insert_json5("downsampling", json.dumps([{
+            "id": "frames_to_other_hosts",
+            "link_protocols": ["tls"],
+            "flows": ["egress"],
+            "messages": ["put"],
+            "rules": [{"key_expr": key(cfg.run_id, FRAMES), "freq": float(cfg.frames_hz)}],
+        }]))
     if cfg.tls is not None:
         t = cfg.tls
         conf.insert_json5(
@@ -353,9 +430,11 @@ class Bus:
         if pub is None:
             # Control topics block rather than drop under a burst; frames drop (a late frame is useless),
             # and so does everything a never-blocking process (the driver) publishes
-            drop = self._never_block or topic in _DROP_TOPICS
+            q = topic_qos(topic)
+            drop = self._never_block or q.drop
             cc = zenoh.CongestionControl.DROP if drop else zenoh.CongestionControl.BLOCK
-            pub = self._session.declare_publisher(key(self.run_id, topic), congestion_control=cc)
+            pub = self._session.declare_publisher(key(self.run_id, topic), congestion_control=cc,
+                                                  priority=q.priority, express=q.express)
             self._publishers[topic] = pub
         return pub
 

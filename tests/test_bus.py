@@ -307,3 +307,43 @@ def test_never_block_makes_every_publication_drop_under_congestion(hub):
     time.sleep(0.3)
     drv.send("base/status", M.BaseStatus, protocol="arcos")
     assert _wait(lambda: len(got) == 1)  # still delivered when the link is free
+
+
+def test_the_stop_and_the_measurement_to_command_path_go_first_and_frames_last(hub):
+    """Every topic's zenoh priority (the send queues and the links between hosts go by it): the e-stop
+    first, then measurements, commands and restart requests (express: not held for batching), the
+    supervision after them, the telemetry, the frames last and dropped under congestion. The control
+    priorities are the ones the control link between hosts carries (1-3), nothing else is."""
+    import zenoh
+
+    from omniservo import bus as B
+
+    P = zenoh.Priority
+    assert B.topic_qos("estop") == B.TopicQos(P.REAL_TIME, express=True)
+    for t in ("vision/measurement", "controller/cmd_vel", "controller/restart"):
+        assert B.topic_qos(t) == B.TopicQos(P.INTERACTIVE_HIGH, express=True), t
+    for t in ("heartbeat/driver", "heartbeat/recorder.robot", "guard/state"):
+        assert B.topic_qos(t) == B.TopicQos(P.DATA_HIGH), t
+    for t in ("base/odom", "base/status", "base/range/sonar_0", "controller/state", "log",
+              "sim/ground_truth"):
+        assert B.topic_qos(t) == B.TopicQos(P.DATA), t
+    assert B.topic_qos("camera/image") == B.TopicQos(P.DATA_LOW, drop=True)
+    order = [P.REAL_TIME, P.INTERACTIVE_HIGH, P.INTERACTIVE_LOW, P.DATA_HIGH, P.DATA, P.DATA_LOW,
+             P.BACKGROUND]  # zenoh's numbers 1-7
+    lo, hi = (int(x) for x in B.CONTROL_PRIOS.split("-"))
+    on_control = {t for t in ("estop", "vision/measurement", "controller/cmd_vel", "controller/restart",
+                              "heartbeat/driver", "guard/state", "base/odom", "camera/image")
+                  if lo <= order.index(B.topic_qos(t).priority) + 1 <= hi}
+    assert on_control == {"estop", "vision/measurement", "controller/cmd_vel", "controller/restart"}
+    assert B.BULK_PRIOS == f"{hi + 1}-7"
+    ep = "tls/10.0.0.2:7447"
+    assert B.priority_links(ep) == (f"{ep}?prio=1-3", f"{ep}?prio=4-7")
+    with pytest.raises(BusError, match="expected no '\\?' metadata"):
+        B.priority_links("tls/10.0.0.2:7447?prio=1-7")
+    # and the publishers are declared so
+    hub("r10", listen=True)
+    b = hub("r10")
+    assert b._publisher("estop").priority == P.REAL_TIME
+    assert b._publisher("camera/image").priority == P.DATA_LOW
+    b.never_block()
+    assert b._publisher("controller/cmd_vel").priority == P.INTERACTIVE_HIGH

@@ -160,7 +160,11 @@ def test_the_relay_process_obeys_cut_and_restore_on_its_standard_input():
         p.stdin.write("restore\nstats\n")
         p.stdin.flush()
         assert p.stdout.readline().startswith("restore ")
-        assert p.stdout.readline().startswith("stats accepted 1 refused 1")
+        stats = p.stdout.readline().split()
+        assert stats[:5] == ["stats", "accepted", "1", "refused", "1"]
+        fields = dict(zip(stats[1::2], stats[2::2], strict=True))
+        # "hello" out and back: two chunks delivered, each no sooner than due (lateness >= 0)
+        assert fields["chunks"] == "2" and float(fields["late_max_ms"]) >= float(fields["late_mean_ms"]) >= 0
         p.stdin.write("quit\n")
         p.stdin.flush()
         assert p.wait(timeout=10) == 0
