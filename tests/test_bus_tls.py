@@ -38,6 +38,14 @@ def omniservo(*args, timeout=120):
                           cwd=ROOT, timeout=timeout)
 
 
+def in_process(capsys, *args) -> tuple[int, str]:
+    """The command's own code (omniservo.cli.main) in this process: (exit status, stderr)."""
+    from omniservo.cli import main
+
+    code = main(list(args))
+    return code, capsys.readouterr().err
+
+
 @pytest.fixture(scope="module")
 def certs(tmp_path_factory):
     d = tmp_path_factory.mktemp("certs")
@@ -45,7 +53,7 @@ def certs(tmp_path_factory):
     return d
 
 
-def test_bus_certs_makes_a_ca_and_host_certificates_with_private_keys(tmp_path):
+def test_bus_certs_makes_a_ca_and_host_certificates_with_private_keys(tmp_path, capsys):
     launch = tmp_path / "two.yaml"
     launch.write_text("sim: close_start\nhosts:\n  robot: 192.168.7.2\n  station: {address: ws.lab, listen: "
                       "0.0.0.0}\nnodes: {driver: robot, camera: robot, vision: robot, controller: station, "
@@ -65,15 +73,15 @@ def test_bus_certs_makes_a_ca_and_host_certificates_with_private_keys(tmp_path):
         from cryptography import x509
 
         assert set(cert_names(x509.load_pem_x509_certificate(files.cert.read_bytes()))) == names
-    # a new host joins the same CA; an existing one is not silently replaced
+    # a new host joins the same CA; an existing one is not silently replaced (the command in this process)
     ca = (out / "ca.crt").read_bytes()
-    p = omniservo("bus", "certs", "--out", str(out), "--hosts", "laptop")
-    assert p.returncode == 0 and (out / "ca.crt").read_bytes() == ca
+    code, _ = in_process(capsys, "bus", "certs", "--out", str(out), "--hosts", "laptop")
+    assert code == 0 and (out / "ca.crt").read_bytes() == ca
     check_host_files(TlsFiles.in_dir(out, "laptop"))
-    p = omniservo("bus", "certs", "--out", str(out), "--hosts", "robot")
-    assert p.returncode == 2 and p.stderr.count("\n") == 1 and "robot.crt: exists; give --force" in p.stderr
-    p = omniservo("bus", "certs", "--out", str(out), "--hosts", "a,a")
-    assert p.returncode == 2 and "names a twice" in p.stderr
+    code, err = in_process(capsys, "bus", "certs", "--out", str(out), "--hosts", "robot")
+    assert code == 2 and err.count("\n") == 1 and "robot.crt: exists; give --force" in err
+    code, err = in_process(capsys, "bus", "certs", "--out", str(out), "--hosts", "a,a")
+    assert code == 2 and "names a twice" in err
 
 
 def test_a_certificate_that_is_expired_foreign_or_badly_kept_is_refused_naming_the_file(tmp_path, certs):
@@ -221,11 +229,12 @@ def test_mutual_tls_refuses_a_peer_without_a_certificate_of_the_run(tmp_path, ce
 
         threading.Thread(target=frames, daemon=True).start()
         seen_by_attackers: dict[str, int] = {}
-        for name, (endpoint, ca, cert, key) in attackers.items():
+
+        def attack(name, endpoint, ca, cert, key):
             s = _raw_client(endpoint, ca, cert, key)
             if s is None:
                 seen_by_attackers[name] = 0
-                continue
+                return
             n = [0]
             s.declare_subscriber(f"omniservo/{run}/camera/**", lambda _s, n=n: n.__setitem__(0, n[0] + 1))
             for _ in range(10):
@@ -234,6 +243,12 @@ def test_mutual_tls_refuses_a_peer_without_a_certificate_of_the_run(tmp_path, ce
                 time.sleep(0.05)
             seen_by_attackers[name] = n[0] + len(list(s.info.routers_zid()))
             s.close()
+
+        threads = [threading.Thread(target=attack, args=(name, *a)) for name, a in attackers.items()]
+        for t in threads:  # all at once: each refusal takes the client's connect timeout
+            t.start()
+        for t in threads:
+            t.join(timeout=60)
         # the legitimate host (the operator's certificate): connected, its command arrives
         ops = Bus(BusConfig(run_id=run, mode="client", connect=(ep,), tls=TlsFiles.in_dir(certs, "ops"),
                             connect_timeout=10))
@@ -264,7 +279,7 @@ def test_a_client_that_cannot_reach_its_router_says_so_in_one_line(certs):
     assert time.monotonic() - t0 < 30
 
 
-def test_replay_to_another_host_goes_over_tls_and_never_in_the_clear(tmp_path, certs):
+def test_replay_to_another_host_goes_over_tls_and_never_in_the_clear(tmp_path, certs, capsys):
     """`omniservo replay LOG --connect tls/HOST:PORT --bus-certs DIR --as NAME`: the logged bytes reach a
     subscriber behind the other host's router; without the certificates, or over plain TCP off loopback,
     the replay refuses in one line and publishes nothing."""
@@ -289,9 +304,9 @@ def test_replay_to_another_host_goes_over_tls_and_never_in_the_clear(tmp_path, c
         for bad, word in ((["--connect", f"tls/127.0.0.1:{tport}"], "needs the run's certificates"),
                           (["--connect", "tcp/10.0.0.2:7447"], "not a loopback address"),
                           (["--connect", f"tls/127.0.0.1:{tport}", "--bus-certs", str(certs)], "needs --as")):
-            p = omniservo("replay", str(log), "--run-id", "rp", "--listen", f"tcp/127.0.0.1:{free_port()}",
-                          *bad)
-            assert p.returncode == 2 and word in p.stderr and "published" not in p.stderr, p.stderr
+            code, err = in_process(capsys, "replay", str(log), "--run-id", "rp", "--listen",
+                                   f"tcp/127.0.0.1:{free_port()}", *bad)
+            assert code == 2 and word in err and "published" not in err, err
         p = omniservo("replay", str(log), "--run-id", "rp", "--speed", "0", "--listen",
                       f"tcp/127.0.0.1:{free_port()}", "--connect", f"tls/127.0.0.1:{tport}", "--bus-certs",
                       str(certs), "--as", "ops", "--wait", "2")
@@ -303,3 +318,65 @@ def test_replay_to_another_host_goes_over_tls_and_never_in_the_clear(tmp_path, c
         sub.close()
         router.close()
     assert got == sent
+
+
+def test_between_hosts_the_control_traffic_has_its_own_link_and_the_frames_are_rate_limited(tmp_path,
+                                                                                           certs):
+    """Two hosts' routers as `omniservo run` configures them from a launch file (bus.frames: 5), over TLS:
+    the station dials the robot twice (a TCP connection for the control priorities, one for the rest),
+    the robot's own nodes get every camera frame, the station at most 5 a second, and every measurement."""
+    import math
+
+    import psutil
+
+    from omniservo.commands.run import host_bus, load_launch
+
+    p_robot, p_station = free_port(), free_port()
+    launch = tmp_path / "l.yaml"
+    launch.write_text(
+        f"sim: close_start\nhosts:\n  robot: {{address: 127.0.0.1, port: {p_robot}}}\n"
+        f"  station: {{address: 127.0.0.1, port: {p_station}}}\n"
+        "nodes: {driver: robot, camera: robot, vision: robot, controller: station, recorder: station}\n"
+        f"bus: {{certs: {certs}, frames: 5}}\n")
+    pl = load_launch(launch)["placement"]
+    run = "links"
+    la, lb = f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}"
+    robot = Bus(host_bus(pl, "robot", run, la))
+    station = Bus(host_bus(pl, "station", run, lb))
+    buses = [robot, station]
+    try:
+        camera = Bus(BusConfig(run_id=run, mode="client", connect=(la,)))
+        local = Bus(BusConfig(run_id=run, mode="client", connect=(la,)))
+        remote = Bus(BusConfig(run_id=run, mode="client", connect=(lb,)))
+        buses += [camera, local, remote]
+        got: dict[str, list[str]] = {"local": [], "remote": []}
+        local.subscribe("camera/image", lambda r: got["local"].append(r.topic))
+        remote.subscribe("camera/image", lambda r: got["remote"].append(r.topic))
+        remote.subscribe("vision/measurement", lambda r: got["remote"].append(r.topic))
+        assert station.wait_for_peers(1, timeout=30)  # the robot's router
+        deadline = time.monotonic() + 30  # until the remote subscriptions have crossed
+        while time.monotonic() < deadline and not got["remote"]:
+            camera.send("vision/measurement", M.Log, text="probe")
+            time.sleep(0.1)
+        links = [c for c in psutil.Process().net_connections(kind="tcp")
+                 if c.raddr and c.raddr.port == p_robot and c.status == psutil.CONN_ESTABLISHED]
+        assert len(links) == 2, links
+        got = {"local": [], "remote": []}
+        frame = os.urandom(20000)
+        t0 = time.monotonic()
+        for i in range(30):  # 2 s at 15 Hz
+            camera.send("camera/image", M.Frame, format="jpeg", data=frame)
+            camera.send("vision/measurement", M.Log, text=str(i))
+            time.sleep(1 / 15)
+        span = time.monotonic() - t0
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and got["local"].count("camera/image") < 30:
+            time.sleep(0.05)
+        time.sleep(0.5)  # what is still on its way to the station
+    finally:
+        for b in reversed(buses):
+            b.close()
+    frames = got["remote"].count("camera/image")
+    assert got["local"].count("camera/image") == 30
+    assert got["remote"].count("vision/measurement") == 30
+    assert 1 <= frames <= math.ceil(span * 5) + 1, (frames, span)

@@ -44,11 +44,14 @@ KEYS = {
 REQUIRED = ("base", "camera", "goal")
 #: The nodes of a run, each placed on exactly one host; more recorders as ``recorder.<label>``.
 NODES = ("recorder", "camera", "vision", "controller", "driver")
-BUS_KEYS = {"certs": str, "port": int, "link_timeout": (int, float), "wait": (int, float)}
+BUS_KEYS = {"certs": str, "port": int, "link_timeout": (int, float), "wait": (int, float),
+            "frames": (int, float, str)}
 HOST_KEYS = {"address": str, "port": int, "listen": str}
 DEFAULT_PORT = 7447
 LINK_TIMEOUT = 5.0  #: s without a heartbeat from another host's node before this host ends the run
 WAIT = 120.0  #: s to wait at start for the nodes of the other hosts
+#: camera frames per second sent to the other hosts when the vision runs with the camera (``bus.frames``)
+FRAMES_HZ = 5.0
 
 
 class LaunchError(ValueError):
@@ -89,6 +92,8 @@ class Placement:
     certs: Path | None
     link_timeout: float = LINK_TIMEOUT
     wait: float = WAIT
+    #: camera frames per second a host's router sends to the others (None: every frame)
+    frames_hz: float | None = None
 
     @property
     def proto(self) -> str:
@@ -210,6 +215,7 @@ def _placement(p: Path, data: dict) -> Placement | None:
     for n in NODES:
         if n not in nodes:
             raise LaunchError(f"{p}: field 'nodes': node {n!r} is on no host (give nodes.{n}.host)")
+    frames_hz = frames_rate(p, bus_d.get("frames"), nodes)
     certs = bus_d.get("certs")
     from omniservo.bus import is_loopback
 
@@ -224,7 +230,25 @@ def _placement(p: Path, data: dict) -> Placement | None:
         cdir = q if q.is_absolute() else p.parent / q
     return Placement(hosts=hosts, nodes=nodes, certs=cdir,
                      link_timeout=float(bus_d.get("link_timeout", LINK_TIMEOUT)),
-                     wait=float(bus_d.get("wait", WAIT)))
+                     wait=float(bus_d.get("wait", WAIT)), frames_hz=frames_hz)
+
+
+def frames_rate(p: Path, given, nodes: dict[str, str]) -> float | None:
+    """Camera frames per second the routers send to other hosts (None: all) from ``bus.frames``: a number
+    (0: none), ``all``, or absent: :data:`FRAMES_HZ` when the vision runs on the camera's host (the
+    other hosts only watch and record them), every frame when it does not (it needs them all)."""
+    cam, vis = nodes["camera"], nodes["vision"]
+    if given is None:
+        return FRAMES_HZ if cam == vis else None
+    if given == "all":
+        return None
+    if isinstance(given, str) or not (math.isfinite(given) and given >= 0):
+        raise LaunchError(f"{p}: field 'bus.frames': expected frames per second (a number >= 0) or all, "
+                          f"got {given!r}")
+    if cam != vis:
+        raise LaunchError(f"{p}: field 'bus.frames': the vision on host {vis!r} needs every frame of the "
+                          f"camera on host {cam!r}; give all, or leave it out")
+    return float(given)
 
 
 def load_launch(path: str | Path) -> dict:
@@ -303,6 +327,7 @@ def load_launch(path: str | Path) -> dict:
         raise LaunchError(f"{p}: field 'goal': {out['goal']} is not a goal folder")
     if not out["cmd_timeout"] > 0 or not out["timeout"] > 0:
         raise LaunchError(f"{p}: fields 'cmd_timeout' and 'timeout' must be > 0 s")
+    out["vision_settings"] = vision_settings(p, out["vision"])
     return out
 
 
@@ -387,6 +412,39 @@ def render_goal(scenario: str, folder: Path) -> Path:
                      overwrite=True)
 
 
+def vision_settings(launch: Path | str, vision: str | None) -> dict:
+    """The vision pipeline's settings as the vision process reads them: the launch file's ``vision`` file
+    (the defaults without one), checked: a file that does not read, or a key the pipeline does not know,
+    is a :class:`LaunchError` naming the launch file, the field and the file."""
+    from omniservo.nodes.vision_node import pipeline_settings
+
+    if not vision:
+        return {}
+    try:
+        settings = pipeline_settings(vision, [])
+        from vision.pipeline import PipelineConfig
+
+        PipelineConfig.from_dict(settings)
+    except (ValueError, TypeError) as e:
+        raise LaunchError(f"{launch}: field 'vision': {e}") from None
+    return settings
+
+
+def write_vision_settings(cfg: dict, run_dir: Path) -> Path:
+    """``<run_dir>/vision.yaml``: the run's vision settings (:func:`vision_settings`), for the recorders to
+    attach, so that ``omniservo replay LOG --rerun vision`` runs the pipeline as it ran live (as
+    ``omniservo sim`` does)."""
+    import yaml
+
+    settings = cfg.get("vision_settings")
+    if settings is None:
+        settings = vision_settings("launch file", cfg["vision"])
+    run_dir.mkdir(parents=True, exist_ok=True)
+    f = run_dir / "vision.yaml"
+    f.write_text(yaml.safe_dump(settings, sort_keys=False))
+    return f
+
+
 def build_specs(cfg: dict, config: str, run_dir: Path, names: list[str] | None = None):
     """The processes of a run (or of ``names`` only, with ``simbase`` where the driver is), and the base
     and controller configuration files. A ``sim`` run renders its goal folder into ``run_dir``."""
@@ -415,6 +473,9 @@ def build_specs(cfg: dict, config: str, run_dir: Path, names: list[str] | None =
         goal = run_dir / "goal"
     specs = []
     tty = run_dir / "pioneer.tty"
+    vision_yaml = None
+    if any(kind(n) == "recorder" for n in wanted):
+        vision_yaml = write_vision_settings(cfg, run_dir)
     for name in wanted:
         k = kind(name)
         if k == "recorder":
@@ -424,7 +485,8 @@ def build_specs(cfg: dict, config: str, run_dir: Path, names: list[str] | None =
                    "--attach", f"launch.yaml={config}", "--attach", f"base.yaml={base_cfg}",
                    "--attach", f"controller.yaml={ctrl_cfg}",
                    "--attach", f"camera.yaml={goal / 'camera.yaml'}",
-                   "--attach", f"goal.png={goal / 'image.png'}"]
+                   "--attach", f"goal.png={goal / 'image.png'}",
+                   "--attach", f"vision.yaml={vision_yaml}"]
             if scen is not None:
                 rec += ["--attach", f"scenario.yaml={scen.source}", "--meta", f"scenario={scen.name}"]
             if label:
@@ -476,6 +538,20 @@ def _run(args: argparse.Namespace) -> int:
         return 2
 
 
+def host_bus(pl: Placement, me: str, run_id: str, loop: str):
+    """The bus of host ``me``'s launcher: a router listening on ``loop`` (its own nodes) and, when there are
+    other hosts, on the host's address; it dials every host listed before it over two links (control and
+    frames: :func:`omniservo.bus.priority_links`) and sends the others at most ``bus.frames`` camera frames
+    per second."""
+    from omniservo.bus import BusConfig, priority_links
+
+    host = pl.hosts[me]
+    listen = (loop,) + ((host.listen_endpoint(pl.proto),) if len(pl.hosts) > 1 else ())
+    dial = tuple(e for h in pl.before(me) for e in priority_links(h.endpoint(pl.proto)))
+    return BusConfig(run_id=run_id, mode="router", listen=listen, connect=dial, tls=pl.tls(me),
+                     frames_hz=pl.frames_hz)
+
+
 def run_placed(args, cfg: dict, only: str | None) -> int:
     """``omniservo run`` on one host of a run across machines (``only`` None), or ``omniservo node ONLY``."""
     from omniservo.bus import BusConfig, BusError, check_run_id, free_port, new_run_id
@@ -508,10 +584,7 @@ def run_placed(args, cfg: dict, only: str | None) -> int:
         if run_dir.exists():
             raise LaunchError(f"run folder {run_dir} exists: run id {run_id!r} was used on host {me!r} "
                               "before; give a new --run-id")
-        loop = f"tcp/127.0.0.1:{free_port()}"
-        listen = (loop,) + ((host.listen_endpoint(pl.proto),) if len(pl.hosts) > 1 else ())
-        bus = BusConfig(run_id=run_id, mode="router", listen=listen,
-                        connect=tuple(h.endpoint(pl.proto) for h in pl.before(me)), tls=tls)
+        bus = host_bus(pl, me, run_id, f"tcp/127.0.0.1:{free_port()}")
         node_bus = None
     else:
         if (run_dir / f"{only}.log").exists():
