@@ -37,15 +37,16 @@ readable by others, a key of another certificate: one line naming the file). ``0
 **Control traffic never waits behind camera frames** (:func:`topic_qos`, docs/design.md "Across
 machines"): every publication has a zenoh priority by its topic (the e-stop ``REAL_TIME``; measurements,
 velocity commands and restart requests ``INTERACTIVE_HIGH``, sent at once without batching, *express*;
-heartbeats ``DATA_HIGH``; camera frames ``DATA_LOW``, dropped rather than queued under congestion;
-the rest ``DATA``), so in every send queue the control messages go first. Between the hosts of a run
-that is not enough, because a TCP stream delivers in order: a measurement written after a frame waits
-until every segment of the frame has arrived, retransmissions included. So a router dials each other
-host's router over **two links** (:func:`priority_links`: ``?prio=1-5`` for everything from the e-stop
-down to ``DATA``, ``?prio=6-7`` for the frames), and a loss on the frames' link holds up only frames.
-And a router sends at most ``frames_hz`` camera frames per second over its TLS links (zenoh's
-downsampling on egress; :attr:`BusConfig.frames_hz`): the robot's own nodes get every frame, a
-workstation's recorder and live view as many as the run asks (``bus.frames`` of the launch file).
+heartbeats and the guard's state ``DATA_HIGH``; camera frames ``DATA_LOW``, dropped rather than queued
+under congestion; the rest ``DATA``), so in every send queue the control messages go first. Between the
+hosts of a run that is not enough, because a TCP stream delivers in order: a measurement written after
+a frame waits until every segment of the frame has arrived, retransmissions included. So a router dials
+each other host's router over **two links** (:func:`priority_links`: ``?prio=1-3`` for the e-stop and
+the measurement → command path, ``?prio=4-7`` for heartbeats, telemetry and frames), and a loss on the
+bulk link holds up nothing of the control path. And a router sends at most ``frames_hz`` camera frames
+per second over its TLS links (zenoh's downsampling on egress; :attr:`BusConfig.frames_hz`): the
+robot's own nodes get every frame, a workstation's recorder and live view as many as the run asks
+(``bus.frames`` of the launch file).
 
 Payloads are the CDR bytes of :mod:`omniservo.messages`; seq, stamp and type travel in the zenoh
 attachment (:func:`omniservo.messages.envelope`).

@@ -1,16 +1,25 @@
-"""A run across machines: hosts are network namespaces this test makes, the link between them is the relay
-(sim_hw.tcp_relay) in a namespace of its own, the bus is the routers' mutual TLS.
+"""A run across machines: hosts are network namespaces this test makes (each with its own /dev/shm, as a
+machine has), the link between them is the relay (sim_hw.tcp_relay) in a namespace of its own, the bus
+is the routers' mutual TLS.
 
     robot 10.61.1.2 ── wan (the relay: 20 ms ± 5 ms one way, 1 % loss) ── 10.61.2.2 station ── 10.61.3.2 ops
 
 Driver, fake base, camera, vision and a recorder on "robot"; controller and the main recorder on
 "station" (with the live view); "ops" is an operator's laptop with a certificate of the run: it sends
 `omniservo stop`, and it is where the attackers sit. The robot listens on 10.61.1.2; the station dials
-it through the relay's address 10.61.2.1 (the launch file's address of the robot).
+it through the relay's address 10.61.2.1 (the launch file's address of the robot). The namespaces, the
+certificates and the relay are made once for the module; each test is one run.
+
+The runs start at (0.3, 0.3, π/2): the paper's Section VI start (√2, √2, π/2) brought in along the same
+ray to 0.42 m from the goal, in the paper's hall (its goal image rendered once for the module): every
+phase of the paper's law (rotate, step 1, align, step 2) in about 35 s on a busy machine instead of a
+minute and more, because what these tests prove is the link, not the path (the path from the paper's
+start is tests/test_sil.py's and benchmarks/link.py's).
 
 These tests need root and iproute2 (CI has both; .ci/run installs iproute2 when `ip` is missing): without
-them they fail with the reason, they do not skip. Assertions compare against the commanded timeouts with
-margins and are measured on the robot's side (its own log, the fake base's ground truth).
+them they fail with the reason, they do not skip. They wait for conditions (never a fixed sleep before an
+assertion) with generous deadlines, and every time bound is the issue's, measured on the robot's side
+(its own log and the fake base's ground truth, one clock for every namespace) with a margin for load.
 """
 
 from __future__ import annotations
@@ -27,6 +36,7 @@ import time
 from pathlib import Path
 
 import pytest
+import yaml
 
 from omniservo.certs import make_certs
 from omniservo.recorder import read_log
@@ -40,6 +50,8 @@ CMD_TIMEOUT = 0.5
 BASE_PERIOD = 0.1  #: s, the ARCOS cycle
 MARGIN = 0.4  #: s, for a loaded machine
 DELAY, JITTER, LOSS = 0.020, 0.005, 0.01
+START = (0.3, 0.3, math.pi / 2)
+RECORDERS = "  recorder.robot: robot\n  recorder: station\n"  #: each side keeps its own log
 
 
 class Net:
@@ -54,27 +66,26 @@ class Net:
         self.certs = tmp / "certs"
         make_certs(self.certs, [("robot", ["10.61.2.1", "10.61.1.2"]), ("station", ["10.61.2.2"]),
                                 ("ops", [])])
-        self.relay = None
-        self.relay_lines: list[str] = []
+        (tmp / "vision.yaml").write_text("pipeline:\n  min_inliers: 18\n")
+        from omniservo.commands.run import render_goal
 
-    def launch(self, scenario: str, start=None, timeout=90) -> Path:
-        f = self.tmp / f"{scenario}.yaml"
-        f.write_text(
-            f"sim: {scenario}\n" + (f"start: {list(start)}\n" if start else "")
-            + f"cmd_timeout: {CMD_TIMEOUT}\ntimeout: {timeout}\nout: runs\n"
-            "hosts:\n  robot: {address: 10.61.2.1, listen: 10.61.1.2}\n  station: 10.61.2.2\n"
-            "nodes:\n  driver: {host: robot}\n  camera: {host: robot}\n  vision: {host: robot}\n"
-            "  recorder.robot: {host: robot}\n  controller: {host: station}\n  recorder: {host: station}\n"
-            f"bus:\n  certs: {self.certs}\n  wait: 90\n"
-        )
-        return f
-
-    def start_relay(self, seed=1):
+        render_goal("paper_section6", tmp / "goal")  # once, not on every host of every run
         self.relay = self.hosts.popen(
             "wan", [PY, "-m", "sim_hw.tcp_relay", "--listen", "10.61.2.1:7447", "--target", "10.61.1.2:7447",
-                    "--delay", str(DELAY), "--jitter", str(JITTER), "--loss", str(LOSS), "--seed", str(seed)],
+                    "--delay", str(DELAY), "--jitter", str(JITTER), "--loss", str(LOSS), "--seed", "1"],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=ROOT)
         assert self.relay.stdout.readline().startswith("relay listening")
+
+    def launch(self, name: str, timeout=90, recorders=RECORDERS, start=START) -> Path:
+        f = self.tmp / f"{name}.yaml"
+        f.write_text(
+            f"sim: paper_section6\nstart: {list(start)}\ngoal: goal\nvision: vision.yaml\n"
+            f"cmd_timeout: {CMD_TIMEOUT}\ntimeout: {timeout}\nout: runs\n"
+            "hosts:\n  robot: {address: 10.61.2.1, listen: 10.61.1.2}\n  station: 10.61.2.2\n"
+            f"nodes:\n  driver: robot\n  camera: robot\n  vision: robot\n  controller: station\n{recorders}"
+            f"bus:\n  certs: {self.certs}\n  wait: 120\n"
+        )
+        return f
 
     def relay_cmd(self, cmd: str) -> int:
         self.relay.stdin.write(cmd + "\n")
@@ -82,6 +93,13 @@ class Net:
         word, ns = self.relay.stdout.readline().split()
         assert word == cmd
         return int(ns)
+
+    def relay_stats(self) -> dict[str, float]:
+        self.relay.stdin.write("stats\n")
+        self.relay.stdin.flush()
+        words = self.relay.stdout.readline().split()
+        assert words[0] == "stats"
+        return {k: float(v) for k, v in zip(words[1::2], words[2::2], strict=True)}
 
     def run(self, host: str, launch: Path, run_id: str, *extra: str) -> tuple[subprocess.Popen, list[str]]:
         p = self.hosts.popen(host, [PY, "-m", "omniservo", "run", "--config", str(launch), "--host", host,
@@ -96,31 +114,50 @@ class Net:
         threading.Thread(target=read, daemon=True).start()
         return p, lines
 
+    def watch(self, run_id: str, phase: str = "") -> list[str]:
+        """A client of the robot's router that says "moving" once the fake base has driven for 0.3 s (in
+        ``phase`` when given) and "commanded" at the first velocity command with motion after an e-stop;
+        the list fills with what it says."""
+        p = self.hosts.popen("robot", [PY, "-c", WATCH, str(self.tmp / "runs" / run_id / "robot"), phase],
+                             stdout=subprocess.PIPE, text=True, cwd=ROOT)
+        got: list[str] = []
+        threading.Thread(target=lambda: got.extend(x.strip() for x in iter(p.stdout.readline, "")),
+                         daemon=True).start()
+        return got
+
     def close(self):
         self.hosts.close()
 
 
-@pytest.fixture
-def net(tmp_path):
-    n = Net(tmp_path)
+@pytest.fixture(scope="module")
+def net(tmp_path_factory):
+    n = Net(tmp_path_factory.mktemp("netns"))
     try:
         yield n
     finally:
         n.close()
 
 
-def _wait(pred, timeout, what):
+def _wait(pred, timeout, what, *outputs: list[str]):
+    """Poll ``pred`` until true; after ``timeout`` s fail naming ``what``, with the tails of ``outputs``
+    (the runs' progress lines) to say why."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if pred():
             return
-        time.sleep(0.1)
-    raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.05)
+    tails = "\n---\n".join("\n".join(o[-15:]) for o in outputs)
+    raise AssertionError(f"timed out waiting for {what}\n{tails}")
 
 
 def _finish(p: subprocess.Popen, timeout=120) -> str:
-    """Wait for a run and return its stdout (the summary; stderr belongs to the reader thread)."""
-    p.wait(timeout=timeout)
+    """Wait for a run (SIGINT, as Ctrl-C, if it outlives ``timeout``) and return its stdout (the summary;
+    stderr belongs to the reader thread)."""
+    try:
+        p.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        p.send_signal(signal.SIGINT)
+        p.wait(timeout=60)
     return p.stdout.read()
 
 
@@ -140,7 +177,7 @@ def _no_key_in_any_file(net: Net, folders: list[Path]):
 
 
 ROGUE = r"""
-import json, sys, time, zenoh
+import json, sys, threading, time, zenoh
 sys.path.insert(0, ".")
 from omniservo import messages as M
 from omniservo.bus import Bus, BusConfig
@@ -162,30 +199,35 @@ def raw(endpoint, ca=None, cert=None, key=None):
         return None
 out = {}
 cmd = M.encode(M.VelocityCommand(seq=1, stamp=M.now_ns(), u1=0.3, u2=0.777))
-for name, a in {"plain": ("tcp/10.61.2.2:7447",), "nocert": (ep, certs + "/ca.crt"),
-                "otherca": (ep, tmp + "/oca.crt", tmp + "/evil.crt", tmp + "/evil.key"),
-                "otherca_trusting": (ep, certs + "/ca.crt", tmp + "/evil.crt", tmp + "/evil.key")}.items():
+def attack(name, a):
     s = raw(*a)
     n = [0]
-    if s is not None:
-        s.declare_subscriber(f"omniservo/{run}/camera/**", lambda _s: n.__setitem__(0, n[0] + 1))
-        for i in range(20):
-            s.put(f"omniservo/{run}/controller/cmd_vel", cmd,
-                  attachment=M.envelope(i, M.now_ns(), "VelocityCommand"))
-            rq = M.encode(M.ServoRestart(seq=i, stamp=M.now_ns(), source="rogue"))
-            s.put(f"omniservo/{run}/controller/restart", rq,
-                  attachment=M.envelope(i, M.now_ns(), "ServoRestart"))
-            time.sleep(0.05)
-        out[name] = {"connected": bool(list(s.info.routers_zid())), "camera": n[0]}
-        s.close()
-    else:
+    if s is None:
         out[name] = {"connected": False, "camera": 0}
+        return
+    s.declare_subscriber(f"omniservo/{run}/camera/**", lambda _s: n.__setitem__(0, n[0] + 1))
+    for i in range(20):
+        s.put(f"omniservo/{run}/controller/cmd_vel", cmd,
+              attachment=M.envelope(i, M.now_ns(), "VelocityCommand"))
+        rq = M.encode(M.ServoRestart(seq=i, stamp=M.now_ns(), source="rogue"))
+        s.put(f"omniservo/{run}/controller/restart", rq, attachment=M.envelope(i, M.now_ns(), "ServoRestart"))
+        time.sleep(0.05)
+    out[name] = {"connected": bool(list(s.info.routers_zid())), "camera": n[0]}
+    s.close()
+ths = [threading.Thread(target=attack, args=item) for item in {
+    "plain": ("tcp/10.61.2.2:7447",), "nocert": (ep, certs + "/ca.crt"),
+    "otherca": (ep, tmp + "/oca.crt", tmp + "/evil.crt", tmp + "/evil.key"),
+    "otherca_trusting": (ep, certs + "/ca.crt", tmp + "/evil.crt", tmp + "/evil.key")}.items()]
+for t in ths:
+    t.start()
+for t in ths:
+    t.join()
 b = Bus(BusConfig(run_id=run, mode="client", connect=(ep,), tls=TlsFiles.in_dir(certs, "ops"),
-                  connect_timeout=20))
+                  connect_timeout=30))
 n = [0]
 b.subscribe("camera/image", lambda r: n.__setitem__(0, n[0] + 1))
 t = time.monotonic()
-while n[0] == 0 and time.monotonic() - t < 20:
+while n[0] == 0 and time.monotonic() - t < 60:
     time.sleep(0.05)
 out["ops"] = {"connected": True, "camera": n[0]}
 b.close()
@@ -199,7 +241,7 @@ want = {"/camera/image", "/base/odom", "/controller/state"}
 async def main(url):
     got = {}
     t0 = time.monotonic()
-    while time.monotonic() - t0 < 90 and set(got) != want:
+    while time.monotonic() - t0 < 120 and set(got) != want:
         try:
             await session(url, got, t0)
         except (OSError, websockets.ConnectionClosed, asyncio.TimeoutError):
@@ -210,7 +252,7 @@ async def session(url, got, t0):
                                   max_size=None)
     subs, nxt = {}, 1
     async with ws:
-        while time.monotonic() - t0 < 90 and set(got) != want:
+        while time.monotonic() - t0 < 120 and set(got) != want:
             msg = await asyncio.wait_for(ws.recv(), 60)
             if isinstance(msg, str):
                 m = json.loads(msg)
@@ -233,16 +275,22 @@ WATCH = r"""
 import sys, time
 from pathlib import Path
 from omniservo.bus import Bus, BusConfig
-folder = Path(sys.argv[1])
+folder, phase = Path(sys.argv[1]), sys.argv[2]
 while not (folder / "bus.txt").exists():
     time.sleep(0.1)
 endpoint, run = (folder / "bus.txt").read_text().split()
 bus = Bus(BusConfig(run_id=run, mode="client", connect=(endpoint,)))
-st = {"phase": "", "since": None}
+st = {"phase": "", "since": None, "estop": False, "said": False}
 def on_state(_t, m):
     st["phase"] = m.phase
+def on_estop(_t, m):
+    st["estop"] = st["estop"] or m.engage
+def on_cmd(_t, c):
+    if st["estop"] and not st["said"] and (c.u1 != 0 or c.u2 != 0):
+        print("commanded", flush=True)
+        st["said"] = True
 def on_gt(_t, g):
-    moving = st["phase"] == "step1" and abs(g.v_target) > 0.02
+    moving = (not phase or st["phase"] == phase) and (abs(g.v_target) > 0.02 or abs(g.w_target) > 0.05)
     if not moving:
         st["since"] = None
     elif st["since"] is None:
@@ -252,104 +300,67 @@ def on_gt(_t, g):
         st["since"] = float("inf")
 bus.subscribe_messages("controller/state", on_state)
 bus.subscribe_messages("sim/ground_truth", on_gt)
+bus.subscribe_messages("estop", on_estop)
+bus.subscribe_messages("controller/cmd_vel", on_cmd)
 while True:
     time.sleep(1)
 """
 
 
-def test_the_paper_scenario_reaches_its_goal_over_a_slow_lossy_link_and_strangers_are_refused(net):
-    """Paper start, robot and station across the 20 ms ± 5 ms, 1 % loss link: the run reaches the goal;
-    meanwhile peers without a certificate of the run (plain TCP, TLS without a certificate, certificates
-    of another CA) cannot connect, read no camera frame, and none of their commands or restart requests
-    reaches the robot's log; the operator's certificate reads the camera; the live view on the station
-    serves the camera, odometry and controller channels; no key or certificate is in any file written."""
+def test_the_paper_geometry_reaches_its_goal_over_a_slow_lossy_link_rides_out_a_cut_and_refuses_strangers(
+        net):
+    """Robot and station across the 20 ms ± 5 ms, 1 % loss link, from the near start of the paper's
+    geometry. The link is cut for 2 s in step 1 while the base drives: the base is at zero within
+    cmd_timeout + one base period (measured on the robot's own log) and stays there until the link is
+    back, then the run resumes and reaches the goal; both logs are intact and hold the other side's
+    topics from before and after the cut. Meanwhile peers without a certificate of the run (plain TCP,
+    TLS without a certificate, certificates of another CA) cannot connect, read no camera frame, and
+    none of their commands or restart requests reaches a log; the operator's certificate reads the
+    camera; the live view on the station serves the camera, odometry and controller channels. No key or
+    certificate is in any file written; both logs carry the launch file's vision settings."""
     from omniservo.certs import make_ca, make_host_cert, write_pair
 
     other = make_ca("another CA")
     write_pair(net.tmp, "oca", *other)
     write_pair(net.tmp, "evil", *make_host_cert(*other, "evil", ["10.61.3.2"]))
-    net.start_relay()
-    launch = net.launch("paper_section6", timeout=100)
+    launch = net.launch("goal", timeout=120)
     robot, rlines = net.run("robot", launch, "net-goal")
     station, slines = net.run("station", launch, "net-goal", "--viz", "--viz-port", "8799")
+    said = net.watch("net-goal", phase="step1")
     try:
-        _wait(lambda: any("live view" in ln for ln in slines), 120, "the live view line")
+        _wait(lambda: any("live view" in ln for ln in slines), 150, "the live view line", slines, rlines)
         viz = net.hosts.popen("station", [PY, "-c", VIZ, "ws://127.0.0.1:8799"], stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True, cwd=ROOT)
         _wait(lambda: any(re.search(r"\] (rotate|step1|align|step2)", ln) for ln in slines), 150,
-              "the servo to start")
-        rogue = net.hosts.run("ops", [PY, "-c", ROGUE, "net-goal", str(net.certs), str(net.tmp)],
-                              capture_output=True, text=True, cwd=ROOT, timeout=120)
-        assert rogue.returncode == 0, rogue.stderr[-2000:]
-        attacks = json.loads(rogue.stdout.strip().splitlines()[-1])
-        vout, verr = viz.communicate(timeout=120)
+              "the servo to start", slines, rlines)
+        rogue = net.hosts.popen("ops", [PY, "-c", ROGUE, "net-goal", str(net.certs), str(net.tmp)],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+        _wait(lambda: "moving" in said, 120, "the robot driving in step 1", slines, rlines)
+        t_cut = net.relay_cmd("cut")
+        time.sleep(2.0)  # the cut's length, not a wait for a condition
+        t_back = net.relay_cmd("restore")
+        rout_, rerr = rogue.communicate(timeout=150)
+        assert rogue.returncode == 0, rerr[-2000:]
+        attacks = json.loads(rout_.strip().splitlines()[-1])
+        vout, verr = viz.communicate(timeout=150)
         assert vout.strip(), verr[-2000:]
         seen = json.loads(vout.strip().splitlines()[-1])
         sout = _finish(station, 200)
         rout = _finish(robot, 60)
+        relayed = net.relay_stats()
     finally:
         for p in (station, robot):
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)
     assert station.returncode == 0, "\n".join(slines[-30:] + rlines[-10:])
     assert "result         done" in sout and "result         done" in rout, (sout, rout)
-    for name in ("plain", "nocert", "otherca", "otherca_trusting"):
-        assert attacks[name] == {"connected": False, "camera": 0}, attacks
-    assert attacks["ops"]["camera"] > 0  # the same path with the run's certificate works
-    assert all(seen.get(t, 0) > 0 for t in ("/camera/image", "/base/odom", "/controller/state")), seen
     rdir, sdir = net.tmp / "runs" / "net-goal" / "robot", net.tmp / "runs" / "net-goal" / "station"
     rlog, slog = read_log(rdir / "run.robot.mcap"), read_log(sdir / "run.mcap")
     assert not rlog.truncated and not slog.truncated
     gt = rlog.decoded("sim/ground_truth")
     assert math.hypot(gt[-1].x, gt[-1].y) <= 0.03 and abs(math.remainder(gt[-1].theta - math.pi / 2,
                                                                           2 * math.pi)) <= math.radians(1.5)
-    for log in (rlog, slog):
-        assert all(abs(c.u2 - 0.777) > 1e-9 for c in log.decoded("controller/cmd_vel"))
-        assert log.topics.get("controller/restart", 0) == 0
-    assert all(h.counter("restarts") == 0 for h in slog.decoded("heartbeat/controller"))
-    _no_key_in_any_file(net, [net.tmp / "runs"])
-
-
-def test_a_cut_link_stops_the_base_in_time_the_run_resumes_and_a_remote_stop_reaches_the_driver(net):
-    """The link is cut for 2 s in step 1: the robot's base is at zero within cmd_timeout + one base
-    period (measured on the robot's own log), the run resumes when the link is back, both logs are
-    intact; then `omniservo stop` from the operator's namespace reaches the driver within 100 ms plus
-    the link delay (and a margin for the machine's load)."""
-    net.start_relay(seed=2)
-    launch = net.launch("paper_section6", timeout=100)
-    robot, rlines = net.run("robot", launch, "net-cut")
-    station, slines = net.run("station", launch, "net-cut")
-    stop_out = None
-    watch = net.hosts.popen("robot", [PY, "-c", WATCH, str(net.tmp / "runs" / "net-cut" / "robot")],
-                            stdout=subprocess.PIPE, text=True, cwd=ROOT)
-    try:
-        # on the robot's side: step 1 and the base driving (a phase change can pause it)
-        got = []
-        threading.Thread(target=lambda: got.append(watch.stdout.readline()), daemon=True).start()
-        _wait(lambda: got, 150, "the robot driving in step 1")
-        t_cut = net.relay_cmd("cut")
-        time.sleep(2.0)
-        t_back = net.relay_cmd("restore")
-        time.sleep(3.0)  # commands flow again: the robot moves on
-        t_stop = time.time_ns()
-        stop = net.hosts.run("ops", [PY, "-m", "omniservo", "stop", "--config", str(launch), "--run-id",
-                                     "net-cut", "--as", "ops", "--via", "station"],
-                             capture_output=True, text=True, cwd=net.tmp, timeout=60)
-        stop_out = stop.stdout + stop.stderr
-        time.sleep(1.5)
-        for p in (station, robot):
-            p.send_signal(signal.SIGINT)
-        _finish(station, 60)
-        _finish(robot, 60)
-    finally:
-        for p in (station, robot):
-            if p.poll() is None:
-                p.kill()
-    assert stop.returncode == 0, stop_out
-    rdir, sdir = net.tmp / "runs" / "net-cut" / "robot", net.tmp / "runs" / "net-cut" / "station"
-    rlog, slog = read_log(rdir / "run.robot.mcap"), read_log(sdir / "run.mcap")
-    assert not rlog.truncated and not slog.truncated  # each side's log closed properly
-    gt = rlog.decoded("sim/ground_truth")
+    # the cut: stopped in time, stayed stopped, moved again; each side logged the other before and after
     before = [g for g in gt if g.stamp <= t_cut]
     assert before and (before[-1].v_target != 0 or before[-1].w_target != 0), "not moving at the cut"
     zero = next(g for g in gt if g.stamp > t_cut and g.v_target == 0 and g.w_target == 0)
@@ -359,12 +370,72 @@ def test_a_cut_link_stops_the_base_in_time_the_run_resumes_and_a_remote_stop_rea
     for log, topic in ((slog, "base/status"), (rlog, "controller/cmd_vel")):  # the other side's topics
         stamps = [m.stamp for m in log.decoded(topic)]
         assert min(stamps) < t_cut and max(stamps) > t_back, topic
+    # the strangers
+    for name in ("plain", "nocert", "otherca", "otherca_trusting"):
+        assert attacks[name] == {"connected": False, "camera": 0}, attacks
+    assert attacks["ops"]["camera"] > 0  # the same path with the run's certificate works
+    assert all(seen.get(t, 0) > 0 for t in ("/camera/image", "/base/odom", "/controller/state")), seen
+    for log in (rlog, slog):
+        assert all(abs(c.u2 - 0.777) > 1e-9 for c in log.decoded("controller/cmd_vel"))
+        assert log.topics.get("controller/restart", 0) == 0
+        assert yaml.safe_load(log.attachments["vision.yaml"]) == {"min_inliers": 18}
+    assert all(h.counter("restarts") == 0 for h in slog.decoded("heartbeat/controller"))
+    # the station's log has the frames at bus.frames (5/s) at most, the robot's every one
+    frames = [m.log_time for m in slog.messages if m.topic == "camera/image"]
+    assert frames and len(frames) <= 5 * (frames[-1] - frames[0]) * 1e-9 + 2
+    assert len(frames) < rlog.topics["camera/image"] / 2
+    # ... and they crossed the link, not the machine's shared memory (each host has its own /dev/shm)
+    assert relayed["down"] >= sum(len(m.data) for m in slog.messages if m.topic == "camera/image")
+    _no_key_in_any_file(net, [net.tmp / "runs"])
+
+
+def test_a_remote_stop_from_a_third_host_reaches_the_driver_across_the_link(net):
+    """`omniservo stop` from the operator's namespace, through the station's router and the delayed link,
+    while the base drives in step 1 (from the paper's own start, whose step 1 is a long drive): the driver
+    acts on the e-stop within 100 ms plus the link delay (and a margin for the machine's load) of the
+    stop's stamp, the base is at zero within the same bound and stays there while the controller goes on
+    commanding motion; measured on the robot's side (its log, the fake base's ground truth)."""
+    launch = net.launch("stop", recorders="  recorder: robot\n",  # the station only commands
+                        start=(math.sqrt(2), math.sqrt(2), math.pi / 2))
+    robot, rlines = net.run("robot", launch, "net-stop")
+    station, slines = net.run("station", launch, "net-stop")
+    said = net.watch("net-stop", phase="step1")
+    try:
+        _wait(lambda: "moving" in said, 150, "the robot driving in step 1", slines, rlines)
+        t_moving = time.time_ns()
+        stop = net.hosts.run("ops", [PY, "-m", "omniservo", "stop", "--config", str(launch), "--run-id",
+                                     "net-stop", "--as", "ops", "--via", "station"],
+                             capture_output=True, text=True, cwd=net.tmp, timeout=60)
+        rdir = net.tmp / "runs" / "net-stop" / "robot"
+        _wait(lambda: "E-STOP from omniservo stop" in (rdir / "driver.log").read_text(), 30,
+              "the driver's e-stop line", slines, rlines)
+        _wait(lambda: "commanded" in said, 30, "a command with motion after the e-stop (to refuse)",
+              slines, rlines)
+        for p in (station, robot):
+            p.send_signal(signal.SIGINT)
+        _finish(station, 60)
+        _finish(robot, 60)
+    finally:
+        for p in (station, robot):
+            if p.poll() is None:
+                p.kill()
+    assert stop.returncode == 0, stop.stdout + stop.stderr
+    rlog = read_log(rdir / "run.mcap")
+    assert not rlog.truncated
+    gt = rlog.decoded("sim/ground_truth")
     estops = [e for e in rlog.decoded("estop") if e.source == "omniservo stop"]
-    assert estops and estops[0].engage and estops[0].stamp >= t_stop
-    moving = [g for g in gt if g.stamp <= estops[0].stamp]
-    assert moving[-1].v_target != 0 or moving[-1].w_target != 0, "not moving at the stop"
-    first_zero = next(g for g in gt if g.stamp > estops[0].stamp and g.v_target == 0 and g.w_target == 0)
-    assert (first_zero.stamp - estops[0].stamp) * 1e-9 <= 0.1 + DELAY + JITTER + MARGIN
-    assert all(g.v_target == 0 and g.w_target == 0 for g in gt if g.stamp >= first_zero.stamp)
-    assert any("E-STOP from omniservo stop" in m.text for m in rlog.decoded("log"))
+    assert estops and estops[0].engage and estops[0].stamp >= t_moving
+    t_stop = estops[0].stamp
+    bound = 0.1 + DELAY + JITTER + MARGIN
+    acted = [m for m in rlog.decoded("log") if m.node == "driver" and "E-STOP from omniservo stop" in m.text]
+    assert acted and 0 <= (acted[0].stamp - t_stop) * 1e-9 <= bound
+    assert any(g.v_target != 0 or g.w_target != 0 for g in gt if t_moving - 1e9 <= g.stamp <= t_moving)
+    # from the driver's e-stop on: the base at zero within the bound (at once if a late measurement had
+    # paused it), and there for good
+    first_zero = next(g for g in gt if g.stamp > acted[0].stamp and g.v_target == 0 and g.w_target == 0)
+    assert (first_zero.stamp - t_stop) * 1e-9 <= bound
+    after = [g for g in gt if g.stamp >= first_zero.stamp]
+    assert after and all(g.v_target == 0 and g.w_target == 0 for g in after)
+    cmds = [m.decode() for m in rlog.topic("controller/cmd_vel") if m.log_time > first_zero.stamp]
+    assert any(c.u1 != 0 or c.u2 != 0 for c in cmds), "the controller stopped commanding: nothing refused"
     assert os.path.getsize(rdir / "driver.log") > 0

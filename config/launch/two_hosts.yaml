@@ -30,3 +30,5 @@ bus:
   port: 7447                # every host's router listens here with TLS
   link_timeout: 5.0         # s without a heartbeat from the other host before this host ends the run
   wait: 120                 # s to wait at start for the other host's nodes
+  frames: 5                 # camera frames a second to the other host (all: every one; 0: none); the
+                            # robot's nodes and its own log get every frame
