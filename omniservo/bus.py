@@ -222,7 +222,8 @@ class BusConfig:
     #: background for a peer or router; a client's open waits until it is connected)
     connect_timeout: float | None = None
     #: camera frames per second this session sends over its TLS links (None: every frame; 0: none);
-    #: for a host's router, so another host gets fewer frames than the robot's own nodes
+    #: for a host's router (in the ``omniservo run`` process, never a child's command line), so another
+    #: host gets fewer frames than the robot's own nodes
     frames_hz: float | None = None
 
     def __post_init__(self) -> None:
@@ -253,8 +254,6 @@ class BusConfig:
             args += ["--bus-ca", str(t.ca), "--bus-cert", str(t.cert), "--bus-key", str(t.key)]
         if self.connect_timeout is not None:
             args += ["--bus-connect-timeout", repr(float(self.connect_timeout))]
-        if self.frames_hz is not None:
-            args += ["--bus-frames", repr(float(self.frames_hz))]
         return args
 
 
@@ -271,8 +270,6 @@ def add_bus_args(parser) -> None:
     )
     parser.add_argument("--bus-connect-timeout", type=float, metavar="S",
                         help="s to reach --connect at start before failing (default: keep trying)")
-    parser.add_argument("--bus-frames", type=float, metavar="HZ",
-                        help="camera frames per second sent over TLS links (default: every frame)")
     add_tls_args(parser)
 
 
@@ -302,7 +299,6 @@ def config_from_args(args) -> BusConfig:
         mode=mode,
         tls=tls_from_args(args),
         connect_timeout=getattr(args, "bus_connect_timeout", None),
-        frames_hz=getattr(args, "bus_frames", None),
     )
 
 

@@ -45,6 +45,14 @@ def certs(tmp_path_factory):
     return d
 
 
+@pytest.fixture(scope="module")
+def goal(tmp_path_factory):
+    """close_start's goal folder, rendered once (as a sim run without `goal:` renders it on every host)."""
+    from omniservo.commands.run import render_goal
+
+    return render_goal("close_start", tmp_path_factory.mktemp("goal") / "goal")
+
+
 def _launch(tmp_path: Path, certs: Path, hosts: str = H2, nodes: str = NODES, extra: str = "",
             bus: str = "", wait: float = 4) -> Path:
     f = tmp_path / "two.yaml"
@@ -160,14 +168,12 @@ def test_each_host_dials_the_ones_before_it_over_a_control_and_a_frames_link(tmp
         assert ds["link_protocols"] == ["tls"] and ds["flows"] == ["egress"]
         assert ds["rules"] == [{"key_expr": "omniservo/r1/camera/image", "freq": 2.0}]
         assert json.loads(z.get_json("transport/unicast/max_links")) == 2
-    args = st.to_args()
-    assert args[args.index("--bus-frames") + 1] == "2.0"
     pl = load_launch(_launch(tmp_path, certs, bus="  frames: all\n"))["placement"]
     assert json.loads(_zenoh_config(host_bus(pl, "robot", "r1", "tcp/127.0.0.1:7001"))
                       .get_json("downsampling")) == []
 
 
-def test_the_run_attaches_the_launch_files_vision_settings_and_a_bad_one_is_named(tmp_path, certs):
+def test_the_run_attaches_the_launch_files_vision_settings_and_a_bad_one_is_named(tmp_path, certs, goal):
     """The recorders attach vision.yaml: the pipeline settings of the launch file's vision file as the
     vision process reads them (`omniservo replay --rerun vision` reads them back); without a file, the
     defaults (an empty mapping). A vision file that does not read, or names a setting the pipeline does not
@@ -177,7 +183,7 @@ def test_the_run_attaches_the_launch_files_vision_settings_and_a_bad_one_is_name
     from omniservo.replay import _vision_settings
 
     (tmp_path / "vis.yaml").write_text("pipeline:\n  min_inliers: 17\n  features: {}\n")
-    f = _launch(tmp_path, certs, extra="vision: vis.yaml\n")
+    f = _launch(tmp_path, certs, extra=f"vision: vis.yaml\ngoal: {goal}\n")
     cfg = load_launch(f)
     assert cfg["vision_settings"] == {"min_inliers": 17, "features": {}}
     specs, _, _ = build_specs(cfg, str(f), tmp_path / "run", ["recorder.robot", "recorder"])
@@ -198,14 +204,14 @@ def test_the_run_attaches_the_launch_files_vision_settings_and_a_bad_one_is_name
     (tmp_path / "vis.yaml").unlink()
     with pytest.raises(LaunchError, match=r"two\.yaml: field 'vision': .*vis\.yaml: cannot read"):
         load_launch(f)
-    f = _launch(tmp_path, certs)
+    f = _launch(tmp_path, certs, extra=f"goal: {goal}\n")
     specs, _, _ = build_specs(load_launch(f), str(f), tmp_path / "run2", ["recorder"])
     assert (tmp_path / "run2" / "vision.yaml").read_text().strip() == "{}"
 
 
 @pytest.mark.slow
 def test_an_unreachable_host_and_a_second_run_with_the_same_id_are_named_and_nothing_moves(tmp_path, certs,
-                                                                                          capsys):
+                                                                                          goal, capsys):
     """The robot's run waits for the station's recorder before it starts anything that publishes: with
     the station unreachable it gives up after bus.wait naming the host and what a connection there says,
     and no driver was ever started. A by-hand node with no router to reach fails the same way. A second
@@ -216,11 +222,11 @@ def test_an_unreachable_host_and_a_second_run_with_the_same_id_are_named_and_not
     from omniservo.recorder import read_log
 
     nodes = NODES.replace("  recorder: {host: robot}\n", "  recorder: {host: station}\n")
-    f = _launch(tmp_path, certs, nodes=nodes, wait=2)
-    p = omniservo("run", "--config", str(f), "--host", "robot", "--run-id", "lonely", "--no-report",
-                  cwd=tmp_path)
-    assert p.returncode == 1
-    fail = [ln for ln in p.stderr.splitlines() if "FAILED" in ln]
+    f = _launch(tmp_path, certs, nodes=nodes, wait=2, extra=f"goal: {goal}\n")
+    code, err = in_process(capsys, "run", "--config", str(f), "--host", "robot", "--run-id", "lonely",
+                           "--no-report")
+    assert code == 1
+    fail = [ln for ln in err.splitlines() if "FAILED" in ln]
     assert len(fail) == 1 and "on host 'station' not heard within 2 s" in fail[0]
     assert "tls/127.0.0.3:" in fail[0] and "refused" in fail[0].lower(), fail
     assert not (tmp_path / "runs" / "lonely" / "robot" / "driver.log").exists()
@@ -228,15 +234,15 @@ def test_an_unreachable_host_and_a_second_run_with_the_same_id_are_named_and_not
     assert code == 2 and "cannot reach tls/127.0.0.2:" in err and err.count("\n") <= 2, err
     # a live run (the robot's nodes run, waiting for the controller), then the same id again
     (tmp_path / "vis.yaml").write_text("pipeline:\n  min_inliers: 19\n")
-    f2 = _launch(tmp_path, certs, extra="vision: vis.yaml\n", wait=30)
+    f2 = _launch(tmp_path, certs, extra=f"vision: vis.yaml\ngoal: {goal}\n", wait=30)
     live = subprocess.Popen([sys.executable, "-m", "omniservo", "run", "--config", str(f2), "--host", "robot",
                              "--run-id", "twice", "--no-report"], cwd=tmp_path, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True)
     try:
-        log = tmp_path / "runs" / "twice" / "robot" / "camera.log"
+        log = tmp_path / "runs" / "twice" / "robot" / "camera.log"  # made when the camera is started
         deadline = time.monotonic() + 90
-        while time.monotonic() < deadline and "camera" not in (log.read_text() if log.exists() else ""):
-            time.sleep(0.1)
+        while time.monotonic() < deadline and not log.exists():
+            time.sleep(0.05)
         code, err = in_process(capsys, "run", "--config", str(f2), "--host", "robot", "--run-id", "twice")
         assert code == 2 and "run id 'twice' was used on host 'robot' before" in err, err
         code, err = in_process(capsys, "node", "camera", "--config", str(f2), "--run-id", "twice", "--via",

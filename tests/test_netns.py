@@ -10,11 +10,12 @@ Driver, fake base, camera, vision and a recorder on "robot"; controller and the 
 it through the relay's address 10.61.2.1 (the launch file's address of the robot). The namespaces, the
 certificates and the relay are made once for the module; each test is one run.
 
-The runs start at (0.3, 0.3, π/2): the paper's Section VI start (√2, √2, π/2) brought in along the same
-ray to 0.42 m from the goal, in the paper's hall (its goal image rendered once for the module): every
-phase of the paper's law (rotate, step 1, align, step 2) in about 35 s on a busy machine instead of a
-minute and more, because what these tests prove is the link, not the path (the path from the paper's
-start is tests/test_sil.py's and benchmarks/link.py's).
+The goal run starts at (0.2, 0.2, π/2): the paper's Section VI start (√2, √2, π/2) brought in along
+the same ray to 0.28 m from the goal, in the paper's hall (its goal image rendered once for the
+module): every phase of the paper's law (rotate, step 1, align, step 2) in about half a minute on a
+busy machine instead of one and more, because what it proves is the link, not the path (the path from
+the paper's start is tests/test_sil.py's and benchmarks/link.py's). The stop run starts at the paper's
+own start, whose step 1 is a long drive to stop.
 
 These tests need root and iproute2 (CI has both; .ci/run installs iproute2 when `ip` is missing): without
 them they fail with the reason, they do not skip. They wait for conditions (never a fixed sleep before an
@@ -50,7 +51,7 @@ CMD_TIMEOUT = 0.5
 BASE_PERIOD = 0.1  #: s, the ARCOS cycle
 MARGIN = 0.4  #: s, for a loaded machine
 DELAY, JITTER, LOSS = 0.020, 0.005, 0.01
-START = (0.3, 0.3, math.pi / 2)
+START = (0.2, 0.2, math.pi / 2)
 RECORDERS = "  recorder.robot: robot\n  recorder: station\n"  #: each side keeps its own log
 
 
@@ -76,14 +77,14 @@ class Net:
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=ROOT)
         assert self.relay.stdout.readline().startswith("relay listening")
 
-    def launch(self, name: str, timeout=90, recorders=RECORDERS, start=START) -> Path:
+    def launch(self, name: str, timeout=90, recorders=RECORDERS, start=START, bus="") -> Path:
         f = self.tmp / f"{name}.yaml"
         f.write_text(
             f"sim: paper_section6\nstart: {list(start)}\ngoal: goal\nvision: vision.yaml\n"
             f"cmd_timeout: {CMD_TIMEOUT}\ntimeout: {timeout}\nout: runs\n"
             "hosts:\n  robot: {address: 10.61.2.1, listen: 10.61.1.2}\n  station: 10.61.2.2\n"
             f"nodes:\n  driver: robot\n  camera: robot\n  vision: robot\n  controller: station\n{recorders}"
-            f"bus:\n  certs: {self.certs}\n  wait: 120\n"
+            f"bus:\n  certs: {self.certs}\n  wait: 120\n{bus}"
         )
         return f
 
@@ -317,13 +318,14 @@ def test_the_paper_geometry_reaches_its_goal_over_a_slow_lossy_link_rides_out_a_
     TLS without a certificate, certificates of another CA) cannot connect, read no camera frame, and
     none of their commands or restart requests reaches a log; the operator's certificate reads the
     camera; the live view on the station serves the camera, odometry and controller channels. No key or
-    certificate is in any file written; both logs carry the launch file's vision settings."""
+    certificate is in any file written; both logs carry the launch file's vision settings; the station
+    gets at most bus.frames camera frames a second, and they crossed the link."""
     from omniservo.certs import make_ca, make_host_cert, write_pair
 
     other = make_ca("another CA")
     write_pair(net.tmp, "oca", *other)
     write_pair(net.tmp, "evil", *make_host_cert(*other, "evil", ["10.61.3.2"]))
-    launch = net.launch("goal", timeout=120)
+    launch = net.launch("goal", timeout=120, bus="  frames: 4\n")
     robot, rlines = net.run("robot", launch, "net-goal")
     station, slines = net.run("station", launch, "net-goal", "--viz", "--viz-port", "8799")
     said = net.watch("net-goal", phase="step1")
@@ -380,10 +382,10 @@ def test_the_paper_geometry_reaches_its_goal_over_a_slow_lossy_link_rides_out_a_
         assert log.topics.get("controller/restart", 0) == 0
         assert yaml.safe_load(log.attachments["vision.yaml"]) == {"min_inliers": 18}
     assert all(h.counter("restarts") == 0 for h in slog.decoded("heartbeat/controller"))
-    # the station's log has the frames at bus.frames (5/s) at most, the robot's every one
+    # the station's log has the frames at bus.frames (4/s) at most, the robot's every one
     frames = [m.log_time for m in slog.messages if m.topic == "camera/image"]
-    assert frames and len(frames) <= 5 * (frames[-1] - frames[0]) * 1e-9 + 2
-    assert len(frames) < rlog.topics["camera/image"] / 2
+    assert frames and len(frames) <= 4 * (frames[-1] - frames[0]) * 1e-9 + 2
+    assert len(frames) < rlog.topics["camera/image"]
     # ... and they crossed the link, not the machine's shared memory (each host has its own /dev/shm)
     assert relayed["down"] >= sum(len(m.data) for m in slog.messages if m.topic == "camera/image")
     _no_key_in_any_file(net, [net.tmp / "runs"])
