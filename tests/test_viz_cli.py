@@ -26,20 +26,27 @@ WANT = {"/camera/image", "/base/odom", "/controller/state"}
 
 async def foxglove_client(url: str, want: set[str], timeout: float) -> dict[str, int]:
     """Connect (retrying while the server starts), subscribe to ``want`` as they are advertised, count the
-    binary message frames (opcode 1: subscription id, log time, payload) per topic."""
+    binary message frames (opcode 1: subscription id, log time, payload) per topic. A connection the
+    server drops (a client too slow for the stream on a loaded machine) is made again; the counts stay."""
     import websockets
 
     deadline = time.monotonic() + timeout
-    while True:
+    got: dict[str, int] = {}
+    while set(got) != want and time.monotonic() < deadline:
         try:
             ws = await websockets.connect(url, subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"],
                                           max_size=None)
-            break
         except OSError:
-            if time.monotonic() > deadline:
-                raise
+            await asyncio.sleep(0.2)  # not listening yet
+            continue
+        try:
+            await _session(ws, want, got, deadline)
+        except websockets.ConnectionClosed:
             await asyncio.sleep(0.2)
-    got: dict[str, int] = {}
+    return got
+
+
+async def _session(ws, want: set[str], got: dict[str, int], deadline: float) -> None:
     subs: dict[int, str] = {}
     async with ws:
         while time.monotonic() < deadline and set(got) != want:
@@ -60,7 +67,6 @@ async def foxglove_client(url: str, want: set[str], timeout: float) -> dict[str,
                 sid = struct.unpack_from("<I", msg, 1)[0]
                 if sid in subs:
                     got[subs[sid]] = got.get(subs[sid], 0) + 1
-    return got
 
 
 @pytest.mark.slow
@@ -70,17 +76,19 @@ def test_omniservo_sim_viz_serves_camera_odometry_and_controller_to_a_foxglove_c
     p = subprocess.Popen([sys.executable, "-m", "omniservo", "sim", "--viz", "--viz-port", str(port),
                           "--scenario", "close_start", "--no-report", "--timeout", "60",
                           "--out", str(tmp_path)],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     lines: list[str] = []
-    threading.Thread(target=lambda: lines.extend(iter(p.stderr.readline, "")), daemon=True).start()
+    reader = threading.Thread(target=lambda: lines.extend(iter(p.stderr.readline, "")), daemon=True)
+    reader.start()
     try:
         got = asyncio.run(foxglove_client(f"ws://127.0.0.1:{port}", WANT, timeout=150))
     finally:
         p.send_signal(signal.SIGINT)
         try:
-            p.communicate(timeout=60)
+            p.wait(timeout=60)
         except subprocess.TimeoutExpired:
             p.kill()
+        reader.join(timeout=10)  # the reader owns stderr to its end
     assert set(got) == WANT and all(n > 0 for n in got.values()), got
     assert any(re.fullmatch(rf"omniservo sim: live view: connect Foxglove to ws://127\.0\.0\.1:{port}\n", ln)
                for ln in lines), lines[:5]
