@@ -352,7 +352,7 @@ def test_between_hosts_the_control_traffic_has_its_own_link_and_the_frames_are_r
         got: dict[str, list[str]] = {"local": [], "remote": []}
         local.subscribe("camera/image", lambda r: got["local"].append(r.topic))
         remote.subscribe("camera/image", lambda r: got["remote"].append(r.topic))
-        remote.subscribe("vision/measurement", lambda r: got["remote"].append(r.topic))
+        remote.subscribe("vision/measurement", lambda r: got["remote"].append(r.decode().text))
         assert station.wait_for_peers(1, timeout=30)  # the robot's router
         deadline = time.monotonic() + 30  # until the remote subscriptions have crossed
         while time.monotonic() < deadline and not got["remote"]:
@@ -378,5 +378,5 @@ def test_between_hosts_the_control_traffic_has_its_own_link_and_the_frames_are_r
             b.close()
     frames = got["remote"].count("camera/image")
     assert got["local"].count("camera/image") == 30
-    assert got["remote"].count("vision/measurement") == 30
+    assert [t for t in got["remote"] if t.isdigit()] == [str(i) for i in range(30)]  # all, in order
     assert 1 <= frames <= math.ceil(span * 5) + 1, (frames, span)
