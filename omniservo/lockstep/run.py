@@ -181,6 +181,7 @@ class LockstepRun(SilRun):
                 "vision_config": o.vision_config, "vision_set": list(o.vision_set),
                 "frame_rate": o.frame_rate, "frame_format": o.frame_format, "jpeg_quality": o.jpeg_quality,
                 "seed": o.seed, "timing": o.timing.to_dict(),  # type: ignore[attr-defined]
+                "guard": o.guard, "timeout": o.timeout, "settle_s": o.settle_s,
             },
             sort_keys=True,
         )
