@@ -221,12 +221,25 @@ def _media_type(path: Path) -> str:
     }.get(ext, "application/octet-stream")
 
 
+class LogWriteError(RuntimeError):
+    """The recorder could not write everything it received (see :attr:`Recorder.error`)."""
+
+
+#: s: :meth:`Recorder.stop` waits for the writer as long as it makes progress; this long without a
+#: message written (a hung disk) it gives up, leaving the file to read up to its last flushed chunk.
+STALL_S = 10.0
+
+
 class Recorder:
     """Subscribes to every topic of a run and writes it to MCAP on its own thread.
 
     ``attachments`` maps attachment names to files (config, calibration, goal image); ``metadata`` is
     written as the ``run`` metadata record; ``split_s`` / ``split_bytes`` split the log into parts (0:
-    never). ``stop()`` drains the queue and finishes the file.
+    never). ``stop()`` waits for the writer to drain the queue and finishes the file.
+
+    Any exception in the writer (disk full, a device gone, a bug) stops writing and sets ``error``
+    (file and reason); what was received after it is counted in ``lost`` and not queued any more.
+    ``stop()`` then raises :class:`LogWriteError` with ``error`` and how many messages were not written.
     """
 
     def __init__(
@@ -247,41 +260,88 @@ class Recorder:
         self.writer.maybe_flush(force=True)
         self._q: queue.Queue[Received | None] = queue.Queue()
         self.error = ""  #: why writing stopped (disk full, ...); "" while all is well
+        self.dropped = 0  #: messages of a type that is not ours, not written
+        # messages received and not written because writing stopped: one count per thread that adds to it
+        self._lost_writing = 0  # the message being written (writer thread)
+        self._lost_later = 0  # received after (the bus's thread)
+        self._lost_queued = 0  # left in the queue (stop)
+        self._taken = 0  # messages the writer has taken from the queue: its progress
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._thread.start()
-        self.dropped = 0
-        bus.subscribe("**", self._q.put)
+        bus.subscribe("**", self._receive)
+
+    def _receive(self, r: Received) -> None:
+        if self.error:  # writing has stopped: count it rather than queue it for nobody
+            self._lost_later += 1
+        else:
+            self._q.put(r)
 
     def _run(self) -> None:
-        while True:
-            try:
-                r = self._q.get(timeout=0.2)
-            except queue.Empty:
-                self.writer.maybe_flush()
-                continue
-            if r is None:
-                break
-            try:
-                self.writer.write_received(r)
-            except M.MessageError:
-                self.dropped += 1  # unknown type name: not ours
-            except OSError as e:  # disk full, file too large, device gone: say so, stop writing
-                self.error = f"{self.writer.current}: cannot write the log ({e.strerror or e})"
-                return
+        try:
+            while True:
+                try:
+                    r = self._q.get(timeout=0.2)
+                except queue.Empty:
+                    self.writer.maybe_flush()
+                    continue
+                if r is None:
+                    break
+                self._taken += 1
+                try:
+                    self.writer.write_received(r)
+                except M.MessageError:
+                    self.dropped += 1  # unknown type name: not ours
+                except Exception:
+                    self._lost_writing += 1
+                    raise
+        except OSError as e:  # disk full, file too large, device gone: say so, stop writing
+            self.error = f"{self.writer.current}: cannot write the log ({e.strerror or e})"
+        except Exception as e:  # noqa: BLE001 - anything else (a bug) stops writing just as loudly
+            self.error = f"{self.writer.current}: cannot write the log ({type(e).__name__}: {e})"
 
     @property
     def count(self) -> int:
         return self.writer.count
 
+    @property
+    def lost(self) -> int:
+        """Messages received and not written because writing had stopped on an error."""
+        return self._lost_writing + self._lost_later + self._lost_queued
+
     def stop(self) -> None:
+        """Wait for the writer to write everything queued, finish the file. Raises
+        :class:`LogWriteError` (``error``, and how many messages were not written) if writing failed."""
         self._q.put(None)
-        self._thread.join(timeout=10.0)
+        # A long queue of frames on a slow disk takes as long as it takes: wait while the writer makes
+        # progress, and never close the file under it (it is not thread-safe).
+        while True:
+            taken = self._taken
+            self._thread.join(timeout=STALL_S)
+            if not self._thread.is_alive():
+                break
+            if self._taken == taken:
+                self.error = self.error or (f"{self.writer.current}: the log writer wrote nothing for "
+                                            f"{STALL_S:g} s")
+                raise LogWriteError(f"{self.error}; {self._q.qsize() - 1} queued message(s) not written")
+        while True:  # left in the queue when the writer stopped on an error
+            try:
+                r = self._q.get_nowait()
+            except queue.Empty:
+                break
+            if r is not None:
+                self._lost_queued += 1
         try:
             self.writer.close()
         except OSError as e:
             if not self.error:
                 raise
             self.error += f"; closing: {e.strerror or e}"
+        except Exception as e:  # noqa: BLE001 - the writer failed: say how it ended
+            if not self.error:
+                raise
+            self.error += f"; closing: {type(e).__name__}: {e}"
+        if self.error:
+            raise LogWriteError(f"{self.error}; {self.lost} message(s) received were not written")
 
 
 # ----------------------------------------------------------------------------------------------------

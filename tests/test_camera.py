@@ -119,6 +119,18 @@ def test_in_annulus() -> None:
     assert cam.in_annulus(px).tolist() == [False, True, True, True, False]
 
 
+def test_in_annulus_refuses_pixels_strictly_inside_the_inner_radius() -> None:
+    # between the centre and r_min (the mirror's hole, the robot's own body): invalid, at any angle; the
+    # bound is on the radius (r^2 >= r_min^2), not r^2 >= r_min, which would accept r in [sqrt(r_min), r_min)
+    cam = UnifiedCamera(
+        xi=1.0, fx=150.0, fy=150.0, cx=319.5, cy=239.5, width=640, height=480, r_min=30.0, r_max=238.0
+    )
+    r = np.array([1.0, 5.0, 6.0, 15.0, 29.9, 30.1, 100.0])
+    for a in (0.0, 1.0, 2.5, -2.0):
+        px = np.stack([319.5 + r * np.cos(a), 239.5 + r * np.sin(a)], axis=1)
+        assert cam.in_annulus(px).tolist() == [False, False, False, False, False, True, True]
+
+
 # ---------------------------------------------------------------------------------------------- paraboloid
 @settings(max_examples=100)
 @given(

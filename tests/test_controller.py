@@ -88,6 +88,23 @@ def test_common_scale_none_is_identity():
     assert common_scale(100.0, -50.0, None) == 1.0
 
 
+@pytest.mark.parametrize("max_v, max_w", [(0.5, 0.25), (0.25, 0.5), (2.0, 0.1)])
+def test_common_scale_is_the_largest_factor_meeting_each_limit_on_its_own_channel(max_v, max_w):
+    # sigma is the *largest* factor with |sigma u1| <= max_v and |sigma u2| <= max_w: each bound on its own
+    # channel (a u2 bound from max_v would send up to max_v / max_w times the yaw limit on a base with
+    # max_v > max_w)
+    lim = SpeedLimits(max_v, max_w)
+    assert common_scale(0.0, 10.0, lim) == pytest.approx(max_w / 10.0)  # yaw only: the yaw limit binds
+    assert common_scale(10.0, 0.0, lim) == pytest.approx(max_v / 10.0)  # forward only: the speed limit
+    assert common_scale(-40.0, 40.0, lim) == pytest.approx(min(max_v, max_w) / 40.0)
+    assert common_scale(0.5 * max_v, -0.5 * max_w, lim) == 1.0  # within both: unscaled
+    for u1, u2 in ((0.0, 3.0), (3.0, 0.0), (1.0, -7.0), (-9.0, 0.2), (30.0, 30.0)):
+        sig = common_scale(u1, u2, lim)
+        assert abs(sig * u1) <= max_v * (1 + 1e-12) and abs(sig * u2) <= max_w * (1 + 1e-12)
+        # and no larger factor would do: one limit is met with equality
+        assert max(abs(sig * u1) / max_v, abs(sig * u2) / max_w) == pytest.approx(1.0)
+
+
 # ------------------------------------------------------------------------------- config
 def test_config_files_load_and_validate(tmp_path):
     paper = load_controller_config("paper")
@@ -248,6 +265,31 @@ def test_step2_direction_does_not_flip_with_a_noisy_epipole(noise, half):
         assert cmd.u1 * expected >= 0.0
         moved += cmd.u1 * expected > 0.0
     assert moved >= len(noise) // 2
+
+
+def test_step2_one_s_of_the_other_sign_does_not_reverse_u1_a_sustained_change_does():
+    # a signed s (the vision pipeline's): its side is decided on the trimmed mean of the last s_window
+    # values, so one noisy s of the other sign near the goal neither reverses nor stops u1, while a
+    # sustained change of sign (the robot passed the goal along the axis) turns it back
+    c = ServoController(load_controller_config("robust"))
+    now = _into_step2(c, 1)
+
+    def step(s: float) -> float:
+        nonlocal now
+        now += 100_000_000
+        cmd = c.update(meas(y1=0.0, y2=0.0, s=s, stamp=now, quality="short_baseline",
+                            e_current=(1.0, 0.0, 0.0)), now)
+        assert c.phase is Phase.STEP2 and cmd.reason == "ok"
+        return cmd.u1
+
+    before = [step(s) for s in (0.05, 0.048, 0.046, 0.044, 0.042)]
+    assert all(u < 0.0 for u in before)  # ahead of the goal, facing it: backward toward it
+    assert step(-0.04) < 0.0  # one outlier of the other sign: still toward the goal, not stopped
+    after = [step(s) for s in (0.040, 0.038, 0.036)]
+    assert all(u < 0.0 for u in after)
+    passed = [step(s) for s in (-0.010, -0.012, -0.014, -0.016, -0.018)]
+    assert passed[0] < 0.0  # the first s past the goal is not yet a trend
+    assert max(passed) > 0.0  # sustained: back toward the goal
 
 
 def test_robust_rotates_first_then_spirals_with_y1_held_away_from_zero():

@@ -2,18 +2,22 @@
 
 from __future__ import annotations
 
+import errno
 import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
+import pytest
 from mcap.reader import make_reader
 
 from omniservo import messages as M
-from omniservo.bus import free_port, open_bus
-from omniservo.recorder import McapLogWriter, Recorder, read_log
+from omniservo import recorder
+from omniservo.bus import Received, free_port, open_bus
+from omniservo.recorder import LogWriteError, McapLogWriter, Recorder, read_log
 
 
 def test_records_bus_bytes_unchanged_with_attachments(tmp_path):
@@ -63,6 +67,7 @@ def test_records_bus_bytes_unchanged_with_attachments(tmp_path):
 _CHILD = """
 import sys, time
 from omniservo import messages as M
+from omniservo import recorder
 from omniservo.recorder import McapLogWriter
 w = McapLogWriter(sys.argv[1], flush_period=0.05)
 i = 0
@@ -216,6 +221,7 @@ def test_a_missing_or_foreign_part_is_named(tmp_path):
 _CHILD_SPLIT = """
 import sys, time
 from omniservo import messages as M
+from omniservo import recorder
 from omniservo.recorder import McapLogWriter
 w = McapLogWriter(sys.argv[1], flush_period=0.05, split_s=0.2)
 i = 0
@@ -263,3 +269,131 @@ def test_a_part_that_cannot_be_opened_ends_the_log_with_all_written_before(tmp_p
     log = read_log(tmp_path / "run.mcap")
     assert log.truncated and "continues in run_001.mcap, which is missing" in log.truncation_error
     assert [m.seq for m in log.topic("sim/ground_truth")] == list(range(100))
+
+
+# ---------------------------------------------------------------------------------------- the writer thread
+class _OneProcessBus:
+    """What a Recorder uses of a bus: the run id and one subscription, whose callback the test calls as
+    zenoh's thread would (no network: the point is the writer thread behind it)."""
+
+    run_id = "rec"
+
+    def __init__(self):
+        self.callback = None
+
+    def subscribe(self, topic, callback):
+        assert topic == "**"
+        self.callback = callback
+
+
+def _received(i: int):
+
+    m = M.GroundTruth(stamp=1_700_000_000_000_000_000 + i * 10_000_000, seq=i, x=float(i))
+    return Received(topic="sim/ground_truth", payload=M.encode(m), seq=i, stamp=m.stamp,
+                    type_name="GroundTruth", receive_ns=m.stamp)
+
+
+def _wait_for(cond, what: str, timeout: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not cond():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.01)
+
+
+def test_stop_with_a_full_queue_writes_every_queued_message(tmp_path):
+    bus = _OneProcessBus()
+    rec = Recorder(bus, tmp_path / "run.mcap")
+    write = rec.writer.write_received
+
+    def slow_write(r):  # a slow disk: the queue is still full when stop() is called
+        time.sleep(0.002)
+        write(r)
+
+    rec.writer.write_received = slow_write
+    for i in range(300):
+        bus.callback(_received(i))
+    rec.stop()  # must wait for the writer: closing the file under it loses the queue
+    assert rec.error == "" and rec.lost == 0 and rec.count == 300
+    log = read_log(tmp_path / "run.mcap")
+    assert not log.truncated
+    assert [m.seq for m in log.topic("sim/ground_truth")] == list(range(300))
+
+
+def test_any_exception_in_the_writer_ends_writing_and_is_reported(tmp_path):
+
+
+    bus = _OneProcessBus()
+    rec = Recorder(bus, tmp_path / "run.mcap")
+    write = rec.writer.write_received
+
+    def buggy_write(r):  # not an OSError: a bug, or a file closed under the writer
+        if r.seq == 5:
+            raise ValueError("write to closed file")
+        write(r)
+
+    rec.writer.write_received = buggy_write
+    for i in range(20):
+        bus.callback(_received(i))
+    _wait_for(lambda: rec.error, "the writer's error")
+    assert rec.error == f"{tmp_path / 'run.mcap'}: cannot write the log (ValueError: write to closed file)"
+    for i in range(20, 30):  # received after: counted, not queued for a writer that is gone
+        bus.callback(_received(i))
+    assert rec._q.qsize() <= 15
+    with pytest.raises(LogWriteError, match=r"ValueError: write to closed file\); 25 message\(s\) received "
+                                            r"were not written"):
+        rec.stop()
+    assert rec.lost == 25 and rec.count == 5
+    log = read_log(tmp_path / "run.mcap")  # everything written before the error is in the file
+    assert not log.truncated
+    assert [m.seq for m in log.topic("sim/ground_truth")] == [0, 1, 2, 3, 4]
+
+
+def test_a_full_disk_while_idle_ends_writing_and_is_reported(tmp_path):
+
+
+
+    bus = _OneProcessBus()
+    rec = Recorder(bus, tmp_path / "run.mcap", flush_period=0.05)
+
+    def full(force=False):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    rec.writer.maybe_flush = full  # the periodic flush of a writer with nothing queued
+    _wait_for(lambda: rec.error, "the writer's error")
+    assert rec.error == f"{tmp_path / 'run.mcap'}: cannot write the log (No space left on device)"
+    bus.callback(_received(0))
+    with pytest.raises(LogWriteError, match=r"No space left on device\); 1 message\(s\) received were not "):
+        rec.stop()
+    assert rec.lost == 1
+
+
+def test_stop_gives_up_on_a_writer_that_makes_no_progress(tmp_path, monkeypatch):
+
+
+
+    monkeypatch.setattr(recorder, "STALL_S", 0.5)
+    bus = _OneProcessBus()
+    rec = Recorder(bus, tmp_path / "run.mcap")
+    write = rec.writer.write_received
+    hung = threading.Event()
+    release = threading.Event()
+
+    def hung_write(r):  # a disk that stops answering on the third message
+        if r.seq == 2:
+            hung.set()
+            release.wait(60)
+        write(r)
+
+    rec.writer.write_received = hung_write
+    for i in range(10):
+        bus.callback(_received(i))
+    _wait_for(hung.is_set, "the writer to hang")
+    try:
+        with pytest.raises(LogWriteError, match=r"wrote nothing for 0\.5 s; 7 queued message\(s\)"):
+            rec.stop()  # returns (raising) instead of waiting forever or closing the file under the writer
+        assert rec._thread.is_alive()
+    finally:
+        release.set()
+        rec._thread.join(30)
+        rec.writer.close()
+    assert [m.seq for m in read_log(tmp_path / "run.mcap").topic("sim/ground_truth")] == list(range(10))
