@@ -1,0 +1,306 @@
+"""Mutation check of the critical modules: do the tests catch realistic one-line bugs?
+
+    pip install -e '.[test,mutation]'
+    nice -n 19 python benchmarks/mutation.py                 # all nine modules (hours on 2 cores)
+    nice -n 19 python benchmarks/mutation.py camera law      # the modules a change touches
+    python benchmarks/mutation.py --list                     # the modules and their tests
+
+Run it before a change to one of these modules lands. Each module is checked with mutmut (3.x): every
+function of the module is copied with one small change (an operator, a constant, a condition, a removed
+call...), and each mutant runs the tests of its own module only (the test files below, and of those only
+the tests that call the mutated function: seconds per mutant, not the whole suite). A mutant the tests
+fail on is *killed*; one they pass on *survived*: either a bug the tests would miss, or an *equivalent*
+mutant (a change that does not change behaviour), which is listed in :data:`EQUIVALENT` with the reason.
+
+Each module runs in a scratch copy of the working tree (tracked and untracked, not ignored, files) in a
+temporary directory, with the ``[tool.mutmut]`` settings of pyproject.toml narrowed to that module and its
+tests; the copy is removed afterwards (``--keep`` keeps it, to look at a mutant with ``mutmut show NAME``
+there), so a run leaves nothing in the tree. Prints, per module: mutants, killed, timeouts, survived,
+equivalent, not covered, the score over the non-equivalent mutants and the time; then every unexplained
+survivor with its diff. Exit status 1 when a module is below ``--target`` (95 %) or has an unexplained
+survivor.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+_CONTROLLER_TESTS = ("tests/test_controller.py", "tests/test_controller_actuation.py")
+
+#: module name -> (source file, the test files of that module)
+MODULES: dict[str, tuple[str, tuple[str, ...]]] = {
+    "epipolar": ("vision/epipolar.py", ("tests/test_epipolar.py",)),
+    "camera": ("vision/camera.py", ("tests/test_camera.py",)),
+    "law": ("controller/law.py", _CONTROLLER_TESTS),
+    "servo": ("controller/servo.py", _CONTROLLER_TESTS),
+    "arcos": ("robot_driver/arcos.py", ("tests/test_arcos_codec.py", "tests/test_badinput_arcos.py")),
+    "arcos_base": (
+        "robot_driver/arcos_base.py",
+        ("tests/test_arcos_codec.py", "tests/test_arcos_link.py", "tests/test_badinput_arcos.py",
+         "tests/test_mutants_arcos_base.py"),
+    ),
+    "mavlink": (
+        "robot_driver/mavlink.py",
+        ("tests/test_mavlink.py", "tests/test_badinput_mavlink.py", "tests/test_mutants_mavlink.py"),
+    ),
+    "driver": ("robot_driver/driver.py", ("tests/test_driver_loop.py", "tests/test_mutants_driver.py")),
+    "recorder": ("omniservo/recorder.py", ("tests/test_recorder.py",)),
+}
+
+
+@dataclass(frozen=True)
+class Equivalent:
+    """A surviving mutant that does not change behaviour: in ``function`` (``Class.method`` or
+    ``function``), the line that reads ``mutated`` (whitespace-stripped) after the mutation, and why no
+    test can tell it from the original."""
+
+    function: str
+    mutated: str
+    reason: str
+
+
+#: Known equivalent mutants per module (matched on function and mutated line, so they stay matched when
+#: code moves; a changed line is a new mutant and must be looked at again).
+EQUIVALENT: dict[str, list[Equivalent]] = {}
+
+
+# ----------------------------------------------------------------------------------------------- running
+def _scratch_copy(dest: Path) -> None:
+    """The working tree's files (tracked, and untracked unless ignored) copied to ``dest``."""
+    out = subprocess.run(
+        ["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
+        cwd=ROOT, check=True, capture_output=True,
+    ).stdout
+    for rel in out.decode().split("\0"):
+        src = ROOT / rel
+        if not rel or not src.is_file():  # deleted in the working tree
+            continue
+        (dest / rel).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(src, dest / rel)
+
+
+def _toml_value(v: object) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"[tool.mutmut]: cannot write {v!r}")
+
+
+def _narrowed_pyproject(text: str, source: str, tests: tuple[str, ...]) -> str:
+    """pyproject.toml with its ``[tool.mutmut]`` table narrowed to one module and its tests."""
+    base = dict(tomllib.loads(text).get("tool", {}).get("mutmut", {}))
+    base["only_mutate"] = [source]
+    base["pytest_add_cli_args_test_selection"] = list(tests)
+    kept, skipping = [], False
+    for line in text.splitlines():
+        if re.match(r"^\s*\[", line):
+            skipping = line.strip() == "[tool.mutmut]"
+        if not skipping:
+            kept.append(line)
+    table = "\n".join(f"{k} = {_toml_value(v)}" for k, v in base.items())
+    return "\n".join(kept).rstrip() + "\n\n[tool.mutmut]\n" + table + "\n"
+
+
+def _mutmut(args: list[str], cwd: Path, log: Path | None = None) -> str:
+    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
+    cmd = [sys.executable, "-m", "mutmut", *args]
+    if log is not None:
+        with open(log, "ab") as f:
+            p = subprocess.run(cmd, cwd=cwd, env=env, stdout=f, stderr=subprocess.STDOUT)
+        if p.returncode != 0:
+            raise RuntimeError(f"mutmut {' '.join(args)} failed (exit {p.returncode}), see {log}")
+        return ""
+    p = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True)
+    if p.returncode != 0:
+        raise RuntimeError(f"mutmut {' '.join(args)} failed (exit {p.returncode}): {p.stderr.strip()}")
+    return p.stdout
+
+
+@dataclass
+class Survivor:
+    name: str
+    function: str
+    status: str
+    diff: str
+    mutated: str
+    reason: str = ""  #: the equivalence reason, "" when unexplained
+
+
+@dataclass
+class ModuleResult:
+    name: str
+    source: str
+    statuses: dict[str, str] = field(default_factory=dict)
+    survivors: list[Survivor] = field(default_factory=list)
+    seconds: float = 0.0
+
+    def count(self, *status: str) -> int:
+        return sum(1 for s in self.statuses.values() if s in status)
+
+    @property
+    def equivalent(self) -> int:
+        return sum(1 for s in self.survivors if s.reason)
+
+    @property
+    def unexplained(self) -> list[Survivor]:
+        return [s for s in self.survivors if not s.reason]
+
+    @property
+    def score(self) -> float:
+        """Killed (timeouts included) over the mutants that are not equivalent, in %."""
+        n = len(self.statuses) - self.equivalent
+        return 100.0 * self.count("killed", "timeout", "caught by type check") / n if n else 100.0
+
+
+_STATUS_LINE = re.compile(r"^\s*(\S+__mutmut_\d+): (.+)$")
+
+
+def function_of(mutant: str, module: str) -> str:
+    """``vision.camera.xǁUnifiedCameraǁin_annulus__mutmut_3`` -> ``UnifiedCamera.in_annulus``."""
+    name = mutant.rsplit("__mutmut_", 1)[0]
+    prefix = module.removesuffix(".py").replace("/", ".") + "."
+    name = name.removeprefix(prefix)
+    if name.startswith("xǁ"):
+        return ".".join(p for p in name[2:].split("ǁ") if p)
+    return name.removeprefix("x_")
+
+
+def _mutated_lines(diff: str) -> str:
+    plus = [ln[1:].strip() for ln in diff.splitlines() if ln.startswith("+") and not ln.startswith("+++")]
+    return " / ".join(p for p in plus if p)
+
+
+def run_module(name: str, work: Path, keep: bool, verbose: bool) -> ModuleResult:
+    source, tests = MODULES[name]
+    res = ModuleResult(name, source)
+    scratch = work / name
+    if scratch.exists():
+        shutil.rmtree(scratch)
+    scratch.mkdir(parents=True)
+    _scratch_copy(scratch)
+    pyproject = scratch / "pyproject.toml"
+    pyproject.write_text(_narrowed_pyproject(pyproject.read_text(), source, tests))
+    log = work / f"{name}.log"
+    log.unlink(missing_ok=True)
+    t0 = time.monotonic()
+    print(f"[{name}] mutating {source} against {' '.join(tests)} (log: {log})", flush=True)
+    _mutmut(["run", "--max-children", "1"], scratch, log=log)
+    res.seconds = time.monotonic() - t0
+    for line in _mutmut(["results", "--all", "true"], scratch).splitlines():
+        m = _STATUS_LINE.match(line)
+        if m:
+            res.statuses[m.group(1)] = m.group(2).strip()
+    known = EQUIVALENT.get(name, [])
+    for mutant, status in sorted(res.statuses.items()):
+        if status not in ("survived", "no tests", "suspicious", "segfault", "skipped", "not checked"):
+            continue
+        diff = _mutmut(["show", mutant], scratch)
+        fn = function_of(mutant, source)
+        mutated = _mutated_lines(diff)
+        reason = next((e.reason for e in known if e.function == fn and e.mutated == mutated), "")
+        res.survivors.append(Survivor(mutant, fn, status, diff, mutated, reason))
+    if keep:
+        print(f"[{name}] kept the scratch copy: {scratch} (cd there; {sys.executable} -m mutmut show NAME)")
+    else:
+        shutil.rmtree(scratch, ignore_errors=True)
+    if verbose:
+        for s in res.survivors:
+            print(f"--- {s.name} ({s.status}){' equivalent: ' + s.reason if s.reason else ''}\n{s.diff}")
+    return res
+
+
+def _stale_equivalents(results: list[ModuleResult]) -> list[tuple[str, Equivalent]]:
+    """Equivalent entries of the modules run that no survivor matched any more (code changed)."""
+    out = []
+    for r in results:
+        seen = {(s.function, s.mutated) for s in r.survivors if s.reason}
+        out += [(r.name, e) for e in EQUIVALENT.get(r.name, []) if (e.function, e.mutated) not in seen]
+    return out
+
+
+def _table(results: list[ModuleResult]) -> str:
+    head = ("module", "mutants", "killed", "timeout", "survived", "equivalent", "no tests", "score %", "time s",
+            "s/mutant")
+    rows = [head]
+    for r in results:
+        n = len(r.statuses)
+        rows.append((
+            r.source, str(n), str(r.count("killed", "caught by type check")), str(r.count("timeout")),
+            str(len([s for s in r.survivors if s.status != "no tests"])), str(r.equivalent),
+            str(r.count("no tests")), f"{r.score:.1f}", f"{r.seconds:.0f}", f"{r.seconds / max(n, 1):.2f}",
+        ))
+    w = [max(len(row[i]) for row in rows) for i in range(len(head))]
+    lines = ["| " + " | ".join(c.ljust(w[i]) for i, c in enumerate(row)) + " |" for row in rows]
+    lines.insert(1, "|" + "|".join("-" * (x + 2) for x in w) + "|")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("modules", nargs="*", help=f"modules to check (default: all): {', '.join(MODULES)}")
+    ap.add_argument("--list", action="store_true", help="print the modules and their tests, and exit")
+    ap.add_argument("--target", type=float, default=95.0, help="%% of non-equivalent mutants to kill")
+    ap.add_argument("--work", type=Path, help="directory for the scratch copies and logs (default: a temp dir)")
+    ap.add_argument("--keep", action="store_true", help="keep the scratch copies (to inspect mutants)")
+    ap.add_argument("--json", type=Path, help="also write the results (statuses, survivors) to this file")
+    ap.add_argument("-v", "--verbose", action="store_true", help="print every survivor's diff, equivalent too")
+    a = ap.parse_args(argv)
+    if a.list:
+        for n, (src, tests) in MODULES.items():
+            print(f"{n:11s} {src:28s} {' '.join(tests)}")
+        return 0
+    unknown = [m for m in a.modules if m not in MODULES]
+    if unknown:
+        ap.error(f"unknown module(s) {', '.join(unknown)}: expected some of {', '.join(MODULES)}")
+    try:
+        import mutmut  # noqa: F401
+    except ImportError:
+        ap.error("mutmut is not installed: pip install -e '.[test,mutation]'")
+    work = a.work or Path(tempfile.mkdtemp(prefix="omniservo-mutation-"))
+    work.mkdir(parents=True, exist_ok=True)
+    results = []
+    for name in a.modules or list(MODULES):
+        r = run_module(name, work, a.keep, a.verbose)
+        results.append(r)
+        print(_table([r]).splitlines()[-1], flush=True)
+    print()
+    print(_table(results))
+    bad = False
+    for r in results:
+        for s in r.unexplained:
+            bad = True
+            print(f"\nSURVIVED {s.name} ({s.status}) in {s.function}:\n{s.diff}")
+        if r.score < a.target:
+            bad = True
+            print(f"\n{r.source}: {r.score:.1f} % of the non-equivalent mutants killed, below {a.target:g} %")
+    for mod, e in _stale_equivalents(results):
+        print(f"\nnote: {mod}: the equivalent mutant {e.function}: {e.mutated!r} was not seen (code changed?)")
+    if a.json:
+        a.json.write_text(json.dumps([
+            {"module": r.source, "seconds": r.seconds, "statuses": r.statuses,
+             "survivors": [s.__dict__ for s in r.survivors]} for r in results], indent=1))
+    if a.work is None and not a.keep:
+        shutil.rmtree(work, ignore_errors=True)
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
