@@ -43,7 +43,7 @@ _CONTROLLER_TESTS = ("tests/test_controller.py", "tests/test_controller_actuatio
 #: module name -> (source file, the test files of that module)
 MODULES: dict[str, tuple[str, tuple[str, ...]]] = {
     "epipolar": ("vision/epipolar.py", ("tests/test_epipolar.py",)),
-    "camera": ("vision/camera.py", ("tests/test_camera.py",)),
+    "camera": ("vision/camera.py", ("tests/test_camera.py", "tests/test_calibration.py")),
     "law": ("controller/law.py", _CONTROLLER_TESTS),
     "servo": ("controller/servo.py", _CONTROLLER_TESTS),
     "arcos": ("robot_driver/arcos.py", ("tests/test_arcos_codec.py", "tests/test_badinput_arcos.py")),
@@ -54,10 +54,11 @@ MODULES: dict[str, tuple[str, tuple[str, ...]]] = {
     ),
     "mavlink": (
         "robot_driver/mavlink.py",
-        ("tests/test_mavlink.py", "tests/test_badinput_mavlink.py", "tests/test_mutants_mavlink.py"),
+        ("tests/test_mavlink.py", "tests/test_badinput_mavlink.py", "tests/test_security_mavlink.py",
+         "tests/test_mutants_mavlink.py"),
     ),
     "driver": ("robot_driver/driver.py", ("tests/test_driver_loop.py", "tests/test_mutants_driver.py")),
-    "recorder": ("omniservo/recorder.py", ("tests/test_recorder.py",)),
+    "recorder": ("omniservo/recorder.py", ("tests/test_recorder.py", "tests/test_badinput_log.py")),
 }
 
 
@@ -74,7 +75,31 @@ class Equivalent:
 
 #: Known equivalent mutants per module (matched on function and mutated line, so they stay matched when
 #: code moves; a changed line is a new mutant and must be looked at again).
-EQUIVALENT: dict[str, list[Equivalent]] = {}
+EQUIVALENT: dict[str, list[Equivalent]] = {
+    "law": [
+        Equivalent("wrap", "r = math.fmod(a - math.pi, TWO_PI)",
+                   "a - pi and a + pi differ by 2 pi, which the next line adds back: the same angle up to "
+                   "one rounding (< 2e-15 rad)"),
+        Equivalent("odd_power",
+                   "return math.copysign(abs(y) ** (beta / gamma), y) if (y != 0.0) or True else 0.0",
+                   "at y = 0 the power is 0 too (0 ** p = 0, signed zero == 0)"),
+        Equivalent("outputs_from_pose", "y2 = math.atan2(x, y) if (x != 0.0 or y != 0.0) or True else 0.0",
+                   "math.atan2(0, 0) is 0.0, the value of the else branch"),
+        Equivalent("outputs_from_pose", "y2 = math.atan2(x, y) if (x != 0.0 or y != 1.0) else 0.0",
+                   "differs only at (0, 1), where atan2 is 0.0 as well"),
+        Equivalent("step1_paper", "if abs(s1) <= sin_min:",
+                   "at |sin y1| = sin_min the floor gives copysign(sin_min, s1) = s1"),
+        Equivalent("step1_paper", "s1 = math.copysign(sin_min, s1 if s1 != 0.0 else 2.0)",
+                   "only the sign of the second argument is used: 2.0 and 1.0 are both positive"),
+        Equivalent("common_scale", "feasible = None", "only tested for truth: None is as false as False"),
+        Equivalent("common_scale", "if feasible and lo_f < hi_f:",
+                   "when the intervals meet in one point the fallback returns that point: it is a candidate "
+                   "(an interval endpoint) and the only one with no violation"),
+        Equivalent("common_scale", "cands = [1.0, hi]",
+                   "1.0 is clipped to hi (already a candidate); 0 is still among the clipped endpoints "
+                   "whenever it is the answer (the channel binding at 0 has an interval endpoint <= 0)"),
+    ],
+}
 
 
 # ----------------------------------------------------------------------------------------------- running
@@ -188,7 +213,7 @@ def _mutated_lines(diff: str) -> str:
     return " / ".join(p for p in plus if p)
 
 
-def run_module(name: str, work: Path, keep: bool, verbose: bool) -> ModuleResult:
+def run_module(name: str, work: Path, keep: bool, verbose: bool, only: list[str]) -> ModuleResult:
     source, tests = MODULES[name]
     res = ModuleResult(name, source)
     scratch = work / name
@@ -202,15 +227,15 @@ def run_module(name: str, work: Path, keep: bool, verbose: bool) -> ModuleResult
     log.unlink(missing_ok=True)
     t0 = time.monotonic()
     print(f"[{name}] mutating {source} against {' '.join(tests)} (log: {log})", flush=True)
-    _mutmut(["run", "--max-children", "1"], scratch, log=log)
+    _mutmut(["run", "--max-children", "1", *only], scratch, log=log)
     res.seconds = time.monotonic() - t0
     for line in _mutmut(["results", "--all", "true"], scratch).splitlines():
         m = _STATUS_LINE.match(line)
-        if m:
+        if m and m.group(2).strip() != "not checked":  # (not selected by --only)
             res.statuses[m.group(1)] = m.group(2).strip()
     known = EQUIVALENT.get(name, [])
     for mutant, status in sorted(res.statuses.items()):
-        if status not in ("survived", "no tests", "suspicious", "segfault", "skipped", "not checked"):
+        if status not in ("survived", "no tests", "suspicious", "segfault", "skipped"):
             continue
         diff = _mutmut(["show", mutant], scratch)
         fn = function_of(mutant, source)
@@ -237,8 +262,8 @@ def _stale_equivalents(results: list[ModuleResult]) -> list[tuple[str, Equivalen
 
 
 def _table(results: list[ModuleResult]) -> str:
-    head = ("module", "mutants", "killed", "timeout", "survived", "equivalent", "no tests", "score %", "time s",
-            "s/mutant")
+    head = ("module", "mutants", "killed", "timeout", "survived", "equivalent", "no tests", "score %",
+            "time s", "s/mutant")
     rows = [head]
     for r in results:
         n = len(r.statuses)
@@ -258,10 +283,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("modules", nargs="*", help=f"modules to check (default: all): {', '.join(MODULES)}")
     ap.add_argument("--list", action="store_true", help="print the modules and their tests, and exit")
     ap.add_argument("--target", type=float, default=95.0, help="%% of non-equivalent mutants to kill")
-    ap.add_argument("--work", type=Path, help="directory for the scratch copies and logs (default: a temp dir)")
+    ap.add_argument("--work", type=Path, help="folder for the scratch copies and logs (default: temporary)")
     ap.add_argument("--keep", action="store_true", help="keep the scratch copies (to inspect mutants)")
+    ap.add_argument("--only", action="append", default=[], metavar="NAME",
+                    help="only these mutants (names or globs: 'controller.law.x_wrap*'); repeatable")
     ap.add_argument("--json", type=Path, help="also write the results (statuses, survivors) to this file")
-    ap.add_argument("-v", "--verbose", action="store_true", help="print every survivor's diff, equivalent too")
+    ap.add_argument("-v", "--verbose", action="store_true", help="print each survivor's diff, equivalent too")
     a = ap.parse_args(argv)
     if a.list:
         for n, (src, tests) in MODULES.items():
@@ -278,7 +305,7 @@ def main(argv: list[str] | None = None) -> int:
     work.mkdir(parents=True, exist_ok=True)
     results = []
     for name in a.modules or list(MODULES):
-        r = run_module(name, work, a.keep, a.verbose)
+        r = run_module(name, work, a.keep, a.verbose, a.only)
         results.append(r)
         print(_table([r]).splitlines()[-1], flush=True)
     print()
@@ -292,7 +319,7 @@ def main(argv: list[str] | None = None) -> int:
             bad = True
             print(f"\n{r.source}: {r.score:.1f} % of the non-equivalent mutants killed, below {a.target:g} %")
     for mod, e in _stale_equivalents(results):
-        print(f"\nnote: {mod}: the equivalent mutant {e.function}: {e.mutated!r} was not seen (code changed?)")
+        print(f"\nnote: {mod}: equivalent mutant {e.function}: {e.mutated!r} not seen (the code changed?)")
     if a.json:
         a.json.write_text(json.dumps([
             {"module": r.source, "seconds": r.seconds, "statuses": r.statuses,

@@ -105,6 +105,91 @@ def test_common_scale_is_the_largest_factor_meeting_each_limit_on_its_own_channe
         assert max(abs(sig * u1) / max_v, abs(sig * u2) / max_w) == pytest.approx(1.0)
 
 
+def test_wrap_keeps_angles_in_range_unchanged_and_odd_power_fixes_one():
+    for a in (-3.0, -2.5, -1.0, -0.3, 0.0, 0.3, 0.9, 1.0, 3.0, math.pi):
+        assert wrap(a) == pytest.approx(a, abs=1e-12)
+        assert wrap(a + 2 * math.pi) == pytest.approx(a, abs=1e-12)
+        assert wrap(a - 4 * math.pi) == pytest.approx(a, abs=1e-12)
+    assert wrap(-math.pi) == pytest.approx(math.pi)  # (-pi, pi]
+    assert odd_power(1.0, 17, 19) == 1.0 and odd_power(-1.0, 17, 19) == -1.0
+    assert odd_power(0.0, 17, 19) == 0.0
+
+
+def test_outputs_from_pose_on_the_axes_and_at_the_goal():
+    # y2 = atan2(x, y): a quarter turn on the x axis, pi behind the goal, 0 at the goal itself
+    assert outputs_from_pose(1.0, 0.0, math.pi / 2)[1] == pytest.approx(math.pi / 2)
+    assert outputs_from_pose(-1.0, 0.0, math.pi / 2)[1] == pytest.approx(-math.pi / 2)
+    assert outputs_from_pose(0.0, -1.0, math.pi / 2)[1] == pytest.approx(math.pi)
+    assert outputs_from_pose(0.0, 0.0, math.pi / 2) == (0.0, 0.0)
+    y1, y2 = outputs_from_pose(0.0, 0.0, math.pi / 2 + 0.3)
+    assert y2 == 0.0 and y1 == pytest.approx(0.3)
+
+
+def test_step1_paper_keeps_the_sign_of_a_tiny_sin_y1():
+    # |sin y1| is floored at sin_min with its sign: a tiny negative y1 steers like a negative y1, and
+    # y1 = 0 (either zero) like a positive one
+    k1, k2, dh = 0.4, 3.0, 4.0
+    pos, _, rate_pos = step1_paper(1e-9, 0.3, dh, k1, k2, 17, 19, sin_min=1e-6)
+    neg, _, rate_neg = step1_paper(-1e-9, 0.3, dh, k1, k2, 17, 19, sin_min=1e-6)
+    assert pos > 0.0 and neg == pytest.approx(-pos) and rate_neg == pytest.approx(-rate_pos)
+    assert pos == pytest.approx(dh * k2 * odd_power(0.3, 17, 19) / 1e-6)
+    zero = step1_paper(0.0, 0.3, dh, k1, k2, 17, 19, sin_min=1e-6)
+    assert step1_paper(-0.0, 0.3, dh, k1, k2, 17, 19, sin_min=1e-6) == zero and zero[0] == pytest.approx(pos)
+
+
+def test_channel_interval_without_a_nominal_speed():
+    from controller.law import _channel_interval
+
+    assert _channel_interval(0.0, 0.1, 0.1) == (-math.inf, math.inf)  # zero is within one step
+    assert _channel_interval(0.0, -0.1, 0.1) == (-math.inf, math.inf)
+    assert _channel_interval(0.0, 0.5, 0.1) is None  # no factor brings it within one step of 0.5
+    assert _channel_interval(2.0, 0.5, 0.1) == pytest.approx((0.2, 0.3))
+    assert _channel_interval(-2.0, 0.5, 0.1) == pytest.approx((-0.3, -0.2))
+
+
+ACC = SpeedLimits(max_v=10.0, max_w=10.0, max_acc_v=1.0, max_acc_w=2.0)  # steps of 0.1, 0.2 at dt = 0.1
+
+
+def test_common_scale_meets_each_acceleration_limit_on_its_own_channel():
+    # the largest factor within one step of the last output on each channel, each with its own step
+    assert common_scale(1.0, 0.0, ACC, (0.5, 0.0), 0.1) == pytest.approx(0.6)  # speed step 0.1
+    assert common_scale(0.0, 1.0, ACC, (0.0, 0.5), 0.1) == pytest.approx(0.7)  # yaw step 0.2
+    assert common_scale(1.0, 1.0, ACC, (0.5, 0.5), 0.1) == pytest.approx(0.6)  # the tighter one
+    # one channel without an acceleration limit: the other still applies
+    lim = SpeedLimits(10.0, 10.0, max_acc_v=math.inf, max_acc_w=1.0)
+    assert common_scale(0.0, 1.0, lim, (0.0, 0.5), 0.1) == pytest.approx(0.6)
+    assert common_scale(1.0, 1.0, lim, (0.0, 0.5), 0.1) == pytest.approx(0.6)
+    lim = SpeedLimits(10.0, 10.0, max_acc_v=1.0, max_acc_w=math.inf)
+    assert common_scale(1.0, 1.0, lim, (0.5, 0.0), 0.1) == pytest.approx(0.6)
+    # no time step (the first command, or a clock that did not move): the speed limits only
+    assert common_scale(40.0, 0.0, ACC, (0.0, 0.0), 0.0) == pytest.approx(0.25)
+    assert common_scale(40.0, 0.0, ACC, (0.0, 0.0), None) == pytest.approx(0.25)
+    # a long step (0.5 s) still limits: 0.5 m/s from rest at 1 m/s^2
+    assert common_scale(4.0, 0.0, ACC, (0.0, 0.0), 0.5) == pytest.approx(0.125)
+    # the speed limit binds before the acceleration limit
+    assert common_scale(0.0, 0.5, SpeedLimits(1.0, 0.25, 1.0, 10.0), (0.0, 0.25), 0.1) == pytest.approx(0.5)
+
+
+def test_common_scale_without_a_feasible_factor_minimises_the_relative_violation():
+    # a reversal: no positive factor is within one step of the last output; stop (0) rather than reverse
+    assert common_scale(0.5, -1.0, SpeedLimits(10.0, 10.0, math.inf, 1.0), (0.5, 1.0), 0.1) == 0.0
+    assert common_scale(-1.0, 0.0, ACC, (1.0, 0.0), 0.1) == 0.0
+    # the channels' intervals do not meet: the endpoint of either channel that violates least (relative
+    # to each channel's own step), here the speed channel's lower one
+    assert common_scale(1.0, 1.0, ACC, (0.9, 0.5), 0.1) == pytest.approx(0.8)
+    assert common_scale(2.0, 2.0, ACC, (0.9, 0.5), 0.1) == pytest.approx(0.4)
+    assert common_scale(2.0, 2.0, ACC, (0.5, 0.9), 0.1) == pytest.approx(0.3)  # an upper endpoint
+    # the speed channel cannot be met (u1 = 0 after 0.15 m/s, one step is 0.1): violation 0.5 whatever the
+    # factor; then the factor that keeps the yaw channel's own violation below that
+    lim = SpeedLimits(10.0, 0.18, 1.0, 1.0)
+    assert common_scale(0.0, 1.0, lim, (0.15, 0.0), 0.1) == pytest.approx(0.1)
+    lim = SpeedLimits(10.0, 0.25, 2.0, 1.0)  # steps 0.2 and 0.1: relative to each channel's own step
+    assert common_scale(0.0, 1.0, lim, (0.3, 0.0), 0.1) == pytest.approx(0.1)
+    # a channel whose acceleration limit is zero cannot change at all: it is left to the driver's limits
+    lim = SpeedLimits(10.0, 10.0, max_acc_v=0.0, max_acc_w=1.0)
+    assert common_scale(0.0, 1.0, lim, (0.5, 0.0), 0.1) == pytest.approx(0.1)
+
+
 # ------------------------------------------------------------------------------- config
 def test_config_files_load_and_validate(tmp_path):
     paper = load_controller_config("paper")
