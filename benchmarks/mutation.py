@@ -73,9 +73,76 @@ class Equivalent:
     reason: str
 
 
+_NEWTON = ("Newton's iteration for the undistorted point: a perturbed Jacobian (a tangential-distortion "
+           "term, coefficients ~1e-2) or another stopping rule converges to the same root within the 20 "
+           "iterations, and the root is checked after the loop (tests/test_camera.py: a strong distortion, "
+           "against cv2.omnidir)")
+_RESIDUAL = ("the residual of a converged point is ~1e-16 and of a failed one far above 1e-9: the exact "
+             "threshold does not change which points pass")
+_ERRSTATE = ("numpy's error state only: the operations inside raise no floating-point error for finite or "
+             "NaN input (tests/test_camera.py runs them under np.errstate(all='raise'))")
+
 #: Known equivalent mutants per module (matched on function and mutated line, so they stay matched when
 #: code moves; a changed line is a new mutant and must be looked at again).
 EQUIVALENT: dict[str, list[Equivalent]] = {
+    "camera": [
+        Equivalent('UnifiedCamera._undistort', 'for _ in range(21):', _NEWTON),
+        Equivalent('UnifiedCamera._undistort', 'dradial = 2.0 * k1 + 5.0 * k2 * r2  # d radial / d(r2) * 2', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j11 = radial + x * x * dradial + 2.0 * p1 * y - 6.0 * p2 * x', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j11 = radial + x * x * dradial - 2.0 * p1 * y + 6.0 * p2 * x', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j11 = radial + x * x * dradial + 3.0 * p1 * y + 6.0 * p2 * x', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j11 = radial + x * x * dradial + 2.0 * p1 * y + 7.0 * p2 * x', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j12 = x * y * dradial + 2.0 * p1 * x - 2.0 * p2 * y', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j12 = x * y * dradial - 2.0 * p1 * x + 2.0 * p2 * y', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j12 = x * y * dradial + 3.0 * p1 * x + 2.0 * p2 * y', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j12 = x * y * dradial + 2.0 * p1 * x + 3.0 * p2 * y', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j21 = x * y * dradial + 2.0 * p1 * x - 2.0 * p2 * y', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j21 = x * y * dradial - 2.0 * p1 * x + 2.0 * p2 * y', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j21 = x * y * dradial + 3.0 * p1 * x + 2.0 * p2 * y', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j21 = x * y * dradial + 2.0 * p1 * x + 3.0 * p2 * y', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j22 = radial + y * y * dradial + 6.0 * p1 * y - 2.0 * p2 * x', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j22 = radial + y * y * dradial - 6.0 * p1 * y + 2.0 * p2 * x', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j22 = radial + y * y * dradial + 7.0 * p1 * y + 2.0 * p2 * x', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j22 = radial + y * y * dradial + 6.0 * p1 * y + 3.0 * p2 * x', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'det = j11 * j22 + j12 * j21', _NEWTON),
+        Equivalent('UnifiedCamera._undistort', 'with np.errstate(divide=None, invalid="ignore"):', _ERRSTATE),
+        Equivalent('UnifiedCamera._undistort', 'with np.errstate(divide="ignore", invalid=None):', _ERRSTATE),
+        Equivalent('UnifiedCamera._undistort', 'with np.errstate(invalid="ignore"):', _ERRSTATE),
+        Equivalent('UnifiedCamera._undistort', 'with np.errstate(divide="ignore", ):', _ERRSTATE),
+        Equivalent('UnifiedCamera._undistort', 'dx = (j22 * fx_ + j12 * fy_) / det', _NEWTON),
+        Equivalent('UnifiedCamera._undistort', 'dy = (+j21 * fx_ + j11 * fy_) / det', _NEWTON),
+        Equivalent('UnifiedCamera._undistort', 'if np.all(None):', _NEWTON),
+        Equivalent('UnifiedCamera._undistort', 'if np.all(np.abs(dx) + np.abs(dy) <= 1e-15):', _NEWTON),
+        Equivalent('UnifiedCamera._undistort', 'ok = np.isfinite(x) & np.isfinite(y) & (np.hypot(ex - xd, ey - yd) <= 1e-9 * (1.0 + np.hypot(xd, yd)))', _RESIDUAL),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'ok = np.isfinite(x) & np.isfinite(y) & (np.hypot(ex - xd, ey - yd) < 1e-9 / (1.0 + np.hypot(xd, yd)))', _RESIDUAL),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'ok = np.isfinite(x) & np.isfinite(y) & (np.hypot(ex - xd, ey - yd) < 1e-9 * (2.0 + np.hypot(xd, yd)))', _RESIDUAL),  # noqa: E501
+        Equivalent('UnifiedCamera.lift', 'ok &= np.isfinite(disc) | (disc >= 0.0)', "a negative discriminant is NaN through np.where, and the NaN norm marks the ray invalid anyway"),  # noqa: E501
+        Equivalent('UnifiedCamera.lift', 'with np.errstate(invalid=None):', _ERRSTATE),
+        Equivalent('UnifiedCamera.lift', 'with np.errstate(invalid=None, divide="ignore"):', _ERRSTATE),
+        Equivalent('UnifiedCamera.lift', 'with np.errstate(invalid="ignore", divide=None):', _ERRSTATE),
+        Equivalent('UnifiedCamera.lift', 'with np.errstate(divide="ignore"):', _ERRSTATE),
+        Equivalent('UnifiedCamera.lift', 'with np.errstate(invalid="ignore", ):', _ERRSTATE),
+        Equivalent('UnifiedCamera.lift', 'rays = rays * n[:, None]', "(eta x, eta y, eta - xi) is already a unit vector: n = 1 up to rounding"),  # noqa: E501
+        Equivalent('UnifiedCamera.lift', 'ok &= np.isfinite(n) | (n > 0)', "n is NaN (invalid input) or 1: the two conditions agree"),  # noqa: E501
+        Equivalent('UnifiedCamera.lift', 'ok &= np.isfinite(n) & (n >= 0)', "n is NaN (invalid input) or 1, never 0"),  # noqa: E501
+        Equivalent('UnifiedCamera.lift', 'rays[~ok] = None', "None stored in a float array is NaN"),
+        Equivalent('UnifiedCamera.project', 'ok = np.isfinite(n) | (n > 0)', "an infinite norm makes the unit ray NaN, refused by the Zs test next"),  # noqa: E501
+        Equivalent('UnifiedCamera.project', 'ok = np.isfinite(n) & (n >= 0)', "a zero ray makes the unit ray NaN, refused by the Zs test next"),  # noqa: E501
+        Equivalent('UnifiedCamera.project', 'with np.errstate(invalid="ignore", divide=None):', _ERRSTATE),
+        Equivalent('UnifiedCamera.project', 'with np.errstate(invalid="ignore", ):', _ERRSTATE),
+        Equivalent('UnifiedCamera.project', 'ok = s[:, 2] > zlim', "a zero, NaN or infinite ray gives a NaN unit ray, refused by the Zs test itself (differs only for a ray whose length overflows a double)"),  # noqa: E501
+        Equivalent('UnifiedCamera.project', 'den = np.where(den >= 0, den, np.nan)', "den = 0 only at Zs = -xi, already refused by Zs > -min(xi, 1/xi)"),  # noqa: E501
+        Equivalent('UnifiedCamera.project', 'ok &= np.isfinite(u) | np.isfinite(v)', "u is non-finite only with v (the same den), or where an earlier check already failed"),  # noqa: E501
+        Equivalent('UnifiedCamera.pixels_per_radian', 'with np.errstate(invalid="ignore", divide=None):', _ERRSTATE),  # noqa: E501
+        Equivalent('UnifiedCamera.pixels_per_radian', 'with np.errstate(invalid="ignore", ):', _ERRSTATE),
+        Equivalent('UnifiedCamera.pixels_per_radian', 'a = np.where(np.abs(s[:, 0:1]) <= 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))', "the helper axis only has to be non-parallel to the ray: at |s_x| = 0.9 either is, and u is normalised (its length does not matter); the second one is used only for |s_x| >= 0.9, never parallel to (1, 1, 0) or (0, 1, 1)"),  # noqa: E501
+        Equivalent('UnifiedCamera.pixels_per_radian', 'a = np.where(np.abs(s[:, 0:1]) < 0.9, np.array([[2.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))', "the helper axis only has to be non-parallel to the ray: at |s_x| = 0.9 either is, and u is normalised (its length does not matter); the second one is used only for |s_x| >= 0.9, never parallel to (1, 1, 0) or (0, 1, 1)"),  # noqa: E501
+        Equivalent('UnifiedCamera.pixels_per_radian', 'a = np.where(np.abs(s[:, 0:1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[1.0, 1.0, 0.0]]))', "the helper axis only has to be non-parallel to the ray: at |s_x| = 0.9 either is, and u is normalised (its length does not matter); the second one is used only for |s_x| >= 0.9, never parallel to (1, 1, 0) or (0, 1, 1)"),  # noqa: E501
+        Equivalent('UnifiedCamera.pixels_per_radian', 'a = np.where(np.abs(s[:, 0:1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 2.0, 0.0]]))', "the helper axis only has to be non-parallel to the ray: at |s_x| = 0.9 either is, and u is normalised (its length does not matter); the second one is used only for |s_x| >= 0.9, never parallel to (1, 1, 0) or (0, 1, 1)"),  # noqa: E501
+        Equivalent('UnifiedCamera.pixels_per_radian', 'a = np.where(np.abs(s[:, 0:1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 1.0]]))', "the helper axis only has to be non-parallel to the ray: at |s_x| = 0.9 either is, and u is normalised (its length does not matter); the second one is used only for |s_x| >= 0.9, never parallel to (1, 1, 0) or (0, 1, 1)"),  # noqa: E501
+        Equivalent('UnifiedCamera.pixels_per_radian', 'pu, _ = self.project(s - h * u)', "a one-sided difference the other way: the same derivative to O(h), h = 1e-6"),  # noqa: E501
+        Equivalent('UnifiedCamera.pixels_per_radian', 'pv, _ = self.project(s - h * v)', "a one-sided difference the other way: the same derivative to O(h), h = 1e-6"),  # noqa: E501
+    ],
     "law": [
         Equivalent("wrap", "r = math.fmod(a - math.pi, TWO_PI)",
                    "a - pi and a + pi differ by 2 pi, which the next line adds back: the same angle up to "
@@ -213,6 +280,29 @@ def _mutated_lines(diff: str) -> str:
     return " / ".join(p for p in plus if p)
 
 
+#: statuses of a mutant the tests did not kill ("no tests": no test of the module calls the function)
+_NOT_KILLED = ("survived", "no tests", "suspicious", "segfault", "skipped")
+
+_DIFFS = """
+import json, sys
+from mutmut.mutation.diff_apply import get_diff_for_mutant
+names, path = json.load(sys.stdin)
+json.dump({n: get_diff_for_mutant(n, path=path) for n in names}, sys.stdout)
+"""
+
+
+def _diffs(names: list[str], source: str, scratch: Path) -> dict[str, str]:
+    """The diff of each mutant (what ``mutmut show NAME`` prints), in one process."""
+    if not names:
+        return {}
+    p = subprocess.run([sys.executable, "-c", _DIFFS], cwd=scratch, input=json.dumps([names, source]),
+                       capture_output=True, text=True)
+    if p.returncode == 0:
+        return json.loads(p.stdout)
+    # mutmut's internals moved: one `mutmut show` per mutant (slower, same text)
+    return {n: _mutmut(["show", n], scratch).split("\n", 1)[-1] for n in names}
+
+
 def run_module(name: str, work: Path, keep: bool, verbose: bool, only: list[str]) -> ModuleResult:
     source, tests = MODULES[name]
     res = ModuleResult(name, source)
@@ -234,14 +324,13 @@ def run_module(name: str, work: Path, keep: bool, verbose: bool, only: list[str]
         if m and m.group(2).strip() != "not checked":  # (not selected by --only)
             res.statuses[m.group(1)] = m.group(2).strip()
     known = EQUIVALENT.get(name, [])
-    for mutant, status in sorted(res.statuses.items()):
-        if status not in ("survived", "no tests", "suspicious", "segfault", "skipped"):
-            continue
-        diff = _mutmut(["show", mutant], scratch)
+    looked_at = sorted(m for m, st in res.statuses.items() if st in _NOT_KILLED)
+    diffs = _diffs(looked_at, source, scratch)
+    for mutant in looked_at:
         fn = function_of(mutant, source)
-        mutated = _mutated_lines(diff)
+        mutated = _mutated_lines(diffs[mutant])
         reason = next((e.reason for e in known if e.function == fn and e.mutated == mutated), "")
-        res.survivors.append(Survivor(mutant, fn, status, diff, mutated, reason))
+        res.survivors.append(Survivor(mutant, fn, res.statuses[mutant], diffs[mutant], mutated, reason))
     if keep:
         print(f"[{name}] kept the scratch copy: {scratch} (cd there; {sys.executable} -m mutmut show NAME)")
     else:
