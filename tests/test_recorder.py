@@ -397,3 +397,68 @@ def test_stop_gives_up_on_a_writer_that_makes_no_progress(tmp_path, monkeypatch)
         rec._thread.join(30)
         rec.writer.close()
     assert [m.seq for m in read_log(tmp_path / "run.mcap").topic("sim/ground_truth")] == list(range(10))
+
+
+# ------------------------------------------------------------------------------- the writer's small print
+def test_attachments_are_typed_by_their_extension(tmp_path):
+    from omniservo.recorder import _media_type
+
+    assert {e: _media_type(Path("x" + e)) for e in (".yaml", ".YML", ".png", ".jpg", ".JPEG", ".json", ".xml",
+                                                     ".bin", "")} == {
+        ".yaml": "application/yaml", ".YML": "application/yaml", ".png": "image/png", ".jpg": "image/jpeg",
+        ".JPEG": "image/jpeg", ".json": "application/json", ".xml": "application/xml",
+        ".bin": "application/octet-stream", "": "application/octet-stream"}
+    (tmp_path / "goal.png").write_bytes(b"\x89PNG")
+    rec = Recorder(_OneProcessBus(), tmp_path / "run.mcap", attachments={"goal": tmp_path / "goal.png"})
+    rec.stop()
+    with open(tmp_path / "run.mcap", "rb") as f:
+        atts = list(make_reader(f).iter_attachments())
+    assert [(a.name, a.media_type, a.data) for a in atts] == [("goal", "image/png", b"\x89PNG")]
+
+
+def test_topics_names_and_counters(tmp_path):
+    from omniservo.recorder import mcap_topic, part_path
+
+    assert mcap_topic("camera/image") == "/camera/image" and mcap_topic("/camera/image") == "/camera/image"
+    assert part_path(tmp_path / "run.mcap", 0) == tmp_path / "run.mcap"
+    assert part_path(tmp_path / "run.mcap", 12) == tmp_path / "run_012.mcap"
+    with pytest.raises(ValueError, match=r"part index must be >= 0, got -1"):
+        part_path(tmp_path / "run.mcap", -1)
+    for bad in ({"split_s": -1.0}, {"split_bytes": -1}):
+        with pytest.raises(ValueError, match=r"split_s and split_bytes must be >= 0 \(0: never\)"):
+            McapLogWriter(tmp_path / "bad.mcap", **bad)
+    w = McapLogWriter(tmp_path / "sub" / "dir" / "run.mcap")  # the folder is made
+    w.metadata("run", {"run_id": "x", "n": 3})
+    payloads = []
+    for i, seq in enumerate((0, 1, 2**32 + 5)):
+        m = M.Log(stamp=1_700_000_000_000_000_000 + i, seq=i, text="x" * i)
+        payloads.append(M.encode(m))
+        w.write("log", payloads[-1], "Log", seq, m.stamp, m.stamp + 7)
+    assert w.count == 3 and w.bytes == sum(len(p) for p in payloads) and w.current == w.path
+    w.close()
+    w.close()  # twice: nothing more to do
+    log = read_log(tmp_path / "sub" / "dir" / "run.mcap")
+    assert log.metadata["run"] == {"run_id": "x", "n": "3"}  # values written as text
+    assert [m.seq for m in log.messages] == [0, 1, 5]  # the MCAP sequence is 32 bits
+    assert [m.log_time - m.stamp for m in log.messages] == [7, 7, 7]
+    assert log.topics == {"log": 3} and [m.text for m in log.decoded("log")] == ["", "x", "xx"]
+    assert log.parts == [tmp_path / "sub" / "dir" / "run.mcap"]
+
+
+def test_the_chunk_in_progress_reaches_the_disk_every_flush_period(tmp_path):
+    # a killed run keeps what was flushed: with a flush period of 0 every message is on disk at once, with
+    # a long one nothing is until the chunk fills
+    for period in (0.0, 3600.0):
+        path = tmp_path / f"flush{period}.mcap"
+        w = McapLogWriter(path, flush_period=period)
+        for i in range(20):
+            m = M.Log(stamp=1_700_000_000_000_000_000 + i, seq=i, text="x")
+            w.write("log", M.encode(m), "Log", i, m.stamp, m.stamp)
+        if period == 0.0:  # read while the writer is still open, as after a kill
+            log = read_log(path)
+            assert log.truncated and len(log.messages) == 20
+        else:
+            assert path.stat().st_size == 0  # all still in the chunk (and the file's buffer)
+        w.maybe_flush(force=True)
+        assert len(read_log(path).messages) == 20
+        w.close()
