@@ -377,6 +377,46 @@ def test_step2_one_s_of_the_other_sign_does_not_reverse_u1_a_sustained_change_do
     assert max(passed) > 0.0  # sustained: back toward the goal
 
 
+@pytest.mark.parametrize("mode", ["paper", "robust"])
+def test_each_bad_measurement_gives_its_reason_and_a_zero_command(mode):
+    from dataclasses import replace as _r
+
+    good = meas(y1=0.5, y2=0.3, s=0.1)
+    cases = [
+        (None, "no_measurement"),
+        (_r(good, stamp_ns=True), "invalid"),  # a bool is not a time
+        (_r(good, stamp_ns=float(T0)), "invalid"),
+        (_r(good, stamp_ns="x"), "invalid"),
+        (_r(good, stamp_ns=T0 - 600_000_000), "stale"),  # 0.6 s old, the limit is 0.5 s
+        (_r(good, stamp_ns=T0 + 600_000_000), "stale"),  # 0.6 s in the future
+        (_r(good, quality="lost"), "invalid"),
+        (_r(good, quality="too_few_features"), "invalid"),
+        (_r(good, quality="excellent"), "invalid"),  # not a quality we know
+        (_r(good, quality=3), "invalid"),
+        (_r(good, y1=math.nan), "degenerate"),
+        (_r(good, y1="a"), "degenerate"),
+        (_r(good, e_current=(1.0, 0.0)), "degenerate"),
+        (_r(good, e_goal=(1.0, 0.0, math.inf)), "degenerate"),
+        (_r(good, y1=4.1), "degenerate"),
+        (_r(good, y1=-4.1), "degenerate"),
+        (_r(good, y2=4.1), "degenerate"),
+        (_r(good, y2=-4.1), "degenerate"),
+        (_r(good, s=4.1), "degenerate"),
+        (_r(good, e_current=(0.3, 0.0, 0.0)), "degenerate"),  # not a unit vector
+        (_r(good, e_current=(1.6, 0.0, 0.0)), "degenerate"),
+    ]
+    for m, reason in cases:
+        c = ServoController(load_controller_config(mode))
+        cmd = c.update(m, T0)
+        assert (cmd.reason, cmd.u1, cmd.u2, cmd.scale, c.phase) == (reason, 0.0, 0.0, 0.0, Phase.START), m
+    # and the edges that are still good
+    for m in (_r(good, stamp_ns=T0 - 400_000_000), _r(good, stamp_ns=T0 + 400_000_000),
+              _r(good, quality="short_baseline"), _r(good, y1=3.9, y2=-3.9),
+              _r(good, e_current=(0.6, 0.0, 0.0)), _r(good, e_current=(0.0, 1.4, 0.0))):
+        cmd = ServoController(load_controller_config(mode)).update(m, T0)
+        assert cmd.reason == "ok", m
+
+
 def test_robust_rotates_first_then_spirals_with_y1_held_away_from_zero():
     c = ServoController(load_controller_config("robust"))
     cmd = c.update(meas(y1=0.0, y2=0.6, s=0.3), T0)

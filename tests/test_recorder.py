@@ -381,7 +381,7 @@ def test_stop_gives_up_on_a_writer_that_makes_no_progress(tmp_path, monkeypatch)
     def hung_write(r):  # a disk that stops answering on the third message
         if r.seq == 2:
             hung.set()
-            release.wait(60)
+            release.wait(10)  # (a mutant of stop() that waits for it costs 10 s, not a minute)
         write(r)
 
     rec.writer.write_received = hung_write
