@@ -462,3 +462,63 @@ def test_the_chunk_in_progress_reaches_the_disk_every_flush_period(tmp_path):
         w.maybe_flush(force=True)
         assert len(read_log(path).messages) == 20
         w.close()
+
+
+def test_the_recorder_passes_its_options_on_and_flushes_the_header_at_once(tmp_path):
+    cal = tmp_path / "cam.yaml"
+    cal.write_text("xi: 1.0\n")
+    bus = _OneProcessBus()
+    rec = Recorder(bus, tmp_path / "run.mcap", attachments={"calibration.yaml": cal}, metadata={"base": "p3dx"},
+                   flush_period=0.0, split_bytes=6000)
+    assert rec._thread.name == "recorder" and rec._thread.daemon  # named in tracebacks; never holds the exit
+    # before any message, a run killed now leaves its attachments and metadata on disk
+    head = read_log(tmp_path / "run.mcap")
+    assert head.attachments == {"calibration.yaml": b"xi: 1.0\n"}
+    assert head.metadata["run"] == {"run_id": "rec", "base": "p3dx"}
+    bus.callback(_received(0))
+    _wait_for(lambda: rec.count == 1, "the first message")
+    assert [m.seq for m in read_log(tmp_path / "run.mcap").messages] == [0]  # flush_period 0: on disk now
+    for i in range(1, 300):
+        bus.callback(_received(i))
+    rec.stop()
+    log = read_log(tmp_path / "run.mcap")
+    assert len(log.parts) >= 3  # split_bytes passed on
+    assert [m.seq for m in log.messages] == list(range(300))
+    bus = _OneProcessBus()
+    rec = Recorder(bus, tmp_path / "bytime.mcap", split_s=0.5)
+    for i in range(300):  # 10 ms apart in log time: 3 s
+        bus.callback(_received(i))
+    rec.stop()
+    assert len(read_log(tmp_path / "bytime.mcap").parts) >= 5  # split_s passed on
+
+
+def test_a_message_of_a_type_not_ours_is_dropped_and_counted_not_an_error(tmp_path):
+    from omniservo.bus import Received
+
+    bus = _OneProcessBus()
+    rec = Recorder(bus, tmp_path / "run.mcap")
+    bus.callback(_received(0))
+    bus.callback(Received(topic="x/y", payload=b"\x00\x01", seq=0, stamp=1, type_name="NotOurs", receive_ns=1))
+    bus.callback(Received(topic="x/y", payload=b"\x00\x01", seq=1, stamp=1, type_name="NotOurs", receive_ns=1))
+    bus.callback(_received(1))
+    rec.stop()
+    assert rec.dropped == 2 and rec.error == "" and rec.lost == 0 and rec.count == 2
+    assert [m.seq for m in read_log(tmp_path / "run.mcap").messages] == [0, 1]
+
+
+def test_a_slow_writer_that_makes_progress_is_waited_for(tmp_path, monkeypatch):
+    # stop() gives up only on a writer that takes nothing from the queue for STALL_S, not on a slow one
+    monkeypatch.setattr(recorder, "STALL_S", 2.0)
+    bus = _OneProcessBus()
+    rec = Recorder(bus, tmp_path / "run.mcap")
+    write = rec.writer.write_received
+
+    def slow_write(r):  # 0.2 s a message: 15 messages take 3 s, longer than STALL_S
+        time.sleep(0.2)
+        write(r)
+
+    rec.writer.write_received = slow_write
+    for i in range(15):
+        bus.callback(_received(i))
+    rec.stop()
+    assert rec.error == "" and rec.count == 15
