@@ -468,8 +468,8 @@ def test_the_recorder_passes_its_options_on_and_flushes_the_header_at_once(tmp_p
     cal = tmp_path / "cam.yaml"
     cal.write_text("xi: 1.0\n")
     bus = _OneProcessBus()
-    rec = Recorder(bus, tmp_path / "run.mcap", attachments={"calibration.yaml": cal}, metadata={"base": "p3dx"},
-                   flush_period=0.0, split_bytes=6000)
+    rec = Recorder(bus, tmp_path / "run.mcap", attachments={"calibration.yaml": cal},
+                   metadata={"base": "p3dx"}, flush_period=0.0, split_bytes=6000)
     assert rec._thread.name == "recorder" and rec._thread.daemon  # named in tracebacks; never holds the exit
     # before any message, a run killed now leaves its attachments and metadata on disk
     head = read_log(tmp_path / "run.mcap")
@@ -498,8 +498,8 @@ def test_a_message_of_a_type_not_ours_is_dropped_and_counted_not_an_error(tmp_pa
     bus = _OneProcessBus()
     rec = Recorder(bus, tmp_path / "run.mcap")
     bus.callback(_received(0))
-    bus.callback(Received(topic="x/y", payload=b"\x00\x01", seq=0, stamp=1, type_name="NotOurs", receive_ns=1))
-    bus.callback(Received(topic="x/y", payload=b"\x00\x01", seq=1, stamp=1, type_name="NotOurs", receive_ns=1))
+    for seq in (0, 1):
+        bus.callback(Received(topic="x/y", payload=b"\x00", seq=seq, stamp=1, type_name="NotOurs", receive_ns=1))
     bus.callback(_received(1))
     rec.stop()
     assert rec.dropped == 2 and rec.error == "" and rec.lost == 0 and rec.count == 2
