@@ -499,7 +499,8 @@ def test_a_message_of_a_type_not_ours_is_dropped_and_counted_not_an_error(tmp_pa
     rec = Recorder(bus, tmp_path / "run.mcap")
     bus.callback(_received(0))
     for seq in (0, 1):
-        bus.callback(Received(topic="x/y", payload=b"\x00", seq=seq, stamp=1, type_name="NotOurs", receive_ns=1))
+        bus.callback(Received(topic="x/y", payload=b"\x00", seq=seq, stamp=1, type_name="NotOurs",
+                              receive_ns=1))
     bus.callback(_received(1))
     rec.stop()
     assert rec.dropped == 2 and rec.error == "" and rec.lost == 0 and rec.count == 2
