@@ -537,3 +537,90 @@ def test_noise_weights() -> None:
         estimate_relative_pose(x1, x2, weights=w[:5])
     with pytest.raises(ValueError, match="positive"):
         estimate_relative_pose(x1, x2, weights=-w)
+
+
+# ------------------------------------------------------------------ helpers, pinned by the mutation check
+def _huber(v: np.ndarray, c: float) -> float:
+    """An independent Huber location M-estimate (scale 1.4826 MAD), run to convergence."""
+    v = v[np.isfinite(v)]
+    mu = float(np.median(v))
+    s = 1.4826 * float(np.median(np.abs(v - mu)))
+    for _ in range(500):
+        r = np.abs(v - mu) / s
+        w = np.where(r <= c, 1.0, c / np.maximum(r, 1e-300))
+        mu = float(np.dot(w, v) / w.sum())
+    return mu
+
+
+def test_robust_mean_is_the_huber_estimate() -> None:
+    rng = np.random.default_rng(7)
+    for v in (np.array([0.0, 0.0, 0.1, 0.3, 0.35, 5.0]), np.array([1.0, 2.0, 2.5, 3.0, 40.0, 41.0]),
+              rng.normal(3.0, 0.2, 40) + (rng.random(40) < 0.2) * 4.0, np.array([-5.0, 0.1, 0.2, 0.4, 0.45])):
+        for c in (1.345, 0.5, 3.0):
+            want = _huber(v, c)
+            kw = {} if c == 1.345 else {"c": c}
+            assert robust_mean(v, iterations=200, **kw) == pytest.approx(want, abs=1e-9)
+            if c == 1.345:
+                assert robust_mean(v) == pytest.approx(want, abs=1e-6)  # the default c, 10 iterations
+        assert abs(_huber(v, 1.345) - float(np.median(v))) > 1e-3  # the data tell Huber from the median
+    assert robust_mean(np.array([0.0, 0.0, 0.1, 0.3, 0.35, 5.0]), iterations=1) != pytest.approx(
+        robust_mean(np.array([0.0, 0.0, 0.1, 0.3, 0.35, 5.0])), abs=1e-6)  # (so 10 iterations do matter)
+    with np.errstate(all="raise"):
+        assert math.isnan(robust_mean([]))
+        assert math.isnan(robust_mean([math.nan, math.inf]))
+        assert robust_mean([3.0]) == 3.0
+        assert robust_mean([1.0, 1.0, 1.0, 1.0, 5.0]) == 1.0  # no spread (MAD 0): the median
+        assert robust_mean(np.array([2.0, 2.0, 2.0, 7.0, np.nan], dtype=np.float32)) == 2.0
+
+
+def test_noise_weights_in_double() -> None:
+    assert noise_weights(np.array([2.0, 1.0]), np.array([2.0, np.inf])).tolist() == [4.0, 2.0]
+    k1 = np.array([301.7, 52.3], dtype=np.float32)
+    k2 = np.array([120.1, 77.7], dtype=np.float32)
+    w = noise_weights(k1, k2)
+    assert w.dtype == np.float64
+    np.testing.assert_array_equal(w, noise_weights(k1.astype(np.float64), k2.astype(np.float64)))
+
+
+def test_slerp_arcs_are_even_steps_on_the_great_circle_one_arc_per_ray() -> None:
+    from vision.epipolar import _slerp_arcs
+
+    g = unit(np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.2], [0.3, -0.2, 0.9], [0.0, 0.0, 1.0]]))
+    c = unit(np.array([[0.0, 1.0, 0.0], [0.1, 0.9, 0.3], [0.3, -0.2, 0.9], [0.5, 0.0, -0.8]]))
+    with np.errstate(all="raise"):  # a zero arc (row 2) warns about nothing
+        P = _slerp_arcs(g, c, 9)
+    assert P.shape == (4, 9, 3)
+    np.testing.assert_allclose(np.linalg.norm(P, axis=2), 1.0)
+    np.testing.assert_allclose(P[:, 0], g, atol=1e-12)
+    np.testing.assert_allclose(P[:, -1], c, atol=1e-12)
+    for i in range(4):
+        omega = math.atan2(np.linalg.norm(np.cross(g[i], c[i])), float(g[i] @ c[i]))
+        steps = np.arccos(np.clip(np.sum(P[i, 1:] * P[i, :-1], axis=1), -1.0, 1.0))
+        np.testing.assert_allclose(steps, omega / 8, atol=1e-7)
+        normal = np.cross(g[i], c[i])
+        if np.linalg.norm(normal) > 1e-9:
+            np.testing.assert_allclose(P[i] @ normal, 0.0, atol=1e-12)  # on the great circle of g and c
+
+
+def test_epipolar_great_circle_defaults_direction_and_errors() -> None:
+    e = np.array([1.0, 0.0, 0.0])
+    x = np.array([math.cos(math.radians(44.0)), math.sin(math.radians(44.0)), 0.0])
+    pts = epipolar_great_circle(e, x)
+    assert pts.shape == (181, 3)  # every 2 degrees, both ends
+    steps = np.arccos(np.clip(np.sum(pts[1:] * pts[:-1], axis=1), -1.0, 1.0))
+    np.testing.assert_allclose(steps, math.radians(2.0), atol=1e-9)
+    np.testing.assert_allclose(pts[0], e, atol=1e-12)
+    # from the epipole toward the ray first: the ray (44 deg away) is the 23rd point
+    np.testing.assert_allclose(pts[np.argmax(pts @ x)], x, atol=1e-9)
+    assert np.argmax(pts @ x) == 22
+    cam = UnifiedCamera(xi=1.0, fx=100.0, fy=100.0, cx=320.0, cy=240.0)
+    px, ok = epipolar_conic_px(cam, e, x)
+    assert px.shape == (361, 2) and ok.shape == (361,)
+    for bad, name in (([[1.0, 0.0]], "epipole"), ([0.0, 0.0, 0.0], "epipole")):
+        with pytest.raises(ValueError, match=rf"^{name}: "):
+            epipolar_great_circle(bad, x)
+    with pytest.raises(ValueError, match=r"^ray: rays must be finite and non-zero"):
+        epipolar_great_circle(e, [np.nan, 0.0, 1.0])
+    with pytest.raises(ValueError, match=r"^epipolar_great_circle: the ray is parallel to the epipole \(no "
+                                         r"epipolar plane\)$"):
+        epipolar_great_circle(e, -e)
