@@ -624,3 +624,30 @@ def test_epipolar_great_circle_defaults_direction_and_errors() -> None:
     with pytest.raises(ValueError, match=r"^epipolar_great_circle: the ray is parallel to the epipole \(no "
                                          r"epipolar plane\)$"):
         epipolar_great_circle(e, -e)
+
+
+def test_arc_lengths_px_per_row_validity_sampling_and_errors() -> None:
+    # xi = 0.5: rays below Zs = -0.5 (camera frame; body up) have no projection; a row through there is
+    # invalid, the others not
+    cam = UnifiedCamera(xi=0.5, fx=100.0, fy=100.0, cx=320.0, cy=240.0)
+    g = unit(np.array([[1.0, 0.0, 0.1], [0.0, 1.0, 0.0], [0.0, 0.8, 0.4]]))
+    c = unit(np.array([[1.0, 0.1, 0.1], [0.0, 1.0, 0.05], [0.0, -0.8, 0.4]]))  # row 2 passes the zenith
+    s_px, ok = arc_lengths_px(g, c, np.eye(3), cam)
+    assert ok.tolist() == [True, True, False] and np.isnan(s_px[2]) and np.all(s_px[:2] > 0)
+    # the default samples an arc at 16 points; more samples approach the true length from below
+    assert np.array_equal(s_px[:2], arc_lengths_px(g[:2], c[:2], np.eye(3), cam, n_samples=16)[0])
+    s2 = arc_lengths_px(g[:2], c[:2], np.eye(3), cam, n_samples=2)[0]
+    s17 = arc_lengths_px(g[:2], c[:2], np.eye(3), cam, n_samples=17)[0]
+    assert s2[0] < s_px[0] < s17[0] and np.all(s2 <= s_px[:2] + 1e-9) and np.all(s_px[:2] <= s17 + 1e-9)
+    # R in any float type is applied in double
+    R32 = np.eye(3, dtype=np.float32)
+    assert np.array_equal(arc_lengths_px(g[:2], c[:2], R32, cam)[0], s_px[:2])
+    with pytest.raises(ValueError, match=r"^n_samples: expected >= 2, got 1"):
+        arc_lengths_px(g, c, np.eye(3), cam, n_samples=1)
+    with pytest.raises(ValueError, match=r"^rays_goal: rays must be finite and non-zero"):
+        arc_lengths_px(np.zeros((3, 3)), c, np.eye(3), cam)
+    with pytest.raises(ValueError, match=r"^rays_current: expected shape \(N, 3\)"):
+        arc_lengths_px(g, np.zeros((3, 2)), np.eye(3), cam)
+    with pytest.raises(ValueError, match=r"^rays_goal and rays_current: expected the same shape, got "
+                                         r"\(3, 3\) and \(2, 3\)"):
+        arc_lengths_px(g, c[:2], np.eye(3), cam)
