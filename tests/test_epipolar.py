@@ -651,3 +651,44 @@ def test_arc_lengths_px_per_row_validity_sampling_and_errors() -> None:
     with pytest.raises(ValueError, match=r"^rays_goal and rays_current: expected the same shape, got "
                                          r"\(3, 3\) and \(2, 3\)"):
         arc_lengths_px(g, c[:2], np.eye(3), cam)
+
+
+def test_arc_lengths_errors_and_rotation_in_double() -> None:
+    g = unit(np.array([[1.0, 0.0, 0.1], [0.0, 1.0, 0.0]]))
+    c = unit(np.array([[1.0, 0.1, 0.1], [0.0, 1.0, 0.05]]))
+    R32 = np.array(_rz_test(0.3), dtype=np.float32)
+    assert np.array_equal(arc_lengths(g, c, R32), arc_lengths(g, c, R32.astype(np.float64)))
+    with pytest.raises(ValueError, match=r"^rays_goal: rays must be finite and non-zero"):
+        arc_lengths(np.zeros((2, 3)), c, np.eye(3))
+    with pytest.raises(ValueError, match=r"^rays_current: expected shape \(N, 3\), got \(2, 2\)"):
+        arc_lengths(g, np.zeros((2, 2)), np.eye(3))
+    with pytest.raises(ValueError, match=r"^rays_goal and rays_current: expected the same shape, got "
+                                         r"\(2, 3\) and \(1, 3\)"):
+        arc_lengths(g, c[:1], np.eye(3))
+    with pytest.raises(ValueError, match=r"^R: expected a finite 3x3 rotation, got shape \(2, 2\)"):
+        arc_lengths(g, c, np.eye(2))
+    with pytest.raises(ValueError, match=r"^toward: rays must be finite and non-zero"):
+        arc_lengths(g, c, np.eye(3), toward=[0.0, 0.0, 0.0])
+
+
+def _rz_test(a: float) -> np.ndarray:
+    return np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]])
+
+
+def test_the_translation_scan_grid_covers_the_half_sphere_evenly() -> None:
+    from vision.epipolar import _half_sphere_grid
+
+    for n in (50, 400):
+        G = _half_sphere_grid(n)
+        assert abs(len(G) - n) <= 1
+        np.testing.assert_allclose(np.linalg.norm(G, axis=1), 1.0, atol=1e-12)
+        assert np.all(G[:, 2] >= 0.0) and G[:, 2].max() > 1.0 - 1.5 / n and G[:, 2].min() < 1.5 / n
+        cos = np.clip(G @ G.T, -1.0, 1.0)
+        np.fill_diagonal(cos, -1.0)
+        nearest = np.arccos(cos.max(axis=1))
+        spacing = math.sqrt(2.0 * math.pi / n)  # the half sphere's area per point
+        assert nearest.min() > 0.5 * spacing and nearest.max() < 1.5 * spacing
+        # every direction of the half sphere is near a grid point
+        probe = unit(np.random.default_rng(1).normal(size=(2000, 3)))
+        probe[:, 2] = np.abs(probe[:, 2])
+        assert np.arccos(np.clip(probe @ G.T, -1.0, 1.0)).min(axis=1).max() < 1.0 * spacing
