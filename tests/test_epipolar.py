@@ -692,3 +692,29 @@ def test_the_translation_scan_grid_covers_the_half_sphere_evenly() -> None:
         probe = unit(np.random.default_rng(1).normal(size=(2000, 3)))
         probe[:, 2] = np.abs(probe[:, 2])
         assert np.arccos(np.clip(probe @ G.T, -1.0, 1.0)).min(axis=1).max() < 1.0 * spacing
+
+
+def test_rays_of_any_length_and_float_type_are_normalised_in_double() -> None:
+    g = unit(np.array([[1.0, 0.0, 0.1], [0.0, 1.0, 0.0], [0.3, 0.3, -0.9]]))
+    c = unit(np.array([[1.0, 0.1, 0.1], [0.0, 1.0, 0.05], [0.3, 0.2, -0.9]]))
+    R = _rz_test(0.02)
+    ref = arc_lengths(g, c, R)
+    np.testing.assert_allclose(arc_lengths(g * 7.0, c * 0.01, R), ref, rtol=1e-12)
+    g32, c32 = g.astype(np.float32), c.astype(np.float32)
+    want = arc_lengths(g32.astype(np.float64), c32.astype(np.float64), R)
+    assert np.array_equal(arc_lengths(g32, c32, R), want)
+
+
+def test_a_pure_rotation_or_a_plane_is_a_planar_scene_from_eight_points() -> None:
+    from vision.epipolar import _is_planar_scene
+
+    rng = np.random.default_rng(5)
+    x1 = unit(rng.normal(size=(12, 3)))
+    R = _rz_test(0.4)
+    rot = x1 @ R.T  # a pure rotation: x2 = R x1, one homography
+    pts = x1 * rng.uniform(2.0, 5.0, (12, 1))  # a 3D scene seen after a translation: no homography
+    moved = unit(pts @ R.T + np.array([0.8, -0.5, 0.3]))
+    for n in (8, 12):
+        assert _is_planar_scene(x1[:n], rot[:n], 1e-3)
+        assert not _is_planar_scene(x1[:n], moved[:n], 1e-3)
+    assert not _is_planar_scene(x1[:7], rot[:7], 1e-3)  # too few to tell: not planar
