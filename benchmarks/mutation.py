@@ -82,9 +82,38 @@ _RESIDUAL = ("the residual of a converged point is ~1e-16 and of a failed one fa
 _ERRSTATE = ("numpy's error state only: the operations inside raise no floating-point error for finite or "
              "NaN input (tests/test_camera.py runs them under np.errstate(all='raise'))")
 
+_ITERATE = ("the iteration has converged (to 1e-12) well before its last step: another stopping rule or one "
+            "more iteration gives the same estimate")
+
 #: Known equivalent mutants per module (matched on function and mutated line, so they stay matched when
 #: code moves; a changed line is a new mutant and must be looked at again).
 EQUIVALENT: dict[str, list[Equivalent]] = {
+    "epipolar": [
+        Equivalent("_is_planar_scene", "M = np.zeros((n, 4, 9))",
+                   "a fourth, all-zero row per point does not change the null vector"),
+        Equivalent("_is_planar_scene", "M[:, 0, 3:6] = -x2[:, 2:4] * x1",
+                   "a slice past the last column is the same column (x2 has 3)"),
+        Equivalent("_is_planar_scene", "M[:, 0, 6:10] = x2[:, 1:2] * x1",
+                   "a slice past the last column is the same columns (M has 9)"),
+        Equivalent("_unit_rows", "if not np.all(np.isfinite(n)) or np.any(n <= 1e-12):",
+                   "a ray of length exactly 1e-12 is as unusable either way (never a measured ray)"),
+        Equivalent("_slerp_arcs", "small = so <= 1e-12", "sin(omega) = 1e-12 exactly: either branch alike"),
+        Equivalent("_slerp_arcs", 'with np.errstate(invalid="ignore", divide=None):', _ERRSTATE),
+        Equivalent("_slerp_arcs", 'with np.errstate(invalid="ignore", ):', _ERRSTATE),
+        Equivalent("arc_lengths_px", "px, _ = camera.project_body(P.reshape(-2, 3))",
+                   "numpy reads any negative size as 'the rest'"),
+        Equivalent("epipolar_great_circle", "if np.linalg.norm(nrm) <= 1e-12:",
+                   "a cross product of norm exactly 1e-12 is degenerate either way"),
+        Equivalent("robust_mean", 'return float("NAN")', "float('NAN') is NaN"),
+        Equivalent("robust_mean",
+                   "def robust_mean(values: Any, *, c: float = 1.345, iterations: int = 11) -> float:",
+                   _ITERATE),
+        Equivalent("robust_mean", "if abs(mu_new + mu) < 1e-12 * (1.0 + abs(mu)):", _ITERATE),
+        Equivalent("robust_mean", "if abs(mu_new - mu) <= 1e-12 * (1.0 + abs(mu)):", _ITERATE),
+        Equivalent("robust_mean", "if abs(mu_new - mu) < 1e-12 / (1.0 + abs(mu)):", _ITERATE),
+        Equivalent("robust_mean", "if abs(mu_new - mu) < 1e-12 * (1.0 - abs(mu)):", _ITERATE),
+        Equivalent("robust_mean", "if abs(mu_new - mu) < 1e-12 * (2.0 + abs(mu)):", _ITERATE),
+    ],
     "camera": [
         Equivalent('UnifiedCamera._undistort', 'for _ in range(21):', _NEWTON),
         Equivalent('UnifiedCamera._undistort', 'dradial = 2.0 * k1 + 5.0 * k2 * r2  # d radial / d(r2) * 2', _NEWTON),  # noqa: E501
