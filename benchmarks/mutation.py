@@ -85,9 +85,27 @@ _ERRSTATE = ("numpy's error state only: the operations inside raise no floating-
 _ITERATE = ("the iteration has converged (to 1e-12) well before its last step: another stopping rule or one "
             "more iteration gives the same estimate")
 
+_PROGRESS = "stop() only compares the writer's progress count for a change: its start and step do not matter"
+_FALSY = "only tested for truth: None is as false as False"
+
 #: Known equivalent mutants per module (matched on function and mutated line, so they stay matched when
 #: code moves; a changed line is a new mutant and must be looked at again).
 EQUIVALENT: dict[str, list[Equivalent]] = {
+    "recorder": [
+        Equivalent("McapLogWriter._next_part", "self._closed = None", _FALSY),
+        Equivalent("Recorder.__init__",
+                   "self._taken = 1  # messages the writer has taken from the queue: its progress",
+                   _PROGRESS),
+        Equivalent("Recorder._run", "self._taken -= 1", _PROGRESS),
+        Equivalent("Recorder._run", "self._taken += 2", _PROGRESS),
+        Equivalent("Recorder._run", "return",
+                   "at the end of the queue: breaking out of the loop and returning both end the thread"),
+        Equivalent("Recorder._run", "self._lost_writing = 1",
+                   "the writer stops at its first error: at most one message is lost while being written"),
+        Equivalent("Recorder._run", "r = self._q.get(timeout=1.2)",
+                   "the idle wake-up only bounds how late an idle log is flushed (0.2 s or 1.2 s past the "
+                   "flush period): timing, which no test may assert on a loaded machine"),
+    ],
     "epipolar": [
         Equivalent("_is_planar_scene", "M = np.zeros((n, 4, 9))",
                    "a fourth, all-zero row per point does not change the null vector"),
@@ -105,6 +123,11 @@ EQUIVALENT: dict[str, list[Equivalent]] = {
         Equivalent("epipolar_great_circle", "if np.linalg.norm(nrm) <= 1e-12:",
                    "a cross product of norm exactly 1e-12 is degenerate either way"),
         Equivalent("robust_mean", 'return float("NAN")', "float('NAN') is NaN"),
+        *[Equivalent("_degenerate_result", line, "float('NAN') is NaN") for line in (
+            'n_inliers=0, e1=nan3, e2=nan3.copy(), residual_median=float("NAN"), residual_rms=float("nan"),',
+            'n_inliers=0, e1=nan3, e2=nan3.copy(), residual_median=float("nan"), residual_rms=float("NAN"),',
+            'sigma=float("NAN"), parallax_median=float("nan"), quality=Quality.DEGENERATE, method=method,',
+            'sigma=float("nan"), parallax_median=float("NAN"), quality=Quality.DEGENERATE, method=method,')],
         Equivalent("robust_mean",
                    "def robust_mean(values: Any, *, c: float = 1.345, iterations: int = 11) -> float:",
                    _ITERATE),
@@ -187,7 +210,7 @@ EQUIVALENT: dict[str, list[Equivalent]] = {
                    "at |sin y1| = sin_min the floor gives copysign(sin_min, s1) = s1"),
         Equivalent("step1_paper", "s1 = math.copysign(sin_min, s1 if s1 != 0.0 else 2.0)",
                    "only the sign of the second argument is used: 2.0 and 1.0 are both positive"),
-        Equivalent("common_scale", "feasible = None", "only tested for truth: None is as false as False"),
+        Equivalent("common_scale", "feasible = None", _FALSY),
         Equivalent("common_scale", "if feasible and lo_f < hi_f:",
                    "when the intervals meet in one point the fallback returns that point: it is a candidate "
                    "(an interval endpoint) and the only one with no violation"),

@@ -234,8 +234,9 @@ class Recorder:
     """Subscribes to every topic of a run and writes it to MCAP on its own thread.
 
     ``attachments`` maps attachment names to files (config, calibration, goal image); ``metadata`` is
-    written as the ``run`` metadata record; ``split_s`` / ``split_bytes`` split the log into parts (0:
-    never). ``stop()`` waits for the writer to drain the queue and finishes the file.
+    written as the ``run`` metadata record; ``flush_period`` (s, default 1) bounds how long a message waits
+    in memory before it is on disk; ``split_s`` / ``split_bytes`` split the log into parts (0: never).
+    ``stop()`` waits for the writer to drain the queue and finishes the file.
 
     Any exception in the writer (disk full, a device gone, a bug) stops writing and sets ``error``
     (file and reason); what was received after it is counted in ``lost`` and not queued any more.

@@ -718,3 +718,22 @@ def test_a_pure_rotation_or_a_plane_is_a_planar_scene_from_eight_points() -> Non
         assert _is_planar_scene(x1[:n], rot[:n], 1e-3)
         assert not _is_planar_scene(x1[:n], moved[:n], 1e-3)
     assert not _is_planar_scene(x1[:7], rot[:7], 1e-3)  # too few to tell: not planar
+
+
+def test_a_degenerate_estimate_is_all_nan_and_says_so() -> None:
+    # all points at the focus' height: no planar motion fits; every field says "nothing" in its own type
+    rng = np.random.default_rng(3)
+    P = world_points(rng, 100)
+    P[:, 2] = 0.0
+    pose = estimate_relative_pose(body_rays(P, GOAL), body_rays(P, (1.0, 0.5, 1.2)), rng=0)
+    assert pose.quality == Quality.DEGENERATE and not pose.ok and pose.method == "planar"
+    for m in (pose.E, pose.R):
+        assert m.shape == (3, 3) and np.isnan(m).all()
+    for v in (pose.t, pose.e1, pose.e2):
+        assert v.shape == (3,) and np.isnan(v).all()
+    assert pose.e1 is not pose.e2  # two arrays: writing one does not change the other
+    assert pose.inliers.dtype == bool and pose.inliers.shape == (100,) and not pose.inliers.any()
+    assert pose.n_inliers == 0 and isinstance(pose.n_inliers, int)
+    for x in (pose.residual_median, pose.residual_rms, pose.sigma, pose.parallax_median):
+        assert isinstance(x, float) and math.isnan(x)
+    assert isinstance(pose.iterations, int) and pose.iterations > 0

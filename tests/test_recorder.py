@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import errno
+import inspect
 import os
 import signal
 import subprocess
@@ -471,10 +472,17 @@ def test_the_recorder_passes_its_options_on_and_flushes_the_header_at_once(tmp_p
     rec = Recorder(bus, tmp_path / "run.mcap", attachments={"calibration.yaml": cal},
                    metadata={"base": "p3dx"}, flush_period=0.0, split_bytes=6000)
     assert rec._thread.name == "recorder" and rec._thread.daemon  # named in tracebacks; never holds the exit
-    # before any message, a run killed now leaves its attachments and metadata on disk
-    head = read_log(tmp_path / "run.mcap")
-    assert head.attachments == {"calibration.yaml": b"xi: 1.0\n"}
-    assert head.metadata["run"] == {"run_id": "rec", "base": "p3dx"}
+    # before any message, a run killed now leaves its attachments and metadata on disk, whatever the
+    # flush period
+    for name, period in (("run.mcap", 0.0), ("slow.mcap", 3600.0)):
+        r = rec if period == 0.0 else Recorder(_OneProcessBus(), tmp_path / name, metadata={"base": "p3dx"},
+                                               attachments={"calibration.yaml": cal}, flush_period=period)
+        head = read_log(tmp_path / name)
+        assert head.attachments == {"calibration.yaml": b"xi: 1.0\n"}
+        assert head.metadata["run"] == {"run_id": "rec", "base": "p3dx"}
+        if r is not rec:
+            r.stop()
+    assert inspect.signature(Recorder).parameters["flush_period"].default == 1.0  # documented: 1 s
     bus.callback(_received(0))
     _wait_for(lambda: rec.count == 1, "the first message")
     assert [m.seq for m in read_log(tmp_path / "run.mcap").messages] == [0]  # flush_period 0: on disk now
