@@ -123,6 +123,10 @@ EQUIVALENT: dict[str, list[Equivalent]] = {
         Equivalent("epipolar_great_circle", "if np.linalg.norm(nrm) <= 1e-12:",
                    "a cross product of norm exactly 1e-12 is degenerate either way"),
         Equivalent("robust_mean", 'return float("NAN")', "float('NAN') is NaN"),
+        *[Equivalent("_scan_translation", line, "the scan only seeds the refinement with the best grid "
+                     "direction; near it c is below the threshold, so the c^2 term of the Sampson "
+                     "denominator (about 2) does not move the best grid point") for line in (
+            "den = 2.0 - ta * ta - tb * tb + 2.0 * c * c", "den = 2.0 - ta * ta - tb * tb - 3.0 * c * c")],
         *[Equivalent("_degenerate_result", line, "float('NAN') is NaN") for line in (
             'n_inliers=0, e1=nan3, e2=nan3.copy(), residual_median=float("NAN"), residual_rms=float("nan"),',
             'n_inliers=0, e1=nan3, e2=nan3.copy(), residual_median=float("nan"), residual_rms=float("NAN"),',

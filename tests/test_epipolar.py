@@ -737,3 +737,20 @@ def test_a_degenerate_estimate_is_all_nan_and_says_so() -> None:
     for x in (pose.residual_median, pose.residual_rms, pose.sigma, pose.parallax_median):
         assert isinstance(x, float) and math.isnan(x)
     assert isinstance(pose.iterations, int) and pose.iterations > 0
+
+
+def test_the_translation_scan_follows_the_weights() -> None:
+    # two groups of correspondences, each consistent with its own translation: the weights decide which
+    # one the scan follows (a weight scales a correspondence's residual, it does not divide it)
+    from vision.epipolar import _scan_translation
+
+    rng = np.random.default_rng(2)
+    ta, tb = unit(np.array([0.3, -0.4, 0.5])), unit(np.array([-0.6, 0.1, 0.4]))
+    Pa, Pb = rng.normal(size=(30, 3)) * 3.0, rng.normal(size=(30, 3)) * 3.0
+    x1 = unit(np.vstack([Pa, Pb]))
+    x2 = unit(np.vstack([Pa + 0.3 * ta, Pb + 0.3 * tb]))
+    favour_a = np.r_[np.ones(30), np.full(30, 0.1)]
+    for w, want in ((favour_a, ta), (favour_a[::-1], tb)):
+        t = _scan_translation(np.eye(3), x1, x2, 5e-3, w)
+        assert abs(t @ want) > math.cos(math.radians(10.0))
+    assert abs(_scan_translation(np.eye(3), x1[:30], x2[:30], 5e-3) @ ta) > math.cos(math.radians(10.0))
