@@ -91,6 +91,16 @@ _FALSY = "only tested for truth: None is as false as False"
 #: Known equivalent mutants per module (matched on function and mutated line, so they stay matched when
 #: code moves; a changed line is a new mutant and must be looked at again).
 EQUIVALENT: dict[str, list[Equivalent]] = {
+    "driver": [
+        Equivalent("DriverLoop.estop", 'self._cmd = ""',
+                   "while the latch holds the target is zero before the command is looked at, and "
+                   "clear_estop() drops the command"),
+        Equivalent("DriverLoop.clear_estop", "self._estopped = None", _FALSY),
+        *[Equivalent("DriverLoop._try_reconnect", line, "the two resets of the old command are redundant: "
+                     "with either one the old command is dropped (no command, or one older than any timeout)")
+          for line in ('self._cmd = ""  # never replay what came before the link was back',
+                       "self._cmd_mono = None", "self._cmd_mono = +math.inf")],
+    ],
     "recorder": [
         Equivalent("McapLogWriter._next_part", "self._closed = None", _FALSY),
         Equivalent("Recorder.__init__",

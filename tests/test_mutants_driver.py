@@ -178,6 +178,8 @@ def test_without_reconnect_a_lost_link_stays_lost():
     base.fail.clear()
     res = run(loop, clock, 3.0)
     assert all(not r.connected and r.timed_out and r.event == "" for r in res)
+    assert all((r.u1, r.u2, r.sent, r.new_odometry, r.odometry) == (0.0, 0.0, False, False, None)
+               for r in res)
     assert not [c for c in base.calls if c[0] == "connect"]
 
 
@@ -273,3 +275,35 @@ def test_limit_command_never_moves_on_a_negative_time_step():
     assert limit_command((0.5, 0.5), (0.1, -0.1), LIM, 0.0) == (0.1, -0.1)
     out = limit_command((0.5, -5.0), (0.0, 0.0), LIM, 0.05)
     assert out == pytest.approx((0.3 * 0.05, -LIM.max_acc_w * 0.05))
+
+
+def test_the_first_attempt_is_at_the_back_off_and_a_command_right_after_reconnecting_ramps_from_zero():
+    base, clock = RecordingBase(), Clock()
+    loop = DriverLoop(base, LIM, clock=clock, backoff_min=0.25)
+    clock.t = 100.0
+    loop.command(0.75, 0.5)
+    loop.step()
+    base.fail["poll"] = BaseDisconnected("mem: gone")
+    clock.t = 100.5
+    loop.step()  # lost at 100.5: the next attempt at 100.75 exactly
+    del base.fail["poll"]
+    clock.t = 100.75 - 1e-9
+    loop.step()
+    assert not [c for c in base.calls if c[0] == "connect"]
+    clock.t = 100.75
+    r = loop.step()
+    assert r.event == "reconnected" and loop.reconnects == 1
+    loop.command(0.75, 0.5)  # at once, before any other step
+    clock.t += 0.02
+    r = loop.step()
+    assert (r.u1, r.u2) == (0.0, 0.0)  # the first step after the link came back has no time step: no move
+    clock.t += 0.02
+    r = loop.step()
+    assert r.u1 == pytest.approx(0.3 * 0.02) and r.u2 == pytest.approx(LIM.max_acc_w * 0.02)  # from zero
+    # a second loss and return: counted again
+    base.fail["poll"] = BaseDisconnected("mem: gone again")
+    clock.t += 0.02
+    loop.step()
+    del base.fail["poll"]
+    clock.t += 0.25
+    assert loop.step().event == "reconnected" and loop.reconnects == 2 and loop.disconnects == 2
