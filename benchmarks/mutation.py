@@ -96,6 +96,9 @@ EQUIVALENT: dict[str, list[Equivalent]] = {
                    "while the latch holds the target is zero before the command is looked at, and "
                    "clear_estop() drops the command"),
         Equivalent("DriverLoop.clear_estop", "self._estopped = None", _FALSY),
+        Equivalent("DriverLoop._on_disconnect", "self._connected = None", _FALSY),
+        Equivalent("DriverLoop._on_disconnect", 'self._cmd = ""',
+                   "a disconnected loop does not look at the command, and reconnecting drops it"),
         *[Equivalent("DriverLoop._try_reconnect", line, "the two resets of the old command are redundant: "
                      "with either one the old command is dropped (no command, or one older than any timeout)")
           for line in ('self._cmd = ""  # never replay what came before the link was back',

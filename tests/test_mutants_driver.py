@@ -175,6 +175,7 @@ def test_without_reconnect_a_lost_link_stays_lost():
     clock.t += 0.02
     r = loop.step()
     assert r.event == "disconnected: mem: gone" and not r.connected
+    assert (r.u1, r.u2) == (0.0, 0.0) and loop.output == (0.0, 0.0) and loop.disconnects == 1
     base.fail.clear()
     res = run(loop, clock, 3.0)
     assert all(not r.connected and r.timed_out and r.event == "" for r in res)
