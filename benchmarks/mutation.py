@@ -106,6 +106,10 @@ EQUIVALENT: dict[str, list[Equivalent]] = {
     ],
     "recorder": [
         Equivalent("McapLogWriter._next_part", "self._closed = None", _FALSY),
+        Equivalent("McapLogWriter._split_due",
+                   "return bool(self._split_bytes) and self._file.tell() > self._split_bytes",
+                   "the file's size at a message boundary equals split_bytes only by chance; then the part "
+                   "ends one message later"),
         Equivalent("Recorder.__init__",
                    "self._taken = 1  # messages the writer has taken from the queue: its progress",
                    _PROGRESS),

@@ -531,3 +531,63 @@ def test_a_slow_writer_that_makes_progress_is_waited_for(tmp_path, monkeypatch):
         bus.callback(_received(i))
     rec.stop()
     assert rec.error == "" and rec.count == 15
+
+
+def test_one_schema_per_type_and_each_channel_says_its_type(tmp_path):
+    w = McapLogWriter(tmp_path / "run.mcap")
+    for topic in ("sim/ground_truth", "sim/ground_truth_2", "log"):
+        tname = "Log" if topic == "log" else "GroundTruth"
+        m = M.Log(stamp=1, seq=0, text="x") if tname == "Log" else M.GroundTruth(stamp=1, seq=0, x=1.0)
+        w.write(topic, M.encode(m), tname, 0, 1, 1)
+    w.attach("blob", b"\x00")  # no media type given: octet-stream
+    w.close()
+    with open(tmp_path / "run.mcap", "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        atts = list(reader.iter_attachments())
+    assert sorted(s.name for s in summary.schemas.values()) == ["omniservo/msg/GroundTruth",
+                                                                "omniservo/msg/Log"]
+    assert {c.topic: c.metadata for c in summary.channels.values()} == {
+        "/sim/ground_truth": {"type": "GroundTruth"}, "/sim/ground_truth_2": {"type": "GroundTruth"},
+        "/log": {"type": "Log"}}
+    assert [(a.name, a.media_type) for a in atts] == [("blob", "application/octet-stream")]
+    from omniservo.recorder import mcap_topic
+
+    assert mcap_topic("XY/z") == "/XY/z"  # only leading slashes are taken off
+
+
+def test_a_file_that_cannot_be_finished_is_reported_by_stop(tmp_path):
+    bus = _OneProcessBus()
+    rec = Recorder(bus, tmp_path / "run.mcap")
+    close = rec.writer.close
+
+    def full_close():
+        close()
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    rec.writer.close = full_close
+    bus.callback(_received(0))
+    with pytest.raises(OSError, match="No space left on device"):  # nothing else went wrong: that error
+        rec.stop()
+    # after a writer error, the closing error is added to it
+    full = OSError(errno.ENOSPC, "No space left on device")
+    for exc, text in ((full, "; closing: No space left on device"),
+                      (ValueError("I/O operation on closed file"),
+                       "; closing: ValueError: I/O operation on closed file")):
+        bus = _OneProcessBus()
+        rec = Recorder(bus, tmp_path / "run2.mcap")
+
+        def failing_write(r):
+            raise ValueError("bug")
+
+        def failing_close(exc=exc, close=rec.writer.close):
+            close()
+            raise exc
+
+        rec.writer.write_received, rec.writer.close = failing_write, failing_close
+        bus.callback(_received(0))
+        _wait_for(lambda rec=rec: rec.error, "the writer's error")
+        with pytest.raises(LogWriteError) as got:
+            rec.stop()
+        assert rec.error == f"{tmp_path / 'run2.mcap'}: cannot write the log (ValueError: bug){text}"
+        assert str(got.value) == rec.error + "; 1 message(s) received were not written"
