@@ -97,6 +97,10 @@ EQUIVALENT: dict[str, list[Equivalent]] = {
                    "clear_estop() drops the command"),
         Equivalent("DriverLoop.clear_estop", "self._estopped = None", _FALSY),
         Equivalent("DriverLoop._on_disconnect", "self._connected = None", _FALSY),
+        *[Equivalent("DriverLoop._target", line, "step() sends zero whenever the e-stop is latched or the "
+                     "command timed out, without looking at the target")
+          for line in ("return (1.0, 0.0), False", "return (0.0, 1.0), False", "return (1.0, 0.0), True",
+                       "return (0.0, 1.0), True")],
         Equivalent("DriverLoop._on_disconnect", 'self._cmd = ""',
                    "a disconnected loop does not look at the command, and reconnecting drops it"),
         *[Equivalent("DriverLoop._try_reconnect", line, "the two resets of the old command are redundant: "

@@ -176,6 +176,7 @@ def test_without_reconnect_a_lost_link_stays_lost():
     r = loop.step()
     assert r.event == "disconnected: mem: gone" and not r.connected
     assert (r.u1, r.u2) == (0.0, 0.0) and loop.output == (0.0, 0.0) and loop.disconnects == 1
+    assert r.new_odometry is False and not r.sent
     base.fail.clear()
     res = run(loop, clock, 3.0)
     assert all(not r.connected and r.timed_out and r.event == "" for r in res)
@@ -308,3 +309,23 @@ def test_the_first_attempt_is_at_the_back_off_and_a_command_right_after_reconnec
     del base.fail["poll"]
     clock.t += 0.25
     assert loop.step().event == "reconnected" and loop.reconnects == 2 and loop.disconnects == 2
+
+
+def test_the_first_step_has_no_time_step_and_an_explicit_time_wins_over_the_clock():
+    base, clock = RecordingBase(), Clock()
+    loop = DriverLoop(base, LIM, clock=clock)
+    loop.command(0.5, 0.5)
+    r = loop.step()
+    assert (r.u1, r.u2) == (0.0, 0.0) and r.sent  # nothing to integrate over yet: no move, zero sent
+    r = loop.step(now=clock.t + 0.02)  # the clock has not moved; the time given has
+    assert r.u1 == pytest.approx(0.3 * 0.02)
+    r = loop.step(now=clock.t + 0.6)  # 0.6 s after the command, by the time given: timed out
+    assert r.timed_out and r.u1 == 0.0
+
+
+def test_an_estop_is_reported_as_estopped_not_as_a_timeout(rig):
+    base, clock, loop = rig
+    loop.estop()
+    for u in (None, (0.3, 0.0)):
+        res = run(loop, clock, 0.2, u=u)
+        assert all(r.estopped and not r.timed_out and r.u1 == 0.0 for r in res)
