@@ -92,6 +92,8 @@ _FALSY = "only tested for truth: None is as false as False"
 #: code moves; a changed line is a new mutant and must be looked at again).
 EQUIVALENT: dict[str, list[Equivalent]] = {
     "driver": [
+        Equivalent("clamp", "return lo if v <= lo else hi if v > hi else v", "at v = lo both return lo = v"),
+        Equivalent("clamp", "return lo if v < lo else hi if v >= hi else v", "at v = hi both return hi = v"),
         Equivalent("DriverLoop.estop", 'self._cmd = ""',
                    "while the latch holds the target is zero before the command is looked at, and "
                    "clear_estop() drops the command"),

@@ -176,7 +176,7 @@ def test_without_reconnect_a_lost_link_stays_lost():
     r = loop.step()
     assert r.event == "disconnected: mem: gone" and not r.connected
     assert (r.u1, r.u2) == (0.0, 0.0) and loop.output == (0.0, 0.0) and loop.disconnects == 1
-    assert r.new_odometry is False and not r.sent
+    assert r.new_odometry is False and r.sent is False
     base.fail.clear()
     res = run(loop, clock, 3.0)
     assert all(not r.connected and r.timed_out and r.event == "" for r in res)
@@ -329,3 +329,23 @@ def test_an_estop_is_reported_as_estopped_not_as_a_timeout(rig):
     for u in (None, (0.3, 0.0)):
         res = run(loop, clock, 0.2, u=u)
         assert all(r.estopped and not r.timed_out and r.u1 == 0.0 for r in res)
+
+
+def test_each_step_polls_without_blocking_and_reports_the_base_state(rig):
+    base, clock, loop = rig
+    res = run(loop, clock, 0.2, u=(0.3, 0.0))
+    polls = [c for c in base.calls if c[0] == "poll"]
+    assert len(polls) == len(res) and all(c == ("poll", 0.0) for c in polls)  # never waits in the loop
+    assert all(r.odometry == base.odometry and r.status == base.status for r in res)
+    assert res[-1].odometry is not None and res[-1].status is not None
+
+
+def test_keepalive_at_half_the_period_exactly():
+    base, clock = RecordingBase(), Clock()
+    loop = DriverLoop(base, LIM, clock=clock)
+    res = []
+    for _ in range(9):  # 0.125 s steps: half the keep-alive period (0.25 s) is two steps, exactly
+        loop.command(0.0, 0.0)
+        res.append(loop.step())
+        clock.t += 0.125
+    assert [r.sent for r in res] == [True, False, True, False, True, False, True, False, True]
