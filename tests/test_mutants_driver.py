@@ -182,6 +182,9 @@ def test_without_reconnect_a_lost_link_stays_lost():
     assert all(not r.connected and r.timed_out and r.event == "" for r in res)
     assert all((r.u1, r.u2, r.sent, r.new_odometry, r.odometry) == (0.0, 0.0, False, False, None)
                for r in res)
+    assert all(r.connected is False and r.estopped is False and r.status == base.status for r in res)
+    loop.estop()  # an e-stop while the link is down is latched and reported
+    assert loop.step().estopped is True
     assert not [c for c in base.calls if c[0] == "connect"]
 
 
