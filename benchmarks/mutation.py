@@ -91,6 +91,12 @@ _FALSY = "only tested for truth: None is as false as False"
 #: Known equivalent mutants per module (matched on function and mutated line, so they stay matched when
 #: code moves; a changed line is a new mutant and must be looked at again).
 EQUIVALENT: dict[str, list[Equivalent]] = {
+    "arcos": [
+        Equivalent("encode_sync2_reply", 'return b"\\x02" + b"".join(s.encode("LATIN-1") + b"\\x00" for s in (name, robot_class, subclass))',  # noqa: E501
+                   "codec names are case-insensitive: LATIN-1 is latin-1"),
+        Equivalent("encode_config", 'out += (str(v).encode("LATIN-1") + b"\\x00") if kind == "str" else struct.pack("<" + kind, v)',  # noqa: E501
+                   "codec names are case-insensitive: LATIN-1 is latin-1"),
+    ],
     "driver": [
         Equivalent("clamp", "return lo if v <= lo else hi if v > hi else v", "at v = lo both return lo = v"),
         Equivalent("clamp", "return lo if v < lo else hi if v >= hi else v", "at v = hi both return hi = v"),

@@ -14,29 +14,76 @@ from robot_driver.arcos_base import signed15, unwrap15, wrap_angle
 
 H = bytes.fromhex
 
+# the encoders are called inside the test (not at collection), so that each encoder is tested by it
 WORKED = [
-    (arcos.sync0(), "fa fb 03 00 00 00"),
-    (arcos.pulse(), "fa fb 03 00 00 00"),
-    (arcos.sync1(), "fa fb 03 01 00 01"),
-    (arcos.open_(None), "fa fb 03 01 00 01"),
-    (arcos.sync2(), "fa fb 03 02 00 02"),
-    (arcos.close(None), "fa fb 03 02 00 02"),
-    (arcos.open_(1), "fa fb 06 01 3b 01 00 02 3b"),
-    (arcos.enable(True), "fa fb 06 04 3b 01 00 05 3b"),
-    (arcos.vel(300), "fa fb 06 0b 3b 2c 01 37 3c"),
-    (arcos.vel(200), "fa fb 06 0b 3b c8 00 d3 3b"),
-    (arcos.vel(-200), "fa fb 06 0b 1b c8 00 d3 1b"),
-    (arcos.rvel(-30), "fa fb 06 15 1b 1e 00 33 1b"),
-    (arcos.vel2(10, -10), "fa fb 06 20 3b f6 0a 16 45"),
-    (arcos.config_request(), "fa fb 06 12 3b 01 00 13 3b"),
-    (arcos.e_stop(), "fa fb 03 37 00 37"),
-    (arcos.close(1), "fa fb 06 02 3b 01 00 03 3b"),
+    (lambda: arcos.sync0(), "fa fb 03 00 00 00"),
+    (lambda: arcos.pulse(), "fa fb 03 00 00 00"),
+    (lambda: arcos.sync1(), "fa fb 03 01 00 01"),
+    (lambda: arcos.open_(None), "fa fb 03 01 00 01"),
+    (lambda: arcos.sync2(), "fa fb 03 02 00 02"),
+    (lambda: arcos.close(None), "fa fb 03 02 00 02"),
+    (lambda: arcos.open_(1), "fa fb 06 01 3b 01 00 02 3b"),
+    (lambda: arcos.open_(), "fa fb 06 01 3b 01 00 02 3b"),  # ARIA's form by default
+    (lambda: arcos.enable(True), "fa fb 06 04 3b 01 00 05 3b"),
+    (lambda: arcos.vel(300), "fa fb 06 0b 3b 2c 01 37 3c"),
+    (lambda: arcos.vel(200), "fa fb 06 0b 3b c8 00 d3 3b"),
+    (lambda: arcos.vel(-200), "fa fb 06 0b 1b c8 00 d3 1b"),
+    (lambda: arcos.rvel(-30), "fa fb 06 15 1b 1e 00 33 1b"),
+    (lambda: arcos.vel2(10, -10), "fa fb 06 20 3b f6 0a 16 45"),
+    (lambda: arcos.config_request(), "fa fb 06 12 3b 01 00 13 3b"),
+    (lambda: arcos.e_stop(), "fa fb 03 37 00 37"),
+    (lambda: arcos.close(1), "fa fb 06 02 3b 01 00 03 3b"),
+    (lambda: arcos.close(), "fa fb 06 02 3b 01 00 03 3b"),
+    # worked out by hand from the reference's checksum (16-bit big-endian words of DATA)
+    (lambda: arcos.sonar(True), "fa fb 06 1c 3b 01 00 1d 3b"),
+    (lambda: arcos.sonar(False), "fa fb 06 1c 3b 00 00 1c 3b"),
+    (lambda: arcos.bumpstall(0), "fa fb 06 2c 3b 00 00 2c 3b"),
+    (lambda: arcos.bumpstall(1), "fa fb 06 2c 3b 01 00 2d 3b"),
+    (lambda: arcos.bumpstall(2), "fa fb 06 2c 3b 02 00 2e 3b"),
+    (lambda: arcos.bumpstall(3), "fa fb 06 2c 3b 03 00 2f 3b"),
 ]
 
 
-@pytest.mark.parametrize(("got", "want"), WORKED)
+@pytest.mark.parametrize(("got", "want"), WORKED, ids=[w for _, w in WORKED])
 def test_worked_examples_byte_for_byte(got, want):
-    assert got == H(want)
+    assert got() == H(want)
+
+
+def test_out_of_range_arguments_are_named():
+    for f, name in ((arcos.seta, "SETA"), (arcos.setv, "SETV"), (arcos.setra, "SETRA"),
+                    (arcos.setrv, "SETRV"), (arcos.vel, "VEL"), (arcos.rvel, "RVEL")):
+        with pytest.raises(arcos.ArcosError, match=rf"^ARCOS {name} argument 40000 out of range "
+                                                   r"-32768\.\.32767$"):
+            f(40000)
+    for bad in (4, -1):
+        with pytest.raises(arcos.ArcosError, match=rf"^ARCOS BUMPSTALL argument {bad}, expected 0, 1, 2 "
+                                                   r"or 3$"):
+            arcos.bumpstall(bad)
+
+
+def test_encode_config_names_what_is_wrong():
+    first = arcos.CONFIG_FIELDS[0][0]
+    with pytest.raises(arcos.ArcosError, match=r"^unknown CONFIG fields: \['bogus', 'zzz'\]$"):
+        arcos.encode_config({first: "Pioneer", "zzz": 1, "bogus": 2})
+    second = arcos.CONFIG_FIELDS[1][0]
+    with pytest.raises(arcos.ArcosError, match=rf"^CONFIG field {first!r} missing before a later field$"):
+        arcos.encode_config({second: "x"})
+    int_field, kind = next((n, k) for n, k in arcos.CONFIG_FIELDS if k != "str")
+    upto = [n for n, _ in arcos.CONFIG_FIELDS].index(int_field) + 1
+    values = {n: ("x" if k == "str" else 0) for n, k in arcos.CONFIG_FIELDS[:upto]}
+    values[int_field] = 10**9
+    with pytest.raises(arcos.ArcosError, match=rf"^CONFIG field {int_field!r}=1000000000: "):
+        arcos.encode_config(values)
+    data = arcos.encode_config({first: "Pioné"})  # strings are Latin-1, NUL-terminated
+    assert data == bytes([arcos.CONFIG_PACKET]) + "Pioné".encode("latin-1") + b"\x00"
+
+
+def test_parser_stats_as_a_dict():
+    p = arcos.PacketParser()
+    p.feed(b"\x00\x01" + H("fa fb 03 00 00 00") + H("fa fb 03 00 00 01"))
+    assert p.stats.as_dict() == {"bytes_in": 14, "packets": 1, "junk_bytes": p.stats.junk_bytes,
+                                 "bad_checksum": 1, "bad_length": 0}
+    assert p.stats.junk_bytes >= 2
 
 
 def test_amrisim_sync2_reply_vector():
