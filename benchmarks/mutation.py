@@ -4,6 +4,8 @@
     nice -n 19 python benchmarks/mutation.py                 # all nine modules (hours on 2 cores)
     nice -n 19 python benchmarks/mutation.py camera law      # the modules a change touches
     python benchmarks/mutation.py --list                     # the modules and their tests
+    nice -n 19 python benchmarks/mutation.py driver --keep --work /tmp/mut          # then, after new tests:
+    nice -n 19 python benchmarks/mutation.py driver --again --work /tmp/mut         # re-check its survivors
 
 Run it before a change to one of these modules lands. Each module is checked with mutmut (3.x): every
 function of the module is copied with one small change (an operator, a constant, a condition, a removed
@@ -15,7 +17,9 @@ mutant (a change that does not change behaviour), which is listed in :data:`EQUI
 Each module runs in a scratch copy of the working tree (tracked and untracked, not ignored, files) in a
 temporary directory, with the ``[tool.mutmut]`` settings of pyproject.toml narrowed to that module and its
 tests; the copy is removed afterwards (``--keep`` keeps it, to look at a mutant with ``mutmut show NAME``
-there), so a run leaves nothing in the tree. Prints, per module: mutants, killed, timeouts, survived,
+there), so a run leaves nothing in the tree; ``--again`` re-checks a kept run's survivors against the
+tree's current tests (mutmut forgets the verdicts of tests that changed; the others are kept from the
+run's ``NAME.json``). Prints, per module: mutants, killed, timeouts, survived,
 equivalent, not covered, the score over the non-equivalent mutants and the time; then every unexplained
 survivor with its diff. Exit status 1 when a module is below ``--target`` (95 %) or has an unexplained
 survivor.
@@ -388,26 +392,53 @@ def _diffs(names: list[str], source: str, scratch: Path) -> dict[str, str]:
     return {n: _mutmut(["show", n], scratch).split("\n", 1)[-1] for n in names}
 
 
-def run_module(name: str, work: Path, keep: bool, verbose: bool, only: list[str]) -> ModuleResult:
+def _refresh_tests(scratch: Path) -> None:
+    """The working tree's tests/ copied over a kept scratch copy's (and over mutmut's copy of it)."""
+    for dest in (scratch / "tests", scratch / "mutants" / "tests"):
+        if dest.is_dir():
+            shutil.copytree(ROOT / "tests", dest, dirs_exist_ok=True)
+
+
+def run_module(name: str, work: Path, keep: bool, verbose: bool, only: list[str], again: bool = False
+               ) -> ModuleResult:
+    """Mutate one module in ``work/name``. ``again``: re-check, in the scratch copy a ``--keep`` run left
+    there, the mutants that were not killed (or those of ``only``) against the tree's current tests; the
+    other verdicts are kept from that run (``work/name.json``)."""
     source, tests = MODULES[name]
     res = ModuleResult(name, source)
     scratch = work / name
-    if scratch.exists():
-        shutil.rmtree(scratch)
-    scratch.mkdir(parents=True)
-    _scratch_copy(scratch)
-    pyproject = scratch / "pyproject.toml"
-    pyproject.write_text(_narrowed_pyproject(pyproject.read_text(), source, tests))
+    saved = work / f"{name}.json"
+    before: dict[str, str] = {}
+    if again:
+        if not (scratch.is_dir() and saved.is_file()):
+            raise RuntimeError(f"--again: no kept run of {name} in {work} (run it with --keep --work {work})")
+        before = json.loads(saved.read_text())
+        only = only or sorted(m for m, st in before.items() if st in _NOT_KILLED)
+        _refresh_tests(scratch)
+    else:
+        if scratch.exists():
+            shutil.rmtree(scratch)
+        scratch.mkdir(parents=True)
+        _scratch_copy(scratch)
+        pyproject = scratch / "pyproject.toml"
+        pyproject.write_text(_narrowed_pyproject(pyproject.read_text(), source, tests))
     log = work / f"{name}.log"
     log.unlink(missing_ok=True)
     t0 = time.monotonic()
     print(f"[{name}] mutating {source} against {' '.join(tests)} (log: {log})", flush=True)
-    _mutmut(["run", "--max-children", "1", *only], scratch, log=log)
+    if not again or only:
+        _mutmut(["run", "--max-children", "1", *only], scratch, log=log)
     res.seconds = time.monotonic() - t0
     for line in _mutmut(["results", "--all", "true"], scratch).splitlines():
         m = _STATUS_LINE.match(line)
-        if m and m.group(2).strip() != "not checked":  # (not selected by --only)
-            res.statuses[m.group(1)] = m.group(2).strip()
+        if not m:
+            continue
+        status = m.group(2).strip()
+        if status == "not checked":  # not selected by --only, or reset by mutmut for changed tests
+            status = before.get(m.group(1), status)
+        if status != "not checked":
+            res.statuses[m.group(1)] = status
+    saved.write_text(json.dumps(res.statuses, indent=0, sort_keys=True))
     known = EQUIVALENT.get(name, [])
     looked_at = sorted(m for m, st in res.statuses.items() if st in _NOT_KILLED)
     diffs = _diffs(looked_at, source, scratch)
@@ -459,6 +490,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--target", type=float, default=95.0, help="%% of non-equivalent mutants to kill")
     ap.add_argument("--work", type=Path, help="folder for the scratch copies and logs (default: temporary)")
     ap.add_argument("--keep", action="store_true", help="keep the scratch copies (to inspect mutants)")
+    ap.add_argument("--again", action="store_true",
+                    help="with --work DIR of a --keep run: re-check its survivors against the current tests")
     ap.add_argument("--only", action="append", default=[], metavar="NAME",
                     help="only these mutants (names or globs: 'controller.law.x_wrap*'); repeatable")
     ap.add_argument("--json", type=Path, help="also write the results (statuses, survivors) to this file")
@@ -468,6 +501,8 @@ def main(argv: list[str] | None = None) -> int:
         for n, (src, tests) in MODULES.items():
             print(f"{n:11s} {src:28s} {' '.join(tests)}")
         return 0
+    if a.again and a.work is None:
+        ap.error("--again needs the --work folder of a --keep run")
     unknown = [m for m in a.modules if m not in MODULES]
     if unknown:
         ap.error(f"unknown module(s) {', '.join(unknown)}: expected some of {', '.join(MODULES)}")
@@ -479,7 +514,7 @@ def main(argv: list[str] | None = None) -> int:
     work.mkdir(parents=True, exist_ok=True)
     results = []
     for name in a.modules or list(MODULES):
-        r = run_module(name, work, a.keep, a.verbose, a.only)
+        r = run_module(name, work, a.keep or a.again, a.verbose, a.only, a.again)
         results.append(r)
         print(_table([r]).splitlines()[-1], flush=True)
     print()
