@@ -108,7 +108,6 @@ EQUIVALENT: dict[str, list[Equivalent]] = {
                    "while the latch holds the target is zero before the command is looked at, and "
                    "clear_estop() drops the command"),
         Equivalent("DriverLoop.clear_estop", "self._estopped = None", _FALSY),
-        Equivalent("DriverLoop._on_disconnect", "self._connected = None", _FALSY),
         *[Equivalent("DriverLoop._target", line, "step() sends zero whenever the e-stop is latched or the "
                      "command timed out, without looking at the target")
           for line in ("return (1.0, 0.0), False", "return (0.0, 1.0), False", "return (1.0, 0.0), True",
