@@ -121,6 +121,9 @@ EQUIVALENT: dict[str, list[Equivalent]] = {
     ],
     "recorder": [
         Equivalent("McapLogWriter._next_part", "self._closed = None", _FALSY),
+        Equivalent("McapLogWriter.__init__", "self._closed = None", _FALSY),
+        Equivalent("McapLogWriter.maybe_flush", "if force or now - self._last_flush > self._flush_period:",
+                   "a flush exactly at the period or at the next message: timing only"),
         Equivalent("McapLogWriter._split_due",
                    "return bool(self._split_bytes) and self._file.tell() > self._split_bytes",
                    "the file's size at a message boundary equals split_bytes only by chance; then the part "

@@ -591,3 +591,39 @@ def test_a_file_that_cannot_be_finished_is_reported_by_stop(tmp_path):
             rec.stop()
         assert rec.error == f"{tmp_path / 'run2.mcap'}: cannot write the log (ValueError: bug){text}"
         assert str(got.value) == rec.error + "; 1 message(s) received were not written"
+
+
+def test_the_writer_s_file_header_chunks_and_defaults(tmp_path):
+    from mcap.records import Chunk as ChunkRecord
+    from mcap.stream_reader import StreamReader
+
+    assert inspect.signature(McapLogWriter).parameters["flush_period"].default == 1.0
+    w = McapLogWriter(tmp_path / "run.mcap")  # by default a log is never split
+    t0 = 1_700_000_000_000_000_000
+    for i in range(400):  # 8 s of log time
+        m = M.GroundTruth(stamp=t0 + i * 20_000_000, seq=i, x=float(i))
+        w.write("sim/ground_truth", M.encode(m), "GroundTruth", i, m.stamp, m.stamp)
+    w.close()
+    assert w.parts == [tmp_path / "run.mcap"]
+    with open(tmp_path / "run.mcap", "rb") as f:
+        header = make_reader(f).get_header()
+    assert (header.profile, header.library) == ("ros2", "omniservo")
+    with open(tmp_path / "run.mcap", "rb") as f:
+        chunks = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, ChunkRecord)]
+    assert chunks and all(c.compression == "zstd" for c in chunks)
+    log = read_log(tmp_path / "run.mcap")
+    assert [m.decode().seq for m in log.messages[:3]] == [0, 1, 2]  # the envelope's seq, decoded
+
+
+def test_a_short_file_is_not_a_log_but_a_short_next_part_is_a_truncated_one(tmp_path):
+    from omniservo.recorder import LogError
+
+    (tmp_path / "short.mcap").write_bytes(b"\x89MCA")
+    with pytest.raises(LogError, match=r"short\.mcap: not an MCAP file \(bad magic"):
+        read_log(tmp_path / "short.mcap")
+    _write_split(tmp_path / "run.mcap", n=300, split_s=1.0)
+    part1 = tmp_path / "run_001.mcap"
+    part1.write_bytes(part1.read_bytes()[:3])  # a run killed as the next part began
+    log = read_log(tmp_path / "run.mcap")
+    assert log.truncated and log.truncation_error == f"EOFError: {part1}: the part ends after 3 bytes"
+    assert log.messages
