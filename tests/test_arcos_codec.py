@@ -293,3 +293,16 @@ def test_signed15_and_wrap():
     assert signed15(0x7FFC) == -4 and signed15(100) == 100
     assert wrap_angle(math.pi) == pytest.approx(math.pi) and wrap_angle(-math.pi) == pytest.approx(math.pi)
     assert wrap_angle(3 * math.pi / 2) == pytest.approx(-math.pi / 2)
+
+
+def test_command_data_and_vel2_errors_are_exact():
+    with pytest.raises(arcos.ArcosError, match=r"^ARCOS command DATA is empty$"):
+        arcos.decode_command_data(b"")
+    with pytest.raises(arcos.ArcosError, match=r"^ARCOS command 11: integer argument needs 2 bytes, got 1$"):
+        arcos.decode_command_data(bytes([11, 0x3B, 0x01]))
+    for left, right, which in ((0, 200, "right"), (-129, 0, "left"), (128, 0, "left"), (0, -129, "right")):
+        with pytest.raises(arcos.ArcosError, match=rf"^ARCOS VEL2 {which} wheel value -?\d+ out of range "
+                                                   r"-128\.\.127$"):
+            arcos.vel2(left, right)
+    assert arcos.vel2_value(-128, 127) == -32641 and arcos.vel2_split(-32641) == (-128, 127)
+    assert arcos.vel2_split(0x00F6) == (0, -10) and arcos.vel2_split(0xF600) == (-10, 0)
