@@ -25,6 +25,7 @@ WORKED = [
     (lambda: arcos.open_(1), "fa fb 06 01 3b 01 00 02 3b"),
     (lambda: arcos.open_(), "fa fb 06 01 3b 01 00 02 3b"),  # ARIA's form by default
     (lambda: arcos.enable(True), "fa fb 06 04 3b 01 00 05 3b"),
+    (lambda: arcos.enable(False), "fa fb 06 04 3b 00 00 04 3b"),
     (lambda: arcos.vel(300), "fa fb 06 0b 3b 2c 01 37 3c"),
     (lambda: arcos.vel(200), "fa fb 06 0b 3b c8 00 d3 3b"),
     (lambda: arcos.vel(-200), "fa fb 06 0b 1b c8 00 d3 1b"),
@@ -306,3 +307,23 @@ def test_command_data_and_vel2_errors_are_exact():
             arcos.vel2(left, right)
     assert arcos.vel2_value(-128, 127) == -32641 and arcos.vel2_split(-32641) == (-128, 127)
     assert arcos.vel2_split(0x00F6) == (0, -10) and arcos.vel2_split(0xF600) == (-10, 0)
+
+
+def test_expire_counts_what_it_drops():
+    # a partial packet with its COUNT (3+ bytes) is a bad length; a lone header is junk; then the held
+    # bytes after the dropped 0xFA are searched again, so a packet inside the claimed length is found
+    p = arcos.PacketParser()
+    for _ in range(2):
+        assert p.feed(H("fa fb 06")) == [] and p.pending
+        assert p.expire() == []
+    assert (p.stats.bad_length, p.stats.junk_bytes) == (2, 4)  # each time: the FB and the 06 after the FA
+    p = arcos.PacketParser()
+    for _ in range(2):
+        assert p.feed(H("fa fb")) == []
+        assert p.expire() == []
+    assert (p.stats.bad_length, p.stats.junk_bytes) == (0, 4)
+    p = arcos.PacketParser()
+    assert p.feed(H("fa fb 0a") + H("fa fb 03 00 00 00")) == []  # COUNT 10: waits for more
+    assert p.expire() == [H("00")]  # the SYNC0 inside
+    assert (p.stats.bad_length, p.stats.junk_bytes, p.stats.packets) == (1, 2, 1)
+    assert arcos.PacketParser().expire() == []

@@ -627,3 +627,43 @@ def test_a_short_file_is_not_a_log_but_a_short_next_part_is_a_truncated_one(tmp_
     log = read_log(tmp_path / "run.mcap")
     assert log.truncated and log.truncation_error == f"EOFError: {part1}: the part ends after 3 bytes"
     assert log.messages
+
+
+def test_a_chunk_is_checked_against_its_crc_and_its_size_limit_is_inclusive(tmp_path):
+    from mcap.writer import CompressionType, Writer
+
+    from omniservo.recorder import MAX_CHUNK_BYTES, LogError, mcap_topic
+
+    # an uncompressed chunk whose message payload was corrupted on disk: the CRC says so, the message
+    # is not delivered as if it were good
+    path = tmp_path / "flip.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f, compression=CompressionType.NONE)
+        w.start(profile="ros2", library="test")
+        sid = w.register_schema(M.GroundTruth.ros_type, "ros2msg", M.GroundTruth.schema_text.encode())
+        cid = w.register_channel(mcap_topic("sim/ground_truth"), "cdr", sid, {"type": "GroundTruth"})
+        m = M.GroundTruth(stamp=5, seq=0, x=1234.5)
+        payload = M.encode(m)
+        w.add_message(cid, log_time=5, data=payload, publish_time=5, sequence=0)
+        w.finish()
+    data = bytearray(path.read_bytes())
+    at = data.index(payload)
+    data[at + len(payload) - 1] ^= 0x40
+    path.write_bytes(bytes(data))
+    log = read_log(path)
+    assert log.truncated and log.messages == [] and "crc" in log.truncation_error.lower()
+    # a chunk that says it holds exactly the limit is read, one byte more is refused
+    for size, refused in ((MAX_CHUNK_BYTES, False), (MAX_CHUNK_BYTES + 1, True)):
+        good = McapLogWriter(tmp_path / "ok.mcap")
+        good.write("sim/ground_truth", payload, "GroundTruth", 0, 5, 5)
+        good.close()
+        raw = bytearray((tmp_path / "ok.mcap").read_bytes())
+        chunk_at = raw.index(b"\x06", 8)  # the first chunk record after the header
+        size_at = chunk_at + 1 + 8 + 16  # opcode, length, start and end times
+        raw[size_at:size_at + 8] = size.to_bytes(8, "little")
+        (tmp_path / "big.mcap").write_bytes(bytes(raw))
+        if refused:
+            with pytest.raises(LogError, match=r"not a log of ours, or corrupted$"):
+                read_log(tmp_path / "big.mcap")
+        else:
+            read_log(tmp_path / "big.mcap")  # no LogError
