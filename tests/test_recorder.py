@@ -667,3 +667,40 @@ def test_a_chunk_is_checked_against_its_crc_and_its_size_limit_is_inclusive(tmp_
                 read_log(tmp_path / "big.mcap")
         else:
             read_log(tmp_path / "big.mcap")  # no LogError
+
+
+def _crafted(path, *, schema="GroundTruth", type_meta="GroundTruth", part=None, schema_id=True):
+    """A one-message MCAP file written with the mcap library directly (not our writer)."""
+    from mcap.writer import CompressionType, Writer
+
+    from omniservo.recorder import mcap_topic
+
+    with open(path, "wb") as f:
+        w = Writer(f, compression=CompressionType.ZSTD)
+        w.start(profile="ros2", library="test")
+        cls = M.type_by_name(schema)
+        sid = w.register_schema(cls.ros_type, "ros2msg", cls.schema_text.encode()) if schema_id else 0
+        cid = w.register_channel(mcap_topic("sim/ground_truth"), "cdr", sid, {"type": type_meta})
+        if part is not None:
+            w.add_metadata("part", part)
+        m = M.GroundTruth(stamp=5, seq=0, x=1.0)
+        w.add_message(cid, log_time=5, data=M.encode(m), publish_time=5, sequence=0)
+        w.finish()
+
+
+def test_foreign_channels_and_parts_are_named(tmp_path):
+    from omniservo.recorder import LogError
+
+    p = tmp_path / "x.mcap"
+    _crafted(p, schema="Log", type_meta="GroundTruth")
+    with pytest.raises(LogError, match=r"channel '/sim/ground_truth': type 'GroundTruth' is "
+                                       r"omniservo/msg/GroundTruth, but the schema is 'omniservo/msg/Log'$"):
+        read_log(p)
+    _crafted(p, schema_id=False)
+    with pytest.raises(LogError, match=r"channel '/sim/ground_truth': no schema \(id 0\); an omniservo log "
+                                       r"has a ros2msg schema for every channel$"):
+        read_log(p)
+    _crafted(p, part={"index": "1"})
+    with pytest.raises(LogError, match=r"metadata 'part': expected an index and the first part's file name, "
+                                       r"got index '1', first ''$"):
+        read_log(p)
