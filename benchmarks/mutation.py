@@ -58,8 +58,7 @@ MODULES: dict[str, tuple[str, tuple[str, ...]]] = {
     ),
     "mavlink": (
         "robot_driver/mavlink.py",
-        ("tests/test_mavlink.py", "tests/test_badinput_mavlink.py", "tests/test_security_mavlink.py",
-         "tests/test_mutants_mavlink.py"),
+        ("tests/test_mavlink.py", "tests/test_badinput_mavlink.py", "tests/test_security_mavlink.py"),
     ),
     "driver": ("robot_driver/driver.py", ("tests/test_driver_loop.py", "tests/test_mutants_driver.py")),
     "recorder": ("omniservo/recorder.py", ("tests/test_recorder.py", "tests/test_badinput_log.py")),
