@@ -121,6 +121,9 @@ EQUIVALENT: dict[str, list[Equivalent]] = {
     "recorder": [
         Equivalent("McapLogWriter._next_part", "self._closed = None", _FALSY),
         Equivalent("McapLogWriter.__init__", "self._closed = None", _FALSY),
+        Equivalent("LogReader.records", "break  # the end of a part, not of the log",
+                   "the footer is the last record of a file: leaving the loop there or going on to its end "
+                   "is the same"),
         Equivalent("McapLogWriter.maybe_flush", "if force or now - self._last_flush > self._flush_period:",
                    "a flush exactly at the period or at the next message: timing only"),
         Equivalent("McapLogWriter._split_due",

@@ -669,7 +669,8 @@ def test_a_chunk_is_checked_against_its_crc_and_its_size_limit_is_inclusive(tmp_
             read_log(tmp_path / "big.mcap")  # no LogError
 
 
-def _crafted(path, *, schema="GroundTruth", type_meta="GroundTruth", part=None, schema_id=True):
+def _crafted(path, *, schema="GroundTruth", type_meta="GroundTruth", part=None, schema_id=True,
+             topic="sim/ground_truth", continues=None):
     """A one-message MCAP file written with the mcap library directly (not our writer)."""
     from mcap.writer import CompressionType, Writer
 
@@ -680,11 +681,13 @@ def _crafted(path, *, schema="GroundTruth", type_meta="GroundTruth", part=None, 
         w.start(profile="ros2", library="test")
         cls = M.type_by_name(schema)
         sid = w.register_schema(cls.ros_type, "ros2msg", cls.schema_text.encode()) if schema_id else 0
-        cid = w.register_channel(mcap_topic("sim/ground_truth"), "cdr", sid, {"type": type_meta})
+        cid = w.register_channel(mcap_topic(topic), "cdr", sid, {"type": type_meta})
         if part is not None:
             w.add_metadata("part", part)
         m = M.GroundTruth(stamp=5, seq=0, x=1.0)
         w.add_message(cid, log_time=5, data=M.encode(m), publish_time=5, sequence=0)
+        if continues is not None:
+            w.add_metadata("continues", {"next": continues})
         w.finish()
 
 
@@ -704,3 +707,32 @@ def test_foreign_channels_and_parts_are_named(tmp_path):
     with pytest.raises(LogError, match=r"metadata 'part': expected an index and the first part's file name, "
                                        r"got index '1', first ''$"):
         read_log(p)
+
+
+def test_parts_that_do_not_belong_to_the_log_are_named(tmp_path):
+    from omniservo.recorder import LogError
+
+    first, second = tmp_path / "run.mcap", tmp_path / "run_001.mcap"
+    for part, expect in (({"index": "x", "first": "run.mcap"}, "got index 'x', first 'run.mcap'"),
+                         ({"first": "run.mcap"}, "got index '', first 'run.mcap'"),
+                         ({"index": "1", "first": "a/run.mcap"}, "got index '1', first 'a/run.mcap'")):
+        _crafted(first, part=part)
+        with pytest.raises(LogError, match=r"metadata 'part': expected an index and the first part's file "
+                                           r"name, " + expect.replace("(", r"\(") + "$"):
+            read_log(first)
+    _crafted(first, continues="other_001.mcap")
+    with pytest.raises(LogError, match=r"run\.mcap: metadata 'continues': next 'other_001\.mcap', expected "
+                                       r"'run_001\.mcap'$"):
+        read_log(first)
+    _crafted(first, continues="run_001.mcap")
+    _crafted(second, part={"index": "2", "first": "run.mcap"})
+    with pytest.raises(LogError, match=r"run_001\.mcap: metadata 'part' says part 2 of 'run\.mcap', "
+                                       r"expected part 1 of 'run\.mcap': not a part of this log$"):
+        read_log(first)
+    _crafted(second, part={"index": "1", "first": "run.mcap"}, topic="other")
+    with pytest.raises(LogError, match=r"run_001\.mcap: channel 1 is '/other' here and '/sim/ground_truth' "
+                                       r"in an earlier part: not a part of this log$"):
+        read_log(first)
+    _crafted(second, part={"index": "1", "first": "run.mcap"})
+    log = read_log(first)  # and a second part that does belong to it
+    assert log.path == first and log.parts == [first, second] and len(log.messages) == 2 and not log.truncated
