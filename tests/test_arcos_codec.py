@@ -327,3 +327,17 @@ def test_expire_counts_what_it_drops():
     assert p.expire() == [H("00")]  # the SYNC0 inside
     assert (p.stats.bad_length, p.stats.junk_bytes, p.stats.packets) == (1, 2, 1)
     assert arcos.PacketParser().expire() == []
+
+
+def test_sip_positions_must_be_15_bit_each():
+    import dataclasses
+
+    sip = arcos.decode_sip(arcos.encode_sip(arcos.Sip(
+        moving=False, xpos=0, ypos=0, thpos=0, lvel=0, rvel=0, battery=120, stall_bumpers=0, control=0,
+        flags=0, compass=0, sonars=(), grip_state=0, anport=0, analog=0, digin=0, digout=0)))
+    top = dataclasses.replace(sip, xpos=0x7FFF, ypos=0x7FFF)
+    assert arcos.decode_sip(arcos.encode_sip(top)) == top
+    for x, y in ((0x8000, 0), (0, 0x8000), (-1, 5), (5, -1)):
+        with pytest.raises(arcos.ArcosError, match=rf"^SIP xpos/ypos must be 15-bit \(0\.\.32767\), got "
+                                                   rf"{x}, {y}$"):
+            arcos.encode_sip(dataclasses.replace(sip, xpos=x, ypos=y))
