@@ -304,12 +304,33 @@ def _narrowed_pyproject(text: str, source: str, tests: tuple[str, ...]) -> str:
     return "\n".join(kept).rstrip() + "\n\n[tool.mutmut]\n" + table + "\n"
 
 
-def _mutmut(args: list[str], cwd: Path, log: Path | None = None) -> str:
+_PROGRESS_RE = re.compile(r"(\d+)/(\d+)\s+\S+ (\d+) \S+ (\d+)\s+\S+ (\d+)\s+\S+ (\d+)\s+\S+ (\d+)")
+
+
+def _progress(log: Path) -> str:
+    """The last progress line mutmut wrote to ``log``: done/total, killed, no tests, timeouts, survived."""
+    tail = log.read_bytes()[-2000:].decode("utf-8", "replace") if log.is_file() else ""
+    found = _PROGRESS_RE.findall(tail)
+    if not found:
+        return "preparing (copying, the module's tests once, then which test calls what)"
+    done, total, killed, notests, timeouts, _, survived = found[-1]
+    return (f"{done}/{total} mutants: {killed} killed, {timeouts} timeouts, {survived} survived, "
+            f"{notests} no tests")
+
+
+def _mutmut(args: list[str], cwd: Path, log: Path | None = None, every: float = 60.0) -> str:
     env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
     cmd = [sys.executable, "-m", "mutmut", *args]
-    if log is not None:
+    if log is not None:  # a run: its output to the log, its progress here every minute
         with open(log, "ab") as f:
-            p = subprocess.run(cmd, cwd=cwd, env=env, stdout=f, stderr=subprocess.STDOUT)
+            p = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=f, stderr=subprocess.STDOUT)
+            t0 = time.monotonic()
+            while True:
+                try:
+                    p.wait(timeout=every)
+                    break
+                except subprocess.TimeoutExpired:
+                    print(f"    {time.monotonic() - t0:6.0f} s  {_progress(log)}", flush=True)
         if p.returncode != 0:
             raise RuntimeError(f"mutmut {' '.join(args)} failed (exit {p.returncode}), see {log}")
         return ""
