@@ -91,6 +91,11 @@ _ITERATE = ("the iteration has converged (to 1e-12) well before its last step: a
 _PROGRESS = "stop() only compares the writer's progress count for a change: its start and step do not matter"
 _FALSY = "only tested for truth: None is as false as False"
 
+_AXIS = ("the helper axis only has to be non-parallel to the ray: at |s_x| = 0.9 either is, and u is "
+         "normalised (its length does not matter); the second one is used only for |s_x| >= 0.9, never "
+         "parallel to (1, 1, 0) or (0, 1, 1)")
+_BACKWARD = "a one-sided difference the other way: the same derivative to O(h), h = 1e-6"
+
 #: Known equivalent mutants per module (matched on function and mutated line, so they stay matched when
 #: code moves; a changed line is a new mutant and must be looked at again).
 EQUIVALENT: dict[str, list[Equivalent]] = {
@@ -228,13 +233,13 @@ EQUIVALENT: dict[str, list[Equivalent]] = {
         Equivalent('UnifiedCamera.project', 'ok &= np.isfinite(u) | np.isfinite(v)', "u is non-finite only with v (the same den), or where an earlier check already failed"),  # noqa: E501
         Equivalent('UnifiedCamera.pixels_per_radian', 'with np.errstate(invalid="ignore", divide=None):', _ERRSTATE),  # noqa: E501
         Equivalent('UnifiedCamera.pixels_per_radian', 'with np.errstate(invalid="ignore", ):', _ERRSTATE),
-        Equivalent('UnifiedCamera.pixels_per_radian', 'a = np.where(np.abs(s[:, 0:1]) <= 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))', "the helper axis only has to be non-parallel to the ray: at |s_x| = 0.9 either is, and u is normalised (its length does not matter); the second one is used only for |s_x| >= 0.9, never parallel to (1, 1, 0) or (0, 1, 1)"),  # noqa: E501
-        Equivalent('UnifiedCamera.pixels_per_radian', 'a = np.where(np.abs(s[:, 0:1]) < 0.9, np.array([[2.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))', "the helper axis only has to be non-parallel to the ray: at |s_x| = 0.9 either is, and u is normalised (its length does not matter); the second one is used only for |s_x| >= 0.9, never parallel to (1, 1, 0) or (0, 1, 1)"),  # noqa: E501
-        Equivalent('UnifiedCamera.pixels_per_radian', 'a = np.where(np.abs(s[:, 0:1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[1.0, 1.0, 0.0]]))', "the helper axis only has to be non-parallel to the ray: at |s_x| = 0.9 either is, and u is normalised (its length does not matter); the second one is used only for |s_x| >= 0.9, never parallel to (1, 1, 0) or (0, 1, 1)"),  # noqa: E501
-        Equivalent('UnifiedCamera.pixels_per_radian', 'a = np.where(np.abs(s[:, 0:1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 2.0, 0.0]]))', "the helper axis only has to be non-parallel to the ray: at |s_x| = 0.9 either is, and u is normalised (its length does not matter); the second one is used only for |s_x| >= 0.9, never parallel to (1, 1, 0) or (0, 1, 1)"),  # noqa: E501
-        Equivalent('UnifiedCamera.pixels_per_radian', 'a = np.where(np.abs(s[:, 0:1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 1.0]]))', "the helper axis only has to be non-parallel to the ray: at |s_x| = 0.9 either is, and u is normalised (its length does not matter); the second one is used only for |s_x| >= 0.9, never parallel to (1, 1, 0) or (0, 1, 1)"),  # noqa: E501
-        Equivalent('UnifiedCamera.pixels_per_radian', 'pu, _ = self.project(s - h * u)', "a one-sided difference the other way: the same derivative to O(h), h = 1e-6"),  # noqa: E501
-        Equivalent('UnifiedCamera.pixels_per_radian', 'pv, _ = self.project(s - h * v)', "a one-sided difference the other way: the same derivative to O(h), h = 1e-6"),  # noqa: E501
+        Equivalent('UnifiedCamera.pixels_per_radian', 'a = np.where(np.abs(s[:, 0:1]) <= 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))', _AXIS),  # noqa: E501
+        Equivalent('UnifiedCamera.pixels_per_radian', 'a = np.where(np.abs(s[:, 0:1]) < 0.9, np.array([[2.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))', _AXIS),  # noqa: E501
+        Equivalent('UnifiedCamera.pixels_per_radian', 'a = np.where(np.abs(s[:, 0:1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[1.0, 1.0, 0.0]]))', _AXIS),  # noqa: E501
+        Equivalent('UnifiedCamera.pixels_per_radian', 'a = np.where(np.abs(s[:, 0:1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 2.0, 0.0]]))', _AXIS),  # noqa: E501
+        Equivalent('UnifiedCamera.pixels_per_radian', 'a = np.where(np.abs(s[:, 0:1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 1.0]]))', _AXIS),  # noqa: E501
+        Equivalent('UnifiedCamera.pixels_per_radian', 'pu, _ = self.project(s - h * u)', _BACKWARD),  # noqa: E501
+        Equivalent('UnifiedCamera.pixels_per_radian', 'pv, _ = self.project(s - h * v)', _BACKWARD),  # noqa: E501
     ],
     "law": [
         Equivalent("wrap", "r = math.fmod(a - math.pi, TWO_PI)",
