@@ -417,6 +417,86 @@ def test_each_bad_measurement_gives_its_reason_and_a_zero_command(mode):
         assert cmd.reason == "ok", m
 
 
+def test_paper_mode_phases_and_commands_step_by_step():
+    # limits off, so each command is the law's own value
+    cfg = replace(load_controller_config("paper"), limits=None, sin_min=0.05)
+    d0 = cfg.d_hat0
+    deg = math.pi / 180.0
+    for y1, sign in ((0.01 * deg, 1.0), (-0.01 * deg, -1.0), (0.0, 1.0)):
+        c = ServoController(cfg)
+        cmd = c.update(meas(y1=y1, y2=0.3, s=0.2), T0)
+        target = sign * cfg.prelim_rotation_deg * deg  # the fixed rotation, toward y1's side (+ at 0)
+        assert c.phase is Phase.ROTATE and cmd.u1 == 0.0
+        assert cmd.u2 == pytest.approx(cfg.k_rot * (target - y1))
+        cmd = c.update(meas(y1=target - 1.6 * sign * cfg.rotate_tol_deg * deg, y2=0.3, s=0.2,
+                            stamp=T0 + 10**8), T0 + 10**8)
+        assert c.phase is Phase.ROTATE and cmd.d_hat == d0  # still rotating, d_hat not moved
+        # at the target: step 1 with the configured sin floor
+        y1t = target - sign * 0.5 * cfg.rotate_tol_deg * deg
+        cmd = c.update(meas(y1=y1t, y2=0.3, s=0.2, stamp=T0 + 2 * 10**8), T0 + 2 * 10**8)
+        assert c.phase is Phase.STEP1
+        u1, u2, _ = step1_paper(y1t, 0.3, d0, cfg.k1, cfg.k2, cfg.beta, cfg.gamma, cfg.sin_min)
+        assert (cmd.u1, cmd.u2) == (pytest.approx(u1), pytest.approx(u2))
+    # step 1 with a tiny y1: the configured floor (0.05), not the law's default
+    c = ServoController(cfg)
+    cmd = c.update(meas(y1=0.02, y2=0.3, s=0.2), T0)
+    assert c.phase is Phase.STEP1
+    assert cmd.u1 == pytest.approx(d0 * cfg.k2 * odd_power(0.3, cfg.beta, cfg.gamma) / 0.05)
+    # step 2 only when both outputs are below tau_v
+    tau = cfg.tau_v_deg * deg
+    c = ServoController(cfg)
+    c.update(meas(y1=0.5 * tau, y2=3.0 * tau, s=0.2), T0)
+    assert c.phase is Phase.STEP1
+    cmd = c.update(meas(y1=0.5 * tau, y2=0.5 * tau, s=0.2, e_current=(-1.0, 0.0, 0.0), stamp=T0 + 10**8),
+                   T0 + 10**8)
+    assert c.phase is Phase.STEP2 and cmd.u2 == 0.0
+    d_before = cmd.d_hat
+    cmd = c.update(meas(y1=0.5 * tau, y2=0.5 * tau, s=0.2, e_current=(-1.0, 0.0, 0.0), stamp=T0 + 2 * 10**8),
+                   T0 + 2 * 10**8)
+    assert cmd.u1 == pytest.approx(step2_paper(0.2, -1.0, cfg.k_t)) and cmd.d_hat == d_before  # no d_hat'
+
+
+def test_robust_mirror_starts_on_the_two_halves_of_the_goal_axis_give_mirrored_commands():
+    # a start with |y2| > 90 deg is the start on the other half of the axis with y1, y2 turned by pi: the
+    # same law, u1 of the opposite sign (and of the same size)
+    cfg = replace(load_controller_config("robust"), limits=None)
+    for y1, y2 in ((-0.7, 0.6), (0.5, -0.4), (-0.8, 1.2)):
+        a, b = ServoController(cfg), ServoController(cfg)
+        y1b, y2b = wrap(y1 + math.pi), wrap(y2 + math.pi)
+        for k in range(3):
+            now = T0 + k * 10**8
+            ca = a.update(meas(y1=y1, y2=y2, s=0.3, stamp=now), now)
+            cb = b.update(meas(y1=y1b, y2=y2b, s=0.3, stamp=now), now)
+            assert a.phase is b.phase
+            assert cb.u1 == pytest.approx(-ca.u1, abs=1e-12) and cb.u2 == pytest.approx(ca.u2, abs=1e-12)
+    # between 60 and 90 degrees it is still the near half: a rotation toward -45 deg first
+    c = ServoController(cfg)
+    cmd = c.update(meas(y1=0.0, y2=1.2, s=0.3), T0)
+    assert c.phase is Phase.ROTATE and cmd.u2 < 0.0
+
+
+def test_robust_without_limits_and_with_a_yaw_resolution():
+    # no limits at all: no floors, no stopping bounds, nothing raised
+    c = ServoController(replace(load_controller_config("robust"), limits=None))
+    cmd = c.update(meas(y1=0.0, y2=0.6, s=0.3), T0)
+    assert c.phase is Phase.ROTATE
+    small = c.update(meas(y1=-0.785 + 0.06, y2=0.6, s=0.3, stamp=T0 + 10**8), T0 + 10**8)
+    assert small.u2 == pytest.approx(c.config.k_rot * wrap(-math.radians(45.0) - (-0.785 + 0.06)))
+    assert small.d_hat == c.config.d_hat0  # a rotation does not move d_hat
+    for k in range(2, 40):  # and on through step 1 without an error
+        cmd = c.update(meas(y1=-math.radians(45.0), y2=0.6 - 0.01 * k, s=0.3, stamp=T0 + k * 10**8),
+                       T0 + k * 10**8)
+        assert cmd.reason == "ok"
+    # a yaw-rate resolution: a small rotation is raised to 1.05 quantum, not more
+    lim = SpeedLimits(0.75, math.radians(100), w_quantum=math.radians(1.0))
+    c = ServoController(replace(load_controller_config("robust"), limits=lim))
+    c.update(meas(y1=0.0, y2=0.6, s=0.3), T0)
+    now = T0 + 10**8
+    cmd = c.update(meas(y1=-math.radians(45.0) + math.radians(3.1), y2=0.6, s=0.3, stamp=now), now)
+    assert c.phase is Phase.ROTATE
+    assert abs(cmd.u2) == pytest.approx(max(c.config.k_rot * math.radians(3.1), 1.05 * math.radians(1.0)))
+
+
 def test_robust_rotates_first_then_spirals_with_y1_held_away_from_zero():
     c = ServoController(load_controller_config("robust"))
     cmd = c.update(meas(y1=0.0, y2=0.6, s=0.3), T0)
