@@ -96,6 +96,9 @@ _AXIS = ("the helper axis only has to be non-parallel to the ray: at |s_x| = 0.9
          "parallel to (1, 1, 0) or (0, 1, 1)")
 _BACKWARD = "a one-sided difference the other way: the same derivative to O(h), h = 1e-6"
 
+_TIE = ("the two sides differ only when a measured angle equals the threshold exactly, a tie the design "
+        "leaves to either side")
+
 #: Known equivalent mutants per module (matched on function and mutated line, so they stay matched when
 #: code moves; a changed line is a new mutant and must be looked at again).
 EQUIVALENT: dict[str, list[Equivalent]] = {
@@ -240,6 +243,27 @@ EQUIVALENT: dict[str, list[Equivalent]] = {
         Equivalent('UnifiedCamera.pixels_per_radian', 'a = np.where(np.abs(s[:, 0:1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 1.0]]))', _AXIS),  # noqa: E501
         Equivalent('UnifiedCamera.pixels_per_radian', 'pu, _ = self.project(s - h * u)', _BACKWARD),  # noqa: E501
         Equivalent('UnifiedCamera.pixels_per_radian', 'pv, _ = self.project(s - h * v)', _BACKWARD),  # noqa: E501
+    ],
+    "servo": [
+        *[Equivalent("ServoController._paper", line, _TIE) for line in (
+            "if abs(y1) <= cfg.prelim_min_deg * DEG:", "if abs(err) >= cfg.rotate_tol_deg * DEG:",
+            "if abs(y1) <= tau and abs(y2) < tau:", "if abs(y1) < tau and abs(y2) <= tau:",
+            "if abs(m.s) <= cfg.s_tol:")],
+        *[Equivalent("ServoController._paper", line, "the phase is done: update() sends zero whatever the "
+                     "law returned") for line in ("return 1.0, 0.0, 0.0", "return 0.0, 1.0, 0.0",
+                                                   "return 0.0, 0.0, 1.0")],
+        Equivalent("ServoController._primed", "if self._half >= 0:", "the half is +1 or -1, never 0"),
+        *[Equivalent("ServoController._primed", line, "turning by +pi or -pi is the same angle after wrap() "
+                     "(to one rounding)") for line in ("return wrap(m.y1 + math.pi), wrap(m.y2 - math.pi)",
+                                                       "return wrap(m.y1 - math.pi), wrap(m.y2 + math.pi)")],
+        Equivalent("ServoController._begin", "if abs(y2p) <= cfg.y2_tol_deg * DEG:", _TIE),
+        Equivalent("ServoController._rotate", "if err != 1.0:",
+                   "differs only at an error of exactly 1 rad, where k_rot·err is far above any yaw "
+                   "resolution"),
+        Equivalent("ServoController._rotate", "self._floor = (1.0, self._quanta()[1])",
+                   "u1 is zero in a rotation, and a zero command is never raised to a floor"),
+        Equivalent("ServoController._robust", "self._half = 1 if abs(m.y2) < math.pi / 2.0 else -1", _TIE),
+        Equivalent("ServoController._robust", "if abs(err) >= cfg.rotate_tol_deg * DEG:", _TIE),
     ],
     "law": [
         Equivalent("wrap", "r = math.fmod(a - math.pi, TWO_PI)",
