@@ -517,20 +517,20 @@ def test_a_message_of_a_type_not_ours_is_dropped_and_counted_not_an_error(tmp_pa
 
 def test_a_slow_writer_that_makes_progress_is_waited_for(tmp_path, monkeypatch):
     # stop() gives up only on a writer that takes nothing from the queue for STALL_S, not on a slow one
-    monkeypatch.setattr(recorder, "STALL_S", 2.0)
+    monkeypatch.setattr(recorder, "STALL_S", 1.5)
     bus = _OneProcessBus()
     rec = Recorder(bus, tmp_path / "run.mcap")
     write = rec.writer.write_received
 
-    def slow_write(r):  # 0.2 s a message: 15 messages take 3 s, longer than STALL_S
-        time.sleep(0.2)
+    def slow_write(r):  # 0.1 s a message: 40 messages take 4 s, more than two STALL_S windows
+        time.sleep(0.1)
         write(r)
 
     rec.writer.write_received = slow_write
-    for i in range(15):
+    for i in range(40):
         bus.callback(_received(i))
     rec.stop()
-    assert rec.error == "" and rec.count == 15
+    assert rec.error == "" and rec.count == 40
 
 
 def test_one_schema_per_type_and_each_channel_says_its_type(tmp_path):
