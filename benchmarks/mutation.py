@@ -129,6 +129,8 @@ EQUIVALENT: dict[str, list[Equivalent]] = {
     "recorder": [
         Equivalent("McapLogWriter._next_part", "self._closed = None", _FALSY),
         Equivalent("McapLogWriter.__init__", "self._closed = None", _FALSY),
+        Equivalent("LogReader.read", "out.truncated = None", _FALSY),
+        Equivalent("LogReader.read", "footer = None", _FALSY),
         Equivalent("LogReader.records", "break  # the end of a part, not of the log",
                    "the footer is the last record of a file: leaving the loop there or going on to its end "
                    "is the same"),

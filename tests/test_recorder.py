@@ -736,3 +736,20 @@ def test_parts_that_do_not_belong_to_the_log_are_named(tmp_path):
     _crafted(second, part={"index": "1", "first": "run.mcap"})
     log = read_log(first)  # and a second part that does belong to it
     assert log.path == first and log.parts == [first, second] and len(log.messages) == 2 and not log.truncated
+
+
+def test_every_part_keeps_the_channels_types_and_topics_keep_their_case(tmp_path):
+    from omniservo.recorder import LogReader
+
+    _write_split(tmp_path / "run.mcap", n=300, split_s=1.0)
+    with open(tmp_path / "run_001.mcap", "rb") as f:
+        channels = make_reader(f).get_summary().channels.values()
+    assert {c.topic: c.metadata for c in channels} == {"/sim/ground_truth": {"type": "GroundTruth"},
+                                                        "/log": {"type": "Log"}}
+    reader = LogReader(tmp_path / "run.mcap")
+    assert reader.parts == []  # nothing read yet
+    w = McapLogWriter(tmp_path / "x.mcap")
+    m = M.Log(stamp=1, seq=0, text="x")
+    w.write("Xcam/log", M.encode(m), "Log", 0, 1, 1)
+    w.close()
+    assert read_log(tmp_path / "x.mcap").topics == {"Xcam/log": 1}
