@@ -341,3 +341,11 @@ def test_sip_positions_must_be_15_bit_each():
         with pytest.raises(arcos.ArcosError, match=rf"^SIP xpos/ypos must be 15-bit \(0\.\.32767\), got "
                                                    rf"{x}, {y}$"):
             arcos.encode_sip(dataclasses.replace(sip, xpos=x, ypos=y))
+
+
+def test_a_string_argument_whose_length_byte_lies_is_named():
+    for data in (bytes([3, 0x2B, 5]) + b"ab", bytes([3, 0x2B, 1]) + b"abc"):
+        with pytest.raises(arcos.ArcosError, match=r"^ARCOS command 3: string length byte does not match the "
+                                                   r"packet$"):
+            arcos.decode_command_data(data)
+    assert arcos.decode_command_data(bytes([3, 0x2B, 2]) + b"ab").arg == b"ab"
