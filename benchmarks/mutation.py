@@ -129,8 +129,14 @@ EQUIVALENT: dict[str, list[Equivalent]] = {
     "recorder": [
         Equivalent("McapLogWriter._next_part", "self._closed = None", _FALSY),
         Equivalent("McapLogWriter.__init__", "self._closed = None", _FALSY),
-        Equivalent("LogReader.read", "out.truncated = None", _FALSY),
         Equivalent("LogReader.read", "footer = None", _FALSY),
+        *[Equivalent("LogReader.read", line, "the stream reader raises EndOfFile at an end without a footer, "
+                     "so such a log is already truncated with that error: the 'no footer' branch is a "
+                     "guard") for line in (
+            "out.truncated = None", "out.truncated = False", "footer = True", "out.truncation_error = None",
+            'out.truncation_error = "XXno footerXX"', 'out.truncation_error = "NO FOOTER"')],
+        Equivalent("McapLogWriter._open", "self._w = Writer(self._file, chunk_size=self._chunk_size, )",
+                   "the mcap writer's default compression is zstd"),
         Equivalent("LogReader.records", "break  # the end of a part, not of the log",
                    "the footer is the last record of a file: leaving the loop there or going on to its end "
                    "is the same"),
