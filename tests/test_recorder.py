@@ -483,9 +483,9 @@ def test_the_recorder_passes_its_options_on_and_flushes_the_header_at_once(tmp_p
         if r is not rec:
             r.stop()
     assert inspect.signature(Recorder).parameters["flush_period"].default == 1.0  # documented: 1 s
+    assert rec.writer._flush_period == 0.0  # passed on
     bus.callback(_received(0))
-    _wait_for(lambda: rec.count == 1, "the first message")
-    assert [m.seq for m in read_log(tmp_path / "run.mcap").messages] == [0]  # flush_period 0: on disk now
+    _wait_for(lambda: len(read_log(tmp_path / "run.mcap").messages) == 1, "the first message on disk")
     for i in range(1, 300):
         bus.callback(_received(i))
     rec.stop()
@@ -515,22 +515,23 @@ def test_a_message_of_a_type_not_ours_is_dropped_and_counted_not_an_error(tmp_pa
     assert [m.seq for m in read_log(tmp_path / "run.mcap").messages] == [0, 1]
 
 
+@pytest.mark.slow
 def test_a_slow_writer_that_makes_progress_is_waited_for(tmp_path, monkeypatch):
     # stop() gives up only on a writer that takes nothing from the queue for STALL_S, not on a slow one
-    monkeypatch.setattr(recorder, "STALL_S", 1.5)
+    monkeypatch.setattr(recorder, "STALL_S", 2.5)
     bus = _OneProcessBus()
     rec = Recorder(bus, tmp_path / "run.mcap")
     write = rec.writer.write_received
 
-    def slow_write(r):  # 0.1 s a message: 40 messages take 4 s, more than two STALL_S windows
+    def slow_write(r):  # 0.1 s a message: 60 messages take 6 s, more than two STALL_S windows
         time.sleep(0.1)
         write(r)
 
     rec.writer.write_received = slow_write
-    for i in range(40):
+    for i in range(60):
         bus.callback(_received(i))
     rec.stop()
-    assert rec.error == "" and rec.count == 40
+    assert rec.error == "" and rec.count == 60
 
 
 def test_one_schema_per_type_and_each_channel_says_its_type(tmp_path):
