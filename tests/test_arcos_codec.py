@@ -14,29 +14,77 @@ from robot_driver.arcos_base import signed15, unwrap15, wrap_angle
 
 H = bytes.fromhex
 
+# the encoders are called inside the test (not at collection), so that each encoder is tested by it
 WORKED = [
-    (arcos.sync0(), "fa fb 03 00 00 00"),
-    (arcos.pulse(), "fa fb 03 00 00 00"),
-    (arcos.sync1(), "fa fb 03 01 00 01"),
-    (arcos.open_(None), "fa fb 03 01 00 01"),
-    (arcos.sync2(), "fa fb 03 02 00 02"),
-    (arcos.close(None), "fa fb 03 02 00 02"),
-    (arcos.open_(1), "fa fb 06 01 3b 01 00 02 3b"),
-    (arcos.enable(True), "fa fb 06 04 3b 01 00 05 3b"),
-    (arcos.vel(300), "fa fb 06 0b 3b 2c 01 37 3c"),
-    (arcos.vel(200), "fa fb 06 0b 3b c8 00 d3 3b"),
-    (arcos.vel(-200), "fa fb 06 0b 1b c8 00 d3 1b"),
-    (arcos.rvel(-30), "fa fb 06 15 1b 1e 00 33 1b"),
-    (arcos.vel2(10, -10), "fa fb 06 20 3b f6 0a 16 45"),
-    (arcos.config_request(), "fa fb 06 12 3b 01 00 13 3b"),
-    (arcos.e_stop(), "fa fb 03 37 00 37"),
-    (arcos.close(1), "fa fb 06 02 3b 01 00 03 3b"),
+    (lambda: arcos.sync0(), "fa fb 03 00 00 00"),
+    (lambda: arcos.pulse(), "fa fb 03 00 00 00"),
+    (lambda: arcos.sync1(), "fa fb 03 01 00 01"),
+    (lambda: arcos.open_(None), "fa fb 03 01 00 01"),
+    (lambda: arcos.sync2(), "fa fb 03 02 00 02"),
+    (lambda: arcos.close(None), "fa fb 03 02 00 02"),
+    (lambda: arcos.open_(1), "fa fb 06 01 3b 01 00 02 3b"),
+    (lambda: arcos.open_(), "fa fb 06 01 3b 01 00 02 3b"),  # ARIA's form by default
+    (lambda: arcos.enable(True), "fa fb 06 04 3b 01 00 05 3b"),
+    (lambda: arcos.enable(False), "fa fb 06 04 3b 00 00 04 3b"),
+    (lambda: arcos.vel(300), "fa fb 06 0b 3b 2c 01 37 3c"),
+    (lambda: arcos.vel(200), "fa fb 06 0b 3b c8 00 d3 3b"),
+    (lambda: arcos.vel(-200), "fa fb 06 0b 1b c8 00 d3 1b"),
+    (lambda: arcos.rvel(-30), "fa fb 06 15 1b 1e 00 33 1b"),
+    (lambda: arcos.vel2(10, -10), "fa fb 06 20 3b f6 0a 16 45"),
+    (lambda: arcos.config_request(), "fa fb 06 12 3b 01 00 13 3b"),
+    (lambda: arcos.e_stop(), "fa fb 03 37 00 37"),
+    (lambda: arcos.close(1), "fa fb 06 02 3b 01 00 03 3b"),
+    (lambda: arcos.close(), "fa fb 06 02 3b 01 00 03 3b"),
+    # worked out by hand from the reference's checksum (16-bit big-endian words of DATA)
+    (lambda: arcos.sonar(True), "fa fb 06 1c 3b 01 00 1d 3b"),
+    (lambda: arcos.sonar(False), "fa fb 06 1c 3b 00 00 1c 3b"),
+    (lambda: arcos.bumpstall(0), "fa fb 06 2c 3b 00 00 2c 3b"),
+    (lambda: arcos.bumpstall(1), "fa fb 06 2c 3b 01 00 2d 3b"),
+    (lambda: arcos.bumpstall(2), "fa fb 06 2c 3b 02 00 2e 3b"),
+    (lambda: arcos.bumpstall(3), "fa fb 06 2c 3b 03 00 2f 3b"),
 ]
 
 
-@pytest.mark.parametrize(("got", "want"), WORKED)
+@pytest.mark.parametrize(("got", "want"), WORKED, ids=[w for _, w in WORKED])
 def test_worked_examples_byte_for_byte(got, want):
-    assert got == H(want)
+    assert got() == H(want)
+
+
+def test_out_of_range_arguments_are_named():
+    for f, name in ((arcos.seta, "SETA"), (arcos.setv, "SETV"), (arcos.setra, "SETRA"),
+                    (arcos.setrv, "SETRV"), (arcos.vel, "VEL"), (arcos.rvel, "RVEL")):
+        with pytest.raises(arcos.ArcosError, match=rf"^ARCOS {name} argument 40000 out of range "
+                                                   r"-32768\.\.32767$"):
+            f(40000)
+    for bad in (4, -1):
+        with pytest.raises(arcos.ArcosError, match=rf"^ARCOS BUMPSTALL argument {bad}, expected 0, 1, 2 "
+                                                   r"or 3$"):
+            arcos.bumpstall(bad)
+
+
+def test_encode_config_names_what_is_wrong():
+    first = arcos.CONFIG_FIELDS[0][0]
+    with pytest.raises(arcos.ArcosError, match=r"^unknown CONFIG fields: \['bogus', 'zzz'\]$"):
+        arcos.encode_config({first: "Pioneer", "zzz": 1, "bogus": 2})
+    second = arcos.CONFIG_FIELDS[1][0]
+    with pytest.raises(arcos.ArcosError, match=rf"^CONFIG field {first!r} missing before a later field$"):
+        arcos.encode_config({second: "x"})
+    int_field, kind = next((n, k) for n, k in arcos.CONFIG_FIELDS if k != "str")
+    upto = [n for n, _ in arcos.CONFIG_FIELDS].index(int_field) + 1
+    values = {n: ("x" if k == "str" else 0) for n, k in arcos.CONFIG_FIELDS[:upto]}
+    values[int_field] = 10**9
+    with pytest.raises(arcos.ArcosError, match=rf"^CONFIG field {int_field!r}=1000000000: "):
+        arcos.encode_config(values)
+    data = arcos.encode_config({first: "Pioné"})  # strings are Latin-1, NUL-terminated
+    assert data == bytes([arcos.CONFIG_PACKET]) + "Pioné".encode("latin-1") + b"\x00"
+
+
+def test_parser_stats_as_a_dict():
+    p = arcos.PacketParser()
+    p.feed(b"\x00\x01" + H("fa fb 03 00 00 00") + H("fa fb 03 00 00 01"))
+    assert p.stats.as_dict() == {"bytes_in": 14, "packets": 1, "junk_bytes": p.stats.junk_bytes,
+                                 "bad_checksum": 1, "bad_length": 0}
+    assert p.stats.junk_bytes >= 2
 
 
 def test_amrisim_sync2_reply_vector():
@@ -246,3 +294,58 @@ def test_signed15_and_wrap():
     assert signed15(0x7FFC) == -4 and signed15(100) == 100
     assert wrap_angle(math.pi) == pytest.approx(math.pi) and wrap_angle(-math.pi) == pytest.approx(math.pi)
     assert wrap_angle(3 * math.pi / 2) == pytest.approx(-math.pi / 2)
+
+
+def test_command_data_and_vel2_errors_are_exact():
+    with pytest.raises(arcos.ArcosError, match=r"^ARCOS command DATA is empty$"):
+        arcos.decode_command_data(b"")
+    with pytest.raises(arcos.ArcosError, match=r"^ARCOS command 11: integer argument needs 2 bytes, got 1$"):
+        arcos.decode_command_data(bytes([11, 0x3B, 0x01]))
+    for left, right, which in ((0, 200, "right"), (-129, 0, "left"), (128, 0, "left"), (0, -129, "right")):
+        with pytest.raises(arcos.ArcosError, match=rf"^ARCOS VEL2 {which} wheel value -?\d+ out of range "
+                                                   r"-128\.\.127$"):
+            arcos.vel2(left, right)
+    assert arcos.vel2_value(-128, 127) == -32641 and arcos.vel2_split(-32641) == (-128, 127)
+    assert arcos.vel2_split(0x00F6) == (0, -10) and arcos.vel2_split(0xF600) == (-10, 0)
+
+
+def test_expire_counts_what_it_drops():
+    # a partial packet with its COUNT (3+ bytes) is a bad length; a lone header is junk; then the held
+    # bytes after the dropped 0xFA are searched again, so a packet inside the claimed length is found
+    p = arcos.PacketParser()
+    for _ in range(2):
+        assert p.feed(H("fa fb 06")) == [] and p.pending
+        assert p.expire() == []
+    assert (p.stats.bad_length, p.stats.junk_bytes) == (2, 4)  # each time: the FB and the 06 after the FA
+    p = arcos.PacketParser()
+    for _ in range(2):
+        assert p.feed(H("fa fb")) == []
+        assert p.expire() == []
+    assert (p.stats.bad_length, p.stats.junk_bytes) == (0, 4)
+    p = arcos.PacketParser()
+    assert p.feed(H("fa fb 0a") + H("fa fb 03 00 00 00")) == []  # COUNT 10: waits for more
+    assert p.expire() == [H("00")]  # the SYNC0 inside
+    assert (p.stats.bad_length, p.stats.junk_bytes, p.stats.packets) == (1, 2, 1)
+    assert arcos.PacketParser().expire() == []
+
+
+def test_sip_positions_must_be_15_bit_each():
+    import dataclasses
+
+    sip = arcos.decode_sip(arcos.encode_sip(arcos.Sip(
+        moving=False, xpos=0, ypos=0, thpos=0, lvel=0, rvel=0, battery=120, stall_bumpers=0, control=0,
+        flags=0, compass=0, sonars=(), grip_state=0, anport=0, analog=0, digin=0, digout=0)))
+    top = dataclasses.replace(sip, xpos=0x7FFF, ypos=0x7FFF)
+    assert arcos.decode_sip(arcos.encode_sip(top)) == top
+    for x, y in ((0x8000, 0), (0, 0x8000), (-1, 5), (5, -1)):
+        with pytest.raises(arcos.ArcosError, match=rf"^SIP xpos/ypos must be 15-bit \(0\.\.32767\), got "
+                                                   rf"{x}, {y}$"):
+            arcos.encode_sip(dataclasses.replace(sip, xpos=x, ypos=y))
+
+
+def test_a_string_argument_whose_length_byte_lies_is_named():
+    for data in (bytes([3, 0x2B, 5]) + b"ab", bytes([3, 0x2B, 1]) + b"abc"):
+        with pytest.raises(arcos.ArcosError, match=r"^ARCOS command 3: string length byte does not match the "
+                                                   r"packet$"):
+            arcos.decode_command_data(data)
+    assert arcos.decode_command_data(bytes([3, 0x2B, 2]) + b"ab").arg == b"ab"

@@ -88,6 +88,108 @@ def test_common_scale_none_is_identity():
     assert common_scale(100.0, -50.0, None) == 1.0
 
 
+@pytest.mark.parametrize("max_v, max_w", [(0.5, 0.25), (0.25, 0.5), (2.0, 0.1)])
+def test_common_scale_is_the_largest_factor_meeting_each_limit_on_its_own_channel(max_v, max_w):
+    # sigma is the *largest* factor with |sigma u1| <= max_v and |sigma u2| <= max_w: each bound on its own
+    # channel (a u2 bound from max_v would send up to max_v / max_w times the yaw limit on a base with
+    # max_v > max_w)
+    lim = SpeedLimits(max_v, max_w)
+    assert common_scale(0.0, 10.0, lim) == pytest.approx(max_w / 10.0)  # yaw only: the yaw limit binds
+    assert common_scale(10.0, 0.0, lim) == pytest.approx(max_v / 10.0)  # forward only: the speed limit
+    assert common_scale(-40.0, 40.0, lim) == pytest.approx(min(max_v, max_w) / 40.0)
+    assert common_scale(0.5 * max_v, -0.5 * max_w, lim) == 1.0  # within both: unscaled
+    for u1, u2 in ((0.0, 3.0), (3.0, 0.0), (1.0, -7.0), (-9.0, 0.2), (30.0, 30.0)):
+        sig = common_scale(u1, u2, lim)
+        assert abs(sig * u1) <= max_v * (1 + 1e-12) and abs(sig * u2) <= max_w * (1 + 1e-12)
+        # and no larger factor would do: one limit is met with equality
+        assert max(abs(sig * u1) / max_v, abs(sig * u2) / max_w) == pytest.approx(1.0)
+
+
+def test_wrap_keeps_angles_in_range_unchanged_and_odd_power_fixes_one():
+    for a in (-3.0, -2.5, -1.0, -0.3, 0.0, 0.3, 0.9, 1.0, 3.0, math.pi):
+        assert wrap(a) == pytest.approx(a, abs=1e-12)
+        assert wrap(a + 2 * math.pi) == pytest.approx(a, abs=1e-12)
+        assert wrap(a - 4 * math.pi) == pytest.approx(a, abs=1e-12)
+    assert wrap(-math.pi) == pytest.approx(math.pi)  # (-pi, pi]
+    assert odd_power(1.0, 17, 19) == 1.0 and odd_power(-1.0, 17, 19) == -1.0
+    assert odd_power(0.0, 17, 19) == 0.0
+
+
+def test_outputs_from_pose_on_the_axes_and_at_the_goal():
+    # y2 = atan2(x, y): a quarter turn on the x axis, pi behind the goal, 0 at the goal itself
+    assert outputs_from_pose(1.0, 0.0, math.pi / 2)[1] == pytest.approx(math.pi / 2)
+    assert outputs_from_pose(-1.0, 0.0, math.pi / 2)[1] == pytest.approx(-math.pi / 2)
+    assert outputs_from_pose(0.0, -1.0, math.pi / 2)[1] == pytest.approx(math.pi)
+    assert outputs_from_pose(0.0, 0.0, math.pi / 2) == (0.0, 0.0)
+    y1, y2 = outputs_from_pose(0.0, 0.0, math.pi / 2 + 0.3)
+    assert y2 == 0.0 and y1 == pytest.approx(0.3)
+
+
+def test_step1_paper_keeps_the_sign_of_a_tiny_sin_y1():
+    # |sin y1| is floored at sin_min with its sign: a tiny negative y1 steers like a negative y1, and
+    # y1 = 0 (either zero) like a positive one
+    k1, k2, dh = 0.4, 3.0, 4.0
+    pos, _, rate_pos = step1_paper(1e-9, 0.3, dh, k1, k2, 17, 19, sin_min=1e-6)
+    neg, _, rate_neg = step1_paper(-1e-9, 0.3, dh, k1, k2, 17, 19, sin_min=1e-6)
+    assert pos > 0.0 and neg == pytest.approx(-pos) and rate_neg == pytest.approx(-rate_pos)
+    assert pos == pytest.approx(dh * k2 * odd_power(0.3, 17, 19) / 1e-6)
+    zero = step1_paper(0.0, 0.3, dh, k1, k2, 17, 19, sin_min=1e-6)
+    assert step1_paper(-0.0, 0.3, dh, k1, k2, 17, 19, sin_min=1e-6) == zero and zero[0] == pytest.approx(pos)
+
+
+def test_channel_interval_without_a_nominal_speed():
+    from controller.law import _channel_interval
+
+    assert _channel_interval(0.0, 0.1, 0.1) == (-math.inf, math.inf)  # zero is within one step
+    assert _channel_interval(0.0, -0.1, 0.1) == (-math.inf, math.inf)
+    assert _channel_interval(0.0, 0.5, 0.1) is None  # no factor brings it within one step of 0.5
+    assert _channel_interval(2.0, 0.5, 0.1) == pytest.approx((0.2, 0.3))
+    assert _channel_interval(-2.0, 0.5, 0.1) == pytest.approx((-0.3, -0.2))
+
+
+ACC = SpeedLimits(max_v=10.0, max_w=10.0, max_acc_v=1.0, max_acc_w=2.0)  # steps of 0.1, 0.2 at dt = 0.1
+
+
+def test_common_scale_meets_each_acceleration_limit_on_its_own_channel():
+    # the largest factor within one step of the last output on each channel, each with its own step
+    assert common_scale(1.0, 0.0, ACC, (0.5, 0.0), 0.1) == pytest.approx(0.6)  # speed step 0.1
+    assert common_scale(0.0, 1.0, ACC, (0.0, 0.5), 0.1) == pytest.approx(0.7)  # yaw step 0.2
+    assert common_scale(1.0, 1.0, ACC, (0.5, 0.5), 0.1) == pytest.approx(0.6)  # the tighter one
+    # one channel without an acceleration limit: the other still applies
+    lim = SpeedLimits(10.0, 10.0, max_acc_v=math.inf, max_acc_w=1.0)
+    assert common_scale(0.0, 1.0, lim, (0.0, 0.5), 0.1) == pytest.approx(0.6)
+    assert common_scale(1.0, 1.0, lim, (0.0, 0.5), 0.1) == pytest.approx(0.6)
+    lim = SpeedLimits(10.0, 10.0, max_acc_v=1.0, max_acc_w=math.inf)
+    assert common_scale(1.0, 1.0, lim, (0.5, 0.0), 0.1) == pytest.approx(0.6)
+    # no time step (the first command, or a clock that did not move): the speed limits only
+    assert common_scale(40.0, 0.0, ACC, (0.0, 0.0), 0.0) == pytest.approx(0.25)
+    assert common_scale(40.0, 0.0, ACC, (0.0, 0.0), None) == pytest.approx(0.25)
+    # a long step (0.5 s) still limits: 0.5 m/s from rest at 1 m/s^2
+    assert common_scale(4.0, 0.0, ACC, (0.0, 0.0), 0.5) == pytest.approx(0.125)
+    # the speed limit binds before the acceleration limit
+    assert common_scale(0.0, 0.5, SpeedLimits(1.0, 0.25, 1.0, 10.0), (0.0, 0.25), 0.1) == pytest.approx(0.5)
+
+
+def test_common_scale_without_a_feasible_factor_minimises_the_relative_violation():
+    # a reversal: no positive factor is within one step of the last output; stop (0) rather than reverse
+    assert common_scale(0.5, -1.0, SpeedLimits(10.0, 10.0, math.inf, 1.0), (0.5, 1.0), 0.1) == 0.0
+    assert common_scale(-1.0, 0.0, ACC, (1.0, 0.0), 0.1) == 0.0
+    # the channels' intervals do not meet: the endpoint of either channel that violates least (relative
+    # to each channel's own step), here the speed channel's lower one
+    assert common_scale(1.0, 1.0, ACC, (0.9, 0.5), 0.1) == pytest.approx(0.8)
+    assert common_scale(2.0, 2.0, ACC, (0.9, 0.5), 0.1) == pytest.approx(0.4)
+    assert common_scale(2.0, 2.0, ACC, (0.5, 0.9), 0.1) == pytest.approx(0.3)  # an upper endpoint
+    # the speed channel cannot be met (u1 = 0 after 0.15 m/s, one step is 0.1): violation 0.5 whatever the
+    # factor; then the factor that keeps the yaw channel's own violation below that
+    lim = SpeedLimits(10.0, 0.18, 1.0, 1.0)
+    assert common_scale(0.0, 1.0, lim, (0.15, 0.0), 0.1) == pytest.approx(0.1)
+    lim = SpeedLimits(10.0, 0.25, 2.0, 1.0)  # steps 0.2 and 0.1: relative to each channel's own step
+    assert common_scale(0.0, 1.0, lim, (0.3, 0.0), 0.1) == pytest.approx(0.1)
+    # a channel whose acceleration limit is zero cannot change at all: it is left to the driver's limits
+    lim = SpeedLimits(10.0, 10.0, max_acc_v=0.0, max_acc_w=1.0)
+    assert common_scale(0.0, 1.0, lim, (0.5, 0.0), 0.1) == pytest.approx(0.1)
+
+
 # ------------------------------------------------------------------------------- config
 def test_config_files_load_and_validate(tmp_path):
     paper = load_controller_config("paper")
@@ -248,6 +350,151 @@ def test_step2_direction_does_not_flip_with_a_noisy_epipole(noise, half):
         assert cmd.u1 * expected >= 0.0
         moved += cmd.u1 * expected > 0.0
     assert moved >= len(noise) // 2
+
+
+def test_step2_one_s_of_the_other_sign_does_not_reverse_u1_a_sustained_change_does():
+    # a signed s (the vision pipeline's): its side is decided on the trimmed mean of the last s_window
+    # values, so one noisy s of the other sign near the goal neither reverses nor stops u1, while a
+    # sustained change of sign (the robot passed the goal along the axis) turns it back
+    c = ServoController(load_controller_config("robust"))
+    now = _into_step2(c, 1)
+
+    def step(s: float) -> float:
+        nonlocal now
+        now += 100_000_000
+        cmd = c.update(meas(y1=0.0, y2=0.0, s=s, stamp=now, quality="short_baseline",
+                            e_current=(1.0, 0.0, 0.0)), now)
+        assert c.phase is Phase.STEP2 and cmd.reason == "ok"
+        return cmd.u1
+
+    before = [step(s) for s in (0.05, 0.048, 0.046, 0.044, 0.042)]
+    assert all(u < 0.0 for u in before)  # ahead of the goal, facing it: backward toward it
+    assert step(-0.04) < 0.0  # one outlier of the other sign: still toward the goal, not stopped
+    after = [step(s) for s in (0.040, 0.038, 0.036)]
+    assert all(u < 0.0 for u in after)
+    passed = [step(s) for s in (-0.010, -0.012, -0.014, -0.016, -0.018)]
+    assert passed[0] < 0.0  # the first s past the goal is not yet a trend
+    assert max(passed) > 0.0  # sustained: back toward the goal
+
+
+@pytest.mark.parametrize("mode", ["paper", "robust"])
+def test_each_bad_measurement_gives_its_reason_and_a_zero_command(mode):
+    from dataclasses import replace as _r
+
+    good = meas(y1=0.5, y2=0.3, s=0.1)
+    cases = [
+        (None, "no_measurement"),
+        (_r(good, stamp_ns=True), "invalid"),  # a bool is not a time
+        (_r(good, stamp_ns=float(T0)), "invalid"),
+        (_r(good, stamp_ns="x"), "invalid"),
+        (_r(good, stamp_ns=T0 - 600_000_000), "stale"),  # 0.6 s old, the limit is 0.5 s
+        (_r(good, stamp_ns=T0 + 600_000_000), "stale"),  # 0.6 s in the future
+        (_r(good, quality="lost"), "invalid"),
+        (_r(good, quality="too_few_features"), "invalid"),
+        (_r(good, quality="excellent"), "invalid"),  # not a quality we know
+        (_r(good, quality=3), "invalid"),
+        (_r(good, y1=math.nan), "degenerate"),
+        (_r(good, y1="a"), "degenerate"),
+        (_r(good, e_current=(1.0, 0.0)), "degenerate"),
+        (_r(good, e_goal=(1.0, 0.0, math.inf)), "degenerate"),
+        (_r(good, y1=4.1), "degenerate"),
+        (_r(good, y1=-4.1), "degenerate"),
+        (_r(good, y2=4.1), "degenerate"),
+        (_r(good, y2=-4.1), "degenerate"),
+        (_r(good, s=4.1), "degenerate"),
+        (_r(good, e_current=(0.3, 0.0, 0.0)), "degenerate"),  # not a unit vector
+        (_r(good, e_current=(1.6, 0.0, 0.0)), "degenerate"),
+    ]
+    for m, reason in cases:
+        c = ServoController(load_controller_config(mode))
+        cmd = c.update(m, T0)
+        assert (cmd.reason, cmd.u1, cmd.u2, cmd.scale, c.phase) == (reason, 0.0, 0.0, 0.0, Phase.START), m
+    # and the edges that are still good
+    for m in (_r(good, stamp_ns=T0 - 400_000_000), _r(good, stamp_ns=T0 + 400_000_000),
+              _r(good, quality="short_baseline"), _r(good, y1=3.9, y2=-3.9),
+              _r(good, e_current=(0.6, 0.0, 0.0)), _r(good, e_current=(0.0, 1.4, 0.0))):
+        cmd = ServoController(load_controller_config(mode)).update(m, T0)
+        assert cmd.reason == "ok", m
+
+
+def test_paper_mode_phases_and_commands_step_by_step():
+    # limits off, so each command is the law's own value
+    cfg = replace(load_controller_config("paper"), limits=None, sin_min=0.05)
+    d0 = cfg.d_hat0
+    deg = math.pi / 180.0
+    for y1, sign in ((0.01 * deg, 1.0), (-0.01 * deg, -1.0), (0.0, 1.0)):
+        c = ServoController(cfg)
+        cmd = c.update(meas(y1=y1, y2=0.3, s=0.2), T0)
+        target = sign * cfg.prelim_rotation_deg * deg  # the fixed rotation, toward y1's side (+ at 0)
+        assert c.phase is Phase.ROTATE and cmd.u1 == 0.0
+        assert cmd.u2 == pytest.approx(cfg.k_rot * (target - y1))
+        cmd = c.update(meas(y1=target - 1.6 * sign * cfg.rotate_tol_deg * deg, y2=0.3, s=0.2,
+                            stamp=T0 + 10**8), T0 + 10**8)
+        assert c.phase is Phase.ROTATE and cmd.d_hat == d0  # still rotating, d_hat not moved
+        # at the target: step 1 with the configured sin floor
+        y1t = target - sign * 0.5 * cfg.rotate_tol_deg * deg
+        cmd = c.update(meas(y1=y1t, y2=0.3, s=0.2, stamp=T0 + 2 * 10**8), T0 + 2 * 10**8)
+        assert c.phase is Phase.STEP1
+        u1, u2, _ = step1_paper(y1t, 0.3, d0, cfg.k1, cfg.k2, cfg.beta, cfg.gamma, cfg.sin_min)
+        assert (cmd.u1, cmd.u2) == (pytest.approx(u1), pytest.approx(u2))
+    # step 1 with a tiny y1: the configured floor (0.05), not the law's default
+    c = ServoController(cfg)
+    cmd = c.update(meas(y1=0.02, y2=0.3, s=0.2), T0)
+    assert c.phase is Phase.STEP1
+    assert cmd.u1 == pytest.approx(d0 * cfg.k2 * odd_power(0.3, cfg.beta, cfg.gamma) / 0.05)
+    # step 2 only when both outputs are below tau_v
+    tau = cfg.tau_v_deg * deg
+    c = ServoController(cfg)
+    c.update(meas(y1=0.5 * tau, y2=3.0 * tau, s=0.2), T0)
+    assert c.phase is Phase.STEP1
+    cmd = c.update(meas(y1=0.5 * tau, y2=0.5 * tau, s=0.2, e_current=(-1.0, 0.0, 0.0), stamp=T0 + 10**8),
+                   T0 + 10**8)
+    assert c.phase is Phase.STEP2 and cmd.u2 == 0.0
+    d_before = cmd.d_hat
+    cmd = c.update(meas(y1=0.5 * tau, y2=0.5 * tau, s=0.2, e_current=(-1.0, 0.0, 0.0), stamp=T0 + 2 * 10**8),
+                   T0 + 2 * 10**8)
+    assert cmd.u1 == pytest.approx(step2_paper(0.2, -1.0, cfg.k_t)) and cmd.d_hat == d_before  # no d_hat'
+
+
+def test_robust_mirror_starts_on_the_two_halves_of_the_goal_axis_give_mirrored_commands():
+    # a start with |y2| > 90 deg is the start on the other half of the axis with y1, y2 turned by pi: the
+    # same law, u1 of the opposite sign (and of the same size)
+    cfg = replace(load_controller_config("robust"), limits=None)
+    for y1, y2 in ((-0.7, 0.6), (0.5, -0.4), (-0.8, 1.2)):
+        a, b = ServoController(cfg), ServoController(cfg)
+        y1b, y2b = wrap(y1 + math.pi), wrap(y2 + math.pi)
+        for k in range(3):
+            now = T0 + k * 10**8
+            ca = a.update(meas(y1=y1, y2=y2, s=0.3, stamp=now), now)
+            cb = b.update(meas(y1=y1b, y2=y2b, s=0.3, stamp=now), now)
+            assert a.phase is b.phase
+            assert cb.u1 == pytest.approx(-ca.u1, abs=1e-12) and cb.u2 == pytest.approx(ca.u2, abs=1e-12)
+    # between 60 and 90 degrees it is still the near half: a rotation toward -45 deg first
+    c = ServoController(cfg)
+    cmd = c.update(meas(y1=0.0, y2=1.2, s=0.3), T0)
+    assert c.phase is Phase.ROTATE and cmd.u2 < 0.0
+
+
+def test_robust_without_limits_and_with_a_yaw_resolution():
+    # no limits at all: no floors, no stopping bounds, nothing raised
+    c = ServoController(replace(load_controller_config("robust"), limits=None))
+    cmd = c.update(meas(y1=0.0, y2=0.6, s=0.3), T0)
+    assert c.phase is Phase.ROTATE
+    small = c.update(meas(y1=-0.785 + 0.06, y2=0.6, s=0.3, stamp=T0 + 10**8), T0 + 10**8)
+    assert small.u2 == pytest.approx(c.config.k_rot * wrap(-math.radians(45.0) - (-0.785 + 0.06)))
+    assert small.d_hat == c.config.d_hat0  # a rotation does not move d_hat
+    for k in range(2, 40):  # and on through step 1 without an error
+        cmd = c.update(meas(y1=-math.radians(45.0), y2=0.6 - 0.01 * k, s=0.3, stamp=T0 + k * 10**8),
+                       T0 + k * 10**8)
+        assert cmd.reason == "ok"
+    # a yaw-rate resolution: a small rotation is raised to 1.05 quantum, not more
+    lim = SpeedLimits(0.75, math.radians(100), w_quantum=math.radians(1.0))
+    c = ServoController(replace(load_controller_config("robust"), limits=lim))
+    c.update(meas(y1=0.0, y2=0.6, s=0.3), T0)
+    now = T0 + 10**8
+    cmd = c.update(meas(y1=-math.radians(45.0) + math.radians(3.1), y2=0.6, s=0.3, stamp=now), now)
+    assert c.phase is Phase.ROTATE
+    assert abs(cmd.u2) == pytest.approx(max(c.config.k_rot * math.radians(3.1), 1.05 * math.radians(1.0)))
 
 
 def test_robust_rotates_first_then_spirals_with_y1_held_away_from_zero():

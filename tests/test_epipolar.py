@@ -537,3 +537,220 @@ def test_noise_weights() -> None:
         estimate_relative_pose(x1, x2, weights=w[:5])
     with pytest.raises(ValueError, match="positive"):
         estimate_relative_pose(x1, x2, weights=-w)
+
+
+# ------------------------------------------------------------------ helpers, pinned by the mutation check
+def _huber(v: np.ndarray, c: float) -> float:
+    """An independent Huber location M-estimate (scale 1.4826 MAD), run to convergence."""
+    v = v[np.isfinite(v)]
+    mu = float(np.median(v))
+    s = 1.4826 * float(np.median(np.abs(v - mu)))
+    for _ in range(500):
+        r = np.abs(v - mu) / s
+        w = np.where(r <= c, 1.0, c / np.maximum(r, 1e-300))
+        mu = float(np.dot(w, v) / w.sum())
+    return mu
+
+
+def test_robust_mean_is_the_huber_estimate() -> None:
+    rng = np.random.default_rng(7)
+    for v in (np.array([0.0, 0.0, 0.1, 0.3, 0.35, 5.0]), np.array([1.0, 2.0, 2.5, 3.0, 40.0, 41.0]),
+              rng.normal(3.0, 0.2, 40) + (rng.random(40) < 0.2) * 4.0, np.array([-5.0, 0.1, 0.2, 0.4, 0.45])):
+        for c in (1.345, 0.5, 3.0):
+            want = _huber(v, c)
+            kw = {} if c == 1.345 else {"c": c}
+            assert robust_mean(v, iterations=200, **kw) == pytest.approx(want, abs=1e-9)
+            if c == 1.345:
+                assert robust_mean(v) == pytest.approx(want, abs=1e-6)  # the default c, 10 iterations
+        assert abs(_huber(v, 1.345) - float(np.median(v))) > 1e-3  # the data tell Huber from the median
+    assert robust_mean(np.array([0.0, 0.0, 0.1, 0.3, 0.35, 5.0]), iterations=1) != pytest.approx(
+        robust_mean(np.array([0.0, 0.0, 0.1, 0.3, 0.35, 5.0])), abs=1e-6)  # (so 10 iterations do matter)
+    with np.errstate(all="raise"):
+        assert math.isnan(robust_mean([]))
+        assert math.isnan(robust_mean([math.nan, math.inf]))
+        assert robust_mean([3.0]) == 3.0
+        assert robust_mean([1.0, 1.0, 1.0, 1.0, 5.0]) == 1.0  # no spread (MAD 0): the median
+        assert robust_mean(np.array([2.0, 2.0, 2.0, 7.0, np.nan], dtype=np.float32)) == 2.0
+
+
+def test_noise_weights_in_double() -> None:
+    assert noise_weights(np.array([2.0, 1.0]), np.array([2.0, np.inf])).tolist() == [4.0, 2.0]
+    k1 = np.array([301.7, 52.3], dtype=np.float32)
+    k2 = np.array([120.1, 77.7], dtype=np.float32)
+    w = noise_weights(k1, k2)
+    assert w.dtype == np.float64
+    np.testing.assert_array_equal(w, noise_weights(k1.astype(np.float64), k2.astype(np.float64)))
+
+
+def test_slerp_arcs_are_even_steps_on_the_great_circle_one_arc_per_ray() -> None:
+    from vision.epipolar import _slerp_arcs
+
+    g = unit(np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.2], [0.3, -0.2, 0.9], [0.0, 0.0, 1.0]]))
+    c = unit(np.array([[0.0, 1.0, 0.0], [0.1, 0.9, 0.3], [0.3, -0.2, 0.9], [0.5, 0.0, -0.8]]))
+    with np.errstate(all="raise"):  # a zero arc (row 2) warns about nothing
+        P = _slerp_arcs(g, c, 9)
+    assert P.shape == (4, 9, 3)
+    np.testing.assert_allclose(np.linalg.norm(P, axis=2), 1.0)
+    np.testing.assert_allclose(P[:, 0], g, atol=1e-12)
+    np.testing.assert_allclose(P[:, -1], c, atol=1e-12)
+    for i in range(4):
+        omega = math.atan2(np.linalg.norm(np.cross(g[i], c[i])), float(g[i] @ c[i]))
+        steps = np.arccos(np.clip(np.sum(P[i, 1:] * P[i, :-1], axis=1), -1.0, 1.0))
+        np.testing.assert_allclose(steps, omega / 8, atol=1e-7)
+        normal = np.cross(g[i], c[i])
+        if np.linalg.norm(normal) > 1e-9:
+            np.testing.assert_allclose(P[i] @ normal, 0.0, atol=1e-12)  # on the great circle of g and c
+
+
+def test_epipolar_great_circle_defaults_direction_and_errors() -> None:
+    e = np.array([1.0, 0.0, 0.0])
+    x = np.array([math.cos(math.radians(44.0)), math.sin(math.radians(44.0)), 0.0])
+    pts = epipolar_great_circle(e, x)
+    assert pts.shape == (181, 3)  # every 2 degrees, both ends
+    steps = np.arccos(np.clip(np.sum(pts[1:] * pts[:-1], axis=1), -1.0, 1.0))
+    np.testing.assert_allclose(steps, math.radians(2.0), atol=1e-9)
+    np.testing.assert_allclose(pts[0], e, atol=1e-12)
+    # from the epipole toward the ray first: the ray (44 deg away) is the 23rd point
+    np.testing.assert_allclose(pts[np.argmax(pts @ x)], x, atol=1e-9)
+    assert np.argmax(pts @ x) == 22
+    cam = UnifiedCamera(xi=1.0, fx=100.0, fy=100.0, cx=320.0, cy=240.0)
+    px, ok = epipolar_conic_px(cam, e, x)
+    assert px.shape == (361, 2) and ok.shape == (361,)
+    for bad, name in (([[1.0, 0.0]], "epipole"), ([0.0, 0.0, 0.0], "epipole")):
+        with pytest.raises(ValueError, match=rf"^{name}: "):
+            epipolar_great_circle(bad, x)
+    with pytest.raises(ValueError, match=r"^ray: rays must be finite and non-zero"):
+        epipolar_great_circle(e, [np.nan, 0.0, 1.0])
+    with pytest.raises(ValueError, match=r"^epipolar_great_circle: the ray is parallel to the epipole \(no "
+                                         r"epipolar plane\)$"):
+        epipolar_great_circle(e, -e)
+
+
+def test_arc_lengths_px_per_row_validity_sampling_and_errors() -> None:
+    # xi = 0.5: rays below Zs = -0.5 (camera frame; body up) have no projection; a row through there is
+    # invalid, the others not
+    cam = UnifiedCamera(xi=0.5, fx=100.0, fy=100.0, cx=320.0, cy=240.0)
+    g = unit(np.array([[1.0, 0.0, 0.1], [0.0, 1.0, 0.0], [0.0, 0.8, 0.4]]))
+    c = unit(np.array([[1.0, 0.1, 0.1], [0.0, 1.0, 0.05], [0.0, -0.8, 0.4]]))  # row 2 passes the zenith
+    s_px, ok = arc_lengths_px(g, c, np.eye(3), cam)
+    assert ok.tolist() == [True, True, False] and np.isnan(s_px[2]) and np.all(s_px[:2] > 0)
+    # the default samples an arc at 16 points; more samples approach the true length from below
+    assert np.array_equal(s_px[:2], arc_lengths_px(g[:2], c[:2], np.eye(3), cam, n_samples=16)[0])
+    s2 = arc_lengths_px(g[:2], c[:2], np.eye(3), cam, n_samples=2)[0]
+    s17 = arc_lengths_px(g[:2], c[:2], np.eye(3), cam, n_samples=17)[0]
+    assert s2[0] < s_px[0] < s17[0] and np.all(s2 <= s_px[:2] + 1e-9) and np.all(s_px[:2] <= s17 + 1e-9)
+    # R in any float type is applied in double
+    R32 = np.eye(3, dtype=np.float32)
+    assert np.array_equal(arc_lengths_px(g[:2], c[:2], R32, cam)[0], s_px[:2])
+    with pytest.raises(ValueError, match=r"^n_samples: expected >= 2, got 1"):
+        arc_lengths_px(g, c, np.eye(3), cam, n_samples=1)
+    with pytest.raises(ValueError, match=r"^rays_goal: rays must be finite and non-zero"):
+        arc_lengths_px(np.zeros((3, 3)), c, np.eye(3), cam)
+    with pytest.raises(ValueError, match=r"^rays_current: expected shape \(N, 3\)"):
+        arc_lengths_px(g, np.zeros((3, 2)), np.eye(3), cam)
+    with pytest.raises(ValueError, match=r"^rays_goal and rays_current: expected the same shape, got "
+                                         r"\(3, 3\) and \(2, 3\)"):
+        arc_lengths_px(g, c[:2], np.eye(3), cam)
+
+
+def test_arc_lengths_errors_and_rotation_in_double() -> None:
+    g = unit(np.array([[1.0, 0.0, 0.1], [0.0, 1.0, 0.0]]))
+    c = unit(np.array([[1.0, 0.1, 0.1], [0.0, 1.0, 0.05]]))
+    R32 = np.array(_rz_test(0.3), dtype=np.float32)
+    assert np.array_equal(arc_lengths(g, c, R32), arc_lengths(g, c, R32.astype(np.float64)))
+    with pytest.raises(ValueError, match=r"^rays_goal: rays must be finite and non-zero"):
+        arc_lengths(np.zeros((2, 3)), c, np.eye(3))
+    with pytest.raises(ValueError, match=r"^rays_current: expected shape \(N, 3\), got \(2, 2\)"):
+        arc_lengths(g, np.zeros((2, 2)), np.eye(3))
+    with pytest.raises(ValueError, match=r"^rays_goal and rays_current: expected the same shape, got "
+                                         r"\(2, 3\) and \(1, 3\)"):
+        arc_lengths(g, c[:1], np.eye(3))
+    with pytest.raises(ValueError, match=r"^R: expected a finite 3x3 rotation, got shape \(2, 2\)"):
+        arc_lengths(g, c, np.eye(2))
+    with pytest.raises(ValueError, match=r"^toward: rays must be finite and non-zero"):
+        arc_lengths(g, c, np.eye(3), toward=[0.0, 0.0, 0.0])
+
+
+def _rz_test(a: float) -> np.ndarray:
+    return np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]])
+
+
+def test_the_translation_scan_grid_covers_the_half_sphere_evenly() -> None:
+    from vision.epipolar import _half_sphere_grid
+
+    for n in (50, 400):
+        G = _half_sphere_grid(n)
+        assert abs(len(G) - n) <= 1
+        np.testing.assert_allclose(np.linalg.norm(G, axis=1), 1.0, atol=1e-12)
+        assert np.all(G[:, 2] >= 0.0) and G[:, 2].max() > 1.0 - 1.5 / n and G[:, 2].min() < 1.5 / n
+        cos = np.clip(G @ G.T, -1.0, 1.0)
+        np.fill_diagonal(cos, -1.0)
+        nearest = np.arccos(cos.max(axis=1))
+        spacing = math.sqrt(2.0 * math.pi / n)  # the half sphere's area per point
+        assert nearest.min() > 0.5 * spacing and nearest.max() < 1.5 * spacing
+        # every direction of the half sphere is near a grid point
+        probe = unit(np.random.default_rng(1).normal(size=(2000, 3)))
+        probe[:, 2] = np.abs(probe[:, 2])
+        assert np.arccos(np.clip(probe @ G.T, -1.0, 1.0)).min(axis=1).max() < 1.0 * spacing
+
+
+def test_rays_of_any_length_and_float_type_are_normalised_in_double() -> None:
+    g = unit(np.array([[1.0, 0.0, 0.1], [0.0, 1.0, 0.0], [0.3, 0.3, -0.9]]))
+    c = unit(np.array([[1.0, 0.1, 0.1], [0.0, 1.0, 0.05], [0.3, 0.2, -0.9]]))
+    R = _rz_test(0.02)
+    ref = arc_lengths(g, c, R)
+    np.testing.assert_allclose(arc_lengths(g * 7.0, c * 0.01, R), ref, rtol=1e-12)
+    g32, c32 = g.astype(np.float32), c.astype(np.float32)
+    want = arc_lengths(g32.astype(np.float64), c32.astype(np.float64), R)
+    assert np.array_equal(arc_lengths(g32, c32, R), want)
+
+
+def test_a_pure_rotation_or_a_plane_is_a_planar_scene_from_eight_points() -> None:
+    from vision.epipolar import _is_planar_scene
+
+    rng = np.random.default_rng(5)
+    x1 = unit(rng.normal(size=(12, 3)))
+    R = _rz_test(0.4)
+    rot = x1 @ R.T  # a pure rotation: x2 = R x1, one homography
+    pts = x1 * rng.uniform(2.0, 5.0, (12, 1))  # a 3D scene seen after a translation: no homography
+    moved = unit(pts @ R.T + np.array([0.8, -0.5, 0.3]))
+    for n in (8, 12):
+        assert _is_planar_scene(x1[:n], rot[:n], 1e-3)
+        assert not _is_planar_scene(x1[:n], moved[:n], 1e-3)
+    assert not _is_planar_scene(x1[:7], rot[:7], 1e-3)  # too few to tell: not planar
+
+
+def test_a_degenerate_estimate_is_all_nan_and_says_so() -> None:
+    # all points at the focus' height: no planar motion fits; every field says "nothing" in its own type
+    rng = np.random.default_rng(3)
+    P = world_points(rng, 100)
+    P[:, 2] = 0.0
+    pose = estimate_relative_pose(body_rays(P, GOAL), body_rays(P, (1.0, 0.5, 1.2)), rng=0)
+    assert pose.quality == Quality.DEGENERATE and not pose.ok and pose.method == "planar"
+    for m in (pose.E, pose.R):
+        assert m.shape == (3, 3) and np.isnan(m).all()
+    for v in (pose.t, pose.e1, pose.e2):
+        assert v.shape == (3,) and np.isnan(v).all()
+    assert pose.e1 is not pose.e2  # two arrays: writing one does not change the other
+    assert pose.inliers.dtype == bool and pose.inliers.shape == (100,) and not pose.inliers.any()
+    assert pose.n_inliers == 0 and isinstance(pose.n_inliers, int)
+    for x in (pose.residual_median, pose.residual_rms, pose.sigma, pose.parallax_median):
+        assert isinstance(x, float) and math.isnan(x)
+    assert isinstance(pose.iterations, int) and pose.iterations > 0
+
+
+def test_the_translation_scan_follows_the_weights() -> None:
+    # two groups of correspondences, each consistent with its own translation: the weights decide which
+    # one the scan follows (a weight scales a correspondence's residual, it does not divide it)
+    from vision.epipolar import _scan_translation
+
+    rng = np.random.default_rng(2)
+    ta, tb = unit(np.array([0.3, -0.4, 0.5])), unit(np.array([-0.6, 0.1, 0.4]))
+    Pa, Pb = rng.normal(size=(30, 3)) * 3.0, rng.normal(size=(30, 3)) * 3.0
+    x1 = unit(np.vstack([Pa, Pb]))
+    x2 = unit(np.vstack([Pa + 0.3 * ta, Pb + 0.3 * tb]))
+    favour_a = np.r_[np.ones(30), np.full(30, 0.1)]
+    for w, want in ((favour_a, ta), (favour_a[::-1], tb)):
+        t = _scan_translation(np.eye(3), x1, x2, 5e-3, w)
+        assert abs(t @ want) > math.cos(math.radians(10.0))
+    assert abs(_scan_translation(np.eye(3), x1[:30], x2[:30], 5e-3) @ ta) > math.cos(math.radians(10.0))

@@ -1,0 +1,604 @@
+"""Mutation check of the critical modules: do the tests catch realistic one-line bugs?
+
+    pip install -e '.[test,mutation]'
+    nice -n 19 python benchmarks/mutation.py                 # all nine modules (hours on 2 cores)
+    nice -n 19 python benchmarks/mutation.py camera law      # the modules a change touches
+    python benchmarks/mutation.py --list                     # the modules and their tests
+    nice -n 19 python benchmarks/mutation.py driver --keep --work /tmp/mut          # then, after new tests:
+    nice -n 19 python benchmarks/mutation.py driver --again --work /tmp/mut         # re-check its survivors
+
+Run it before a change to one of these modules lands. Each module is checked with mutmut (3.x): every
+function of the module is copied with one small change (an operator, a constant, a condition, a removed
+call...), and each mutant runs the tests of its own module only (the test files below, and of those only
+the tests that call the mutated function: seconds per mutant, not the whole suite). A mutant the tests
+fail on is *killed*; one they pass on *survived*: either a bug the tests would miss, or an *equivalent*
+mutant (a change that does not change behaviour), which is listed in :data:`EQUIVALENT` with the reason.
+
+Each module runs in a scratch copy of the working tree (tracked and untracked, not ignored, files) in a
+temporary directory, with the ``[tool.mutmut]`` settings of pyproject.toml narrowed to that module and its
+tests; the copy is removed afterwards (``--keep`` keeps it, to look at a mutant with ``mutmut show NAME``
+there), so a run leaves nothing in the tree; ``--again`` re-checks a kept run's survivors against the
+tree's current tests (mutmut forgets the verdicts of tests that changed; the others are kept from the
+run's ``NAME.json``). Prints, per module: mutants, killed, timeouts, survived,
+equivalent, not covered, the score over the non-equivalent mutants and the time; then every unexplained
+survivor with its diff. Exit status 1 when a module is below ``--target`` (95 %) or has an unexplained
+survivor.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+_CONTROLLER_TESTS = ("tests/test_controller.py", "tests/test_controller_actuation.py")
+
+#: module name -> (source file, the test files of that module)
+MODULES: dict[str, tuple[str, tuple[str, ...]]] = {
+    "epipolar": ("vision/epipolar.py", ("tests/test_epipolar.py",)),
+    "camera": ("vision/camera.py", ("tests/test_camera.py", "tests/test_calibration.py")),
+    "law": ("controller/law.py", _CONTROLLER_TESTS),
+    "servo": ("controller/servo.py", _CONTROLLER_TESTS),
+    "arcos": ("robot_driver/arcos.py", ("tests/test_arcos_codec.py", "tests/test_badinput_arcos.py")),
+    "arcos_base": (
+        "robot_driver/arcos_base.py",
+        ("tests/test_arcos_codec.py", "tests/test_arcos_link.py", "tests/test_badinput_arcos.py",
+         "tests/test_mutants_arcos_base.py"),
+    ),
+    "mavlink": (
+        "robot_driver/mavlink.py",
+        ("tests/test_mavlink.py", "tests/test_badinput_mavlink.py", "tests/test_security_mavlink.py"),
+    ),
+    "driver": ("robot_driver/driver.py", ("tests/test_driver_loop.py", "tests/test_mutants_driver.py")),
+    "recorder": ("omniservo/recorder.py", ("tests/test_recorder.py", "tests/test_badinput_log.py")),
+}
+
+
+@dataclass(frozen=True)
+class Equivalent:
+    """A surviving mutant that does not change behaviour: in ``function`` (``Class.method`` or
+    ``function``), the line that reads ``mutated`` (whitespace-stripped) after the mutation, and why no
+    test can tell it from the original."""
+
+    function: str
+    mutated: str
+    reason: str
+
+
+_NEWTON = ("Newton's iteration for the undistorted point: a perturbed Jacobian (a tangential-distortion "
+           "term, coefficients ~1e-2) or another stopping rule converges to the same root within the 20 "
+           "iterations, and the root is checked after the loop (tests/test_camera.py: a strong distortion, "
+           "against cv2.omnidir)")
+_RESIDUAL = ("the residual of a converged point is ~1e-16 and of a failed one far above 1e-9: the exact "
+             "threshold does not change which points pass")
+_ERRSTATE = ("numpy's error state only: the operations inside raise no floating-point error for finite or "
+             "NaN input (tests/test_camera.py runs them under np.errstate(all='raise'))")
+
+_ITERATE = ("the iteration has converged (to 1e-12) well before its last step: another stopping rule or one "
+            "more iteration gives the same estimate")
+
+_PROGRESS = "stop() only compares the writer's progress count for a change: its start and step do not matter"
+_FALSY = "only tested for truth: None is as false as False"
+
+_AXIS = ("the helper axis only has to be non-parallel to the ray: at |s_x| = 0.9 either is, and u is "
+         "normalised (its length does not matter); the second one is used only for |s_x| >= 0.9, never "
+         "parallel to (1, 1, 0) or (0, 1, 1)")
+_BACKWARD = "a one-sided difference the other way: the same derivative to O(h), h = 1e-6"
+
+_TIE = ("the two sides differ only when a measured angle equals the threshold exactly, a tie the design "
+        "leaves to either side")
+
+#: Known equivalent mutants per module (matched on function and mutated line, so they stay matched when
+#: code moves; a changed line is a new mutant and must be looked at again).
+EQUIVALENT: dict[str, list[Equivalent]] = {
+    "arcos": [
+        Equivalent("encode_sync2_reply", 'return b"\\x02" + b"".join(s.encode("LATIN-1") + b"\\x00" for s in (name, robot_class, subclass))',  # noqa: E501
+                   "codec names are case-insensitive: LATIN-1 is latin-1"),
+        Equivalent("encode_config", 'out += (str(v).encode("LATIN-1") + b"\\x00") if kind == "str" else struct.pack("<" + kind, v)',  # noqa: E501
+                   "codec names are case-insensitive: LATIN-1 is latin-1"),
+    ],
+    "driver": [
+        Equivalent("clamp", "return lo if v <= lo else hi if v > hi else v", "at v = lo both return lo = v"),
+        Equivalent("clamp", "return lo if v < lo else hi if v >= hi else v", "at v = hi both return hi = v"),
+        Equivalent("DriverLoop.estop", 'self._cmd = ""',
+                   "while the latch holds the target is zero before the command is looked at, and "
+                   "clear_estop() drops the command"),
+        Equivalent("DriverLoop.clear_estop", "self._estopped = None", _FALSY),
+        *[Equivalent("DriverLoop._target", line, "step() sends zero whenever the e-stop is latched or the "
+                     "command timed out, without looking at the target")
+          for line in ("return (1.0, 0.0), False", "return (0.0, 1.0), False", "return (1.0, 0.0), True",
+                       "return (0.0, 1.0), True")],
+        Equivalent("DriverLoop._on_disconnect", 'self._cmd = ""',
+                   "a disconnected loop does not look at the command, and reconnecting drops it"),
+        *[Equivalent("DriverLoop._try_reconnect", line, "the two resets of the old command are redundant: "
+                     "with either one the old command is dropped (no command, or one older than any timeout)")
+          for line in ('self._cmd = ""  # never replay what came before the link was back',
+                       "self._cmd_mono = None", "self._cmd_mono = +math.inf")],
+    ],
+    "recorder": [
+        Equivalent("McapLogWriter._next_part", "self._closed = None", _FALSY),
+        Equivalent("McapLogWriter.__init__", "self._closed = None", _FALSY),
+        Equivalent("LogReader.read", "footer = None", _FALSY),
+        *[Equivalent("LogReader.read", line, "the stream reader raises EndOfFile at an end without a footer, "
+                     "so such a log is already truncated with that error: the 'no footer' branch is a "
+                     "guard") for line in (
+            "out.truncated = None", "out.truncated = False", "footer = True", "out.truncation_error = None",
+            'out.truncation_error = "XXno footerXX"', 'out.truncation_error = "NO FOOTER"')],
+        Equivalent("McapLogWriter._open", "self._w = Writer(self._file, chunk_size=self._chunk_size, )",
+                   "the mcap writer's default compression is zstd"),
+        Equivalent("LogReader.records", "break  # the end of a part, not of the log",
+                   "the footer is the last record of a file: leaving the loop there or going on to its end "
+                   "is the same"),
+        Equivalent("McapLogWriter.maybe_flush", "if force or now - self._last_flush > self._flush_period:",
+                   "a flush exactly at the period or at the next message: timing only"),
+        Equivalent("McapLogWriter._split_due",
+                   "return bool(self._split_bytes) and self._file.tell() > self._split_bytes",
+                   "the file's size at a message boundary equals split_bytes only by chance; then the part "
+                   "ends one message later"),
+        Equivalent("Recorder.__init__",
+                   "self._taken = 1  # messages the writer has taken from the queue: its progress",
+                   _PROGRESS),
+        Equivalent("Recorder._run", "self._taken -= 1", _PROGRESS),
+        Equivalent("Recorder._run", "self._taken += 2", _PROGRESS),
+        Equivalent("Recorder._run", "return",
+                   "at the end of the queue: breaking out of the loop and returning both end the thread"),
+        Equivalent("Recorder._run", "self._lost_writing = 1",
+                   "the writer stops at its first error: at most one message is lost while being written"),
+        Equivalent("Recorder._run", "r = self._q.get(timeout=1.2)",
+                   "the idle wake-up only bounds how late an idle log is flushed (0.2 s or 1.2 s past the "
+                   "flush period): timing, which no test may assert on a loaded machine"),
+    ],
+    "epipolar": [
+        Equivalent("_is_planar_scene", "M = np.zeros((n, 4, 9))",
+                   "a fourth, all-zero row per point does not change the null vector"),
+        Equivalent("_is_planar_scene", "M[:, 0, 3:6] = -x2[:, 2:4] * x1",
+                   "a slice past the last column is the same column (x2 has 3)"),
+        Equivalent("_is_planar_scene", "M[:, 0, 6:10] = x2[:, 1:2] * x1",
+                   "a slice past the last column is the same columns (M has 9)"),
+        Equivalent("_unit_rows", "if not np.all(np.isfinite(n)) or np.any(n <= 1e-12):",
+                   "a ray of length exactly 1e-12 is as unusable either way (never a measured ray)"),
+        Equivalent("_slerp_arcs", "small = so <= 1e-12", "sin(omega) = 1e-12 exactly: either branch alike"),
+        Equivalent("_slerp_arcs", 'with np.errstate(invalid="ignore", divide=None):', _ERRSTATE),
+        Equivalent("_slerp_arcs", 'with np.errstate(invalid="ignore", ):', _ERRSTATE),
+        Equivalent("arc_lengths_px", "px, _ = camera.project_body(P.reshape(-2, 3))",
+                   "numpy reads any negative size as 'the rest'"),
+        Equivalent("epipolar_great_circle", "if np.linalg.norm(nrm) <= 1e-12:",
+                   "a cross product of norm exactly 1e-12 is degenerate either way"),
+        Equivalent("robust_mean", 'return float("NAN")', "float('NAN') is NaN"),
+        *[Equivalent("_scan_translation", line, "the scan only seeds the refinement with the best grid "
+                     "direction; near it c is below the threshold, so the c^2 term of the Sampson "
+                     "denominator (about 2) does not move the best grid point") for line in (
+            "den = 2.0 - ta * ta - tb * tb + 2.0 * c * c", "den = 2.0 - ta * ta - tb * tb - 3.0 * c * c")],
+        *[Equivalent("_degenerate_result", line, "float('NAN') is NaN") for line in (
+            'n_inliers=0, e1=nan3, e2=nan3.copy(), residual_median=float("NAN"), residual_rms=float("nan"),',
+            'n_inliers=0, e1=nan3, e2=nan3.copy(), residual_median=float("nan"), residual_rms=float("NAN"),',
+            'sigma=float("NAN"), parallax_median=float("nan"), quality=Quality.DEGENERATE, method=method,',
+            'sigma=float("nan"), parallax_median=float("NAN"), quality=Quality.DEGENERATE, method=method,')],
+        Equivalent("robust_mean",
+                   "def robust_mean(values: Any, *, c: float = 1.345, iterations: int = 11) -> float:",
+                   _ITERATE),
+        Equivalent("robust_mean", "if abs(mu_new + mu) < 1e-12 * (1.0 + abs(mu)):", _ITERATE),
+        Equivalent("robust_mean", "if abs(mu_new - mu) <= 1e-12 * (1.0 + abs(mu)):", _ITERATE),
+        Equivalent("robust_mean", "if abs(mu_new - mu) < 1e-12 / (1.0 + abs(mu)):", _ITERATE),
+        Equivalent("robust_mean", "if abs(mu_new - mu) < 1e-12 * (1.0 - abs(mu)):", _ITERATE),
+        Equivalent("robust_mean", "if abs(mu_new - mu) < 1e-12 * (2.0 + abs(mu)):", _ITERATE),
+    ],
+    "camera": [
+        Equivalent('UnifiedCamera._undistort', 'for _ in range(21):', _NEWTON),
+        Equivalent('UnifiedCamera._undistort', 'dradial = 2.0 * k1 + 5.0 * k2 * r2  # d radial / d(r2) * 2', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j11 = radial + x * x * dradial + 2.0 * p1 * y - 6.0 * p2 * x', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j11 = radial + x * x * dradial - 2.0 * p1 * y + 6.0 * p2 * x', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j11 = radial + x * x * dradial + 3.0 * p1 * y + 6.0 * p2 * x', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j11 = radial + x * x * dradial + 2.0 * p1 * y + 7.0 * p2 * x', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j12 = x * y * dradial + 2.0 * p1 * x - 2.0 * p2 * y', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j12 = x * y * dradial - 2.0 * p1 * x + 2.0 * p2 * y', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j12 = x * y * dradial + 3.0 * p1 * x + 2.0 * p2 * y', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j12 = x * y * dradial + 2.0 * p1 * x + 3.0 * p2 * y', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j21 = x * y * dradial + 2.0 * p1 * x - 2.0 * p2 * y', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j21 = x * y * dradial - 2.0 * p1 * x + 2.0 * p2 * y', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j21 = x * y * dradial + 3.0 * p1 * x + 2.0 * p2 * y', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j21 = x * y * dradial + 2.0 * p1 * x + 3.0 * p2 * y', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j22 = radial + y * y * dradial + 6.0 * p1 * y - 2.0 * p2 * x', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j22 = radial + y * y * dradial - 6.0 * p1 * y + 2.0 * p2 * x', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j22 = radial + y * y * dradial + 7.0 * p1 * y + 2.0 * p2 * x', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'j22 = radial + y * y * dradial + 6.0 * p1 * y + 3.0 * p2 * x', _NEWTON),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'det = j11 * j22 + j12 * j21', _NEWTON),
+        Equivalent('UnifiedCamera._undistort', 'with np.errstate(divide=None, invalid="ignore"):', _ERRSTATE),
+        Equivalent('UnifiedCamera._undistort', 'with np.errstate(divide="ignore", invalid=None):', _ERRSTATE),
+        Equivalent('UnifiedCamera._undistort', 'with np.errstate(invalid="ignore"):', _ERRSTATE),
+        Equivalent('UnifiedCamera._undistort', 'with np.errstate(divide="ignore", ):', _ERRSTATE),
+        Equivalent('UnifiedCamera._undistort', 'dx = (j22 * fx_ + j12 * fy_) / det', _NEWTON),
+        Equivalent('UnifiedCamera._undistort', 'dy = (+j21 * fx_ + j11 * fy_) / det', _NEWTON),
+        Equivalent('UnifiedCamera._undistort', 'if np.all(None):', _NEWTON),
+        Equivalent('UnifiedCamera._undistort', 'if np.all(np.abs(dx) + np.abs(dy) <= 1e-15):', _NEWTON),
+        Equivalent('UnifiedCamera._undistort', 'ok = np.isfinite(x) & np.isfinite(y) & (np.hypot(ex - xd, ey - yd) <= 1e-9 * (1.0 + np.hypot(xd, yd)))', _RESIDUAL),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'ok = np.isfinite(x) & np.isfinite(y) & (np.hypot(ex - xd, ey - yd) < 1e-9 / (1.0 + np.hypot(xd, yd)))', _RESIDUAL),  # noqa: E501
+        Equivalent('UnifiedCamera._undistort', 'ok = np.isfinite(x) & np.isfinite(y) & (np.hypot(ex - xd, ey - yd) < 1e-9 * (2.0 + np.hypot(xd, yd)))', _RESIDUAL),  # noqa: E501
+        Equivalent('UnifiedCamera.lift', 'ok &= np.isfinite(disc) | (disc >= 0.0)', "a negative discriminant is NaN through np.where, and the NaN norm marks the ray invalid anyway"),  # noqa: E501
+        Equivalent('UnifiedCamera.lift', 'with np.errstate(invalid=None):', _ERRSTATE),
+        Equivalent('UnifiedCamera.lift', 'with np.errstate(invalid=None, divide="ignore"):', _ERRSTATE),
+        Equivalent('UnifiedCamera.lift', 'with np.errstate(invalid="ignore", divide=None):', _ERRSTATE),
+        Equivalent('UnifiedCamera.lift', 'with np.errstate(divide="ignore"):', _ERRSTATE),
+        Equivalent('UnifiedCamera.lift', 'with np.errstate(invalid="ignore", ):', _ERRSTATE),
+        Equivalent('UnifiedCamera.lift', 'rays = rays * n[:, None]', "(eta x, eta y, eta - xi) is already a unit vector: n = 1 up to rounding"),  # noqa: E501
+        Equivalent('UnifiedCamera.lift', 'ok &= np.isfinite(n) | (n > 0)', "n is NaN (invalid input) or 1: the two conditions agree"),  # noqa: E501
+        Equivalent('UnifiedCamera.lift', 'ok &= np.isfinite(n) & (n >= 0)', "n is NaN (invalid input) or 1, never 0"),  # noqa: E501
+        Equivalent('UnifiedCamera.lift', 'rays[~ok] = None', "None stored in a float array is NaN"),
+        Equivalent('UnifiedCamera.project', 'ok = np.isfinite(n) | (n > 0)', "an infinite norm makes the unit ray NaN, refused by the Zs test next"),  # noqa: E501
+        Equivalent('UnifiedCamera.project', 'ok = np.isfinite(n) & (n >= 0)', "a zero ray makes the unit ray NaN, refused by the Zs test next"),  # noqa: E501
+        Equivalent('UnifiedCamera.project', 'with np.errstate(invalid="ignore", divide=None):', _ERRSTATE),
+        Equivalent('UnifiedCamera.project', 'with np.errstate(invalid="ignore", ):', _ERRSTATE),
+        Equivalent('UnifiedCamera.project', 'ok = s[:, 2] > zlim', "a zero, NaN or infinite ray gives a NaN unit ray, refused by the Zs test itself (differs only for a ray whose length overflows a double)"),  # noqa: E501
+        Equivalent('UnifiedCamera.project', 'den = np.where(den >= 0, den, np.nan)', "den = 0 only at Zs = -xi, already refused by Zs > -min(xi, 1/xi)"),  # noqa: E501
+        Equivalent('UnifiedCamera.project', 'ok &= np.isfinite(u) | np.isfinite(v)', "u is non-finite only with v (the same den), or where an earlier check already failed"),  # noqa: E501
+        Equivalent('UnifiedCamera.pixels_per_radian', 'with np.errstate(invalid="ignore", divide=None):', _ERRSTATE),  # noqa: E501
+        Equivalent('UnifiedCamera.pixels_per_radian', 'with np.errstate(invalid="ignore", ):', _ERRSTATE),
+        Equivalent('UnifiedCamera.pixels_per_radian', 'a = np.where(np.abs(s[:, 0:1]) <= 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))', _AXIS),  # noqa: E501
+        Equivalent('UnifiedCamera.pixels_per_radian', 'a = np.where(np.abs(s[:, 0:1]) < 0.9, np.array([[2.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))', _AXIS),  # noqa: E501
+        Equivalent('UnifiedCamera.pixels_per_radian', 'a = np.where(np.abs(s[:, 0:1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[1.0, 1.0, 0.0]]))', _AXIS),  # noqa: E501
+        Equivalent('UnifiedCamera.pixels_per_radian', 'a = np.where(np.abs(s[:, 0:1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 2.0, 0.0]]))', _AXIS),  # noqa: E501
+        Equivalent('UnifiedCamera.pixels_per_radian', 'a = np.where(np.abs(s[:, 0:1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 1.0]]))', _AXIS),  # noqa: E501
+        Equivalent('UnifiedCamera.pixels_per_radian', 'pu, _ = self.project(s - h * u)', _BACKWARD),  # noqa: E501
+        Equivalent('UnifiedCamera.pixels_per_radian', 'pv, _ = self.project(s - h * v)', _BACKWARD),  # noqa: E501
+    ],
+    "servo": [
+        *[Equivalent("ServoController._paper", line, _TIE) for line in (
+            "if abs(y1) <= cfg.prelim_min_deg * DEG:", "if abs(err) >= cfg.rotate_tol_deg * DEG:",
+            "if abs(y1) <= tau and abs(y2) < tau:", "if abs(y1) < tau and abs(y2) <= tau:",
+            "if abs(m.s) <= cfg.s_tol:")],
+        *[Equivalent("ServoController._paper", line, "the phase is done: update() sends zero whatever the "
+                     "law returned") for line in ("return 1.0, 0.0, 0.0", "return 0.0, 1.0, 0.0",
+                                                   "return 0.0, 0.0, 1.0")],
+        Equivalent("ServoController._primed", "if self._half >= 0:", "the half is +1 or -1, never 0"),
+        *[Equivalent("ServoController._primed", line, "turning by +pi or -pi is the same angle after wrap() "
+                     "(to one rounding)") for line in ("return wrap(m.y1 + math.pi), wrap(m.y2 - math.pi)",
+                                                       "return wrap(m.y1 - math.pi), wrap(m.y2 + math.pi)")],
+        Equivalent("ServoController._begin", "if abs(y2p) <= cfg.y2_tol_deg * DEG:", _TIE),
+        Equivalent("ServoController._rotate", "if err != 1.0:",
+                   "differs only at an error of exactly 1 rad, where k_rot·err is far above any yaw "
+                   "resolution"),
+        Equivalent("ServoController._rotate", "self._floor = (1.0, self._quanta()[1])",
+                   "u1 is zero in a rotation, and a zero command is never raised to a floor"),
+        Equivalent("ServoController._robust", "self._half = 1 if abs(m.y2) < math.pi / 2.0 else -1", _TIE),
+        Equivalent("ServoController._robust", "if abs(err) >= cfg.rotate_tol_deg * DEG:", _TIE),
+    ],
+    "law": [
+        Equivalent("wrap", "r = math.fmod(a - math.pi, TWO_PI)",
+                   "a - pi and a + pi differ by 2 pi, which the next line adds back: the same angle up to "
+                   "one rounding (< 2e-15 rad)"),
+        Equivalent("odd_power",
+                   "return math.copysign(abs(y) ** (beta / gamma), y) if (y != 0.0) or True else 0.0",
+                   "at y = 0 the power is 0 too (0 ** p = 0, signed zero == 0)"),
+        Equivalent("outputs_from_pose", "y2 = math.atan2(x, y) if (x != 0.0 or y != 0.0) or True else 0.0",
+                   "math.atan2(0, 0) is 0.0, the value of the else branch"),
+        Equivalent("outputs_from_pose", "y2 = math.atan2(x, y) if (x != 0.0 or y != 1.0) else 0.0",
+                   "differs only at (0, 1), where atan2 is 0.0 as well"),
+        Equivalent("step1_paper", "if abs(s1) <= sin_min:",
+                   "at |sin y1| = sin_min the floor gives copysign(sin_min, s1) = s1"),
+        Equivalent("step1_paper", "s1 = math.copysign(sin_min, s1 if s1 != 0.0 else 2.0)",
+                   "only the sign of the second argument is used: 2.0 and 1.0 are both positive"),
+        Equivalent("common_scale", "feasible = None", _FALSY),
+        Equivalent("common_scale", "if feasible and lo_f < hi_f:",
+                   "when the intervals meet in one point the fallback returns that point: it is a candidate "
+                   "(an interval endpoint) and the only one with no violation"),
+        Equivalent("common_scale", "cands = [1.0, hi]",
+                   "1.0 is clipped to hi (already a candidate); 0 is still among the clipped endpoints "
+                   "whenever it is the answer (the channel binding at 0 has an interval endpoint <= 0)"),
+    ],
+}
+
+
+# ----------------------------------------------------------------------------------------------- running
+def _scratch_copy(dest: Path) -> None:
+    """The working tree's files (tracked, and untracked unless ignored) copied to ``dest``."""
+    out = subprocess.run(
+        ["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
+        cwd=ROOT, check=True, capture_output=True,
+    ).stdout
+    for rel in out.decode().split("\0"):
+        src = ROOT / rel
+        if not rel or not src.is_file():  # deleted in the working tree
+            continue
+        (dest / rel).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(src, dest / rel)
+
+
+def _toml_value(v: object) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"[tool.mutmut]: cannot write {v!r}")
+
+
+def _narrowed_pyproject(text: str, source: str, tests: tuple[str, ...]) -> str:
+    """pyproject.toml with its ``[tool.mutmut]`` table narrowed to one module and its tests."""
+    base = dict(tomllib.loads(text).get("tool", {}).get("mutmut", {}))
+    base["only_mutate"] = [source]
+    base["pytest_add_cli_args_test_selection"] = list(tests)
+    kept, skipping = [], False
+    for line in text.splitlines():
+        if re.match(r"^\s*\[", line):
+            skipping = line.strip() == "[tool.mutmut]"
+        if not skipping:
+            kept.append(line)
+    table = "\n".join(f"{k} = {_toml_value(v)}" for k, v in base.items())
+    return "\n".join(kept).rstrip() + "\n\n[tool.mutmut]\n" + table + "\n"
+
+
+_PROGRESS_RE = re.compile(r"(\d+)/(\d+)\s+\S+ (\d+) \S+ (\d+)\s+\S+ (\d+)\s+\S+ (\d+)\s+\S+ (\d+)")
+
+
+def _progress(log: Path) -> str:
+    """The last progress line mutmut wrote to ``log``: done/total, killed, no tests, timeouts, survived."""
+    tail = log.read_bytes()[-2000:].decode("utf-8", "replace") if log.is_file() else ""
+    found = _PROGRESS_RE.findall(tail)
+    if not found:
+        return "preparing (copying, the module's tests once, then which test calls what)"
+    done, total, killed, notests, timeouts, _, survived = found[-1]
+    return (f"{done}/{total} mutants: {killed} killed, {timeouts} timeouts, {survived} survived, "
+            f"{notests} no tests")
+
+
+def _mutmut(args: list[str], cwd: Path, log: Path | None = None, every: float = 60.0) -> str:
+    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
+    cmd = [sys.executable, "-m", "mutmut", *args]
+    if log is not None:  # a run: its output to the log, its progress here every minute
+        with open(log, "ab") as f:
+            p = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=f, stderr=subprocess.STDOUT)
+            t0 = time.monotonic()
+            while True:
+                try:
+                    p.wait(timeout=every)
+                    break
+                except subprocess.TimeoutExpired:
+                    print(f"    {time.monotonic() - t0:6.0f} s  {_progress(log)}", flush=True)
+        if p.returncode != 0:
+            raise RuntimeError(f"mutmut {' '.join(args)} failed (exit {p.returncode}), see {log}")
+        return ""
+    p = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True)
+    if p.returncode != 0:
+        raise RuntimeError(f"mutmut {' '.join(args)} failed (exit {p.returncode}): {p.stderr.strip()}")
+    return p.stdout
+
+
+@dataclass
+class Survivor:
+    name: str
+    function: str
+    status: str
+    diff: str
+    mutated: str
+    reason: str = ""  #: the equivalence reason, "" when unexplained
+
+
+@dataclass
+class ModuleResult:
+    name: str
+    source: str
+    statuses: dict[str, str] = field(default_factory=dict)
+    survivors: list[Survivor] = field(default_factory=list)
+    seconds: float = 0.0
+
+    def count(self, *status: str) -> int:
+        return sum(1 for s in self.statuses.values() if s in status)
+
+    @property
+    def equivalent(self) -> int:
+        return sum(1 for s in self.survivors if s.reason)
+
+    @property
+    def unexplained(self) -> list[Survivor]:
+        return [s for s in self.survivors if not s.reason]
+
+    @property
+    def score(self) -> float:
+        """Killed (timeouts included) over the mutants that are not equivalent, in %."""
+        n = len(self.statuses) - self.equivalent
+        return 100.0 * self.count("killed", "timeout", "caught by type check") / n if n else 100.0
+
+
+_STATUS_LINE = re.compile(r"^\s*(\S+__mutmut_\d+): (.+)$")
+
+
+def function_of(mutant: str, module: str) -> str:
+    """``vision.camera.xǁUnifiedCameraǁin_annulus__mutmut_3`` -> ``UnifiedCamera.in_annulus``."""
+    name = mutant.rsplit("__mutmut_", 1)[0]
+    prefix = module.removesuffix(".py").replace("/", ".") + "."
+    name = name.removeprefix(prefix)
+    if name.startswith("xǁ"):
+        return ".".join(p for p in name[2:].split("ǁ") if p)
+    return name.removeprefix("x_")
+
+
+def _mutated_lines(diff: str) -> str:
+    plus = [ln[1:].strip() for ln in diff.splitlines() if ln.startswith("+") and not ln.startswith("+++")]
+    return " / ".join(p for p in plus if p)
+
+
+#: statuses of a mutant the tests did not kill ("no tests": no test of the module calls the function)
+_NOT_KILLED = ("survived", "no tests", "suspicious", "segfault", "skipped")
+
+_DIFFS = """
+import json, sys
+from mutmut.mutation.diff_apply import get_diff_for_mutant
+names, path = json.load(sys.stdin)
+json.dump({n: get_diff_for_mutant(n, path=path) for n in names}, sys.stdout)
+"""
+
+
+def _diffs(names: list[str], source: str, scratch: Path) -> dict[str, str]:
+    """The diff of each mutant (what ``mutmut show NAME`` prints), in one process."""
+    if not names:
+        return {}
+    p = subprocess.run([sys.executable, "-c", _DIFFS], cwd=scratch, input=json.dumps([names, source]),
+                       capture_output=True, text=True)
+    if p.returncode == 0:
+        return json.loads(p.stdout)
+    # mutmut's internals moved: one `mutmut show` per mutant (slower, same text)
+    return {n: _mutmut(["show", n], scratch).split("\n", 1)[-1] for n in names}
+
+
+def _refresh_tests(scratch: Path) -> None:
+    """The working tree's tests/ copied over a kept scratch copy's (and over mutmut's copy of it)."""
+    for dest in (scratch / "tests", scratch / "mutants" / "tests"):
+        if dest.is_dir():
+            shutil.copytree(ROOT / "tests", dest, dirs_exist_ok=True)
+
+
+def run_module(name: str, work: Path, keep: bool, verbose: bool, only: list[str], again: bool = False
+               ) -> ModuleResult:
+    """Mutate one module in ``work/name``. ``again``: re-check, in the scratch copy a ``--keep`` run left
+    there, the mutants that were not killed (or those of ``only``) against the tree's current tests; the
+    other verdicts are kept from that run (``work/name.json``)."""
+    source, tests = MODULES[name]
+    res = ModuleResult(name, source)
+    scratch = work / name
+    saved = work / f"{name}.json"
+    before: dict[str, str] = {}
+    if again:
+        if not (scratch.is_dir() and saved.is_file()):
+            raise RuntimeError(f"--again: no kept run of {name} in {work} (run it with --keep --work {work})")
+        before = json.loads(saved.read_text())
+        only = only or sorted(m for m, st in before.items() if st in _NOT_KILLED)
+        _refresh_tests(scratch)
+    else:
+        if scratch.exists():
+            shutil.rmtree(scratch)
+        scratch.mkdir(parents=True)
+        _scratch_copy(scratch)
+        pyproject = scratch / "pyproject.toml"
+        pyproject.write_text(_narrowed_pyproject(pyproject.read_text(), source, tests))
+    log = work / f"{name}.log"
+    log.unlink(missing_ok=True)
+    t0 = time.monotonic()
+    print(f"[{name}] mutating {source} against {' '.join(tests)} (log: {log})", flush=True)
+    if not again or only:
+        _mutmut(["run", "--max-children", "1", *only], scratch, log=log)
+    res.seconds = time.monotonic() - t0
+    for line in _mutmut(["results", "--all", "true"], scratch).splitlines():
+        m = _STATUS_LINE.match(line)
+        if not m:
+            continue
+        status = m.group(2).strip()
+        if status == "not checked":  # not selected by --only, or reset by mutmut for changed tests
+            status = before.get(m.group(1), status)
+        if status != "not checked":
+            res.statuses[m.group(1)] = status
+    saved.write_text(json.dumps(res.statuses, indent=0, sort_keys=True))
+    known = EQUIVALENT.get(name, [])
+    looked_at = sorted(m for m, st in res.statuses.items() if st in _NOT_KILLED)
+    diffs = _diffs(looked_at, source, scratch)
+    for mutant in looked_at:
+        fn = function_of(mutant, source)
+        mutated = _mutated_lines(diffs[mutant])
+        reason = next((e.reason for e in known if e.function == fn and e.mutated == mutated), "")
+        res.survivors.append(Survivor(mutant, fn, res.statuses[mutant], diffs[mutant], mutated, reason))
+    if keep:
+        print(f"[{name}] kept the scratch copy: {scratch} (cd there; {sys.executable} -m mutmut show NAME)")
+    else:
+        shutil.rmtree(scratch, ignore_errors=True)
+    if verbose:
+        for s in res.survivors:
+            print(f"--- {s.name} ({s.status}){' equivalent: ' + s.reason if s.reason else ''}\n{s.diff}")
+    return res
+
+
+def _stale_equivalents(results: list[ModuleResult]) -> list[tuple[str, Equivalent]]:
+    """Equivalent entries of the modules run that no survivor matched any more (code changed)."""
+    out = []
+    for r in results:
+        seen = {(s.function, s.mutated) for s in r.survivors if s.reason}
+        out += [(r.name, e) for e in EQUIVALENT.get(r.name, []) if (e.function, e.mutated) not in seen]
+    return out
+
+
+def _table(results: list[ModuleResult]) -> str:
+    head = ("module", "mutants", "killed", "timeout", "survived", "equivalent", "no tests", "score %",
+            "time s", "s/mutant")
+    rows = [head]
+    for r in results:
+        n = len(r.statuses)
+        rows.append((
+            r.source, str(n), str(r.count("killed", "caught by type check")), str(r.count("timeout")),
+            str(len([s for s in r.survivors if s.status != "no tests"])), str(r.equivalent),
+            str(r.count("no tests")), f"{r.score:.1f}", f"{r.seconds:.0f}", f"{r.seconds / max(n, 1):.2f}",
+        ))
+    w = [max(len(row[i]) for row in rows) for i in range(len(head))]
+    lines = ["| " + " | ".join(c.ljust(w[i]) for i, c in enumerate(row)) + " |" for row in rows]
+    lines.insert(1, "|" + "|".join("-" * (x + 2) for x in w) + "|")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("modules", nargs="*", help=f"modules to check (default: all): {', '.join(MODULES)}")
+    ap.add_argument("--list", action="store_true", help="print the modules and their tests, and exit")
+    ap.add_argument("--target", type=float, default=95.0, help="%% of non-equivalent mutants to kill")
+    ap.add_argument("--work", type=Path, help="folder for the scratch copies and logs (default: temporary)")
+    ap.add_argument("--keep", action="store_true", help="keep the scratch copies (to inspect mutants)")
+    ap.add_argument("--again", action="store_true",
+                    help="with --work DIR of a --keep run: re-check its survivors against the current tests")
+    ap.add_argument("--only", action="append", default=[], metavar="NAME",
+                    help="only these mutants (names or globs: 'controller.law.x_wrap*'); repeatable")
+    ap.add_argument("--json", type=Path, help="also write the results (statuses, survivors) to this file")
+    ap.add_argument("-v", "--verbose", action="store_true", help="print each survivor's diff, equivalent too")
+    a = ap.parse_args(argv)
+    if a.list:
+        for n, (src, tests) in MODULES.items():
+            print(f"{n:11s} {src:28s} {' '.join(tests)}")
+        return 0
+    if a.again and a.work is None:
+        ap.error("--again needs the --work folder of a --keep run")
+    unknown = [m for m in a.modules if m not in MODULES]
+    if unknown:
+        ap.error(f"unknown module(s) {', '.join(unknown)}: expected some of {', '.join(MODULES)}")
+    try:
+        import mutmut  # noqa: F401
+    except ImportError:
+        ap.error("mutmut is not installed: pip install -e '.[test,mutation]'")
+    work = a.work or Path(tempfile.mkdtemp(prefix="omniservo-mutation-"))
+    work.mkdir(parents=True, exist_ok=True)
+    results = []
+    for name in a.modules or list(MODULES):
+        r = run_module(name, work, a.keep or a.again, a.verbose, a.only, a.again)
+        results.append(r)
+        print(_table([r]).splitlines()[-1], flush=True)
+    print()
+    print(_table(results))
+    bad = False
+    for r in results:
+        for s in r.unexplained:
+            bad = True
+            print(f"\nSURVIVED {s.name} ({s.status}) in {s.function}:\n{s.diff}")
+        if r.score < a.target:
+            bad = True
+            print(f"\n{r.source}: {r.score:.1f} % of the non-equivalent mutants killed, below {a.target:g} %")
+    for mod, e in _stale_equivalents(results):
+        print(f"\nnote: {mod}: equivalent mutant {e.function}: {e.mutated!r} not seen (the code changed?)")
+    if a.json:
+        a.json.write_text(json.dumps([
+            {"module": r.source, "seconds": r.seconds, "statuses": r.statuses,
+             "survivors": [s.__dict__ for s in r.survivors]} for r in results], indent=1))
+    if a.work is None and not a.keep:
+        shutil.rmtree(work, ignore_errors=True)
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
