@@ -281,6 +281,13 @@ class FaultRun(SilRun):
         while time.monotonic() < t_fault:
             time.sleep(0.005)
         f = self.fault
+        if f.kind not in ("camera", "wire", "wire_event"):
+            # a fault is measured on a robot that is driving: on a loaded machine the vision can fall
+            # behind and the controller hold zero for a moment right then, so wait for the drives to be
+            # commanded again (the camera's and the fake's faults are scheduled in their own clocks)
+            deadline = time.monotonic() + 30.0
+            while not self._driving() and time.monotonic() < deadline and not self._finished.is_set():
+                time.sleep(0.005)
         if f.kind == "signal":
             pid = la.procs[f.proc].popen.pid
             self.fault_ns = M.now_ns()
@@ -349,6 +356,13 @@ class FaultRun(SilRun):
         self.clear_output = (p.stdout + p.stderr).strip()
         if p.returncode != 0:
             self.error = f"omniservo stop --clear failed ({p.returncode}): {self.clear_output}"
+
+    def _driving(self) -> bool:
+        """The newest ground-truth sample has the drives commanded to move."""
+        if not self.samples:
+            return False
+        _stamp, _v, _w, vt, wt = self.samples[-1]
+        return vt != 0.0 or wt != 0.0
 
     def _on_hb(self, _t: str, m: M.Message) -> None:
         self.heard.setdefault(m.node, []).append(time.monotonic())

@@ -340,7 +340,7 @@ class SilRun:
             if o.viz:
                 from omniservo.viz import LiveView
 
-                viz = LiveView(self.run_id, la.endpoint, port=o.viz_port)
+                viz = LiveView(self.run_id, la.endpoint, port=o.viz_port, base=str(self.files["base"]))
                 if self.progress_cb is not None:
                     self.progress_cb(f"live view: connect Foxglove to {viz.url}")
             try:

@@ -228,15 +228,19 @@ class DriverLoop:
         ranges: tuple = ()
         try:
             new_odom = self.base.poll(0.0)
+            asked = target
             if self.guard is not None:  # 3. the obstacle guard, below the controller, before the limits
                 decision, ranges = self._guard(target, now)
                 target = (decision.u1, decision.u2)
+            else:  # no guard: the readings are still the base's to report (published, logged)
+                ranges = tuple(self.base.take_ranges())
             if timed_out or self._estopped:
                 out = (0.0, 0.0)
             else:
                 out = limit_command(target, self._out, self.limits, dt)
-                if decision is not None:
-                    out = (within(out[0], target[0]), within(out[1], target[1]))
+                # what the guard removed stays removed at once (not ramped down by the limiter); an axis
+                # it left alone ramps as the limits say (a reversal goes through zero at max_acc)
+                out = tuple(within(o, t) if t != a else o for o, t, a in zip(out, target, asked, strict=True))
             if out != self._out or now - self._last_send >= 0.5 * self.base.keepalive_period:
                 self.base.send_velocity(*out)
                 self._last_send = now

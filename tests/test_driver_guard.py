@@ -80,6 +80,24 @@ def test_free_ring_lets_the_limiter_ramp_as_before():
     assert r.u1 == pytest.approx(min(0.5, 0.3 * 0.5), abs=0.01)  # max_acc_v ramp, untouched
 
 
+def test_a_reversal_with_the_guard_free_ramps_through_zero_as_without_the_guard():
+    """A free guard changes nothing: a command that reverses goes through zero at the deceleration
+    limit, not cut to zero at once (the guard's own cuts are for what it removes)."""
+    guarded = _loop()
+    plain_base, plain_clk = SensorBase(), Clock()
+    plain = DriverLoop(plain_base, LIM, cmd_timeout=10.0, clock=plain_clk)
+    outs = {"guarded": [], "plain": []}
+    for name, (base, clk, loop) in (("guarded", guarded), ("plain", (plain_base, plain_clk, plain))):
+        for u in [(0.3, 0.4)] * 50 + [(-0.3, -0.4)] * 20:
+            clk.t += 0.02
+            base.ring(clk.t)
+            loop.command(*u, now=clk.t)
+            outs[name].append(loop.step(clk.t).u1)
+    assert outs["guarded"] == outs["plain"]
+    after = outs["plain"][50:]
+    assert after[0] > 0 and all(b < a for a, b in zip(after, after[1:], strict=False))  # a ramp
+
+
 def test_obstacle_entering_the_stop_zone_cuts_to_zero_at_once_not_ramped():
     base, clk, loop = _loop()
     r = _run(loop, base, clk, 3.0, (0.5, 0.0))

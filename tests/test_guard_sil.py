@@ -5,9 +5,7 @@ a contact. The scenarios run as shipped except their frame rate (5 Hz instead of
 frames to render and match, the same outcome; docs/benchmarks.md has the 15 Hz runs) and, for the box, the
 controller's ``blocked_timeout`` (3 s instead of 15 s).
 
-The Pioneer runs go through ``omniservo sim --lockstep``; the rover runs through the lockstep run itself,
-with the fake rover's range sensors given the scenario's scene and obstacles as the lockstep run gives the
-fake Pioneer's (a no-op once it gives them to both)."""
+Every run goes through ``omniservo sim --lockstep --base pioneer|mavlink``."""
 
 from __future__ import annotations
 
@@ -19,7 +17,6 @@ from pathlib import Path
 import pytest
 import yaml
 
-from omniservo.lockstep.run import LockstepOptions, LockstepRun
 from omniservo.recorder import read_log
 from robot_driver.models import load_base_config
 from sim_hw.scenario import load_scenario
@@ -40,35 +37,17 @@ def _scenario(name: str, tmp_path: Path) -> Path:
     return p
 
 
-class _SensingRun(LockstepRun):
-    def _build_base(self, world_cfg) -> None:
-        super()._build_base(world_cfg)
-        from sim_hw.scene import Scene
-        from sim_hw.sonar import Obstacles
-
-        sc = self.scenario
-        floor = Scene.from_config(sc.scene_config, source=f"{sc.source}: scene", textures=False)
-        self.fake.obstacles = Obstacles.from_scene(floor, sc.obstacles)
-
-
 def run(base: str, name: str, tmp_path: Path, *controller_set: str) -> tuple[dict, Path]:
     out = tmp_path / "run"
     scen = _scenario(name, tmp_path)
-    if base == "pioneer":
-        args = ["--lockstep", "--scenario", str(scen), "--no-report", "--json", "--out", str(out)]
-        for kv in controller_set:
-            args += ["--controller-set", kv]
-        p = subprocess.run([sys.executable, "-m", "omniservo", "sim", *args], capture_output=True, text=True,
-                           cwd=tmp_path, timeout=900)
-        assert p.returncode in (0, 1), p.stderr
-        s = json.loads(p.stdout)
-        assert p.returncode == (0 if s["reached"] else 1)
-    else:
-        opts = LockstepOptions(scenario=str(scen), base=base, out_dir=str(out), report=False,
-                               controller_set=list(controller_set))
-        r = _SensingRun(opts)
-        r.prepare()
-        s = r.run()
+    args = ["--lockstep", "--base", base, "--scenario", str(scen), "--no-report", "--json", "--out", str(out)]
+    for kv in controller_set:
+        args += ["--controller-set", kv]
+    p = subprocess.run([sys.executable, "-m", "omniservo", "sim", *args], capture_output=True, text=True,
+                       cwd=tmp_path, timeout=900)
+    assert p.returncode in (0, 1), p.stderr
+    s = json.loads(p.stdout)
+    assert p.returncode == (0 if s["reached"] else 1)
     assert s["failure"] is None, s["failure"]
     log = (out / "run.log").read_text()
     assert "contact" not in log, [ln for ln in log.splitlines() if "contact" in ln]

@@ -144,7 +144,7 @@ def test_the_command_writes_the_campaign_and_a_failure_re_runs_exactly(tmp_path)
     assert (out / rec["log"]).is_file() and (out / rec["report"]).is_file()  # kept (all), a failure's report
     assert "--controller-set k_t=0.9" in rec["rerun"] and "--timing vision_s=0.02" in rec["rerun"]
     assert "--base mavlink" in rec["rerun"]
-    assert {m.protocol for m in read_log(out / rec["log"]).decoded("base/status")} == {"mavlink"}
+    assert read_log(out / rec["log"]).metadata["run"]["base"] == "mavlink"
     # the record's command repeats the run exactly
     cmd = rec["rerun"].split()[1:] + ["--json", "--no-report", "--out", str(tmp_path / "again")]
     again = subprocess.run([sys.executable, "-m", "omniservo", *cmd], capture_output=True, text=True,

@@ -347,8 +347,13 @@ class LockstepRun(SilRun):
             sc = self.scenario
             # as the SIL's simbase: the scenario's rover_boot, else the rover arms 0.2 s after power-on
             boot = {"boot": sc.rover_boot} if sc.rover_boot is not None else {"ready_delay": 0.2}
+            from sim_hw.scene import Scene
+            from sim_hw.sonar import Obstacles
+
+            floor = Scene.from_config(sc.scene_config, source=f"{sc.source}: scene", textures=False)
             fake = FakeRover(self.world, links=[line.base], clock=sched,
-                             log=lambda m: base_log(f"fake rover: {m}"), **boot)
+                             log=lambda m: base_log(f"fake rover: {m}"), **boot,
+                             obstacles=Obstacles.from_scene(floor, sc.obstacles), seed=world_cfg.seed)
             fake.begin()
             self.fake = fake
             self.base_ticker = _Ticker(self.p_base, tm.base_period_s, fake.tick)

@@ -44,7 +44,7 @@ def _pairs(items: list[str], what: str) -> dict[str, str]:
 
 
 def run(args) -> int:
-    from omniservo.recorder import Recorder
+    from omniservo.recorder import LogWriteError, Recorder
 
     attachments = {k: Path(v) for k, v in _pairs(args.attach, "attach").items()}
     for name, p in attachments.items():
@@ -77,7 +77,12 @@ def run(args) -> int:
     finally:
         # Let the other processes' last words arrive before closing.
         node.stop.wait(0.0)
-        rec.stop()
+        try:
+            rec.stop()
+        except LogWriteError as e:  # said on the bus and in the exit status, and the node still closes
+            node.log(f"log closed with an error: {e}", level=40)
+            node.close()
+            raise
         more = len(rec.writer.parts) - 1
         where = f"{args.out} and {more} more part(s)" if more else args.out
         node.log(f"log closed: {rec.count} messages, {rec.writer.bytes / 1e6:.1f} MB in {where}")

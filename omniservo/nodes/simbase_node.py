@@ -104,8 +104,11 @@ def run(args) -> int:
         # the scenario's rover_boot models a vehicle switched on with the run; without it the rover
         # arms 0.2 s after power-on, so SIL runs stay fast
         boot = {"boot": sc.rover_boot} if sc.rover_boot is not None else {"ready_delay": 0.2}
+        from sim_hw.sonar import Obstacles
+
         fake = FakeRover(
             world, udp_port=args.udp_port, faults=faults, log=lambda m: log(f"fake rover: {m}"), **boot,
+            obstacles=Obstacles.from_scene(floor, sc.obstacles), seed=wcfg.seed,  # its rangefinder and scan
         )
     fake.start()
     log(
