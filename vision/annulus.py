@@ -186,54 +186,68 @@ def _edges(gray: np.ndarray, centre: tuple[float, float], thresh: float, gap: in
     # close gaps shorter than `gap` px along each azimuth (dark patches of the scene are not edges)
     k = np.ones((1, 2 * (gap // 2) + 1), np.uint8)
     closed = cv2.morphologyEx(content.astype(np.uint8), cv2.MORPH_CLOSE, k).astype(bool) & inside
-    ang = np.arange(n_az) * (2 * math.pi / n_az)
-    inner, outer = [], []
-    r_idx = np.arange(rmax)
-    for i in range(n_az):
-        row = closed[i]
-        on = np.flatnonzero(row)
-        if on.size < gap:
-            continue
-        # the longest run of content is the ring along this azimuth
-        runs = np.split(on, np.flatnonzero(np.diff(on) > 1) + 1)
-        run = max(runs, key=len)
-        r0, r1 = int(run[0]), int(run[-1])
-        prof = polar[i]
-        # inner edge: content starts at r0 after a dark run from the centre (not at r = 0)
-        if r0 > 2:
-            e = _subpixel(prof, r0 - 0.5, inside[i], +1)
-            if e is not None:
-                inner.append((cx + e * math.cos(ang[i]), cy + e * math.sin(ang[i])))
-        # outer edge: content ends at r1 and the ray goes on inside the image for a few px
-        if r1 + 4 < rmax and inside[i, min(r1 + 4, rmax - 1)]:
-            e = _subpixel(prof, r1 + 0.5, inside[i], -1)
-            if e is not None:
-                outer.append((cx + e * math.cos(ang[i]), cy + e * math.sin(ang[i])))
-    del r_idx
-    return np.array(inner, float).reshape(-1, 2), np.array(outer, float).reshape(-1, 2)
+    # the longest run of content along each azimuth is the ring there (the first of equal ones); rows
+    # with fewer than `gap` content pixels give no edge
+    pad = np.zeros((n_az, rmax + 2), np.int8)
+    pad[:, 1:-1] = closed
+    step = np.diff(pad, axis=1)
+    sr, sc = np.nonzero(step == 1)  # run starts (row-major: the runs of a row in order)
+    er, ec = np.nonzero(step == -1)  # one past each run's end, in the same order
+    length = ec - sc
+    order = np.lexsort((sc, -length, sr))  # by row, longest first, then innermost
+    rows, first = np.unique(sr[order], return_index=True)
+    pick = order[first]
+    r0, r1 = sc[pick], ec[pick] - 1
+    ok = closed[rows].sum(axis=1) >= gap
+    rows, r0, r1 = rows[ok], r0[ok], r1[ok]
+    ang = rows * (2 * math.pi / n_az)
+    # inner edge: content starts at r0 after a dark run from the centre (not at r = 0)
+    sel = r0 > 2
+    ei = _subpixel(polar[rows[sel]], r0[sel] - 0.5, inside[rows[sel]], +1)
+    # outer edge: content ends at r1 and the ray goes on inside the image for a few px
+    sel_o = (r1 + 4 < rmax) & inside[rows, np.minimum(r1 + 4, rmax - 1)]
+    eo = _subpixel(polar[rows[sel_o]], r1[sel_o] + 0.5, inside[rows[sel_o]], -1)
+
+    def points(e: np.ndarray, a: np.ndarray) -> np.ndarray:
+        good = np.isfinite(e)
+        return np.column_stack([cx + e[good] * np.cos(a[good]), cy + e[good] * np.sin(a[good])])
+
+    return points(ei, ang[sel]), points(eo, ang[sel_o])
 
 
-def _subpixel(prof: np.ndarray, r_edge: float, inside: np.ndarray, direction: int, half: int = 4):
-    """Where the profile crosses the level half-way between its means just before and after the edge
-    (``direction`` +1: dark -> content with growing radius; -1: content -> dark)."""
-    n = len(prof)
-    e = int(round(r_edge - 0.5)) if direction > 0 else int(round(r_edge + 0.5))
-    lo, hi = e - half - 2, e + half + 3
-    if lo < 0 or hi > n or not inside[lo:hi].all():
-        return None
-    before = prof[lo : lo + half].mean()  # radii below the edge
-    after = prof[hi - half : hi].mean()  # radii above it
+def _subpixel(prof: np.ndarray, r_edge: np.ndarray, inside: np.ndarray, direction: int, half: int = 4
+              ) -> np.ndarray:
+    """Where each profile (a row of ``prof``) crosses the level half-way between its means just before
+    and after its edge ``r_edge`` (``direction`` +1: dark -> content with growing radius; -1: content ->
+    dark); NaN where the window leaves the profile or the image, or nothing crosses."""
+    m, n = prof.shape if prof.ndim == 2 else (0, 0)
+    out = np.full(m, np.nan)
+    if m == 0:
+        return out
+    e = np.rint(r_edge - 0.5 if direction > 0 else r_edge + 0.5).astype(int)
+    lo = e - half - 2
+    width = 2 * half + 5
+    ok = (lo >= 0) & (lo + width <= n)
+    idx = np.clip(lo[:, None] + np.arange(width)[None, :], 0, n - 1)
+    rows = np.arange(m)[:, None]
+    seg = prof[rows, idx].astype(np.float64)
+    ok &= inside[rows, idx].all(axis=1)
+    before = seg[:, :half].mean(axis=1)  # radii below the edge
+    after = seg[:, -half:].mean(axis=1)  # radii above it
     level = 0.5 * (before + after)
-    seg = prof[lo:hi]
-    s = np.sign(seg - level)
-    idx = np.flatnonzero(s[:-1] * s[1:] <= 0)
-    if idx.size == 0:
-        return None
-    # the crossing nearest the coarse edge
-    j = int(idx[np.argmin(np.abs(lo + idx + 0.5 - r_edge))])
-    a, b = seg[j], seg[j + 1]
-    t = 0.5 if b == a else (level - a) / (b - a)
-    return lo + j + float(np.clip(t, 0.0, 1.0))
+    s = np.sign(seg - level[:, None])
+    cross = s[:, :-1] * s[:, 1:] <= 0
+    ok &= cross.any(axis=1)
+    # the crossing nearest the coarse edge (the first of equally near ones)
+    dist = np.abs(lo[:, None] + np.arange(width - 1)[None, :] + 0.5 - np.asarray(r_edge)[:, None])
+    j = np.argmin(np.where(cross, dist, np.inf), axis=1)
+    a = seg[np.arange(m), j]
+    b = seg[np.arange(m), j + 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(b == a, 0.5, (level - a) / (b - a))
+    res = lo + j + np.clip(t, 0.0, 1.0)
+    out[ok] = res[ok]
+    return out
 
 
 def find_annulus(image: np.ndarray, *, centre: tuple[float, float] | None = None, margin: float = 2.0,
