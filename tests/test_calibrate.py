@@ -1,13 +1,15 @@
 """vision.calibrate and vision.annulus as pure functions, and the fake omnicamera's checkerboard.
 
 Corner-level tests use synthetic corners projected with this project's camera model (no rendering, so
-they are fast); detection tests render boards with the fake omnicamera; the real corners of
-``tests/data/omnidir/`` are fitted against ``cv2.omnidir.calibrate`` run by hand.
+they are fast); detection tests render boards with the fake omnicamera (640 x 480). OpenCV's real corners
+(``tests/data/omnidir/``) go through the command against ``cv2.omnidir.calibrate`` by hand, in
+tests/test_camera_cli.py.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -84,43 +86,107 @@ def test_parse_board():
 
 
 def test_synthetic_fit_recovers_the_camera_and_its_standard_errors_are_right():
-    """Ten noisy fits of fresh corners (0.1 px): the spread of the principal point and the focal length
-    matches the standard errors the fit reports (within a factor 2). A Jacobian assembled in the wrong
-    column order reports the skew's or xi's error for cx, off by far more than that."""
+    """Eight noisy fits of fresh corners (0.1 px), xi free and the distortion held at 0: the spread of the
+    principal point, the focal length and xi matches the standard errors the fit reports (within a
+    factor 2), and none is biased. A Jacobian assembled in the wrong column order, or one that keeps the
+    held distortion terms' columns (xi's error then comes out 1000 times too large), fails this."""
     est = []
-    for seed in range(10):
-        views, _ = synthetic_views(CAM, 8, seed, noise=0.1)
-        cal = cb.calibrate(views, (1280, 960), reject=False, flags=cv2.omnidir.CALIB_FIX_XI)
+    for seed in range(8):
+        views, _ = synthetic_views(CAM, 5, seed, noise=0.1)
+        cal = cb.calibrate(views, (1280, 960), reject=False, distortion="none")
         c = cal.camera
-        est.append((c.cx, c.cy, c.fx, cal.std["cx"], cal.std["cy"], cal.std["fx"]))
+        assert cal.distortion == "none" and cal.fixed == ("k1", "k2", "p1", "p2") and not cal.models
+        assert c.distortion.tolist() == [0.0, 0.0, 0.0, 0.0] and cal.std["k1"] == 0.0
+        est.append((c.cx, c.cy, c.fx, c.xi, cal.std["cx"], cal.std["cy"], cal.std["fx"], cal.std["xi"]))
         assert abs(cal.rms - 0.1 * math.sqrt(2)) < 0.03  # 2-D error of 0.1 px per axis
     e = np.array(est)
-    for k in range(3):
+    for k in range(4):
         spread = float(np.std(e[:, k], ddof=1))
-        reported = float(np.mean(e[:, 3 + k]))
+        reported = float(np.mean(e[:, 4 + k]))
         assert 0.5 < spread / reported < 2.0, (k, spread, reported)
-        truth = (639.5, 479.5, 300.0)[k]
+        truth = (639.5, 479.5, 300.0, 1.0)[k]
         assert abs(np.mean(e[:, k]) - truth) < 3 * spread / math.sqrt(len(e))  # no bias
 
 
-def test_free_xi_is_degenerate_with_fx_and_k1_and_the_fit_says_so():
-    """For xi near 1 the projection with xi + d, fx (1 + d/2), k1 = d/2 is the same to a few 1e-4 px
-    over the whole annulus: the corners cannot fix xi. The free fit reports a large standard error and a
-    correlation of about 1 between xi and fx, and the check warns; the projection is still right."""
+@pytest.fixture(scope="module")
+def wide_views():
+    """Ten views of the undistorted CAM (xi = 1), 0.05 px noise, from the blind spot to the rim."""
     views, _ = synthetic_views(CAM, 10, 1, noise=0.05)
-    cal = cb.calibrate(views, (1280, 960), reject=False)
-    assert cal.std["xi"] > 0.05 and abs(cal.corr_xi_gamma) > 0.99
-    ck = cb.check_calibration(cal)
-    assert any("xi is not determined" in w and "--parabolic" in w for w in ck.warnings)
+    pts = np.vstack([v.image_points for v in views])
+    r = np.hypot(pts[:, 0] - 639.5, pts[:, 1] - 479.5)
+    assert r.min() < 100 and r.max() > 440  # of the annulus 60 .. 476 px
+    return views
+
+
+def test_free_xi_is_degenerate_with_k1_and_auto_distortion_holds_it_at_zero(wide_views):
+    """For xi near 1 the projection with xi + d, fx (1 + d/2), k1 = d/2 is the same to a few 1e-4 px
+    over the whole annulus: with the distortion free the corners cannot fix xi, even when they reach
+    from the blind spot to the rim (the full fit: a large standard error, xi and fx correlated about 1;
+    its projection is still right). With distortion="auto" (the default) the distortion-free model is
+    not beaten by the full one (likelihood ratio far below the 1 % level), so k1..p2 are held at 0 and
+    xi is determined (standard error < 0.002) and right; the note says why, with the full model's terms
+    and their standard errors."""
+    cal = cb.calibrate(wide_views, (1280, 960), reject=False)
+    assert [m.model for m in cal.models] == ["none", "full"]
+    none, full = cal.models
+    assert full.std["xi"] > 0.05 and abs(full.corr_xi_fx) > 0.99 and not full.chosen
     # the image of the sphere is right even though xi is not: every ray lands at its true distance from
     # the (fitted) principal point, within 0.2 px, from the blind spot to the rim
-    c = cal.camera
+    c = full.camera
     a = np.linspace(0, 2 * math.pi, 90, endpoint=False)
     for r in (80.0, 200.0, 300.0, 450.0):
         px = np.column_stack([639.5 + r * np.cos(a), 479.5 + r * np.sin(a)])
         rays, _ = CAM.lift(px)
         back, _ = c.project(rays)
         assert np.max(np.abs(np.hypot(back[:, 0] - c.cx, back[:, 1] - c.cy) - r)) < 0.2
+    # auto: none
+    assert cal.distortion == "none" and cal.fixed == ("k1", "k2", "p1", "p2")
+    assert none.chosen and none.q == 4 and none.p > cb.MODEL_ALPHA
+    assert none.gain < cb.MODEL_MIN_GAIN and none.rms == pytest.approx(cal.rms)
+    assert cal.std["xi"] < 0.002 and cal.std["k1"] == 0.0
+    c = cal.camera
+    assert abs(c.xi - 1.0) < 3 * cal.std["xi"] + 1e-4 and abs(c.fx / 300.0 - 1) < 0.001
+    assert c.distortion.tolist() == [0.0, 0.0, 0.0, 0.0]
+    assert cal.model_note.startswith("distortion: none: k1, k2, p1, p2 are not supported by these corners")
+    assert f"k1 {full.camera.k1:.2g} ± {full.std['k1']:.2g}" in cal.model_note
+    assert not any("xi is not determined" in w for w in cb.check_calibration(cal).warnings)
+
+
+@pytest.mark.parametrize("truth,expected", [
+    ({"p1": 0.003, "p2": -0.002}, "tangential"),  # a lens tilted against the mirror
+    ({"k1": -0.03, "k2": 0.01, "p1": 0.003, "p2": -0.002}, "full"),
+])
+def test_auto_distortion_keeps_the_terms_the_corners_need(truth, expected):
+    """Corners of a camera with lens distortion: "auto" climbs none -> tangential -> radial -> full and
+    stops at the first model the full one does not beat; the terms it keeps come out right. A ladder
+    that stops at "none" regardless, skips a rung, or compares the wrong sums fails one of these."""
+    cam = replace(CAM, **truth)
+    views, _ = synthetic_views(cam, 6, 11, noise=0.1)
+    cal = cb.calibrate(views, (1280, 960), reject=False)
+    order = list(cb.DISTORTION_MODELS)
+    assert cal.distortion == expected
+    assert [m.model for m in cal.models] == order[: order.index(expected) + 1] + (
+        [] if expected == "full" else ["full"])
+    assert all(not m.chosen and m.p < cb.MODEL_ALPHA for m in cal.models if m.model != expected
+               and m.model != "full")
+    c = cal.camera
+    for k in ("k1", "k2", "p1", "p2"):
+        assert getattr(c, k) == pytest.approx(truth.get(k, 0.0), abs=0.003 if k == "k1" else 5e-4), k
+    assert abs(c.cx - 639.5) < 0.5 and abs(c.fx / 300.0 - 1) < 0.005
+    if expected == "full":
+        assert "every simpler model fits these corners significantly worse" in cal.model_note
+
+
+def test_chi2_tail_and_model_arguments():
+    assert cb._chi2_sf(9.2103, 2) == pytest.approx(0.01, rel=1e-4)  # the 1 % points of chi-square
+    assert cb._chi2_sf(13.2767, 4) == pytest.approx(0.01, rel=1e-4)
+    assert cb._chi2_sf(0.0, 4) == 1.0 and cb._chi2_sf(1e4, 2) == 0.0
+    assert cb.p_text(0.8712) == "p = 0.87" and cb.p_text(1e-30) == "p < 1e-16"
+    views, _ = synthetic_views(CAM, 4, 3)
+    with pytest.raises(ValueError, match="distortion model 'barrel'"):
+        cb.calibrate(views, (1280, 960), distortion="barrel")
+    with pytest.raises(ValueError, match="with distortion="):
+        cb.calibrate(views, (1280, 960), flags=cv2.omnidir.CALIB_FIX_K1)
 
 
 def test_outlier_corners_and_views_are_dropped_and_said():
@@ -129,7 +195,7 @@ def test_outlier_corners_and_views_are_dropped_and_said():
     views[5].image_points += np.random.default_rng(1).normal(0, 1.5, (BOARD.n, 2))  # a badly blurred view
     rng = np.random.default_rng(0)
     views[4].image_points[:] = views[4].image_points[rng.permutation(BOARD.n)]  # a view of the wrong board
-    cal = cb.calibrate(views, (1280, 960))
+    cal = cb.calibrate(views, (1280, 960), distortion="none")
     assert cal.first_rms > 0.3 and cal.rms < 0.1  # the noise is 0.05 px a coordinate
     res = {r.name: r for r in cal.views}
     assert res["v1"].used == BOARD.n - 3 and res["v1"].dropped == "3 corner(s) dropped as outliers"
@@ -140,7 +206,7 @@ def test_outlier_corners_and_views_are_dropped_and_said():
     assert any(line.startswith("v5: view dropped") for line in cal.dropped)
     assert abs(cal.camera.cx - 639.5) < 0.3 and cal.corners_used == 6 * BOARD.n + BOARD.n - 3
     # without rejection, only what OpenCV itself leaves out is out (the plain fit)
-    plain = cb.calibrate(views, (1280, 960), reject=False)
+    plain = cb.calibrate(views, (1280, 960), reject=False, distortion="none")
     assert plain.rms == pytest.approx(cal.first_rms, rel=1e-9)
     assert plain.dropped == ["v4: view dropped: left out by OpenCV's initialisation"]
     assert plain.corners_used == 8 * BOARD.n
@@ -160,7 +226,7 @@ def test_coverage_and_its_warning():
     views, _ = synthetic_views(CAM, 40, 4)
     one_side = [v for v in views if np.all(v.image_points[:, 0] > 700)][:6]
     assert len(one_side) >= 4
-    cal = cb.calibrate(one_side, (1280, 960), flags=cv2.omnidir.CALIB_FIX_XI)
+    cal = cb.calibrate(one_side, (1280, 960), flags=cv2.omnidir.CALIB_FIX_XI, distortion="none")
     ck = cb.check_calibration(cal, CAM)
     assert ck.coverage < cb.COVERAGE_WARN
     assert any("cover" in w and "%" in w for w in ck.warnings)
@@ -168,13 +234,11 @@ def test_coverage_and_its_warning():
 
 def test_check_lifts_every_corner_and_agrees_with_opencv():
     views, _ = synthetic_views(CAM, 8, 5)
-    cal = cb.calibrate(views, (1280, 960), flags=cv2.omnidir.CALIB_FIX_XI)
+    cal = cb.calibrate(views, (1280, 960), flags=cv2.omnidir.CALIB_FIX_XI, distortion="none")
     ck = cb.check_calibration(cal)
     assert ck.lift_failed == 0 and ck.lift_max_px < 1e-6 and ck.opencv_max_px < 1e-6
     assert not ck.at_bound
     # an annulus that excludes the outer corners: they are counted as not lifting
-    from dataclasses import replace
-
     small = replace(cal.camera, r_min=0.0, r_max=250.0)
     ck2 = cb.check_calibration(cal, small)
     assert ck2.lift_failed > 0 and any("do not lift" in w for w in ck2.warnings)
@@ -183,7 +247,7 @@ def test_check_lifts_every_corner_and_agrees_with_opencv():
 def test_a_parameter_at_a_bound_is_warned():
     off = UnifiedCamera(xi=1.0, fx=300.0, fy=300.0, cx=250.0, cy=479.5, width=1280, height=960)
     views, _ = synthetic_views(off, 8, 6)
-    cal = cb.calibrate(views, (1280, 960), flags=cv2.omnidir.CALIB_FIX_XI)
+    cal = cb.calibrate(views, (1280, 960), flags=cv2.omnidir.CALIB_FIX_XI, distortion="none")
     ck = cb.check_calibration(cal)
     assert ck.at_bound == ["cx/width"]
     assert any(w.startswith("cx/width = 0.19") for w in ck.warnings)
@@ -252,41 +316,6 @@ def test_opencv_corner_file_errors(tmp_path):
         cb.read_corner_file(tmp_path / "b.yaml")
 
 
-def opencv_by_hand(data_dir, flags=0):
-    fs = cv2.FileStorage(str(data_dir / "omnidir" / "omni_calib_data.xml"), cv2.FILE_STORAGE_READ)
-
-    def views(key, dim):
-        node = fs.getNode(key)
-        return [np.ascontiguousarray(node.at(i).mat(), dtype=np.float64).reshape(-1, 1, dim)
-                for i in range(node.size())]
-
-    obj, img = views("objectPoints", 3), views("imagePoints", 2)
-    fs.release()
-    return cv2.omnidir.calibrate(obj, img, (1280, 960), None, None, None, flags, CRIT)
-
-
-def test_real_opencv_corners_give_opencv_result(data_dir):
-    """OpenCV's own omnidir calibration corners (a real catadioptric camera) through the corner-file path:
-    the plain fit is OpenCV's result; the outlier rounds then drop the worst corners and say so."""
-    rms, K, xi, D, _, _, idx = opencv_by_hand(data_dir)
-    cs = cb.read_corner_file(data_dir / "omnidir" / "omni_calib_data.xml", (9, 6))
-    assert cs.kind == "opencv" and cs.image_size == (1280, 960) and len(cs.views) == 15
-    plain = cb.calibrate(cs.views, cs.image_size, reject=False)
-    assert plain.rms == pytest.approx(rms, rel=0.01)
-    c = plain.camera
-    np.testing.assert_allclose([c.fx, c.fy, c.skew, c.cx, c.cy],
-                               [K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]], rtol=1e-6, atol=1e-6)
-    assert c.xi == pytest.approx(float(xi.ravel()[0]), rel=1e-6)
-    np.testing.assert_allclose(c.distortion, D.ravel(), rtol=1e-5, atol=1e-9)
-    assert len(plain.used_views) == len(np.ravel(idx))
-    robust = cb.calibrate(cs.views, cs.image_size)
-    assert robust.first_rms == pytest.approx(rms, rel=0.01)
-    assert robust.dropped and robust.rms < plain.rms
-    assert robust.corners_used < plain.corners_used
-    with pytest.raises(cb.CornerFileError, match="--board 6x7 means 42"):
-        cb.read_corner_file(data_dir / "omnidir" / "omni_calib_data.xml", (6, 7))
-
-
 # ------------------------------------------------------------------------------------------ detection
 def test_grid_problems():
     jj, ii = np.meshgrid(np.arange(8.0), np.arange(6.0))
@@ -321,19 +350,21 @@ def test_rendered_board_is_found_where_the_renderer_puts_its_corners(renderer):
 
 
 def test_board_hidden_behind_an_object_and_its_back(renderer):
+    """A board behind a box is neither traced (no corner visible) nor drawn (the picture is the one
+    without it, pixel for pixel); a board facing away shows its plain grey back, no pattern."""
     sc = Scene.from_config({"seed": 3, "texel": 0.01, "room": ROOM,
                             "boxes": [{"x": [0.3, 0.35], "y": [-0.3, 0.3], "z": [0.0, 1.2]}]})
     b = Board.facing(8, 6, 0.04, (0.6, 0.0, 0.5), (0.0, 0.0, 0.5))
     r = renderer.for_scene(sc.with_boards([b]))
     _, vis = r.board_corners((0.0, 0.0, 0.0), b)
     assert not vis.any()  # the box stands between
-    assert not cb.detect_board(r.render((0.0, 0.0, 0.0)), BOARD).found
+    without = renderer.for_scene(sc).render((0.0, 0.0, 0.0))
+    np.testing.assert_array_equal(r.render((0.0, 0.0, 0.0)), without)
     back = Board.facing(8, 6, 0.04, (-0.6, 0.0, 0.5), (-2.0, 0.0, 0.5))  # faces away from the camera
     r2 = renderer.for_scene(renderer.scene.with_boards([back]))
     _, vis2 = r2.board_corners((0.0, 0.0, 0.0), back)
     assert not vis2.any()
     img = r2.render((0.0, 0.0, 0.0))
-    assert not cb.detect_board(img, BOARD).found
     px, _ = r2.project_points((0.0, 0.0, 0.0), back.corners_world())
     vals = img[np.round(px[:, 1]).astype(int), np.round(px[:, 0]).astype(int)]
     assert np.all(np.abs(vals.astype(int) - back.back) <= 5)  # the plain grey back
@@ -361,19 +392,19 @@ def test_board_config(tmp_path):
 
 @pytest.mark.slow
 def test_small_far_boards_are_found_on_a_magnified_perspective_view(renderer):
-    """A board too small in the mirror image for the whole-image detector (squares of about 4 px) is
-    found on a perspective view about it, twice the scale, with only a rough camera (xi = 1, gamma from
-    the rim, 6 % off); the corners, mapped back and refined in the mirror image, are within 0.2 px."""
-    b = Board.facing(8, 6, 0.03, (1.05, 0.35, 0.45), (0.0, 0.0, 0.5), spin=0.2)
+    """A board small in the mirror image (squares of about 4 px; the whole-image detector finds
+    nothing, docs/benchmarks.md) is found on a perspective view about it, twice the scale, with only a
+    rough camera (xi = 1, gamma from the rim, 6 % off); the corners, mapped back and refined in the
+    mirror image, are within 0.2 px. (``whole_image=False``: the command's second pass, which skips the
+    whole-image search that already failed.)"""
+    b = Board.facing(8, 6, 0.03, (0.2, 1.05, 0.35), (0.0, 0.0, 0.5), spin=-0.2)
     r = renderer.for_scene(renderer.scene.with_boards([b]))
     uv, vis = r.board_corners((0.0, 0.0, 0.0), b)
     assert vis.all()
     img = r.render((0.0, 0.0, 0.0))
     ring = (319.5, 239.5, 30.0, 238.0)
-    plain = cb.detect_board(img, BOARD, ring=ring)
-    assert not plain.found and plain.reason == "no 8x6 board found"
     guess = UnifiedCamera(xi=1.0, fx=0.7 * 238.0, fy=0.7 * 238.0, cx=319.5, cy=239.5)
-    d = cb.detect_board(img, BOARD, ring=ring, guess=guess)
+    d = cb.detect_board(img, BOARD, ring=ring, guess=guess, whole_image=False)
     assert d.found and d.method == "perspective view"
     c = best_order(d.corners, uv, 8, 6)
     assert float(np.sqrt(np.mean(np.sum((c - uv) ** 2, axis=1)))) < 0.2

@@ -1,8 +1,9 @@
 """``omniservo camera calibrate / mask / check`` through the command, on frames of the fake omnicamera,
 OpenCV's real omnidir corners, video files, image folders and a stand-in V4L2 device.
 
-The rendered calibration set (12 views of an 8 x 6 board, 640 x 480, sensor noise and blur) is rendered
-and calibrated once per session; tests that need no detection read the corners that run wrote.
+The rendered calibration set (8 views of an 8 x 6 board, 640 x 480, sensor noise and blur) is rendered
+and calibrated once per session; tests that need no detection read the corners that run wrote. Bad input
+runs in-process through ``omniservo.cli.main``; one test runs the installed command in its own process.
 """
 
 from __future__ import annotations
@@ -10,6 +11,8 @@ from __future__ import annotations
 import json
 import math
 import shutil
+import subprocess
+import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -46,23 +49,26 @@ def scene():
     return Scene.from_config({"seed": 3, "texel": 0.01, "room": ROOM})
 
 
+N_VIEWS = 8
+
+
 @pytest.fixture(scope="session")
 def board_pictures(tmp_path_factory, scene):
-    """12 rendered views of one 8 x 6 board (0.04 m squares) around the 640 x 480 paraboloid camera."""
+    """8 rendered views of one 8 x 6 board (0.04 m squares) around the 640 x 480 paraboloid camera
+    (xi = 1, gamma 150 px, no lens distortion), rendered once per session."""
     from sim_hw.omnicam import OmniRenderer, render_calibration_views
 
     d = tmp_path_factory.mktemp("boards")
     r = OmniRenderer(str(CAM640), scene, noise_std=1.0, blur_sigma=0.5)
-    for i, (_, img, _) in enumerate(render_calibration_views(r, 12, seed=0)):
+    for i, (_, img, _) in enumerate(render_calibration_views(r, N_VIEWS, seed=0)):
         cv2.imwrite(str(d / f"board_{i:02d}.png"), img)
-    blank = r.render((0.0, 0.0, 0.0))  # the room without a board
-    return d, blank
+    return d
 
 
 @pytest.fixture(scope="session")
 def small_pictures(tmp_path_factory, scene):
-    """320 x 240 pictures (a quarter of the pixels): of the room without a board, and with an 8 x 6
-    board."""
+    """320 x 240 pictures (a quarter of the pixels; detection that finds nothing costs the most): of
+    the room without a board, and with an 8 x 6 board."""
     from sim_hw.omnicam import OmniRenderer, render_calibration_views
 
     d = tmp_path_factory.mktemp("small")
@@ -73,7 +79,7 @@ def small_pictures(tmp_path_factory, scene):
     (d / "room").mkdir()
     (d / "boards").mkdir()
     cv2.imwrite(str(d / "room" / "room_0.png"), r.render((0.0, 0.1, 0.0)))
-    for i, (_, img, _) in enumerate(render_calibration_views(r, 1, seed=1, distance=(0.3, 0.35))):
+    for i, (_, img, _) in enumerate(render_calibration_views(r, 1, seed=1, distance=(0.25, 0.3))):
         cv2.imwrite(str(d / "boards" / f"board_{i}.png"), img)
     return d
 
@@ -85,7 +91,7 @@ def calibrated(tmp_path_factory, board_pictures):
     import contextlib
     import io
 
-    d, _ = board_pictures
+    d = board_pictures
     out = tmp_path_factory.mktemp("calib")
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
@@ -120,77 +126,110 @@ def true_projection_error(cam) -> float:
 # -------------------------------------------------------------------------------------------- calibrate
 @pytest.mark.slow
 def test_calibrate_recovers_the_renderer_camera(calibrated):
-    """The full run on the rendered pictures: every board found, RMS <= 0.2 px, the principal point
-    within 0.5 px, the horizon radius (gamma for xi = 1) within 0.5 %, and every ray of the annulus
-    within 0.5 px of where the renderer's camera puts it. xi itself is free and not determined (xi, fx
-    and k1 trade off; the run says so): the fit lies on that family, fx = 150 (1 + (xi - 1) / 2)."""
+    """The issue's test, through the command with its defaults (xi free, --distortion auto): every board
+    found, RMS <= 0.2 px, the principal point within 0.5 px, gamma (fx, fy) within 0.5 %, xi within
+    0.01, and every ray of the annulus within 0.5 px of where the renderer's camera puts it. The
+    renderer's lens has no distortion: the full model does not fit the corners significantly better,
+    so k1..p2 are held at 0 (with them free, xi trades off against gamma and k1 and is not determined;
+    see test_calibrate_distortion_full_shows_xi_undetermined)."""
     folder, j = calibrated
-    assert j["images"]["given"] == 12 and j["images"]["found"] == 12 and j["images"]["used"] == 12
+    n = N_VIEWS
+    assert j["images"]["given"] == n and j["images"]["found"] == n and j["images"]["used"] == n
     assert not j["images"]["not_found"] and not j["images"]["rejected"]
-    assert j["rms_px"] <= 0.2 and j["corners"]["used"] >= 12 * 44
+    assert j["rms_px"] <= 0.2 and j["corners"]["used"] >= n * 44
     c = j["camera"]
     assert math.hypot(c["cx"] - 319.5, c["cy"] - 239.5) < 0.5
-    assert abs(c["horizon_radius_px"] / 150.0 - 1) < 0.005
-    assert abs(c["fx"] / (150.0 * (1 + (c["xi"] - 1) / 2)) - 1) < 0.002
+    assert abs(c["fx"] / 150.0 - 1) < 0.005 and abs(c["fy"] / 150.0 - 1) < 0.005
+    assert abs(c["xi"] - 1.0) < 0.01 and j["std_errors"]["xi"] < 0.01 and not j["xi_fixed"]
+    assert c["distortion"] == [0.0, 0.0, 0.0, 0.0] and j["fixed"] == ["k1", "k2", "p1", "p2"]
+    dist = j["distortion"]
+    assert dist["model"] == "none" and dist["chosen_by"] == "auto"
+    assert [(m["model"], m["chosen"]) for m in dist["comparison"]] == [("none", True), ("full", False)]
+    assert dist["comparison"][0]["p"] > 0.01 and dist["comparison"][1]["xi_std"] > 0.05
+    assert dist["note"].startswith("distortion: none: k1, k2, p1, p2 are not supported by these corners")
+    assert not any("xi is not determined" in w for w in j["warnings"])
     cam = load_calibration(folder / "cam.yaml")
     assert true_projection_error(cam) < 0.5
-    assert j["std_errors"]["xi"] > 0.05 and j["corr_xi_fx"] > 0.99
-    assert any("xi is not determined" in w for w in j["warnings"])
     # the valid annulus came from the pictures: the renderer's 30 .. 238 px less the 2 px margins
     pp = j["annulus"]["about_principal_point"]
     assert abs(pp["r_min"] - 32.0) < 2.0 and abs(pp["r_max"] - 236.0) < 2.0
     assert j["checks"]["lift_failed"] == 0 and j["checks"]["lift_reproject_max_px"] < 1e-6
     assert j["checks"]["opencv_vs_omniservo_max_px"] < 1e-6
-    assert j["checks"]["coverage"] >= 0.5
+    assert j["checks"]["coverage"] >= 0.5 and not any("cover" in w for w in j["warnings"])
     assert sorted(Path(f).name for f in j["written"]) == ["cam.corners.yaml", "cam.omnidir.yaml", "cam.yaml"]
+    info = yaml.safe_load((folder / "cam.yaml").read_text())["calibration"]
+    assert info["distortion"] == "none" and info["distortion_chosen_by"] == "auto"
+
+
+def test_calibrate_distortion_full_shows_xi_undetermined(calibrated, capsys):
+    """--distortion full (OpenCV's default model) on the same corners: xi is free in name only (standard
+    error > 0.05, correlation with fx about 1) and the run says so and what to do; the projection is
+    still within 0.5 px everywhere."""
+    folder, _ = calibrated
+    j = calibrate_json(["--corners", str(folder / "cam.corners.yaml"), "--distortion", "full", "--out",
+                        str(folder / "full.yaml")], capsys)
+    assert j["distortion"] == {"model": "full", "chosen_by": "--distortion", "note": None, "comparison": []}
+    assert j["fixed"] == [] and j["std_errors"]["xi"] > 0.05 and j["corr_xi_fx"] > 0.99
+    assert any("xi is not determined" in w and "--distortion none" in w for w in j["warnings"])
+    assert true_projection_error(load_calibration(folder / "full.yaml")) < 0.5
 
 
 def test_calibrate_parabolic_recovers_gamma(calibrated, capsys):
-    """--parabolic (xi = 1 fixed, the mirror of the renderer): gamma within 0.5 %, the principal point
-    within 0.5 px, RMS <= 0.2 px; the table says xi is fixed."""
+    """--parabolic (xi = 1 fixed, the mirror of the renderer) with --distortion tangential: gamma within
+    0.5 %, the principal point within 0.5 px, RMS <= 0.2 px; xi, k1 and k2 are held (0 for the
+    distortion), p1 and p2 fitted (about 0)."""
     calibrated, _ = calibrated
-    j = calibrate_json(["--corners", str(calibrated / "cam.corners.yaml"), "--parabolic"], capsys)
+    j = calibrate_json(["--corners", str(calibrated / "cam.corners.yaml"), "--parabolic", "--distortion",
+                        "tangential"], capsys)
     c = j["camera"]
-    assert c["xi"] == 1.0 and j["xi_fixed"]
+    assert c["xi"] == 1.0 and j["xi_fixed"] and j["fixed"] == ["xi", "k1", "k2"]
+    assert c["distortion"][:2] == [0.0, 0.0] and 0 < max(map(abs, c["distortion"][2:])) < 1e-3
+    assert j["distortion"]["model"] == "tangential" and j["distortion"]["chosen_by"] == "--distortion"
     assert abs(c["fx"] / 150.0 - 1) < 0.005 and abs(c["fy"] / 150.0 - 1) < 0.005
     assert math.hypot(c["cx"] - 319.5, c["cy"] - 239.5) < 0.5 and j["rms_px"] <= 0.2
     assert not any("xi is not determined" in w for w in j["warnings"])
 
 
-def test_calibrate_outputs_load_and_the_corner_file_gives_the_same_fit(calibrated, capsys):
-    calibrated, _ = calibrated
+def test_calibrate_outputs_load(calibrated):
+    calibrated, j = calibrated
     cam = load_calibration(calibrated / "cam.yaml")
     omni = load_calibration(calibrated / "cam.omnidir.yaml")  # OpenCV FileStorage
     for k in ("xi", "fx", "fy", "skew", "cx", "cy", "k1", "k2", "p1", "p2"):
         assert getattr(omni, k) == pytest.approx(getattr(cam, k), rel=1e-12, abs=1e-12)
+    assert [cam.xi, cam.fx, cam.fy, cam.skew, cam.cx, cam.cy, *cam.distortion] == pytest.approx(
+        [j["camera"][k] for k in ("xi", "fx", "fy", "skew", "cx", "cy")] + j["camera"]["distortion"])
     assert (cam.width, cam.height) == (640, 480) and 30 < cam.r_min < 35 and 233 < cam.r_max < 238
     info = yaml.safe_load((calibrated / "cam.yaml").read_text())["calibration"]
-    assert info["views"] == 12 and info["board"] == {"cols": 8, "rows": 6, "square": 0.04}
-    # the corners written next to it, with the pictures found through their relative names: the same fit
-    # and the same annulus
-    j = calibrate_json(["--corners", str(calibrated / "cam.corners.yaml"), "--board", "8x6", "--square",
-                        "0.04"], capsys)
-    c = j["camera"]
-    assert c["fx"] == pytest.approx(cam.fx, rel=1e-5) and c["cx"] == pytest.approx(cam.cx, abs=1e-3)
-    assert c["r_min"] == pytest.approx(cam.r_min, abs=1e-3)
-    assert c["r_max"] == pytest.approx(cam.r_max, abs=1e-3)
-    assert j["source"].startswith("corner file") and j["images"]["used"] == 12
+    assert info["views"] == N_VIEWS and info["board"] == {"cols": 8, "rows": 6, "square": 0.04}
 
 
-def test_calibrate_text_and_pictures(calibrated, board_pictures, tmp_path, capsys):
-    calibrated, _ = calibrated
+def test_calibrate_text_and_pictures_from_the_corner_file(calibrated, board_pictures, tmp_path, capsys):
+    """The corners written next to the calibration, with the pictures found through their relative
+    names, and the defaults: the same fit and the same annulus as the run on the pictures; the text
+    tables (views, parameters, the distortion models compared) and the pictures."""
+    folder, first = calibrated
     pics = tmp_path / "pics"
-    code, out, err = run(["camera", "calibrate", "--corners", str(calibrated / "cam.corners.yaml"), "--show",
-                          str(pics), "--parabolic"], capsys)
+    code, out, err = run(["camera", "calibrate", "--corners", str(folder / "cam.corners.yaml"), "--board",
+                          "8x6", "--square", "0.04", "--show", str(pics)], capsys)
     assert code == 0, err
+    lines = [" ".join(ln.split()) for ln in out.splitlines()]
     for text in ("board_00.png", "RMS", "parameter", "std error", "horizon radius", "annulus:", "coverage",
-                 "pictures: 13"):
+                 f"pictures: {N_VIEWS + 1}", "distortion: none: k1, k2, p1, p2 are not supported"):
         assert text in out, text
-    assert any(line.split()[:3] == ["xi", "1", "fixed"] for line in out.splitlines())
+    assert "k1 0 fixed" in lines and "p2 0 fixed" in lines
+    assert any(ln.startswith("none - ") and ln.endswith("<- chosen") for ln in lines)
+    assert any(ln.startswith("full k1, k2, p1, p2 ") for ln in lines)
+    xi_line = next(ln.split() for ln in lines if ln.startswith("xi "))
+    c = first["camera"]
+    assert float(xi_line[1]) == pytest.approx(c["xi"], abs=1e-5)  # the same fit
+    cx_line = next(ln.split() for ln in lines if ln.startswith("cx "))
+    assert float(cx_line[1]) == pytest.approx(c["cx"], abs=1e-3)
+    pp = first["annulus"]["about_principal_point"]
+    assert f"r_min {pp['r_min']:.1f}, r_max {pp['r_max']:.1f} px" in out  # the same annulus
     files = sorted(p.name for p in pics.iterdir())
-    assert "coverage.png" in files and len(files) == 13
-    d, _ = board_pictures
-    src = cv2.cvtColor(cv2.imread(str(d / "board_03.png"), cv2.IMREAD_GRAYSCALE), cv2.COLOR_GRAY2BGR)
+    assert "coverage.png" in files and len(files) == N_VIEWS + 1
+    src = cv2.cvtColor(cv2.imread(str(board_pictures / "board_03.png"), cv2.IMREAD_GRAYSCALE),
+                       cv2.COLOR_GRAY2BGR)
     pic = cv2.imread(str(pics / "003_board_03.png"))
     assert pic.shape == src.shape
     green = (pic[:, :, 1] > 200) & (pic[:, :, 0] < 60) & (pic[:, :, 2] < 60)  # detected corners
@@ -198,10 +237,11 @@ def test_calibrate_text_and_pictures(calibrated, board_pictures, tmp_path, capsy
     assert green.sum() > 200 and red.sum() > 100
     cov = cv2.imread(str(pics / "coverage.png"))
     reddish = (cov[:, :, 2].astype(int) - cov[:, :, 1]) > 60  # cells without a corner
-    assert 1000 < reddish.sum() < 0.5 * cov.shape[0] * cov.shape[1]
+    assert 1000 < reddish.sum() < 0.7 * cov.shape[0] * cov.shape[1]
 
 
-def opencv_rms_by_hand(data_dir) -> float:
+def opencv_by_hand(data_dir):
+    """cv2.omnidir.calibrate on OpenCV's real corners, as its sample runs it (flags 0)."""
     fs = cv2.FileStorage(str(data_dir / "omnidir" / "omni_calib_data.xml"), cv2.FILE_STORAGE_READ)
 
     def views(key, dim):
@@ -211,25 +251,37 @@ def opencv_rms_by_hand(data_dir) -> float:
 
     obj, img = views("objectPoints", 3), views("imagePoints", 2)
     fs.release()
-    return float(cv2.omnidir.calibrate(obj, img, (1280, 960), None, None, None, 0, CRIT)[0])
+    return cv2.omnidir.calibrate(obj, img, (1280, 960), None, None, None, 0, CRIT)
 
 
+@pytest.mark.slow
 def test_opencv_real_corners_through_the_corner_file_path(data_dir, capsys, tmp_path):
-    """OpenCV's real omnidir corners: --no-reject is OpenCV's own fit (RMS within 1 %); by default the
-    outlier rounds drop the worst corners (real data has them) and say which."""
+    """OpenCV's real omnidir corners (a real catadioptric camera; its lens has strong tangential
+    distortion) through the corner-file path. --no-reject with the default --distortion auto: every
+    simpler model fits significantly worse, so all four terms stay free and the fit is OpenCV's own
+    (flags 0), every parameter of it. (The outlier rounds on these corners: docs/benchmarks.md; on
+    corners with known outliers: tests/test_calibrate.py.)"""
     f = str(data_dir / "omnidir" / "omni_calib_data.xml")
-    ref = opencv_rms_by_hand(data_dir)
-    plain = calibrate_json(["--corners", f, "--no-reject", "--board", "6x9", "--square", "0.2"], capsys)
-    assert plain["rms_px"] == pytest.approx(ref, rel=0.01) and plain["fits_after_first"] == 0
-    assert not plain["dropped"] and plain["corners"]["used"] == 15 * 54
-    robust = calibrate_json(["--corners", f, "--out", str(tmp_path / "real.yaml")], capsys)
-    assert robust["first_fit_rms_px"] == pytest.approx(ref, rel=0.01)
-    assert robust["rms_px"] < plain["rms_px"] and robust["dropped"]
-    assert all("corner(s) dropped beyond" in line for line in robust["dropped"])
-    assert robust["annulus"] is None and any("camera mask" in w for w in robust["warnings"])
+    rms, K, xi, D, _, _, idx = opencv_by_hand(data_dir)
+    plain = calibrate_json(["--corners", f, "--no-reject", "--board", "6x9", "--square", "0.2", "--out",
+                            str(tmp_path / "real.yaml")], capsys)
+    assert plain["rms_px"] == pytest.approx(rms, rel=0.01) and plain["fits_after_first"] == 0
+    c = plain["camera"]
+    np.testing.assert_allclose([c["fx"], c["fy"], c["skew"], c["cx"], c["cy"]],
+                               [K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]], rtol=1e-6, atol=1e-6)
+    assert c["xi"] == pytest.approx(float(xi.ravel()[0]), rel=1e-6)
+    np.testing.assert_allclose(c["distortion"], D.ravel(), rtol=1e-5, atol=1e-9)
+    assert plain["images"]["used"] == len(np.ravel(idx)) == 15 and plain["corners"]["used"] == 15 * 54
+    assert not plain["dropped"]
+    dist = plain["distortion"]
+    assert dist["model"] == "full" and [m["model"] for m in dist["comparison"]] == [
+        "none", "tangential", "radial", "full"]
+    assert all(m["p"] < 1e-6 and m["rms_gain_of_full"] > 0.03 for m in dist["comparison"][:3])
+    assert dist["note"].startswith("distortion: full (k1, k2, p1, p2 free): every simpler model")
+    assert plain["annulus"] is None and any("camera mask" in w for w in plain["warnings"])
     # no pictures, no grid ids: the camera files are written, the corner file is not
-    assert sorted(Path(p).name for p in robust["written"]) == ["real.omnidir.yaml", "real.yaml"]
-    assert load_calibration(tmp_path / "real.yaml").fx == pytest.approx(robust["camera"]["fx"])
+    assert sorted(Path(p).name for p in plain["written"]) == ["real.omnidir.yaml", "real.yaml"]
+    assert load_calibration(tmp_path / "real.yaml").fx == pytest.approx(c["fx"])
 
 
 # ---------------------------------------------------------------------------------- calibrate: bad input
@@ -267,22 +319,22 @@ def test_bad_input_pictures_of_different_sizes(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_bad_input_board_in_no_picture_or_too_few(board_pictures, small_pictures, tmp_path, capsys):
-    msg = bad_calibrate([str(small_pictures / "room" / "room_0.png"), "--board", "8x6", "--square", "0.04"],
+def test_bad_input_board_in_no_picture_or_too_few(small_pictures, tmp_path, capsys):
+    """A picture without the board (the room; or a --board that is not the board's: the same search,
+    and the same message, which says to check --board): the whole picture and then perspective views
+    about board-like places are searched, nothing is found, nothing is written. One picture with the
+    board: fewer than the minimum."""
+    msg = bad_calibrate([str(small_pictures / "room" / "room_0.png"), "--board", "9x7", "--square", "0.04"],
                         capsys, tmp_path)
-    assert "found in none of the 1 picture(s)" in msg and "--board" in msg
-    d, _ = board_pictures
-    two = [str(d / "board_00.png"), str(d / "board_01.png")]
-    msg = bad_calibrate([*two, "--board", "8x6", "--square", "0.04"], capsys, tmp_path)
-    assert "found in 2 of 2 picture(s); at least 4 are needed" in msg
-
-
-@pytest.mark.slow
-def test_bad_input_wrong_board(small_pictures, tmp_path, capsys):
-    files = [str(p) for p in sorted((small_pictures / "boards").iterdir())][:1]
-    msg = bad_calibrate([*files, "--board", "9x7", "--square", "0.04"], capsys, tmp_path)
-    assert "9x7 board was found in none of the 1 picture(s)" in msg
+    assert "a 9x7 board was found in none of the 1 picture(s): check --board" in msg
     assert "a board of 7 x 8 squares is 6x7" in msg
+    one = [str(p) for p in sorted((small_pictures / "boards").iterdir())]
+    msg = bad_calibrate([*one, "--board", "8x6", "--square", "0.04"], capsys, tmp_path)
+    assert "found in 1 of 1 picture(s); at least 4 are needed" in msg
+
+
+def test_bad_input_wrong_board_and_square(small_pictures, tmp_path, capsys):
+    files = [str(p) for p in sorted((small_pictures / "boards").iterdir())][:1]
     for board, square, expected in (("8by6", "0.04", "--board '8by6': expected COLSxROWS"),
                                     ("1x6", "0.04", "--board '1x6': expected 2..200"),
                                     ("8x6", "-1", "--square '-1': expected the side of one square"),
@@ -321,11 +373,31 @@ def test_bad_input_corner_files(data_dir, calibrated, tmp_path, capsys):
 
 
 def test_bad_output_folder_is_refused_before_any_work(board_pictures, tmp_path, capsys):
-    d, _ = board_pictures
+    d = board_pictures
     code, _, err = run(["camera", "calibrate", str(d), "--board", "8x6", "--square", "0.04", "--out",
                         str(tmp_path / "no" / "cam.yaml")], capsys)
     assert code == 2 and "the folder" in one_line_error(err, "calibrate") and "does not exist" in err
-    assert "[  1/12]" not in err  # refused before detection
+    assert "[  1/" not in err  # refused before detection
+    with pytest.raises(SystemExit) as exc:  # argparse's own error
+        main(["camera", "calibrate", str(d), "--board", "8x6", "--square", "0.04", "--distortion", "barrel"])
+    assert exc.value.code == 2 and "--distortion: invalid choice: 'barrel'" in capsys.readouterr().err
+
+
+def test_the_installed_command_in_its_own_process(tmp_path):
+    """``omniservo camera calibrate`` as a user runs it (its own process, the console entry point): bad
+    input exits with status 2, one line on stderr naming the folder, nothing on stdout, nothing
+    written."""
+    (tmp_path / "empty").mkdir()
+    out = tmp_path / "out"
+    out.mkdir()
+    p = subprocess.run([sys.executable, "-m", "omniservo", "camera", "calibrate", str(tmp_path / "empty"),
+                        "--board", "8x6", "--square", "0.04", "--out", str(out / "cam.yaml")],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and p.stdout == ""
+    assert p.stderr.strip().splitlines() == [
+        f"omniservo camera calibrate: error: {tmp_path / 'empty'}: no images in this folder (expected "
+        + p.stderr.split("(expected ", 1)[1].strip()]
+    assert not any(out.iterdir())
 
 
 # ------------------------------------------------------------------------------------------------- mask
@@ -438,7 +510,7 @@ def frames(scene):
     from sim_hw.omnicam import OmniRenderer
 
     r = OmniRenderer(str(CAM640), scene, noise_std=1.5)
-    return [r.render((0.02 * i, 0.0, 0.1 * i), frame_index=i) for i in range(24)]
+    return [r.render((0.02 * i, 0.0, 0.1 * i), frame_index=i) for i in range(16)]
 
 
 def test_check_on_a_folder(frames, tmp_path, capsys):
@@ -449,18 +521,18 @@ def test_check_on_a_folder(frames, tmp_path, capsys):
     t0 = 1_700_000_000_000_000_000
     k = 0
     for i, img in enumerate(frames):
-        if i == 10:
+        if i == 6:
             continue  # a dropped frame: a 100 ms gap
-        cv2.imwrite(str(d / f"{t0 + i * 50_000_000}.png"), frames[i - 1] if i == 15 else img)
+        cv2.imwrite(str(d / f"{t0 + i * 50_000_000}.png"), frames[i - 1] if i == 11 else img)
         k += 1
     save = tmp_path / "check.png"
     j = check_json(["--source", str(d), "--calib", str(CAM640), "--save", str(save)], capsys)
-    assert j["frames"] == k == 23 and j["kind"] == "file/folder"
-    assert j["resolutions"] == [{"width": 640, "height": 480, "channels": 1, "frames": 23}]
+    assert j["frames"] == k == 15 and j["kind"] == "file/folder"
+    assert j["resolutions"] == [{"width": 640, "height": 480, "channels": 1, "frames": 15}]
     t = j["timing"]
     assert t["interval_median_ms"] == pytest.approx(50.0)
     assert t["gaps"] == 1 and t["frames_missing_in_gaps"] == 1
-    assert t["fps"] == pytest.approx(22 / 1.15) and t["stamps"] == "the file names (ns)"
+    assert t["fps"] == pytest.approx(14 / 0.75) and t["stamps"] == "the file names (ns)"
     assert j["frames_repeated"] == 1 and any("repeated" in w for w in j["warnings"])
     assert j["horizon_radius_px"] == pytest.approx(150.0, abs=0.01)
     assert j["annulus"]["r_min"] == 30.0 and j["device"] is None
@@ -477,14 +549,14 @@ def test_check_on_a_video_file(frames, tmp_path, capsys, monkeypatch):
     video = tmp_path / "cam.avi"
     w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 25.0, (640, 480))
     assert w.isOpened()
-    for img in frames[:20]:
+    for img in frames:
         w.write(cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
     w.release()
     monkeypatch.chdir(tmp_path)  # the default --save goes into the current folder
     code, out, err = run(["camera", "check", "--source", str(video), "--calib", "sim_paraboloid_640"], capsys)
     assert code == 0, err
     flat = " ".join(out.split())
-    for text in ("20 frames", "640x480, 3 channel(s)", "25.00 fps", "the video's time stamps", "gaps 0",
+    for text in ("16 frames", "640x480, 3 channel(s)", "25.00 fps", "the video's time stamps", "gaps 0",
                  "not reported (not a device)", "horizon radius 150.0 px", "saved camera_check.png"):
         assert text in flat, text
     assert (tmp_path / "camera_check.png").is_file()

@@ -3,17 +3,20 @@
 The steps, each a pure function (arrays in, arrays out):
 
 * :func:`detect_board` finds the inner corners of a checkerboard in one image:
-  ``cv2.findChessboardCornersSB`` with its exhaustive and accuracy flags on the whole image; when that
-  fails and a rough camera is known, on perspective views of the mirror image around the places that
-  look like a board (saddle points; see :func:`board_candidates`), the corners then mapped back. Then
-  every corner is refined with ``cv2.cornerSubPix`` (a window of 0.4 times the local corner spacing),
-  corners whose refinement ran away and corners whose window reaches the valid annulus' edge are
-  dropped, and a board whose grid is not consistent (folds, jumps, duplicates) is rejected.
+  ``cv2.findChessboardCornersSB`` with its exhaustive flag (then with the accuracy flag too, when the
+  first finds no consistent grid) on the ring's bounding box; when that fails and a rough camera is
+  known, on perspective views of the mirror image around the places that look like a board (saddle
+  points; see :func:`board_candidates`), the corners then mapped back. Then every corner is refined
+  with ``cv2.cornerSubPix`` (a window of 0.4 times the local corner spacing), corners whose refinement
+  ran away and corners whose window reaches the valid annulus' edge are dropped, and a board whose
+  grid is not consistent (folds, jumps, duplicates) is rejected.
 * :func:`read_corner_file` reads corners found elsewhere: the project's corner file (YAML, below) or an
   OpenCV FileStorage (YAML or XML) with ``objectPoints`` / ``imagePoints`` / ``imageSize``, as written by
   OpenCV's omnidir sample; :func:`write_corner_file` writes the project's format.
 * :func:`calibrate` fits the model with ``cv2.omnidir.calibrate``, drops outlier corners and views and
-  fits again (saying what it dropped and why), and computes standard errors from the Jacobian.
+  fits again (saying what it dropped and why), chooses the distortion terms the corners support (a
+  likelihood-ratio test of the simpler models against the full one), and computes standard errors
+  from the Jacobian.
 * :func:`check_calibration` lifts every corner to the sphere and projects it back, compares this
   project's projection with OpenCV's, measures how much of the annulus the corners cover, and warns
   about parameters at the edge of their plausible range.
@@ -51,8 +54,10 @@ __all__ = [
     "Checks",
     "CornerFileError",
     "CornerSet",
+    "DISTORTION_MODELS",
     "Detection",
     "MIN_VIEWS",
+    "ModelFit",
     "View",
     "ViewResult",
     "board_candidates",
@@ -60,6 +65,8 @@ __all__ = [
     "check_calibration",
     "coverage",
     "detect_board",
+    "distortion_flags",
+    "p_text",
     "parse_board",
     "read_corner_file",
     "square_of",
@@ -79,6 +86,15 @@ MAX_ROUNDS = 5  #: fits after the first
 COVERAGE_RINGS, COVERAGE_SECTORS, COVERAGE_WARN = 4, 12, 0.5
 #: A standard error of xi above this is reported: xi is then not determined by the corners.
 XI_STD_WARN = 0.05
+#: The distortion models (the terms of OpenCV's radial-tangential model each leaves free), in the order
+#: ``distortion="auto"`` tries them: the simplest first, and tangential before radial terms because the
+#: radial ones trade off against xi (see :func:`calibrate`).
+DISTORTION_MODELS: dict[str, tuple[str, ...]] = {
+    "none": (), "tangential": ("p1", "p2"), "radial": ("k1", "k2"), "full": ("k1", "k2", "p1", "p2")}
+#: ``distortion="auto"`` keeps a simpler model unless the full one fits significantly better: a
+#: likelihood-ratio p value below MODEL_ALPHA *and* an RMS at least MODEL_MIN_GAIN lower (thousands of
+#: corners make any tiny systematic error "significant"; 1 % of the RMS is not worth an undetermined xi).
+MODEL_ALPHA, MODEL_MIN_GAIN = 0.01, 0.01
 
 #: The perspective-view fallback: board-like places tried per image, and the largest view (px; at most
 #: 1.25 times the picture's larger side). On 19 rendered small boards (640 x 480) that the whole-image
@@ -200,6 +216,21 @@ def _detector_flags() -> int:
     import cv2
 
     return cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
+
+
+def _find_whole(gray: np.ndarray, cols: int, rows: int) -> np.ndarray | None:
+    """``findChessboardCornersSB`` on a whole picture: exhaustive search alone first (a quarter of the
+    cost), then with the accuracy flag (:func:`_detector_flags`) when that finds no consistent grid. On
+    70 rendered calibration views (640 x 480 and 1024 x 768) this found 70 boards to the pair's 69, with
+    the same corners after refinement (median error 0.050 px, 99th percentile 0.130 px), at 0.074
+    instead of 0.192 s of CPU a picture; a picture without a board costs both searches."""
+    import cv2
+
+    found, c = cv2.findChessboardCornersSB(gray, (cols, rows), flags=cv2.CALIB_CB_EXHAUSTIVE)
+    if found and not grid_problem(c.reshape(rows, cols, 2).astype(np.float64)):
+        return c.reshape(-1, 2).astype(np.float64)
+    found, c = cv2.findChessboardCornersSB(gray, (cols, rows), flags=_detector_flags())
+    return c.reshape(-1, 2).astype(np.float64) if found else None
 
 
 def _local_spacing(g: np.ndarray) -> np.ndarray:
@@ -364,14 +395,14 @@ def _find_in_views(gray: np.ndarray, cols: int, rows: int, camera: UnifiedCamera
 
 def detect_board(image: np.ndarray, board: BoardSpec | tuple[int, int], *, name: str = "",
                  ring: tuple[float, float, float, float] | None = None,
-                 guess: UnifiedCamera | None = None) -> Detection:
+                 guess: UnifiedCamera | None = None, whole_image: bool = True) -> Detection:
     """The inner corners of ``board`` in one image (see the module docstring).
 
     ``ring``: ``(cx, cy, r_inner, r_outer)``, the valid ring of the mirror image (px): corners whose
     refinement window reaches its boundary are dropped (the window would see the outside). ``guess``: a
     rough camera; with it, an image in which the whole-image detector finds nothing is searched again
-    on perspective views around board-like places."""
-    import cv2
+    on perspective views around board-like places. ``whole_image=False`` skips the whole-image detector
+    (a second pass over pictures in which it already found nothing: it would again, at the same cost)."""
 
     cols, rows = (board.cols, board.rows) if isinstance(board, BoardSpec) else board
     gray = _gray(image)
@@ -388,9 +419,10 @@ def detect_board(image: np.ndarray, board: BoardSpec | tuple[int, int], *, name:
             sub = np.ascontiguousarray(gray[y0:y1, x0:x1])
         else:
             x0 = y0 = 0
-    found, c = cv2.findChessboardCornersSB(sub, (cols, rows), flags=_detector_flags())
+    corners = _find_whole(sub, cols, rows) if whole_image else None
     method = "full image"
-    corners = c.reshape(-1, 2).astype(np.float64) + [x0, y0] if found else None
+    if corners is not None:
+        corners = corners + [x0, y0]
     if corners is None and guess is not None:
         mask = None
         if ring is not None:
@@ -687,6 +719,17 @@ class Calibration:
     corners_used: int
     corners_given: int
     image_size: tuple[int, int]
+    distortion: str = "full"  #: the distortion model of ``camera`` (a key of DISTORTION_MODELS)
+    xi_fixed: bool = False
+    models: list[ModelFit] = field(default_factory=list)  #: how the models compared ("auto"), or empty
+    model_note: str = ""  #: one line on the chosen model ("auto")
+
+    @property
+    def fixed(self) -> tuple[str, ...]:
+        """The intrinsics held fixed in the fit (xi with CALIB_FIX_XI; the distortion terms the model
+        does not leave free, at 0)."""
+        held = tuple(k for k in ("k1", "k2", "p1", "p2") if k not in DISTORTION_MODELS[self.distortion])
+        return (("xi",) if self.xi_fixed else ()) + held
 
 
 def _contig(a: np.ndarray, width: int) -> np.ndarray:
@@ -726,8 +769,8 @@ def _residuals(view: View, rvec, tvec, K, xi, D) -> np.ndarray:
 def _std_errors(views: list[View], rvecs, tvecs, K, xi, D, ssr: float, fixed: tuple[str, ...] = ()
                 ) -> tuple[dict[str, float], float]:
     """Standard errors of the intrinsics from the Jacobian at the solution: ``s^2 (J^T J)^-1`` with
-    ``s^2 = SSR / (2N - P)``; cv2.omnidir.projectPoints gives d(pixel)/d(om, T, fx, fy, s, cx, cy, xi,
-    k1, k2, p1, p2)."""
+    ``s^2 = SSR / (2N - P)`` over the free parameters only (``fixed``: the intrinsics held, std 0);
+    cv2.omnidir.projectPoints gives d(pixel)/d(om, T, fx, fy, s, cx, cy, xi, k1, k2, p1, p2)."""
     import cv2
 
     nv = len(views)
@@ -767,11 +810,200 @@ def _std_errors(views: list[View], rvecs, tvecs, K, xi, D, ssr: float, fixed: tu
     return std, corr
 
 
+def distortion_flags(model: str) -> int:
+    """``cv2.omnidir`` flags that hold the distortion terms ``model`` does not leave free at 0."""
+    import cv2
+
+    om = cv2.omnidir
+    fix = {"k1": om.CALIB_FIX_K1, "k2": om.CALIB_FIX_K2, "p1": om.CALIB_FIX_P1, "p2": om.CALIB_FIX_P2}
+    try:
+        free = DISTORTION_MODELS[model]
+    except KeyError:
+        raise ValueError(f"distortion model {model!r}: expected one of auto, "
+                         f"{', '.join(DISTORTION_MODELS)}") from None
+    return sum(f for k, f in fix.items() if k not in free)
+
+
+def _chi2_sf(x: float, q: int) -> float:
+    """P(X > x) for X chi-square distributed with an even number ``q`` of degrees of freedom."""
+    if q % 2 or q <= 0:
+        raise ValueError(f"expected an even number of degrees of freedom, got {q}")
+    if not x > 0:
+        return 1.0
+    h, term, total = 0.5 * x, 1.0, 1.0
+    for k in range(1, q // 2):
+        term *= h / k
+        total += term
+    return min(1.0, math.exp(-h) * total)
+
+
+@dataclass
+class _Fit:
+    """One solution: intrinsics, the poses of ``used`` and the re-projection errors of their corners."""
+
+    K: np.ndarray
+    xi: np.ndarray
+    D: np.ndarray
+    rvecs: list
+    tvecs: list
+    used: list[View]
+    errs: list[np.ndarray]
+
+    @property
+    def ssr(self) -> float:
+        return float(sum(np.sum(e**2) for e in self.errs))
+
+    @property
+    def n(self) -> int:
+        return int(sum(len(e) for e in self.errs))
+
+    @property
+    def rms(self) -> float:
+        return math.sqrt(self.ssr / self.n)
+
+
+def _solve(views: list[View], size, flags: int, guess=None) -> tuple[_Fit, np.ndarray]:
+    """cv2.omnidir.calibrate on ``views``: the solution and the indices of the views it used."""
+    _, K, xi, D, rvecs, tvecs, idx = _fit(views, size, flags, guess)
+    used = [views[i] for i in idx]
+    errs = [_residuals(v, rvecs[k], tvecs[k], K, xi, D) for k, v in enumerate(used)]
+    return _Fit(K, xi, D, rvecs, tvecs, used, errs), idx
+
+
+@dataclass
+class ModelFit:
+    """One distortion model fitted to the final corners (``distortion="auto"``): ``free``, its free
+    distortion terms; ``rms`` (px); ``lr``: the likelihood-ratio statistic of the full model against it
+    (the fall of the sum of squared errors over the noise variance; chi-square with ``q`` degrees of
+    freedom when the terms are not needed) and its ``p`` value; ``gain``: the share by which the full
+    model's RMS is lower; ``chosen``: the model chosen (the first one the full model does not beat,
+    or the full one when it beats them all); ``camera`` and ``std`` (standard errors) of this fit;
+    ``failed``: why it could not be fitted; ``corr_xi_fx``: the correlation of its xi and fx."""
+
+    model: str
+    free: tuple[str, ...]
+    rms: float
+    lr: float
+    q: int
+    p: float
+    gain: float
+    chosen: bool
+    camera: UnifiedCamera | None
+    std: dict[str, float]
+    failed: str = ""
+    corr_xi_fx: float = math.nan
+
+
+def _camera_of(fit: _Fit, size) -> UnifiedCamera:
+    xi_v = float(np.ravel(fit.xi)[0])
+    Dv = [float(x) for x in np.ravel(fit.D)]
+    if xi_v < 0:
+        raise CalibrationFailed(f"the fit gave xi = {xi_v:.4f} < 0 (not a central catadioptric camera; more "
+                                "views of the board over the whole annulus may help)")
+    try:
+        return UnifiedCamera(xi=xi_v, fx=float(fit.K[0, 0]), fy=float(fit.K[1, 1]), skew=float(fit.K[0, 1]),
+                             cx=float(fit.K[0, 2]), cy=float(fit.K[1, 2]), k1=Dv[0], k2=Dv[1], p1=Dv[2],
+                             p2=Dv[3], width=size[0], height=size[1])
+    except ValueError as exc:
+        raise CalibrationFailed(f"the fit gave an unusable camera: {exc}") from None
+
+
+def _fixed(flags: int, model: str) -> tuple[str, ...]:
+    import cv2
+
+    out = tuple(k for k in ("k1", "k2", "p1", "p2") if k not in DISTORTION_MODELS[model])
+    return (("xi",) if flags & cv2.omnidir.CALIB_FIX_XI else ()) + out
+
+
+def _compare_models(full: _Fit, size, flags: int, progress=None) -> tuple[str, list[ModelFit], dict]:
+    """The simpler distortion models on the corners of ``full``, in :data:`DISTORTION_MODELS`' order,
+    each from ``full``'s solution with the terms it holds set to 0, until one is not beaten: the full
+    model beats a simpler one when it is better by a likelihood-ratio test at :data:`MODEL_ALPHA` *and*
+    has an RMS at least :data:`MODEL_MIN_GAIN` lower. Returns (the chosen model, a :class:`ModelFit` for
+    each model tried and the full one, the fits by model)."""
+    n_views = len(full.used)
+    fits: dict[str, _Fit] = {"full": full}
+    n_xi = 0 if "xi" in _fixed(flags, "full") else 1
+    dof = 2 * full.n - (5 + n_xi + 4 + 6 * n_views)  # residuals less the full model's parameters
+    s2 = full.ssr / dof if dof > 0 else math.nan
+    full_std, full_corr = _std_errors(full.used, full.rvecs, full.tvecs, full.K, full.xi, full.D,
+                                      full.ssr, _fixed(flags, "full"))
+    rows: list[ModelFit] = []
+    chosen = "full"
+    for model, free in DISTORTION_MODELS.items():
+        if model == "full":
+            break
+        q = 4 - len(free)
+        nan = math.nan
+        if progress:
+            progress(f"comparing: distortion {model} ({', '.join(free) or 'no terms'} free)")
+        D0 = np.array(full.D, np.float64).reshape(1, 4).copy()
+        for j, k in enumerate(("k1", "k2", "p1", "p2")):
+            if k not in free:
+                D0[0, j] = 0.0
+        try:
+            fit, idx = _solve(full.used, size, flags | distortion_flags(model), (full.K, full.xi, D0))
+            if len(idx) != n_views:
+                raise CalibrationFailed("OpenCV's initialisation left views out")
+            cam = _camera_of(fit, size)
+        except CalibrationFailed as exc:
+            rows.append(ModelFit(model, free, nan, nan, q, nan, nan, False, None, {}, failed=str(exc)))
+            continue
+        std, corr = _std_errors(fit.used, fit.rvecs, fit.tvecs, fit.K, fit.xi, fit.D, fit.ssr,
+                                _fixed(flags, model))
+        if math.isfinite(s2) and s2 > 0:
+            lr = max(0.0, (fit.ssr - full.ssr) / s2)
+            p = _chi2_sf(lr, q)
+            gain = max(0.0, 1.0 - full.rms / fit.rms) if fit.rms > 0 else 0.0
+        else:  # too few corners to tell the models apart: the simpler one
+            lr, p, gain = nan, 1.0, 0.0
+        good_enough = not (p < MODEL_ALPHA and gain >= MODEL_MIN_GAIN)
+        rows.append(ModelFit(model, free, fit.rms, lr, q, p, gain, good_enough, cam, std, corr_xi_fx=corr))
+        fits[model] = fit
+        if good_enough:
+            chosen = model
+            break
+    rows.append(ModelFit("full", DISTORTION_MODELS["full"], full.rms, 0.0, 0, 1.0, 0.0, chosen == "full",
+                         _camera_of(full, size), full_std, corr_xi_fx=full_corr))
+    return chosen, rows, fits
+
+
+def p_text(p: float) -> str:
+    """A p value for people: "p = 0.87" (two digits), "p < 1e-16" below that."""
+    return "p n/a" if not math.isfinite(p) else (f"p = {p:.2g}" if p >= 1e-16 else "p < 1e-16")
+
+
+def _model_note(chosen: str, rows: list[ModelFit]) -> str:
+    """One line: which distortion model the corners support and why."""
+    by = {r.model: r for r in rows}
+    full = by["full"]
+    if chosen == "full":
+        worse = [f"{r.model}: {r.failed}" if r.failed else
+                 f"{r.model}: RMS {100 * (r.rms / full.rms - 1):.1f} % higher, {p_text(r.p)}"
+                 for r in rows if r.model != "full"]
+        return ("distortion: full (k1, k2, p1, p2 free): every simpler model fits these corners "
+                f"significantly worse ({'; '.join(worse)})")
+    r = by[chosen]
+    held = [k for k in ("k1", "k2", "p1", "p2") if k not in r.free]
+    vals = ", ".join(f"{k} {getattr(full.camera, k):.2g} ± {full.std.get(k, math.nan):.2g}" for k in held)
+    free = f" ({', '.join(r.free)} free)" if r.free else ""
+    return (f"distortion: {chosen}{free}: {', '.join(held)} are not supported by these corners; with them "
+            f"free the RMS is only {100 * r.gain:.2f} % lower (likelihood ratio {r.lr:.1f} for {r.q} terms, "
+            f"{p_text(r.p)}) and they are {vals}: fitted with them at 0 (--distortion full keeps them)")
+
+
 def calibrate(views: list[View], image_size: tuple[int, int], *, reject: bool = True, flags: int = 0,
-              progress=None) -> Calibration:
+              distortion: str = "auto", progress=None) -> Calibration:
     """Fit Mei's model (``cv2.omnidir.calibrate``: fx, fy, skew, cx, cy, xi, k1, k2, p1, p2; ``flags`` as
-    OpenCV's, e.g. ``cv2.omnidir.CALIB_FIX_XI``) to ``views``; then, with ``reject``, up to
-    :data:`MAX_ROUNDS` times: drop outliers and fit again from the last solution.
+    OpenCV's, e.g. ``cv2.omnidir.CALIB_FIX_XI``, but not the distortion terms') to ``views``; then, with
+    ``reject``, up to :data:`MAX_ROUNDS` times: drop outliers and fit again from the last solution.
+
+    ``distortion``: which of the radial-tangential terms are free (:data:`DISTORTION_MODELS`), or
+    ``"auto"``: the outlier rounds with all of them free, then the simpler models on the corners kept,
+    and the simplest that the data do not reject (:func:`_compare_models`; ``Calibration.models`` and
+    ``model_note`` say how they compared). The terms matter for xi: radial distortion (k1) and xi
+    trade off almost exactly (xi + d, gamma (1 + d/2), k1 = d/2 image the sphere alike), so with k1
+    free xi is not determined; held at 0 it is.
 
     Outliers: the threshold is :data:`CORNER_SIGMAS` robust standard deviations of the re-projection
     errors (the median error / 1.1774: the median length of a 2-D Gaussian error is 1.1774 sigma;
@@ -781,8 +1013,17 @@ def calibrate(views: list[View], image_size: tuple[int, int], *, reject: bool = 
     that has lost more than :data:`VIEW_OUTLIER_SHARE` of its corners, or keeps fewer than 4, is dropped
     whole, and so is one that OpenCV's initialisation leaves out. It stops when no error is beyond the
     threshold, and never goes below :data:`MIN_VIEWS` views. ``progress(text)`` is told each fit."""
+    import cv2
+
+    om = cv2.omnidir
+    if flags & (om.CALIB_FIX_K1 | om.CALIB_FIX_K2 | om.CALIB_FIX_P1 | om.CALIB_FIX_P2):
+        raise ValueError("give the distortion terms with distortion=, not with flags")
+    if distortion != "auto":
+        distortion_flags(distortion)  # a known model
     if len(views) < MIN_VIEWS:
         raise CalibrationFailed(f"{len(views)} view(s) with a board; at least {MIN_VIEWS} are needed")
+    first_model = "full" if distortion == "auto" else distortion
+    fit_flags = flags | distortion_flags(first_model)
     size = (int(image_size[0]), int(image_size[1]))
     active = [View(v.name, v.image_points.copy(), v.object_points.copy(), v.ids.copy(), v.source)
               for v in views]
@@ -796,16 +1037,15 @@ def calibrate(views: list[View], image_size: tuple[int, int], *, reject: bool = 
     while True:
         if progress:
             progress(f"fitting {len(active)} views, {sum(len(v.image_points) for v in active)} corners")
-        rms, K, xi, D, rvecs, tvecs, idx = _fit(active, size, flags, guess)
+        fit, idx = _solve(active, size, fit_flags, guess)
         if math.isnan(first_rms):
-            first_rms = rms
+            first_rms = fit.rms
         in_fit = set(idx.tolist())
-        used = [active[i] for i in idx]
         for i, v in enumerate(active):
             if i not in in_fit:
                 why[v.name] = "view dropped: left out by OpenCV's initialisation"
                 dropped.append(f"{v.name}: {why[v.name]}")
-        errs = [_residuals(v, rvecs[k], tvecs[k], K, xi, D) for k, v in enumerate(used)]
+        used, errs = fit.used, fit.errs
         if not reject:
             break
         alle = np.concatenate(errs)
@@ -838,37 +1078,29 @@ def calibrate(views: list[View], image_size: tuple[int, int], *, reject: bool = 
             dropped.append(f"outliers would leave {len(new)} views (< {MIN_VIEWS}): kept the last fit")
             break
         active = new
-        guess = (K, xi, D)
+        guess = (fit.K, fit.xi, fit.D)
         rounds += 1
-    errs_by = {v.name: e for v, e in zip(used, errs, strict=True)}
+    model, models, note = first_model, [], ""
+    if distortion == "auto":
+        model, models, fits = _compare_models(fit, size, flags, progress)
+        note = _model_note(model, models)
+        fit = fits[model]
+    errs_by = {v.name: e for v, e in zip(fit.used, fit.errs, strict=True)}
     results = []
     for v in views:
         e = errs_by.get(v.name)
         results.append(ViewResult(v.name, given[v.name], 0 if e is None else len(e),
                                   float("nan") if e is None else float(np.sqrt(np.mean(e**2))), v.source,
                                   why.get(v.name, "")))
-    alle = np.concatenate(errs)
-    ssr = float(np.sum(alle**2))
-    import cv2
-
-    fixed = ("xi",) if flags & cv2.omnidir.CALIB_FIX_XI else ()
-    std, corr = _std_errors(used, rvecs, tvecs, K, xi, D, ssr, fixed)
-    xi_v = float(np.ravel(xi)[0])
-    Dv = [float(x) for x in np.ravel(D)]
-    if xi_v < 0:
-        raise CalibrationFailed(f"the fit gave xi = {xi_v:.4f} < 0 (not a central catadioptric camera; more "
-                                "views of the board over the whole annulus may help)")
-    try:
-        cam = UnifiedCamera(xi=xi_v, fx=float(K[0, 0]), fy=float(K[1, 1]), skew=float(K[0, 1]),
-                            cx=float(K[0, 2]), cy=float(K[1, 2]), k1=Dv[0], k2=Dv[1], p1=Dv[2], p2=Dv[3],
-                            width=size[0], height=size[1])
-    except ValueError as exc:
-        raise CalibrationFailed(f"the fit gave an unusable camera: {exc}") from None
-    return Calibration(camera=cam, rms=float(np.sqrt(np.mean(alle**2))), first_rms=first_rms, views=results,
-                       std=std, corr_xi_gamma=corr, rvecs=[np.ravel(r).astype(float) for r in rvecs],
-                       tvecs=[np.ravel(t).astype(float) for t in tvecs], used_views=used, dropped=dropped,
-                       rounds=rounds, corners_used=len(alle), corners_given=sum(given.values()),
-                       image_size=size)
+    std, corr = _std_errors(fit.used, fit.rvecs, fit.tvecs, fit.K, fit.xi, fit.D, fit.ssr,
+                            _fixed(flags, model))
+    cam = _camera_of(fit, size)
+    return Calibration(camera=cam, rms=fit.rms, first_rms=first_rms, views=results, std=std,
+                       corr_xi_gamma=corr, rvecs=[np.ravel(r).astype(float) for r in fit.rvecs],
+                       tvecs=[np.ravel(t).astype(float) for t in fit.tvecs], used_views=fit.used,
+                       dropped=dropped, rounds=rounds, corners_used=fit.n, corners_given=sum(given.values()),
+                       image_size=size, distortion=model, xi_fixed=bool(flags & om.CALIB_FIX_XI),
+                       models=models, model_note=note)
 
 
 # ---------------------------------------------------------------------------------------------- checks
@@ -973,9 +1205,10 @@ def check_calibration(cal: Calibration, camera: UnifiedCamera | None = None,
     sx = cal.std.get("xi", math.nan)
     if math.isfinite(sx) and sx > XI_STD_WARN:
         warnings.append(f"xi is not determined by these corners (standard error {sx:.3f}, correlation with "
-                        f"fx {cal.corr_xi_gamma:+.4f}): xi, fx and k1/k2 trade off almost exactly, the "
-                        "projection itself is still determined; for a parabolic mirror with a telecentric "
-                        "lens use --parabolic (xi = 1)")
+                        f"fx {cal.corr_xi_gamma:+.4f}): with radial distortion free, xi, fx and k1 trade off "
+                        "almost exactly (more of the annulus does not fix that); the projection itself is "
+                        "still determined. If the lens has negligible distortion use --distortion none (or "
+                        "tangential); for a parabolic mirror with a telecentric lens --parabolic (xi = 1)")
     if lift_failed:
         warnings.append(f"{lift_failed} corner(s) do not lift back to a ray (outside the valid annulus)")
     return Checks(lift_max_px=lift_max, lift_failed=lift_failed, opencv_max_px=worst, coverage=share,

@@ -1,7 +1,8 @@
 """``omniservo camera``: bring up a new omnidirectional camera.
 
     omniservo camera calibrate IMAGES... --board COLSxROWS --square METRES [--out CAM.yaml] [--show DIR]
-                               [--json] [--no-reject] [--parabolic]
+                               [--json] [--no-reject] [--distortion auto|none|tangential|radial|full]
+                               [--parabolic]
     omniservo camera calibrate --corners FILE [--board COLSxROWS] [--square METRES] [--out CAM.yaml] ...
     omniservo camera mask IMAGE [--calib CAM.yaml] [--out CAM.yaml] [--show PNG] [--margin PX] [--json]
     omniservo camera check --source DEVICE|FILE|FOLDER [--seconds S] [--calib CAM.yaml] [--save PNG]
@@ -60,6 +61,12 @@ def register(subparsers) -> None:
     c.add_argument("--json", action="store_true", help="print one JSON object instead of the tables")
     c.add_argument("--no-reject", action="store_true",
                    help="keep every corner and view (no outlier rounds): the plain cv2.omnidir.calibrate fit")
+    c.add_argument("--distortion", default="auto", choices=["auto", "none", "tangential", "radial", "full"],
+                   help="which radial-tangential distortion terms are free: none, tangential (p1, p2), "
+                        "radial (k1, k2), full (all four, OpenCV's default), or auto (the default): the "
+                        "outlier rounds with all four, then the simplest model the corners do not reject "
+                        "(a likelihood-ratio test; the table shows how they compared). Radial terms and xi "
+                        "trade off almost exactly, so xi is determined only with k1 held at 0")
     c.add_argument("--parabolic", action="store_true",
                    help="the mirror is a paraboloid seen through an orthographic (telecentric) lens: fix "
                         "xi = 1 (xi, the focal length and the radial distortion are nearly "
@@ -194,6 +201,11 @@ def _horizon_radius(camera) -> float:
     if not ok.any():
         return float("nan")
     return float(np.mean(np.hypot(px[ok, 0] - camera.cx, px[ok, 1] - camera.cy)))
+
+
+def _num(v: float) -> float | None:
+    """A float for JSON: None when not finite."""
+    return float(v) if v is not None and math.isfinite(v) else None
 
 
 def _fmt(v: float, digits: int = 4) -> str:
@@ -359,7 +371,7 @@ def _calibrate_impl(args: argparse.Namespace) -> int:
             found = [d.view(board) for d in detections if d.found]
             if len(found) >= cb.MIN_VIEWS:
                 try:
-                    guess = cb.calibrate(found, size_wh, reject=False).camera
+                    guess = cb.calibrate(found, size_wh, reject=False, distortion="none").camera
                 except cb.CalibrationFailed:
                     guess = None
             if guess is None and annulus is not None:
@@ -375,7 +387,8 @@ def _calibrate_impl(args: argparse.Namespace) -> int:
                         break
                     name = names[i]
                     t = time.monotonic()
-                    d = cb.detect_board(images[name], board, name=name, ring=ring, guess=guess)
+                    d = cb.detect_board(images[name], board, name=name, ring=ring, guess=guess,
+                                        whole_image=False)
                     tried += 1
                     if d.found:
                         recovered += 1
@@ -398,7 +411,8 @@ def _calibrate_impl(args: argparse.Namespace) -> int:
 
     t_fit = time.monotonic()
     flags = cv2.omnidir.CALIB_FIX_XI if args.parabolic else 0
-    cal = cb.calibrate(views, size_wh, reject=not args.no_reject, flags=flags, progress=_progress)
+    cal = cb.calibrate(views, size_wh, reject=not args.no_reject, flags=flags, distortion=args.distortion,
+                       progress=_progress)
     fit_s = time.monotonic() - t_fit
     cam = cal.camera
     ann_info = None
@@ -431,7 +445,8 @@ def _calibrate_impl(args: argparse.Namespace) -> int:
             "std_errors": {k: (round(v, 6) if math.isfinite(v) else None) for k, v in cal.std.items()},
             "board": None if board is None else {"cols": board.cols, "rows": board.rows,
                                                  "square": board.square},
-            "xi_fixed": bool(args.parabolic)}}
+            "xi_fixed": bool(args.parabolic), "distortion": cal.distortion,
+            "distortion_chosen_by": "auto" if args.distortion == "auto" else "--distortion"}}
         header = ("# Written by omniservo camera calibrate. Mounting (yaw, height) are defaults: set them "
                   "for your robot.\n")
         _atomic_write(out, lambda p: p.write_text(_camera_yaml(cam, info, header), encoding="utf-8"))
@@ -486,6 +501,17 @@ def _calibrate_impl(args: argparse.Namespace) -> int:
         "std_errors": {k: (v if math.isfinite(v) else None) for k, v in cal.std.items()},
         "corr_xi_fx": cal.corr_xi_gamma if math.isfinite(cal.corr_xi_gamma) else None,
         "xi_fixed": bool(args.parabolic),
+        "fixed": list(cal.fixed),
+        "distortion": {
+            "model": cal.distortion, "chosen_by": "auto" if args.distortion == "auto" else "--distortion",
+            "note": cal.model_note or None,
+            "comparison": [{"model": m.model, "free": list(m.free), "rms_px": _num(m.rms),
+                            "likelihood_ratio": _num(m.lr), "terms": m.q, "p": _num(m.p),
+                            "rms_gain_of_full": _num(m.gain), "chosen": m.chosen,
+                            "xi": None if m.camera is None else m.camera.xi,
+                            "xi_std": _num(m.std.get("xi", math.nan)),
+                            "fx": None if m.camera is None else m.camera.fx,
+                            "failed": m.failed or None} for m in cal.models]},
         "annulus": ann_info,
         "checks": {"lift_reproject_max_px": checks.lift_max_px, "lift_failed": checks.lift_failed,
                    "opencv_vs_omniservo_max_px": checks.opencv_max_px, "coverage": checks.coverage,
@@ -506,6 +532,8 @@ def _calibrate_impl(args: argparse.Namespace) -> int:
 
 
 def _print_calibration(s: dict, cal, cam, board) -> None:
+    from vision import calibrate as cb
+
     print(f"camera calibrate: {s['source']}" + ("" if board is None else f", board {board.label()}"))
     print()
     width = max([len(Path(r.name).name) for r in cal.views] + [5])
@@ -529,10 +557,29 @@ def _print_calibration(s: dict, cal, cam, board) -> None:
     for name, v in (("xi", cam.xi), ("fx", cam.fx), ("fy", cam.fy), ("skew", cam.skew), ("cx", cam.cx),
                     ("cy", cam.cy), ("k1", cam.k1), ("k2", cam.k2), ("p1", cam.p1), ("p2", cam.p2)):
         e = std.get(name, math.nan)
-        fixed = name == "xi" and s["xi_fixed"]
+        fixed = name in s["fixed"]
         print(f"  {name:<10} {v:>12.6g} {'fixed' if fixed else _fmt(e, 3):>10}")
     if s["corr_xi_fx"] is not None and not s["xi_fixed"]:
         print(f"  correlation of xi and fx: {s['corr_xi_fx']:+.4f}")
+    dist = s["distortion"]
+    if dist["comparison"]:
+        print()
+        print(f"  {'distortion':<11} {'free':<15} {'RMS px':>8} {'full: RMS':>9} {'LR':>8} {'p':>7}  "
+              f"{'xi ± std error':<18}")
+        for m in cal.models:
+            if m.failed:
+                print(f"  {m.model:<11} {', '.join(m.free) or '-':<15} not fitted: {m.failed}")
+                continue
+            gain = "" if m.model == "full" else f"-{100 * m.gain:.2f} %"
+            lr = "" if m.model == "full" else _fmt(m.lr, 3)
+            p = "" if m.model == "full" else cb.p_text(m.p)[2:].replace("= ", "").replace("< ", "<")
+            xi = f"{m.camera.xi:.4f} ± {_fmt(m.std.get('xi', math.nan), 2)}"
+            print(f"  {m.model:<11} {', '.join(m.free) or '-':<15} {m.rms:>8.5f} {gain:>9} {lr:>8} {p:>7}  "
+                  f"{xi:<18}" + ("  <- chosen" if m.chosen else ""))
+    if dist["note"]:
+        print(f"  {dist['note']}")
+    elif dist["chosen_by"] == "--distortion":
+        print(f"  distortion: {dist['model']} (--distortion)")
     print(f"  horizon radius {s['camera']['horizon_radius_px']:.2f} px about the principal point")
     a = s["annulus"]
     if a is not None:
