@@ -1,17 +1,25 @@
-"""Camera calibration on ONE core: time, accuracy, and agreement with cv2.omnidir.calibrate.
+"""Camera calibration on ONE core: time, accuracy, the distortion models, agreement with OpenCV.
 
-Usage: ``python benchmarks/calibrate.py [--images 10] [--seed 0] [--small 19] [--keep DIR]``
+Usage: ``python benchmarks/calibrate.py [--images 10] [--seed 0] [--sets 5] [--detector 40] [--small 19]
+[--keep DIR]``
 
 1. Renders ``--images`` views of an 8 x 6 checkerboard (0.04 m squares) with the fake omnicamera at
-   1024 x 768 (a paraboloid, gamma 240 px, annulus 48..380 px, sensor noise 1 grey level, blur 0.5 px)
-   and times ``omniservo camera calibrate`` on them in this process (CPU and wall, by stage: reading,
-   annulus, detection, fit with the outlier rounds, checks). Target: <= 5 s including detection.
-2. Fits the same corners with ``cv2.omnidir.calibrate`` by hand (same flags and criteria): the RMS must
-   agree within 1 %; also on OpenCV's real corners (``tests/data/omnidir/omni_calib_data.xml``).
-3. Accuracy against the renderer's camera: principal point, horizon radius, and where every ray of the
-   annulus lands, with xi free and fixed (``--parabolic``); and why xi is free in name only: for xi
-   near 1, (xi + d, gamma (1 + d / 2), k1 = d / 2) images the sphere like (1, gamma, 0) to a few 1e-4 px.
-4. The perspective-view search: ``--small`` small, far boards at 640 x 480 (squares of 3-5 px), how
+   1024 x 768 (a paraboloid, gamma 240 px, annulus 48..380 px, no lens distortion, sensor noise 1 grey
+   level, blur 0.5 px) and times ``omniservo camera calibrate`` (its defaults: ``--distortion auto``) on
+   them in this process (CPU and wall, by stage). Target: <= 5 s including detection.
+2. The whole-image detector: exhaustive search first and the accuracy flag only when that fails (what
+   ``detect_board`` does) against both flags on every picture: boards found, corner errors against the
+   renderer's corners, CPU, on ``--detector`` views at 640 x 480 and as many at 1024 x 768.
+3. Fits the same corners with ``cv2.omnidir.calibrate`` by hand (flags 0, the same criteria): the RMS of
+   the command's ``--no-reject --distortion full`` fit must agree within 1 %; also on OpenCV's real
+   corners (``tests/data/omnidir/omni_calib_data.xml``), where ``--distortion auto`` is shown model by
+   model.
+4. Accuracy against the renderer's camera with xi free: auto, none, full, and ``--parabolic``; then auto
+   over ``--sets`` render sets (640 x 480; 6, 8 and 12 views each) against the full model.
+5. Why the distortion terms decide xi: for xi near 1, (xi + d, gamma (1 + d / 2), k1 = d / 2) images the
+   sphere like (1, gamma, 0) to a few 1e-4 px; and synthetic corners (this project's camera model, 0.05
+   px noise) reaching from the blind spot to the rim do not pin xi with k1 free.
+6. The perspective-view search: ``--small`` small, far boards at 640 x 480 (squares of 3-5 px), how
    many the whole-image detector finds and how many the search on magnified perspective views adds.
 """
 
@@ -118,10 +126,91 @@ def stages(folder: Path, board: cb.BoardSpec) -> dict[str, float]:
     return out
 
 
+def camera_of(j: dict) -> UnifiedCamera:
+    c = j["camera"]
+    return UnifiedCamera(xi=c["xi"], fx=c["fx"], fy=c["fy"], skew=c["skew"], cx=c["cx"], cy=c["cy"],
+                         k1=c["distortion"][0], k2=c["distortion"][1], p1=c["distortion"][2],
+                         p2=c["distortion"][3])
+
+
+def horizon(cam: UnifiedCamera) -> float:
+    free = replace(cam, r_min=0.0, r_max=math.inf, width=0, height=0)
+    a = np.linspace(0, 2 * math.pi, 360, endpoint=False)
+    px, _ = free.project(np.column_stack([np.cos(a), np.sin(a), np.zeros_like(a)]))
+    return float(np.mean(np.hypot(px[:, 0] - cam.cx, px[:, 1] - cam.cy)))
+
+
+def best_order(corners: np.ndarray, truth: np.ndarray, cols: int = 8, rows: int = 6) -> np.ndarray:
+    g = corners.reshape(rows, cols, 2)
+    return min((x.reshape(-1, 2) for x in (g, g[::-1], g[:, ::-1], g[::-1, ::-1])),
+               key=lambda x: float(np.sum((x - truth) ** 2)))
+
+
+def detector_check(scene: Scene, n: int, seed: int) -> None:
+    """Section 2: exhaustive first (the detector) against exhaustive + accuracy always."""
+    cam640 = load_calibration(ROOT / "config" / "cameras" / "sim_paraboloid_640.yaml")
+    sets = []
+    for cfg, ring in ((str(ROOT / "config" / "cameras" / "sim_paraboloid_640.yaml"),
+                       (cam640.cx, cam640.cy, 30.0, 238.0)), (CAM1024, (511.5, 383.5, 48.0, 380.0))):
+        r = OmniRenderer(cfg, scene, noise_std=1.0, blur_sigma=0.5)
+        for _, img, uv in render_calibration_views(r, n, seed=seed + 5, distance=(0.25, 0.7)):
+            sets.append((img, uv, ring))
+    board = cb.BoardSpec(8, 6, 0.04)
+    pair_only = lambda g, c, r: (lambda f: f[1].reshape(-1, 2).astype(np.float64) if f[0] else None)(  # noqa: E731
+        cv2.findChessboardCornersSB(g, (c, r), flags=cb._detector_flags()))
+    rows = []
+    original = cb._find_whole
+    try:
+        for name, fn in (("exhaustive, then + accuracy when that fails (the detector)", original),
+                         ("exhaustive + accuracy on every picture (before)", pair_only)):
+            cb._find_whole = fn
+            c0 = time.process_time()
+            errs, found = [], 0
+            for img, uv, ring in sets:
+                d = cb.detect_board(img, board, ring=ring)
+                if d.found:
+                    found += 1
+                    errs.append(np.linalg.norm(best_order(d.corners, uv) - uv, axis=1)[d.keep])
+            cpu = (time.process_time() - c0) / len(sets)
+            e = np.concatenate(errs)
+            rows.append([name, f"{found} of {len(sets)}", f"{np.median(e):.3f}",
+                         f"{np.percentile(e, 99):.3f}", f"{cpu:.3f}"])
+    finally:
+        cb._find_whole = original
+    print(f"## Whole-image detector: {len(sets)} rendered views ({n} at 640x480, {n} at 1024x768, "
+          "0.25-0.7 m)\n")
+    table(rows, ["flags", "boards found", "corner error median px", "p99 px", "cpu s per picture"])
+
+
+def synthetic_views(cam: UnifiedCamera, n: int, rng: np.random.Generator, noise: float = 0.05):
+    """``n`` views of an 8 x 6 board (0.04 m) around ``cam`` (this project's model), 0.3-0.55 m away,
+    from below the camera to above its horizon; Gaussian noise."""
+    board = cb.BoardSpec(8, 6, 0.04)
+    obj = board.object_points()
+    views = []
+    while len(views) < n:
+        az, z = rng.uniform(0, 2 * math.pi), rng.uniform(-0.35, 0.75)
+        d = np.array([math.sqrt(1 - z * z) * math.cos(az), math.sqrt(1 - z * z) * math.sin(az), z])
+        normal = -d + rng.normal(0, 0.35, 3)
+        normal /= np.linalg.norm(normal)
+        a = np.cross(normal, [0.0, 0.0, 1.0])
+        a /= np.linalg.norm(a)
+        R = np.column_stack([a, np.cross(normal, a), normal])
+        X = obj @ R.T + (rng.uniform(0.3, 0.55) * d - R @ obj.mean(axis=0))
+        px, ok = cam.project(X)
+        if ok.all():
+            views.append(cb.View(f"v{len(views)}", px + rng.normal(0, noise, px.shape), obj.copy(),
+                                 np.arange(board.n), "synthetic"))
+    return views
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--images", type=int, default=10)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--sets", type=int, default=5, help="render sets for xi over sets (0: skip)")
+    ap.add_argument("--detector", type=int, default=40, help="views per resolution for the detector check "
+                                                             "(0: skip)")
     ap.add_argument("--small", type=int, default=19, help="small far boards for the perspective-view search "
                                                           "(0: skip that part)")
     ap.add_argument("--keep", default=None, help="keep the rendered pictures and outputs in this folder")
@@ -151,52 +240,98 @@ def main() -> int:
           [[f"  {k}", f"{v:.2f}", "", "", ""] for k, v in st.items() if k != "found"],
           ["stage", "cpu s", "wall s", "target s", "met"])
     print(f"boards found: {j['images']['found']} of {j['images']['given']}; corners used "
-          f"{j['corners']['used']}; fits after the first: {j['fits_after_first']}\n")
+          f"{j['corners']['used']}; fits after the first: {j['fits_after_first']}; distortion "
+          f"{j['distortion']['model']}\n")
 
-    # 2. agreement with OpenCV by hand
+    # 2. the detector
+    if args.detector:
+        print("the whole-image detector ...", file=sys.stderr)
+        detector_check(scene, args.detector, args.seed)
+
+    # 3. agreement with OpenCV by hand, and the models on the real corners
     cs = cb.read_corner_file(work / "cam.corners.yaml")
     rows = []
-    plain = cb.calibrate(cs.views, cs.image_size, reject=False)
+    plain = cb.calibrate(cs.views, cs.image_size, reject=False, distortion="full")
     ref = by_hand(cs.views, cs.image_size)
     rows.append(["rendered, 1024x768 (the corners above)", f"{plain.rms:.5f}", f"{ref:.5f}",
                  f"{100 * abs(plain.rms / ref - 1):.4f}"])
     real = cb.read_corner_file(ROOT / "tests" / "data" / "omnidir" / "omni_calib_data.xml")
-    plain_r = cb.calibrate(real.views, real.image_size, reject=False)
+    plain_r = cb.calibrate(real.views, real.image_size, reject=False, distortion="full")
     ref_r = by_hand(real.views, real.image_size)
     rows.append(["OpenCV's real omnidir corners, 1280x960", f"{plain_r.rms:.5f}", f"{ref_r:.5f}",
                  f"{100 * abs(plain_r.rms / ref_r - 1):.4f}"])
-    robust_r = cb.calibrate(real.views, real.image_size)
     print("## Agreement with cv2.omnidir.calibrate by hand (same corners, flags 0, criteria 200 / 1e-8)\n")
-    table(rows, ["corners", "omniservo RMS px", "by hand RMS px", "difference %"])
-    def horizon(cam: UnifiedCamera) -> float:
-        free = replace(cam, r_min=0.0, r_max=math.inf, width=0, height=0)
-        a = np.linspace(0, 2 * math.pi, 360, endpoint=False)
-        px, _ = free.project(np.column_stack([np.cos(a), np.sin(a), np.zeros_like(a)]))
-        return float(np.mean(np.hypot(px[:, 0] - cam.cx, px[:, 1] - cam.cy)))
+    table(rows, ["corners", "omniservo RMS px (--no-reject --distortion full)", "by hand RMS px",
+                 "difference %"])
+    c0 = time.process_time()
+    robust_r = cb.calibrate(real.views, real.image_size)
+    t_real = time.process_time() - c0
+    print(f"OpenCV's real corners with the defaults (outlier rounds, --distortion auto; {t_real:.2f} s cpu): "
+          f"{robust_r.corners_given - robust_r.corners_used} of {robust_r.corners_given} corners dropped in "
+          f"{robust_r.rounds} rounds, RMS {robust_r.first_rms:.3f} -> {robust_r.rms:.3f} px; the models on "
+          "the corners kept:\n")
+    table([[m.model, ", ".join(m.free) or "-", f"{m.rms:.4f}",
+            "" if m.model == "full" else f"{100 * m.gain:.2f} %", "" if m.model == "full" else f"{m.lr:.1f}",
+            "" if m.model == "full" else cb.p_text(m.p)[2:], f"{m.camera.xi:.4f} ± {m.std['xi']:.4f}",
+            f"{horizon(m.camera):.1f}", "yes" if m.chosen else ""] for m in robust_r.models],
+          ["model", "free", "RMS px", "full lowers the RMS by", "likelihood ratio", "p", "xi ± std error",
+           "horizon radius px", "chosen"])
 
-    p_, q_ = plain_r.camera, robust_r.camera
-    print(f"with the outlier rounds, the real corners: RMS {robust_r.first_rms:.3f} -> {robust_r.rms:.3f} "
-          f"px, {robust_r.corners_given - robust_r.corners_used} of {robust_r.corners_given} corners dropped "
-          f"in {robust_r.rounds} rounds; xi {p_.xi:.3f} -> {q_.xi:.3f}, fx {p_.fx:.1f} -> {q_.fx:.1f}, but "
-          f"the horizon radius {horizon(p_):.1f} -> {horizon(q_):.1f} px\n")
-
-    # 3. accuracy
-    jp, _, _, _ = run_command(["camera", "calibrate", "--corners", str(work / "cam.corners.yaml"),
-                               "--parabolic", "--json"])
+    # 4. accuracy
+    runs = [("--distortion auto (the default)", j)]
+    for name, extra in (("--distortion none", ["--distortion", "none"]),
+                        ("--distortion full (OpenCV's model)", ["--distortion", "full"]),
+                        ("--parabolic (xi = 1), auto", ["--parabolic"])):
+        jj, _, _, _ = run_command(["camera", "calibrate", "--corners", str(work / "cam.corners.yaml"), *extra,
+                                   "--json"])
+        runs.append((name, jj))
     rows = []
-    for name, jj in (("xi free", j), ("--parabolic (xi = 1)", jp)):
+    for name, jj in runs:
         c = jj["camera"]
-        cam = UnifiedCamera(xi=c["xi"], fx=c["fx"], fy=c["fy"], skew=c["skew"], cx=c["cx"], cy=c["cy"],
-                            k1=c["distortion"][0], k2=c["distortion"][1], p1=c["distortion"][2],
-                            p2=c["distortion"][3])
-        rows.append([name, f"{jj['rms_px']:.3f}", f"{math.hypot(c['cx'] - 511.5, c['cy'] - 383.5):.3f}",
-                     f"{c['xi']:.4f} ± {jj['std_errors']['xi'] or 0:.3f}",
-                     f"{100 * (c['fx'] / 240 - 1):+.3f}", f"{100 * (c['horizon_radius_px'] / 240 - 1):+.3f}",
-                     f"{ray_error(truth, cam):.3f}",
-                     " / ".join(f"{100 * x:.0f}" for x in jj["checks"]["coverage_rings"])])
-    print("## Accuracy against the renderer's camera (xi 1, gamma 240 px, centre (511.5, 383.5))\n")
-    table(rows, ["fit", "RMS px", "centre error px", "xi ± std", "fx error %", "horizon radius error %",
-                 "worst ray px", "coverage % (rings in -> out)"])
+        cam = camera_of(jj)
+        xi_std = jj["std_errors"]["xi"] or 0.0
+        rows.append([name, jj["distortion"]["model"], f"{jj['rms_px']:.3f}",
+                     f"{math.hypot(c['cx'] - 511.5, c['cy'] - 383.5):.3f}",
+                     "1 (fixed)" if jj["xi_fixed"] else f"{c['xi']:.4f} ± {xi_std:.4f}",
+                     f"{100 * (c['fx'] / 240 - 1):+.3f}", f"{100 * (c['fy'] / 240 - 1):+.3f}",
+                     f"{ray_error(truth, cam):.3f}"])
+    cov = " / ".join(f"{100 * x:.0f}" for x in j["checks"]["coverage_rings"])
+    print("## Accuracy against the renderer's camera (xi 1, gamma 240 px, centre (511.5, 383.5), no lens "
+          f"distortion; corners in {cov} % of the cells, rings inner -> outer)\n")
+    table(rows, ["fit", "distortion", "RMS px", "centre error px", "xi ± std error", "fx error %",
+                 "fy error %", "worst ray px"])
+    if args.sets:
+        print(f"auto on {args.sets} render sets at 640x480 ...", file=sys.stderr)
+        r6 = OmniRenderer(str(ROOT / "config" / "cameras" / "sim_paraboloid_640.yaml"), scene, noise_std=1.0,
+                          blur_sigma=0.5)
+        rows = []
+        for n in (6, 8, 12):
+            got = {"auto": [], "full": []}
+            for s in range(args.sets):
+                imgs = [img for _, img, _ in render_calibration_views(r6, n, seed=s)]
+                a = find_annulus(np.max(np.stack(imgs), axis=0))
+                ring = (a.cx, a.cy, a.r_inner, a.r_outer)
+                views = [d.view(board) for d in (cb.detect_board(im, board, ring=ring, name=f"v{i}")
+                                                 for i, im in enumerate(imgs)) if d.found]
+                for key in got:
+                    cal = cb.calibrate(views, (640, 480), distortion=key)
+                    c = cal.camera
+                    got[key].append((abs(c.xi - 1), max(abs(c.fx / 150 - 1), abs(c.fy / 150 - 1)),
+                                     math.hypot(c.cx - 319.5, c.cy - 239.5), cal.rms, cal.distortion,
+                                     cal.models[0].p if cal.models else math.nan))
+            for key, v in got.items():
+                e = np.array([x[:4] for x in v])
+                models = sorted({x[4] for x in v})
+                ps = [x[5] for x in v if math.isfinite(x[5])]
+                rows.append([f"{n}", key, ", ".join(models), f"{e[:, 0].max():.4f}",
+                             f"{100 * e[:, 1].max():.3f}", f"{e[:, 2].max():.3f}", f"{e[:, 3].max():.3f}",
+                             f"{min(ps):.2f}" if ps else ""])
+        print(f"## xi free over {args.sets} render sets (640x480, gamma 150 px; the issue's bounds: xi 0.01, "
+              "gamma 0.5 %, centre 0.5 px, RMS 0.2 px), the worst set of each\n")
+        table(rows, ["views", "--distortion", "model", "|xi - 1| max", "gamma error max %",
+                     "centre error max px", "RMS max px", "p of none (min)"])
+
+    # 5. why: the degeneracy, and coverage does not cure it
     rows = []
     g = 240.0
     th = np.linspace(2 * math.atan(48 / g), 2 * math.atan(380 / g), 400)
@@ -207,11 +342,28 @@ def main() -> int:
         sol, *_ = np.linalg.lstsq(A, r_true, rcond=None)
         rows.append([f"{d:+.2f}", f"{100 * (sol[0] / g - 1):+.2f}", f"{sol[1] / sol[0]:+.4f}",
                      f"{sol[2] / sol[0]:+.5f}", f"{float(np.abs(A @ sol - r_true).max()):.1e}"])
-    print("xi is not determined by corners when k1 and k2 are free: the best gamma, k1, k2 for xi = 1 + d "
-          "image the annulus like xi = 1 (radius 48..380 px):\n")
+    print("With k1 and k2 free, the best gamma, k1, k2 for xi = 1 + d image the annulus like xi = 1 (radius "
+          "48..380 px):\n")
     table(rows, ["d (xi - 1)", "gamma change %", "k1", "k2", "largest difference px"])
+    cam = UnifiedCamera(xi=1.0, fx=300.0, fy=300.0, cx=639.5, cy=479.5, width=1280, height=960, r_min=60,
+                        r_max=476)
+    rng = np.random.default_rng(args.seed)
+    rows = []
+    for n in (10, 40):
+        for _ in range(3):
+            views = synthetic_views(cam, n, rng)
+            pts = np.vstack([v.image_points for v in views])
+            rad = np.hypot(pts[:, 0] - 639.5, pts[:, 1] - 479.5)
+            full = cb.calibrate(views, (1280, 960), reject=False, distortion="full")
+            none = cb.calibrate(views, (1280, 960), reject=False, distortion="none")
+            rows.append([f"{n}", f"{rad.min():.0f}..{rad.max():.0f}",
+                         f"{full.camera.xi:.4f} ± {full.std['xi']:.3f}",
+                         f"{none.camera.xi:.5f} ± {none.std['xi']:.5f}"])
+    print("Synthetic corners (this project's model: xi 1, gamma 300 px, annulus 60..476 px, 0.05 px noise): "
+          "more of the annulus does not pin xi while k1 is free; held at 0 it is:\n")
+    table(rows, ["views", "corner radii px", "xi, distortion full", "xi, distortion none"])
 
-    # 4. the perspective-view search on small boards
+    # 6. the perspective-view search on small boards
     if args.small:
         print(f"rendering {args.small} small far boards at 640x480 ...", file=sys.stderr)
         r6 = OmniRenderer(str(ROOT / "config" / "cameras" / "sim_paraboloid_640.yaml"), scene, noise_std=1.0,
@@ -241,14 +393,12 @@ def main() -> int:
                 continue
             guess = UnifiedCamera(xi=1.0, fx=0.7 * 238, fy=0.7 * 238, cx=319.5, cy=239.5)
             c0 = time.process_time()
-            d = cb.detect_board(img, board, ring=ring, guess=guess)
+            d = cb.detect_board(img, board, ring=ring, guess=guess, whole_image=False)  # the second pass
             t_view += time.process_time() - c0
             n += 1
             if d.found:
                 found_view += 1
-                g_ = d.corners.reshape(6, 8, 2)
-                best = min((x.reshape(-1, 2) for x in (g_, g_[::-1], g_[:, ::-1], g_[::-1, ::-1])),
-                           key=lambda x: float(np.sum((x - uv) ** 2)))
+                best = best_order(d.corners, uv)
                 errs.append(float(np.sqrt(np.mean(np.sum((best - uv) ** 2, axis=1)))))
         missed = n - found_full
         print(f"## Perspective-view search: {n} small far boards at 640x480 (0.03 m squares, 0.6-1.2 m)\n")

@@ -572,7 +572,7 @@ def _print_calibration(s: dict, cal, cam, board) -> None:
                 continue
             gain = "" if m.model == "full" else f"-{100 * m.gain:.2f} %"
             lr = "" if m.model == "full" else _fmt(m.lr, 3)
-            p = "" if m.model == "full" else cb.p_text(m.p)[2:].replace("= ", "").replace("< ", "<")
+            p = "" if m.model == "full" else cb.p_text(m.p).removeprefix("p = ").replace("p < ", "<")
             xi = f"{m.camera.xi:.4f} ± {_fmt(m.std.get('xi', math.nan), 2)}"
             print(f"  {m.model:<11} {', '.join(m.free) or '-':<15} {m.rms:>8.5f} {gain:>9} {lr:>8} {p:>7}  "
                   f"{xi:<18}" + ("  <- chosen" if m.chosen else ""))
