@@ -155,7 +155,7 @@ def test_free_xi_is_degenerate_with_k1_and_auto_distortion_holds_it_at_zero(wide
 @pytest.mark.parametrize("truth,expected", [
     ({"p1": 0.003, "p2": -0.002}, "tangential"),  # a lens tilted against the mirror
     ({"k1": -0.03, "k2": 0.01, "p1": 0.003, "p2": -0.002}, "full"),
-])
+], ids=["tangential", "full"])
 def test_auto_distortion_keeps_the_terms_the_corners_need(truth, expected):
     """Corners of a camera with lens distortion: "auto" climbs none -> tangential -> radial -> full and
     stops at the first model the full one does not beat; the terms it keeps come out right. A ladder

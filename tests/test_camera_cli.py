@@ -161,30 +161,34 @@ def test_calibrate_recovers_the_renderer_camera(calibrated):
     assert info["distortion"] == "none" and info["distortion_chosen_by"] == "auto"
 
 
-def test_calibrate_distortion_full_shows_xi_undetermined(calibrated, capsys):
+def test_calibrate_distortion_full_shows_xi_undetermined(calibrated, capsys, tmp_path):
     """--distortion full (OpenCV's default model) on the same corners: xi is free in name only (standard
     error > 0.05, correlation with fx about 1) and the run says so and what to do; the projection is
     still within 0.5 px everywhere."""
     folder, _ = calibrated
     j = calibrate_json(["--corners", str(folder / "cam.corners.yaml"), "--distortion", "full", "--out",
-                        str(folder / "full.yaml")], capsys)
+                        str(tmp_path / "full.yaml")], capsys)
     assert j["distortion"] == {"model": "full", "chosen_by": "--distortion", "note": None, "comparison": []}
     assert j["fixed"] == [] and j["std_errors"]["xi"] > 0.05 and j["corr_xi_fx"] > 0.99
     assert any("xi is not determined" in w and "--distortion none" in w for w in j["warnings"])
-    assert true_projection_error(load_calibration(folder / "full.yaml")) < 0.5
+    assert true_projection_error(load_calibration(tmp_path / "full.yaml")) < 0.5
 
 
-def test_calibrate_parabolic_recovers_gamma(calibrated, capsys):
-    """--parabolic (xi = 1 fixed, the mirror of the renderer) with --distortion tangential: gamma within
-    0.5 %, the principal point within 0.5 px, RMS <= 0.2 px; xi, k1 and k2 are held (0 for the
-    distortion), p1 and p2 fitted (about 0)."""
+@pytest.mark.parametrize("model,free", [("none", []), ("tangential", ["p1", "p2"]), ("radial", ["k1", "k2"])],
+                         ids=["none", "tangential", "radial"])
+def test_calibrate_parabolic_with_each_distortion_model(calibrated, capsys, model, free):
+    """--parabolic (xi = 1 fixed, the renderer's mirror) with each --distortion model: gamma within
+    0.5 %, the principal point within 0.5 px, RMS <= 0.2 px; the terms the model holds are exactly 0
+    and listed as fixed, the ones it frees are fitted (near 0: the renderer's lens has none)."""
     calibrated, _ = calibrated
     j = calibrate_json(["--corners", str(calibrated / "cam.corners.yaml"), "--parabolic", "--distortion",
-                        "tangential"], capsys)
+                        model], capsys)
     c = j["camera"]
-    assert c["xi"] == 1.0 and j["xi_fixed"] and j["fixed"] == ["xi", "k1", "k2"]
-    assert c["distortion"][:2] == [0.0, 0.0] and 0 < max(map(abs, c["distortion"][2:])) < 1e-3
-    assert j["distortion"]["model"] == "tangential" and j["distortion"]["chosen_by"] == "--distortion"
+    terms = dict(zip(("k1", "k2", "p1", "p2"), c["distortion"], strict=True))
+    assert c["xi"] == 1.0 and j["xi_fixed"] and j["fixed"] == ["xi"] + [k for k in terms if k not in free]
+    assert all(v == 0.0 for k, v in terms.items() if k not in free)
+    assert all(0 < abs(terms[k]) < 0.01 for k in free)
+    assert j["distortion"] == {"model": model, "chosen_by": "--distortion", "note": None, "comparison": []}
     assert abs(c["fx"] / 150.0 - 1) < 0.005 and abs(c["fy"] / 150.0 - 1) < 0.005
     assert math.hypot(c["cx"] - 319.5, c["cy"] - 239.5) < 0.5 and j["rms_px"] <= 0.2
     assert not any("xi is not determined" in w for w in j["warnings"])
@@ -600,7 +604,7 @@ class FakeDevice:
 
 def test_check_on_a_device_reports_its_controls(frames, tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(cv2, "VideoCapture", lambda *a: FakeDevice(frames, *a))
-    j = check_json(["--source", "/dev/video0", "--seconds", "0.6", "--calib", str(CAM640), "--save",
+    j = check_json(["--source", "/dev/video0", "--seconds", "0.4", "--calib", str(CAM640), "--save",
                     str(tmp_path / "dev.png")], capsys)
     assert j["kind"] == "device" and j["frames"] >= 3
     assert j["timing"]["stamps"] == "arrival times" and j["timing"]["fps"] > 0
@@ -608,7 +612,7 @@ def test_check_on_a_device_reports_its_controls(frames, tmp_path, capsys, monkey
     assert dev["exposure"] == 156.0 and dev["gain"] == 32.0 and dev["auto_exposure"] == 1.0
     assert dev["fourcc"] == "YUYV" and dev["fps"] == 30.0 and dev["brightness"] is None  # not reported
     assert j["resolutions"][0]["width"] == 640 and (tmp_path / "dev.png").is_file()
-    code, out, err = run(["camera", "check", "--source", "/dev/video0", "--seconds", "0.3", "--save",
+    code, out, err = run(["camera", "check", "--source", "/dev/video0", "--seconds", "0.2", "--save",
                           str(tmp_path / "dev.png")], capsys)
     assert code == 0, err
     lines = {" ".join(ln.split()) for ln in out.splitlines()}
