@@ -221,9 +221,10 @@ def _detector_flags() -> int:
 def _find_whole(gray: np.ndarray, cols: int, rows: int) -> np.ndarray | None:
     """``findChessboardCornersSB`` on a whole picture: exhaustive search alone first (a quarter of the
     cost), then with the accuracy flag (:func:`_detector_flags`) when that finds no consistent grid. On
-    70 rendered calibration views (640 x 480 and 1024 x 768) this found 70 boards to the pair's 69, with
-    the same corners after refinement (median error 0.050 px, 99th percentile 0.130 px), at 0.074
-    instead of 0.192 s of CPU a picture; a picture without a board costs both searches."""
+    the benchmark's 80 rendered calibration views (640 x 480 and 1024 x 768) both ways find all 80
+    boards with the same corners after refinement (median error 0.047 px, 99th percentile 0.127 px),
+    this one at 0.088 instead of 0.185 s of CPU a picture; a picture without a board costs both
+    searches (docs/benchmarks.md)."""
     import cv2
 
     found, c = cv2.findChessboardCornersSB(gray, (cols, rows), flags=cv2.CALIB_CB_EXHAUSTIVE)
