@@ -119,8 +119,8 @@ def wide_views():
 
 
 def test_free_xi_is_degenerate_with_k1_and_auto_distortion_holds_it_at_zero(wide_views):
-    """For xi near 1 the projection with xi + d, fx (1 + d/2), k1 = d/2 is the same to a few 1e-4 px
-    over the whole annulus: with the distortion free the corners cannot fix xi, even when they reach
+    """For xi = 1 the projection with xi + d, fx (1 + d/2), k1 = d/2 is the same to a few 1e-4 px over
+    the whole annulus: with the distortion free the corners cannot fix xi, even when they reach
     from the blind spot to the rim (the full fit: a large standard error, xi and fx correlated about 1;
     its projection is still right). With distortion="auto" (the default) the distortion-free model is
     not beaten by the full one (likelihood ratio far below the 1 % level), so k1..p2 are held at 0 and
@@ -333,6 +333,36 @@ def test_grid_problems():
     nan = g.copy()
     nan[0, 0] = np.nan
     assert "finite" in cb.grid_problem(nan)
+
+
+def test_whole_image_detector_adds_the_accuracy_flag_only_when_exhaustive_alone_fails(monkeypatch):
+    """The two stages of the whole-image search, with OpenCV's detector replaced by a stand-in: a
+    consistent grid from the exhaustive search is taken as it is (one call); nothing, or a folded grid,
+    makes it search again with the accuracy flag and take that answer."""
+    jj, ii = np.meshgrid(np.arange(8.0), np.arange(6.0))
+    good = np.stack([100 + 20 * jj, 100 + 20 * ii], axis=-1).reshape(-1, 1, 2).astype(np.float32)
+    folded = good.copy()
+    folded[[10, 11]] = folded[[11, 10]]
+    other = good + np.float32(0.25)
+    exh, both = cv2.CALIB_CB_EXHAUSTIVE, cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
+    img = np.zeros((240, 320), np.uint8)
+    for first, second, want, flags in ((good, other, good, [exh]), (None, other, other, [exh, both]),
+                                       (folded, other, other, [exh, both]), (None, None, None, [exh, both])):
+        calls = []
+
+        def fake(image, size, flags, first=first, second=second, calls=calls):
+            assert size == (8, 6)
+            calls.append(flags)
+            c = first if flags == exh else second
+            return (c is not None), c
+
+        monkeypatch.setattr(cv2, "findChessboardCornersSB", fake)
+        got = cb._find_whole(img, 8, 6)
+        assert calls == flags
+        if want is None:
+            assert got is None
+        else:
+            np.testing.assert_array_equal(got, want.reshape(-1, 2))
 
 
 def test_rendered_board_is_found_where_the_renderer_puts_its_corners(renderer):
