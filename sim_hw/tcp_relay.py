@@ -361,7 +361,7 @@ def main(argv: list[str] | None = None) -> int:
                 late = relay.late_total / relay.delivered if relay.delivered else 0.0
                 print(f"stats accepted {relay.accepted} refused {relay.refused} up {relay.bytes_up} "
                       f"down {relay.bytes_down} retransmits {relay.retransmits} chunks {relay.delivered} "
-                      f"late_mean_ms {late * 1e3:.2f} late_max_ms {relay.late_max * 1e3:.1f}", flush=True)
+                      f"late_mean_ms {late * 1e3:.2f} late_max_ms {relay.late_max * 1e3:.2f}", flush=True)
             elif cmd == "quit":
                 break
             elif cmd:

@@ -138,7 +138,7 @@ def test_a_serial_line_delivers_every_byte_in_order_no_sooner_than_the_wire_allo
         last_t = s.t
     assert got == sent
     min_t = latency + (len(sent) * 10 / baud if baud else 0.0)
-    assert min_t - 1e-9 <= last_t <= min_t + len(sizes) * 1e-9
+    assert min_t - 1e-9 <= last_t <= min_t + (len(sizes) + 1) * 1e-9  # whole ns: each write rounded up
 
 
 def test_a_line_reaches_the_fake_base_and_wakes_it():

@@ -37,7 +37,8 @@ def _heartbeat_bytes() -> bytes:
 
 def test_sniff_protocol_names_mavlink_and_nothing_else():
     hb = _heartbeat_bytes()
-    assert sniff_protocol(hb) == "MAVLink"
+    assert sniff_protocol(hb + hb) == "MAVLink"
+    assert sniff_protocol(hb) is None  # one frame could be chance in random bytes: two of one sender
     assert sniff_protocol(b"\x00\x17junk" + hb + hb) == "MAVLink"  # found after garbage too
     assert sniff_protocol(b"") is None
     assert sniff_protocol(b"\x00\x01\x02 hello, not a protocol \xff" * 3) is None
