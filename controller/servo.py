@@ -262,10 +262,22 @@ class ServoController:
         return 1.05 * lim.v_quantum, 1.05 * lim.w_quantum
 
     def _rotate(self, err: float) -> tuple[float, float, float]:
-        """Rotation in place toward ``err`` (rad): k_rot err, at least the base's yaw-rate resolution."""
+        """Rotation in place toward ``err`` (rad): k_rot err, at least the base's yaw-rate resolution, and
+        never faster than the base can stop from within ``err`` (see :meth:`_brake_w`)."""
         if err != 0.0:
             self._floor = (0.0, self._quanta()[1])
-        return 0.0, self.config.k_rot * err, 0.0
+        return 0.0, self._brake_w(self.config.k_rot * err, err), 0.0
+
+    def _brake_w(self, w: float, err: float) -> float:
+        """``w`` (rad/s) bounded by sqrt(2 a |err|), a = stop_margin * max_acc_w: a proportional turn
+        asks to slow down faster (k·w) than the base's yaw deceleration allows from a fast rotation, so
+        without the bound the base was still turning at the end of the rotation and ran past it (an
+        align ending at 1.5 rad/s ran 35° past the goal's heading, into step 2)."""
+        lim = self.config.limits
+        if lim is None or math.isinf(lim.max_acc_w):
+            return w
+        bound = math.sqrt(2.0 * self.config.stop_margin * lim.max_acc_w * abs(err))
+        return max(-bound, min(bound, w))
 
     def _decel(self) -> float:
         """m/s^2, the deceleration the stopping bounds plan with (inf without limits)."""
@@ -413,7 +425,7 @@ class ServoController:
         # correction is bounded
         lim = (cfg.lateral_max_deg + cfg.rotate_tol_deg) * DEG
         err = max(-lim, min(lim, wrap(self._heading_target(y2p, use_epi) - phi)))
-        return u1, cfg.k_heading * err, 0.0
+        return u1, self._brake_w(cfg.k_heading * err, err), 0.0
 
 
 __all__ = ["ServoController", "odd_power"]

@@ -68,10 +68,11 @@ class SignedExact:
 
 
 def run_on_base(start, limits: SpeedLimits = P3DX, t_max: float = 90.0, latency: float = 0.1,
-                rate: float = 15.0, dt: float = 0.005):
+                rate: float = 15.0, dt: float = 0.005, trace: dict | None = None):
     """Closed loop on the quantising, acceleration-limited base; returns (pose, done, t, max overshoot m).
 
-    The overshoot is how far the robot went past the goal along the goal axis in step 2 (m)."""
+    The overshoot is how far the robot went past the goal along the goal axis in step 2 (m). ``trace``
+    (a dict) gets ``step2_heading``: the largest |heading error| (rad) while in step 2."""
     model = SignedExact()
     cfg = load_controller_config("robust", limits=limits)
     c = ServoController(cfg)
@@ -104,6 +105,9 @@ def run_on_base(start, limits: SpeedLimits = P3DX, t_max: float = 90.0, latency:
         pose = (x + v * math.cos(th) * dt, y + v * math.sin(th) * dt, wrap(th + w * dt))
         if y_side is not None and c.phase is Phase.STEP2:
             overshoot = max(overshoot, -y_side * pose[1])
+            if trace is not None:
+                off = abs(wrap(pose[2] - math.pi / 2))
+                trace["step2_heading"] = max(trace.get("step2_heading", 0.0), off)
         t += dt
     # the base comes to rest after "done"
     while abs(v) > 1e-9 or abs(w) > 1e-9:
@@ -250,3 +254,16 @@ def test_defaults_reach_the_goal_on_a_quantising_decelerating_base(start):
     assert done, f"not done after {t:.1f} s at {pose}"
     assert err <= 0.02 and head <= math.radians(1.0), (pose, t)
     assert overshoot <= 0.01, f"overshot the goal by {overshoot * 100:.1f} cm"
+
+
+@pytest.mark.parametrize("latency", [0.05, 0.2])
+def test_a_rotation_in_place_ends_on_its_heading_within_the_bases_deceleration(latency):
+    """The align before step 2 turns up to about 90° at up to 1.5 rad/s; a proportional turn asks to
+    slow down faster than the base's yaw deceleration allows, so the base was still turning when the
+    align ended and ran some 30° past the goal's heading into step 2, which then drove diagonally (a
+    real-time run ended 11 cm beside the goal). Bounded by what the base can stop from, the heading
+    in step 2 stays within a few degrees, with the frame-to-command latency of a busy machine."""
+    trace: dict = {}
+    pose, done, _t, _ = run_on_base((0.3, 0.4, math.pi / 2 + 0.4), latency=latency, trace=trace)
+    assert done and math.hypot(pose[0], pose[1]) < 0.02
+    assert trace["step2_heading"] < math.radians(6.0), math.degrees(trace["step2_heading"])
