@@ -32,3 +32,19 @@ DATA = Path(__file__).resolve().parent / "data"
 def data_dir() -> Path:
     """``tests/data``: real calibration data (see ``tests/data/omnidir/SOURCE.md``)."""
     return DATA
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """Files with real-time SIL runs first, then the other slow ones, then the rest (in their order): the
+    suite's files are spread over the workers (pytest-xdist, ``--dist loadfile``) as they come, and a
+    long file taken last keeps one worker busy while the other waits."""
+    def weight(item) -> int:
+        marks = {m.name for m in item.iter_markers()}
+        return 0 if "sil" in marks else 1 if "slow" in marks else 2
+
+    by_file: dict[str, int] = {}
+    for it in items:
+        f = str(it.path)
+        by_file[f] = min(by_file.get(f, 2), weight(it))
+    order = {f: i for i, f in enumerate(dict.fromkeys(str(it.path) for it in items))}
+    items.sort(key=lambda it: (by_file[str(it.path)], order[str(it.path)]))

@@ -97,13 +97,13 @@ def test_a_soak_of_two_goals_reaches_both_in_the_same_processes(tmp_path):
     out = tmp_path / "soak"
     js = tmp_path / "soak.json"
     cmd = [sys.executable, str(ROOT / "benchmarks" / "soak.py"), "--goals", "2", "--minutes", "30",
-           "--starts", "paper_section6,close_start", "--hold", "2", "--every", "5", "--warmup", "0",
+           "--starts", "behind_goal,close_start", "--hold", "2", "--every", "5", "--warmup", "0",
            "--goal-timeout", "90", "--out", str(out), "--json", str(js)]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=400, cwd=ROOT)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     data = json.loads(js.read_text())
     goals = data["goals"]
-    assert [g["start_name"] for g in goals] == ["paper_section6", "close_start"]
+    assert [g["start_name"] for g in goals] == ["behind_goal", "close_start"]
     assert all(g["done"] and g["reached"] for g in goals), goals
     assert goals[1]["start"] == pytest.approx([0.3, 0.4, math.pi / 2 + 0.4])
     assert data["summary"]["failure"] is None

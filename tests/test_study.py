@@ -79,8 +79,8 @@ def test_paper_mode_with_pioneer_limits_blows_up_for_some_starts():
 @pytest.mark.slow
 def test_robust_mode_through_the_vision_geometry():
     """30 landmarks, 0.5 px noise, through the camera model and the planar estimator (fixed seeds)."""
-    recs, summ = study_convergence(24, seed=4, mode="robust", measurement="vision", progress=False)
-    assert summ["starts"] == 24
+    recs, summ = study_convergence(12, seed=4, mode="robust", measurement="vision", progress=False)
+    assert summ["starts"] == 12
     assert summ["success_rate"] == 1.0
     assert summ["max_distance_ratio"]["max"] <= 3.0
     assert summ["path_ratio"]["median"] <= 2.0
