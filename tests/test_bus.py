@@ -100,7 +100,7 @@ def test_live_view_forwards_bus_topics_to_foxglove_channels():
     view = LiveView("viz", f"tcp/127.0.0.1:{port}", port=0)
     try:
         assert view.url.startswith("ws://127.0.0.1:")
-        assert src.wait_for_peers(1)
+        assert view.bus.wait_for_peers(1)  # the view is a client of src
         time.sleep(0.3)
         src.send("base/odom", M.Odometry, x=1.0)
         src.send("vision/measurement", M.EpipolarMeasurement, quality="good", goal_uv=(1.0, 2.0),

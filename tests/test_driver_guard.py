@@ -197,24 +197,34 @@ def test_fake_pioneer_contact_presses_bumpers_and_latches_the_guard():
         assert math.isclose(world.true_pose.x, 0.0, abs_tol=0.01)  # latched: it did not back away
 
 
-def _zero_after_box_appears(base, loop, world, obs, front, period, timeout=15.0):
+def _zero_after_box_appears(base, loop, world, obs, front, period, timeout=15.0, near=0.2):
     """Drive at 0.1 m/s; once moving, put a box 3 cm ahead of the front edge (inside the stop zone). The
-    first loop step whose decision is the stop zone: (its result, the wire latency s from the earliest
-    reading it took to the zero written, the readings it took)."""
+    first loop step that takes a reading of the box (any sensor, closer than ``near`` m): (its result, the
+    wire latency s from that reading's receive time to the step's end, the readings it took). The caller
+    asserts that this very step put the zero on the wire."""
     end = time.monotonic() + timeout
     placed = False
     while time.monotonic() < end:
         loop.command(0.1, 0.0)
         r = loop.step()
         now = time.monotonic()
+        close = [x for x in r.ranges if x.range < near]
         if not placed and world.true_velocity[0] > 0.05:
             x = world.true_pose.x + front + 0.03
             obs.boxes.append((x, x + 0.3, -0.4, 0.4))
             placed = True
-        elif placed and r.guard is not None and r.guard.state == STOPPED and "stop zone" in r.guard.reason:
-            return r, now - min(x.mono for x in r.ranges), r.ranges
+        elif placed and close:
+            return r, now - min(x.mono for x in close), r.ranges
         time.sleep(period)
-    raise AssertionError("the guard never stopped for the box")
+    raise AssertionError("no reading ever showed the box")
+
+
+def _assert_zero_in_that_step(r):
+    """The step that took the first reading of the box wrote the zero, and the guard said why: the stop zone
+    (or, on a machine so busy that another sensor of that side went quiet for a second, that side stale)."""
+    assert r.sent and (r.u1, r.u2) == (0.0, 0.0), (r.u1, r.u2, r.guard)
+    assert r.guard is not None and r.guard.state == STOPPED, r.guard
+    assert "stop zone" in r.guard.reason or "stale" in r.guard.reason, r.guard.reason
 
 
 @pytest.mark.slow
@@ -233,7 +243,7 @@ def test_a_reading_in_the_stop_zone_puts_zero_on_the_wire_in_the_same_loop_step(
             r, latency, ranges = _zero_after_box_appears(base, loop, world, obs, SEN.footprint.front, 0.02)
         finally:
             loop.shutdown()
-    assert ranges and r.sent and (r.u1, r.u2) == (0.0, 0.0)  # the zero went out in that very step
-    assert any(SEN.specs[x.sensor].name in ("sonar3", "sonar4") and x.range < 0.2 for x in ranges)
+    _assert_zero_in_that_step(r)  # the zero went out in that very step
+    assert any(SEN.specs[x.sensor].name.startswith("sonar") for x in ranges if x.range < 0.2)
     print(f"reading -> zero on the wire: {latency * 1000:.1f} ms")
     assert latency < 0.5

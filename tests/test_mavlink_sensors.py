@@ -308,7 +308,7 @@ def test_the_fake_rover_s_sensor_settings_are_checked():
 def test_a_rangefinder_reading_in_the_stop_zone_puts_zero_on_the_wire_in_the_same_loop_step():
     """The same on the rover, real time over real UDP: the step that takes the DISTANCE_SENSOR (or scan)
     showing a box 3 cm ahead sends the zero setpoint in that step."""
-    from test_driver_guard import _zero_after_box_appears
+    from test_driver_guard import _assert_zero_in_that_step, _zero_after_box_appears
 
     world = DiffDriveWorld(WorldConfig(slip_std=0.0, encoder_noise_std=0.0))
     obs = sn.Obstacles(room=(-6, 6, -6, 6))
@@ -321,7 +321,7 @@ def test_a_rangefinder_reading_in_the_stop_zone_puts_zero_on_the_wire_in_the_sam
             r, latency, ranges = _zero_after_box_appears(base, loop, world, obs, SEN.footprint.front, 0.02)
         finally:
             loop.shutdown()
-    assert ranges and r.sent and (r.u1, r.u2) == (0.0, 0.0)
-    assert any(x.range < 0.2 for x in ranges if x.sensor in (RF, SECTORS[0]))
+    _assert_zero_in_that_step(r)
+    assert any(x.sensor == RF or x.sensor in SECTORS.values() for x in ranges if x.range < 0.2)
     print(f"reading -> zero on the wire: {latency * 1000:.1f} ms")
     assert latency < 0.5

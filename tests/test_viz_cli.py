@@ -24,15 +24,16 @@ ROOT = Path(__file__).resolve().parent.parent
 WANT = {"/camera/image", "/base/odom", "/controller/state"}
 
 
-async def foxglove_client(url: str, want: set[str], timeout: float) -> dict[str, int]:
+async def foxglove_client(url: str, want: set[str], timeout: float, alive=lambda: True) -> dict[str, int]:
     """Connect (retrying while the server starts), subscribe to ``want`` as they are advertised, count the
     binary message frames (opcode 1: subscription id, log time, payload) per topic. A connection the
-    server drops (a client too slow for the stream on a loaded machine) is made again; the counts stay."""
+    server drops (a client too slow for the stream on a loaded machine) is made again; the counts stay.
+    Gives up when ``alive()`` turns false (the serving process ended)."""
     import websockets
 
     deadline = time.monotonic() + timeout
     got: dict[str, int] = {}
-    while set(got) != want and time.monotonic() < deadline:
+    while set(got) != want and time.monotonic() < deadline and alive():
         try:
             ws = await websockets.connect(url, subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"],
                                           max_size=None)
@@ -81,7 +82,8 @@ def test_omniservo_sim_viz_serves_camera_odometry_and_controller_to_a_foxglove_c
     reader = threading.Thread(target=lambda: lines.extend(iter(p.stderr.readline, "")), daemon=True)
     reader.start()
     try:
-        got = asyncio.run(foxglove_client(f"ws://127.0.0.1:{port}", WANT, timeout=150))
+        got = asyncio.run(foxglove_client(f"ws://127.0.0.1:{port}", WANT, timeout=150,
+                                          alive=lambda: p.poll() is None))
     finally:
         p.send_signal(signal.SIGINT)
         try:

@@ -625,8 +625,7 @@ def _follow(args, cfg: dict, run_id: str, run_dir: Path, specs, launcher_kw: dic
 
             base_file = next((sp.args[sp.args.index("--base") + 1] for sp in specs
                               if sp.name == "driver" and "--base" in sp.args), None)  # the guard's scene
-            viz = LiveView(run_id, la.endpoint, port=args.viz_port,
-                           mode="client" if la.bus_cfg.mode == "router" else "peer", base=base_file)
+            viz = LiveView(run_id, la.endpoint, port=args.viz_port, base=base_file)
             print(f"{cmd}: live view: connect Foxglove to {viz.url}", file=sys.stderr)
         last_wait = [0.0]
 
