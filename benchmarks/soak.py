@@ -352,7 +352,7 @@ def peak_growth(samples: list[dict[str, Any]], key: str, warmup: float) -> float
     return (b - a) / a * 100.0 if a else float("nan")
 
 
-def goals_table(goals: list[dict[str, Any]]) -> str:
+def goals_table(goals: list[dict[str, Any]], pos_tol: float = 0.02, heading_tol_deg: float = 1.0) -> str:
     if not goals:
         return "no goal completed"
     head = ["goal", "start", "x y θ", "t start s", "time s", "path m", "pos err mm", "head err °", "reached"]
@@ -378,7 +378,7 @@ def goals_table(goals: list[dict[str, Any]]) -> str:
     errs = [g["pos_err_m"] * 1e3 for g in goals if g["done"]]
     hds = [g["head_err_deg"] for g in goals if g["done"]]
     lines.append(
-        f"goals: {len(goals)}, reached {n_ok} (2 cm, 1°)"
+        f"goals: {len(goals)}, reached {n_ok} ({pos_tol * 100:g} cm, {heading_tol_deg:g}°)"
         + (
             f"; position error median {statistics.median(errs):.1f} mm, max {max(errs):.1f} mm; "
             f"heading error median {statistics.median(hds):.2f}°, max {max(hds):.2f}°"
@@ -389,7 +389,8 @@ def goals_table(goals: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def report(samples: list[dict[str, Any]], warmup: float, goals: list[dict[str, Any]]) -> str:
+def report(samples: list[dict[str, Any]], warmup: float, goals: list[dict[str, Any]], pos_tol: float = 0.02,
+           heading_tol_deg: float = 1.0) -> str:
     lines = []
     head = [
         "t s",
@@ -462,7 +463,7 @@ def report(samples: list[dict[str, Any]], warmup: float, goals: list[dict[str, A
             f"{max(p99):.0f} ms"
         )
     lines.append("")
-    lines.append(goals_table(goals))
+    lines.append(goals_table(goals, pos_tol, heading_tol_deg))
     return "\n".join(lines)
 
 
@@ -728,6 +729,8 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="the recorder's log parts, minutes (default: the recorder's; 0: one file)",
     )
+    ap.add_argument("--pos-tol", type=float, default=0.02, help="m from the goal counted as reached (0.02)")
+    ap.add_argument("--heading-tol-deg", type=float, default=1.0, help="deg counted as reached (1)")
     ap.add_argument("--base", choices=("pioneer", "mavlink"), default="pioneer")
     ap.add_argument("--out", default="runs/soak", help="run folder (runs/soak)")
     ap.add_argument("--json", help="write the samples and goals to this JSON file")
@@ -786,6 +789,8 @@ def main(argv: list[str] | None = None) -> int:
         start=starts[0][1],
         timeout=a.minutes * 60.0 + a.goal_timeout + 600.0,
         settle_s=0.0,
+        pos_tol=a.pos_tol,
+        heading_tol_deg=a.heading_tol_deg,
     )
     run = SoakRun(
         opts,
@@ -803,7 +808,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     summary = run.run()
     print()
-    print(report(run.samples, a.warmup, run.goals))
+    print(report(run.samples, a.warmup, run.goals, a.pos_tol, a.heading_tol_deg))
     if summary.get("failure"):
         f = summary["failure"]
         print(f"FAILED: process {f['process']!r} {f['reason']}")

@@ -175,10 +175,21 @@ class Scenario:
     source: str = ""
 
     def scene(self):  # -> sim_hw.scene.Scene
-        """Build the scene (textures and all) from ``scene_config``."""
+        """The scene (textures and all) built from ``scene_config``. Painting the textures takes most of a
+        second, so the last few scenes built in this process are kept and shared: the scene is read-only
+        to its users (renderers, free-floor checks); the moving obstacles live in ``obstacles``."""
+        import json
+
         from sim_hw.scene import Scene
 
-        return Scene.from_config(self.scene_config, source=f"{self.source}: scene")
+        key = json.dumps([self.source, self.scene_config], sort_keys=True, default=repr)
+        scene = _SCENES.pop(key, None)
+        if scene is None:
+            scene = Scene.from_config(self.scene_config, source=f"{self.source}: scene")
+        _SCENES[key] = scene  # the newest last
+        while len(_SCENES) > _SCENES_KEPT:
+            _SCENES.pop(next(iter(_SCENES)))
+        return scene
 
     def fault_config(self):  # -> sim_hw.camera_faults.CameraFaultConfig
         """The ``camera_faults`` section as a :class:`sim_hw.camera_faults.CameraFaultConfig`."""
@@ -193,6 +204,10 @@ class Scenario:
         if not p.is_absolute() and self.source and (Path(self.source).parent / p).is_file():
             return Path(self.source).parent / p
         return resolve(self.camera, "cameras")
+
+
+_SCENES: dict[str, Any] = {}  #: scene_config (as JSON) -> Scene, the newest last
+_SCENES_KEPT = 2
 
 
 def load_scenario(path_or_name: str | os.PathLike[str]) -> Scenario:

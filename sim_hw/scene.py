@@ -31,7 +31,10 @@ not part of the texture atlas: the renderer shades them analytically (see :class
 
 from __future__ import annotations
 
+import hashlib
 import math
+import os
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -287,6 +290,27 @@ class Region:
 # ----------------------------------------------------------------------------- textures
 
 
+def texture_cache(scene: Scene) -> Path | None:
+    """Where the painted textures of ``scene`` are kept between processes: ``$OMNISERVO_CACHE`` (default
+    ``$XDG_CACHE_HOME/omniservo`` or ``~/.cache/omniservo``; empty: no cache), one file per scene, named
+    by a hash of everything the painting depends on: the scene's geometry, texel, seed and texture
+    settings, and this module's source (a change to the painting code makes new files)."""
+    root = os.environ.get("OMNISERVO_CACHE")
+    if root is None:
+        xdg = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        root = os.path.join(xdg, "omniservo")
+    if not root:
+        return None
+    what = repr((scene.room, scene.boxes, scene.cylinders, scene.posters, scene.markers, scene.texel,
+                 scene.seed, scene.texture, scene.flat_value,
+                 [(r.name, r.rows, r.cols) for r in scene.regions.values()]))
+    h = hashlib.sha256(_SOURCE_DIGEST + what.encode()).hexdigest()[:32]
+    return Path(root) / "scenes" / f"{h}.npz"
+
+
+_SOURCE_DIGEST = hashlib.sha256(Path(__file__).read_bytes()).digest()
+
+
 def _mosaic(rng: np.random.Generator, rows: int, cols: int, texel: float, brightness: float) -> np.ndarray:
     """A random mosaic (uint8): smooth base, rectangles, rotated quads, ellipses, fine noise."""
     small = rng.random((max(2, rows // 48 + 2), max(2, cols // 48 + 2)), dtype=np.float32)
@@ -443,7 +467,7 @@ class Scene:
             )
         self.atlas = self.mip_atlas = None
         if textures:
-            self._paint()
+            self._paint_cached()
             self._pack()
         if landmark_points is not None:
             self.landmarks = np.asarray(landmark_points, np.float64).reshape(-1, 3)
@@ -641,6 +665,31 @@ class Scene:
             self.regions[f"cyl{i}.side"] = Region(f"cyl{i}.side", n(c.z1 - c.z0), n(2 * math.pi * c.r), True)
             self.regions[f"cyl{i}.top"] = Region(f"cyl{i}.top", n(2 * c.r), n(2 * c.r), False)
             self.regions[f"cyl{i}.bottom"] = Region(f"cyl{i}.bottom", n(2 * c.r), n(2 * c.r), False)
+
+    def _paint_cached(self) -> None:
+        """:meth:`_paint`, or the images it painted for the same scene before (see :func:`texture_cache`):
+        painting takes most of a second, and every SIL process and campaign run builds the scene."""
+        path = texture_cache(self)
+        if path is not None and path.is_file():
+            try:
+                with np.load(path, allow_pickle=False) as z:
+                    images = {name: z[name] for name in self.regions}
+                if all(images[n].shape == (r.rows, r.cols) and images[n].dtype == np.uint8
+                       for n, r in self.regions.items()):
+                    for n, r in self.regions.items():
+                        r.image = images[n]
+                    return
+            except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+                pass  # unreadable or from another layout: painted again below (and written afresh)
+        self._paint()
+        if path is not None:
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
+                np.savez(tmp, **{n: r.image for n, r in self.regions.items()})
+                os.replace(tmp, path)  # whole or not at all, also with processes painting at once
+            except OSError:
+                pass  # a read-only or full cache: nothing is lost but the time
 
     def _paint(self) -> None:
         ss = np.random.SeedSequence(self.seed)

@@ -129,3 +129,15 @@ def test_the_sil_camera_has_sensor_noise_so_a_repeated_frame_means_a_frozen_came
     a, b = r.render(sc.start, 0), r.render(sc.start, 1)
     assert a.shape == b.shape and (a != b).any()
     assert abs(float(a.mean()) - float(b.mean())) < 0.5  # noise, not a different picture
+
+
+def test_a_scene_is_built_once_per_configuration_and_shared():
+    """Painting the textures takes most of a second: a campaign's runs share one scene per configuration."""
+    a, b = load_scenario("paper_section6"), load_scenario("paper_section6")
+    assert a.scene() is b.scene()  # two loads of one file: one scene
+    other = load_scenario("obstacle_box")
+    assert other.scene() is not a.scene()
+    import dataclasses
+
+    c = dataclasses.replace(a, scene_config={**a.scene_config, "seed": 12345})  # another texture seed
+    assert c.scene() is not b.scene() and c.scene().seed == 12345

@@ -154,3 +154,34 @@ def test_geometry_only_scene_has_no_textures_and_cannot_be_rendered():
     assert geo.contains_free(0.0, 0.0) and not geo.contains_free(1.3, -0.7)
     with pytest.raises(ValueError, match="without textures"):
         OmniRenderer(CAMERAS / "sim_paraboloid_640.yaml", geo)
+
+
+def test_painted_textures_are_kept_between_processes_and_equal_a_fresh_painting(tmp_path, monkeypatch):
+    """The texture cache: the second build of a scene reads the first one's file (the same atlas bit for
+    bit); another seed is another file; a damaged file is painted afresh and replaced; an empty
+    OMNISERVO_CACHE switches the cache off."""
+    from sim_hw import scene as scene_mod
+
+    monkeypatch.setenv("OMNISERVO_CACHE", str(tmp_path))
+    first = Scene.from_config(small())
+    files = sorted((tmp_path / "scenes").glob("*.npz"))
+    assert len(files) == 1
+    painted = []
+    real_paint = Scene._paint
+    monkeypatch.setattr(Scene, "_paint", lambda self: (painted.append(1), real_paint(self))[1])
+    again = Scene.from_config(small())
+    assert not painted and np.array_equal(again.atlas, first.atlas)  # read, not painted
+    Scene.from_config(small(seed=6))
+    assert painted == [1] and len(list((tmp_path / "scenes").glob("*.npz"))) == 2
+    good = files[0].read_bytes()
+    files[0].write_bytes(b"not an npz file")
+    damaged = Scene.from_config(small())
+    assert painted == [1, 1] and np.array_equal(damaged.atlas, first.atlas)
+    files[0].write_bytes(good[: len(good) // 2])  # cut short (a zip without its directory)
+    Scene.from_config(small())
+    assert painted == [1, 1, 1]
+    assert files[0].stat().st_size > 1000  # written afresh
+    monkeypatch.setenv("OMNISERVO_CACHE", "")
+    assert scene_mod.texture_cache(first) is None
+    Scene.from_config(small())
+    assert painted == [1, 1, 1, 1]
