@@ -8,9 +8,12 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import sys
+import time
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 
@@ -171,3 +174,48 @@ def test_bad_campaigns_are_refused_in_one_line(tmp_path, capsys):
         last = err.strip().splitlines()[-1]
         assert msg in last and "Traceback" not in err, (args, err)
     assert not (tmp_path / "bad" / "runs").exists()
+
+
+def _children(pid: int) -> set[int]:
+    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True).stdout
+    return {int(x) for x in out.split()}
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_text()
+    except OSError:
+        return ""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    st = Path(f"/proc/{pid}/stat")
+    return not (st.exists() and st.read_text().split(") ")[-1].startswith("Z"))
+
+
+def test_sigterm_stops_the_campaign_and_its_workers_and_keeps_what_ended(tmp_path):
+    """SIGTERM (a job scheduler's stop, `kill`) to a campaign on two local jobs: it says how many runs
+    ended and exits 130 at once, without waiting for the runs under way, and no worker runs on alone."""
+    p = subprocess.Popen([sys.executable, "-m", "omniservo", "study", "sil", "--starts", "20", "--seed", "4",
+                          "--min-distance", "0.5", "--max-distance", "1.0", "--timeout", "60", "--jobs", "2",
+                          "--out", str(tmp_path / "camp")], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True, cwd=tmp_path)
+    deadline = time.monotonic() + 60
+    workers: set[int] = set()
+    while time.monotonic() < deadline and len(workers) < 2:
+        workers = {c for c in _children(p.pid) if "spawn_main" in _cmdline(c)}
+        time.sleep(0.2)
+    assert len(workers) >= 2, "the campaign never started its workers"
+    time.sleep(2.0)  # the workers are inside their first runs (60 s of simulated time each)
+    p.terminate()
+    _out, err = p.communicate(timeout=20)
+    assert p.returncode == 130, err
+    assert "interrupted after" in err and "runs.jsonl" in err
+    end = time.monotonic() + 10
+    while time.monotonic() < end and any(_alive(w) for w in workers):
+        time.sleep(0.1)
+    assert not any(_alive(w) for w in workers), "a worker ran on after the campaign ended"

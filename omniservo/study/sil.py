@@ -318,10 +318,23 @@ def _clean(v: Any) -> Any:
 
 
 def _worker_init() -> None:
+    """A local worker: OpenCV on one thread; Ctrl-C is the campaign's to handle (the terminal sends it to
+    the workers too), and a worker ends with the campaign process, however that ended (Linux: the parent's
+    death signal), instead of running on alone."""
     import cv2
 
     cv2.setNumThreads(1)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+        if os.getppid() == 1:  # the campaign ended before the signal was set
+            os._exit(1)
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -333,8 +346,8 @@ def _local(tasks: list[Task], jobs: int) -> Iterator[dict[str, Any]]:
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
-                             initializer=_worker_init) as pool:
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"), initializer=_worker_init)
+    try:
         futs = {pool.submit(run_task, t): t for t in tasks}
         for fut in as_completed(futs):
             t = futs[fut]
@@ -342,6 +355,12 @@ def _local(tasks: list[Task], jobs: int) -> Iterator[dict[str, Any]]:
                 yield fut.result()
             except Exception as e:  # noqa: BLE001 - a worker that died (killed, out of memory)
                 yield _broken(t, f"worker died: {type(e).__name__}: {e}")
+    except BaseException:  # Ctrl-C, SIGTERM, the consumer gone: the runs under way are not waited for
+        for proc in list(getattr(pool, "_processes", {}).values()):
+            proc.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
 
 
 def _broken(t: Task, why: str) -> dict[str, Any]:
@@ -524,11 +543,21 @@ def main_command(args) -> int:
     where = f"{settings.jobs} local job(s)" if settings.executor == "local" else settings.executor
     print(f"omniservo study sil: {settings.starts} starts of {settings.scenario} on the {settings.base} "
           f"fake, {where}, folder {out}", file=sys.stderr)
+    def on_term(_sig, _frame):
+        raise KeyboardInterrupt
+
+    old_term = signal.signal(signal.SIGTERM, on_term)
     try:
         summary = camp.run(on_record)
     except CampaignError as e:
         print(f"omniservo study sil: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"\nomniservo study sil: interrupted after {len(camp.records)} of {settings.starts} runs; "
+              f"their records are in {out / 'runs.jsonl'} (the runs under way were stopped)", file=sys.stderr)
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, old_term)
     page = make_campaign_report(out)
     if args.json:
         print(json.dumps(_clean({"summary": True, **summary, "page": str(page)})))
