@@ -220,8 +220,8 @@ def classify(summary: dict[str, Any], trace: dict[str, list], timeout: float) ->
     return "timeout"
 
 
-class _WallLimit(Exception):
-    pass
+class _WallLimit(BaseException):
+    """Not an Exception: a simulated process's crash handler must not take the wall limit for a crash."""
 
 
 def _on_alarm(signum, frame):  # noqa: ANN001
@@ -325,6 +325,8 @@ def _worker_init() -> None:
 
     cv2.setNumThreads(1)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    if threading.current_thread() is not threading.main_thread():
+        return  # a Dask worker's thread: its process is not ours to configure
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if sys.platform.startswith("linux"):
         import ctypes
