@@ -76,6 +76,11 @@ class ControllerConfig:
     sin_guard_deg: float = 5.0  #: back to the rotation if |y1| falls below this before y2 reaches 0
     k_rot: float = 2.0  #: 1/s, proportional gain of the rotations in place
     s_per_metre: float = 0.3  #: rad/m, upper bound of ds/dd in the scene (d >= s / s_per_metre)
+    #: m, the least distance step 1's bounds assume while the vision says "good": |s| / s_per_metre bounds d
+    #: only near the goal's axis (s measures the displacement along it and is 0 abeam of the goal), and a
+    #: "good" measurement has a median parallax of min_parallax_deg (1 deg), which a baseline of a few cm
+    #: does not give in a room
+    good_min_distance: float = 0.05
     y2_step: float = 0.3  #: step 1 moves y2 by at most this fraction of itself per measurement period
     y2_tol_deg: float = 0.3  #: step 1 ends when |y2| is below this (then align in place)
     heading_tol_deg: float = 0.1  #: align ends when |y1 - y2| is below this
@@ -111,7 +116,7 @@ _POSITIVE = {
     "y2_tol_deg", "heading_tol_deg", "s_per_metre", "y2_step", "k_heading", "lateral_max_deg", "steer_min_s",
     "s_flip_margin",
 }
-_NONNEG = {"lateral_gain"}
+_NONNEG = {"lateral_gain", "good_min_distance"}
 _UNIT = {"lateral_smoothing", "stop_margin"}
 _QUANTA = {"v_quantum", "w_quantum"}  #: limits fields that may be 0 (continuous command)
 _INTS = {"beta", "gamma", "max_flips", "done_count", "max_refinements", "s_window"}

@@ -24,7 +24,9 @@ Modes:
   non-zero speed below ``v_quantum``; step 1 slows near the goal axis so that braking at
   ``stop_margin·max_acc_v`` moves y2 by less than what is left of it, and step 2 keeps
   |u1| <= sqrt(2·stop_margin·max_acc_v·|s|/s_per_metre) (|s|/s_per_metre is a lower bound of the
-  distance), so the robot can stop on the axis and on the goal instead of overshooting them.
+  distance), so the robot can stop on the axis and on the goal instead of overshooting them. Step 1's
+  bounds take the distance as at least ``good_min_distance`` while the vision says "good": abeam of the
+  goal s is 0 at any distance, and |s|/s_per_metre alone stopped a robot 2.3 m from the goal for good.
 
   s may be signed (the vision pipeline's s is > 0 ahead of the goal along its forward axis, < 0 behind
   it) or not: step 2 latches the sign s has when it starts, drives toward the goal while the trimmed
@@ -334,6 +336,8 @@ class ServoController:
                 # per measurement period, with d >= s / s_per_metre (d_hat only bounds d from above)
                 period = self._period if self._period > 0.0 else 0.1
                 d_low = s / cfg.s_per_metre
+                if m.quality == "good":  # abeam of the goal s is 0 whatever the distance (config)
+                    d_low = max(d_low, cfg.good_min_distance)
                 y2dot = abs(u1 * math.sin(y1p)) / max(d_low, 1e-9)  # |dy2/dt| if d were d_low
                 if y2dot * period > cfg.y2_step * abs(y2p):
                     k = cfg.y2_step * abs(y2p) / (y2dot * period)

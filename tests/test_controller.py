@@ -616,3 +616,27 @@ def test_guard_freeing_before_the_timeout_resets_the_wait():
     assert c.phase is not Phase.BLOCKED
     c.guard("stopped", t0 + 3_600_000_000)
     assert c.phase is Phase.BLOCKED
+
+
+def test_step1_abeam_of_the_goal_with_s_zero_still_drives_while_the_vision_says_good():
+    """Abeam of the goal the signed s is 0 at any distance (a campaign's run stood 2.3 m from the goal,
+    measurement good, until its timeout): step 1's bounds take good_min_distance as the least distance
+    then; a short baseline with s = 0 still gives zero (the robot may really be at the goal)."""
+    cfg = load_controller_config("robust").with_limits(PIONEER)
+    y1, y2 = 2.232, -1.732  # the campaign run's outputs in its step 1 (behind the goal's lateral line)
+
+    def step1(quality: str) -> Command:
+        c = ServoController(cfg)
+        c.update(meas(y1=math.pi - math.radians(45.0), y2=y2, s=0.01), T0)  # at the rotation's target
+        assert c.phase is Phase.STEP1
+        cmd = None
+        for i in range(1, 6):
+            cmd = c.update(meas(y1=y1, y2=y2, s=0.0, quality=quality, stamp=T0 + i * 66_666_667),
+                           T0 + i * 66_666_667)
+        assert c.phase is Phase.STEP1
+        return cmd
+
+    moving = step1("good")
+    assert abs(moving.u1) > 0.05, moving  # it drives on toward the axis
+    assert abs(moving.u1) <= cfg.limits.max_v
+    assert abs(step1("short_baseline").u1) < 1e-6  # held: the robot may really be at the goal

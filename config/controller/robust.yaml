@@ -11,6 +11,7 @@ s_tol: 5.0e-4        # rad (about 4 mm with landmarks 3.6-6 m away)
 max_measurement_age: 0.5   # s
 rotate_target_deg: 45.0    # alpha: y1 held at -sign(y2)·alpha in step 1 (robot spirals toward the axis)
 s_per_metre: 0.3     # rad/m, upper bound of ds/dd for the scene (time scaling near the end of step 1)
+good_min_distance: 0.05   # m, step 1's least distance while the vision says good (s is 0 abeam of the goal)
 y2_tol_deg: 0.3
 heading_tol_deg: 0.1
 done_count: 3
