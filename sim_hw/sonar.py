@@ -111,7 +111,11 @@ def parse_moving_obstacles(items: Any, source: str) -> list[MovingBox]:
             v = d.get(k, dflt)
             if isinstance(v, bool) or not isinstance(v, int | float) or v != v or v < 0:  # (v != v: NaN)
                 raise ValueError(f"{w}.{k}: expected a number of seconds >= 0, got {v!r}"[:200])
-            nums[k] = float(v)
+            try:
+                nums[k] = float(v)
+            except OverflowError:  # an integer beyond any float
+                raise ValueError(f"{w}.{k}: expected a number of seconds >= 0, got an integer of "
+                                 f"{len(str(v))} digits") from None
         if nums["remove"] <= nums["appear"]:
             raise ValueError(f"{w}: remove ({nums['remove']}) must come after appear ({nums['appear']})")
         vel = _pair(d.get("velocity", [0.0, 0.0]), f"{w}.velocity")

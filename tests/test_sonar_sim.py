@@ -85,6 +85,9 @@ def test_moving_box_appears_moves_and_goes():
         sn.parse_moving_obstacles([{"x": [1, 2], "y": [0, 1], "appear": 3, "remove": 2}], "s.yaml")
     with pytest.raises(ValueError, match=r"obstacles\[0\]\.x: expected \[a, b\]"):
         sn.parse_moving_obstacles([{"x": [1], "y": [0, 1]}], "s.yaml")
+    with pytest.raises(ValueError, match=r"obstacles\[0\]\.remove: expected a number of seconds >= 0, got an "
+                                         r"integer of 401 digits"):  # found by the scenario fuzzing
+        sn.parse_moving_obstacles([{"x": [1, 2], "y": [0, 1], "remove": 10**400}], "s.yaml")
 
 
 def _clearance_every_box(o, pose, fp):
