@@ -358,11 +358,13 @@ class FaultRun(SilRun):
             self.error = f"omniservo stop --clear failed ({p.returncode}): {self.clear_output}"
 
     def _driving(self) -> bool:
-        """The newest ground-truth sample has the drives commanded to move."""
+        """The newest ground-truth sample has the drives commanded to move and the robot moving (as
+        :func:`measure` counts "moving at the fault": a robot that has only just been told to go again,
+        after the vision fell behind on a busy machine, is still below that speed)."""
         if not self.samples:
             return False
-        _stamp, _v, _w, vt, wt = self.samples[-1]
-        return vt != 0.0 or wt != 0.0
+        _stamp, v, w, vt, wt = self.samples[-1]
+        return (vt != 0.0 or wt != 0.0) and abs(v) + WHEEL_HALF_BASE * abs(w) > MOVING
 
     def _on_hb(self, _t: str, m: M.Message) -> None:
         self.heard.setdefault(m.node, []).append(time.monotonic())

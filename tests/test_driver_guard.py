@@ -220,9 +220,10 @@ def _zero_after_box_appears(base, loop, world, obs, front, period, timeout=15.0,
 
 
 def _assert_zero_in_that_step(r):
-    """The step that took the first reading of the box wrote the zero, and the guard said why: the stop zone
-    (or, on a machine so busy that another sensor of that side went quiet for a second, that side stale)."""
-    assert r.sent and (r.u1, r.u2) == (0.0, 0.0), (r.u1, r.u2, r.guard)
+    """After the step that took the first reading of the box the wire holds zero (written in that step, or
+    already: on a machine so busy that a sensor of that side went quiet for a second, the stale side had
+    stopped it a step before), and the guard said why: the stop zone (or that side stale)."""
+    assert (r.u1, r.u2) == (0.0, 0.0), (r.u1, r.u2, r.guard)
     assert r.guard is not None and r.guard.state == STOPPED, r.guard
     assert "stop zone" in r.guard.reason or "stale" in r.guard.reason, r.guard.reason
 
