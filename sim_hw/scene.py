@@ -309,6 +309,26 @@ def texture_cache(scene: Scene) -> Path | None:
 
 
 _SOURCE_DIGEST = hashlib.sha256(Path(__file__).read_bytes()).digest()
+TEXTURE_CACHE_MB = 256  #: the texture cache is trimmed to this, the files used longest ago first
+
+
+def _trim_cache(folder: Path, limit_mb: float = TEXTURE_CACHE_MB) -> None:
+    files = []
+    for f in folder.glob("*.npz"):
+        try:
+            st = f.stat()
+        except OSError:
+            continue  # removed meanwhile by another process
+        files.append((st.st_mtime, st.st_size, f))
+    total = sum(size for _, size, _ in files)
+    for _, size, f in sorted(files, key=lambda x: x[0]):
+        if total <= limit_mb * 1e6:
+            break
+        try:
+            f.unlink()
+        except OSError:
+            pass
+        total -= size
 
 
 def _mosaic(rng: np.random.Generator, rows: int, cols: int, texel: float, brightness: float) -> np.ndarray:
@@ -678,6 +698,7 @@ class Scene:
                        for n, r in self.regions.items()):
                     for n, r in self.regions.items():
                         r.image = images[n]
+                    os.utime(path)  # used now: the last to go when the cache is trimmed
                     return
             except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
                 pass  # unreadable or from another layout: painted again below (and written afresh)
@@ -688,6 +709,7 @@ class Scene:
                 tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
                 np.savez(tmp, **{n: r.image for n, r in self.regions.items()})
                 os.replace(tmp, path)  # whole or not at all, also with processes painting at once
+                _trim_cache(path.parent)
             except OSError:
                 pass  # a read-only or full cache: nothing is lost but the time
 

@@ -49,6 +49,7 @@ SERIAL_SCOPES = {
 _SCOPE_OF = {f: scope for scope, files in SERIAL_SCOPES.items() for f in files}
 
 
+@pytest.hookimpl(optionalhook=True)
 def pytest_xdist_make_scheduler(config, log):
     """``--dist loadfile``, except that each of :data:`SERIAL_SCOPES` is one unit of work."""
     if config.getoption("dist") != "loadfile":

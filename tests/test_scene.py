@@ -185,3 +185,20 @@ def test_painted_textures_are_kept_between_processes_and_equal_a_fresh_painting(
     assert scene_mod.texture_cache(first) is None
     Scene.from_config(small())
     assert painted == [1, 1, 1, 1]
+
+
+def test_the_texture_cache_is_trimmed_the_files_used_longest_ago_first(tmp_path, monkeypatch):
+    import os
+
+    from sim_hw import scene as scene_mod
+
+    monkeypatch.setenv("OMNISERVO_CACHE", str(tmp_path))
+    first = Scene.from_config(small(seed=1))
+    path = scene_mod.texture_cache(first)
+    size = path.stat().st_size
+    os.utime(path, (1.0, 1.0))  # long ago
+    Scene.from_config(small(seed=2))
+    monkeypatch.setattr(scene_mod, "TEXTURE_CACHE_MB", 1.5 * size / 1e6)  # room for one file and a half
+    scene_mod._trim_cache(path.parent, scene_mod.TEXTURE_CACHE_MB)
+    left = list((tmp_path / "scenes").glob("*.npz"))
+    assert left == [scene_mod.texture_cache(Scene.from_config(small(seed=2)))]  # the older one went
