@@ -59,6 +59,7 @@ class LiveView:
         self.server = foxglove.start_server(name=f"omniservo {run_id}", host=host, port=port)
         self.url = f"ws://{host}:{self.server.port}"
         self._channels: dict[str, object] = {}
+        self.forwarded: dict[str, int] = {}  #: topic -> messages logged to its channel
         self._lock = threading.Lock()
         from foxglove.channels import ImageAnnotationsChannel
 
@@ -78,6 +79,14 @@ class LiveView:
 
                 self._guard_sensors = sensors
                 self._scene = SceneUpdateChannel("/guard/scene")
+        # every fixed topic's channel exists before a client can connect, so the first advertisement a
+        # client gets lists them all: a channel made while a client was still connecting could be missed
+        # by that client for good (seen on a busy machine: one of camera, odometry, controller state
+        # never offered); per-sensor and per-node topics are made as they first arrive
+        for topic, type_name in M.TOPICS.items():
+            if topic not in ("heartbeat", "base/range"):
+                with self._lock:
+                    self._channel(topic, type_name)
         self.bus = Bus(BusConfig(run_id=run_id, connect=(endpoint,) if endpoint else (), mode=self._mode))
         self.bus.subscribe("**", self._forward)
 
@@ -133,6 +142,7 @@ class LiveView:
         try:
             with self._lock:
                 self._channel(r.topic, r.type_name).log(r.payload, log_time=r.receive_ns)
+                self.forwarded[r.topic] = self.forwarded.get(r.topic, 0) + 1
             if self._scene is not None and (r.topic.startswith("base/range/") or r.topic == "guard/state"):
                 self._guard_topic(r)
             if r.topic == "vision/measurement":

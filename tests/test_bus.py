@@ -105,7 +105,9 @@ def test_live_view_forwards_bus_topics_to_foxglove_channels():
         src.send("base/odom", M.Odometry, x=1.0)
         src.send("vision/measurement", M.EpipolarMeasurement, quality="good", goal_uv=(1.0, 2.0),
                  current_uv=(3.0, 4.0), inlier_mask=(1,))
-        assert _wait(lambda: sorted(view._channels) == ["base/odom", "vision/measurement"])
+        assert _wait(lambda: sorted(view.forwarded) == ["base/odom", "vision/measurement"])
+        # the fixed topics' channels exist from the start (a client's first advertisement lists them)
+        assert {"camera/image", "controller/state", "base/odom", "guard/state"} <= set(view._channels)
     finally:
         view.close()
         src.close()

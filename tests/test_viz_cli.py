@@ -91,7 +91,7 @@ def test_omniservo_sim_viz_serves_camera_odometry_and_controller_to_a_foxglove_c
         except subprocess.TimeoutExpired:
             p.kill()
         reader.join(timeout=10)  # the reader owns stderr to its end
-    assert set(got) == WANT and all(n > 0 for n in got.values()), got
+    assert set(got) == WANT and all(n > 0 for n in got.values()), (got, "".join(lines[-12:]))
     assert any(re.fullmatch(rf"omniservo sim: live view: connect Foxglove to ws://127\.0\.0\.1:{port}\n", ln)
                for ln in lines), lines[:5]
 
