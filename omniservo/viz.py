@@ -41,9 +41,7 @@ class LiveView:
     """Subscribes to ``omniservo/<run_id>/**`` (connecting to ``endpoint``) and serves it on ``port``.
 
     With an endpoint the view is a zenoh **client** of that session (the launcher's), which routes every
-    topic to it: the view sees exactly what the launcher sees. As a peer it would depend on gossip making
-    a link to each node, and on a busy machine a link that was never made left a channel (the
-    controller's state) out of the view for the whole run."""
+    topic to it: the view sees exactly what the launcher sees, whatever links gossip made or did not."""
 
     def __init__(self, run_id: str, endpoint: str | None = None, port: int = 8765, host: str = "127.0.0.1",
                  mode: str = "client", base: str | None = None):
