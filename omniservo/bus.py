@@ -376,7 +376,42 @@ class Received:
         return M.decode(self.type_name, self.payload, seq=self.seq)
 
 
-class Bus:
+class MessageBus:
+    """What a bus does with messages on top of its ``publish_raw``, ``subscribe`` and ``next_seq``: the
+    live :class:`Bus` and the lockstep :class:`omniservo.lockstep.simbus.SimBus` share it (they differ in
+    the transport and in the clock that stamps :meth:`send`, :meth:`now_ns`)."""
+
+    def now_ns(self) -> int:
+        return M.now_ns()
+
+    def publish(self, topic: str, msg: M.Message) -> bytes:
+        """Encode and publish ``msg`` on ``topic``; returns the bytes sent. Its seq must be set by the
+        caller (use :meth:`next_seq`, or :meth:`send`)."""
+        payload = M.encode(msg)
+        self.publish_raw(topic, payload, msg.seq, msg.stamp, type(msg).__name__)
+        return payload
+
+    def send(self, topic: str, cls: type[M.Message], **fields) -> M.Message:
+        """Build a message with the next seq for ``topic`` (and ``stamp`` now unless given), publish it."""
+        fields.setdefault("stamp", self.now_ns())
+        msg = cls(seq=self.next_seq(topic), **fields)
+        self.publish(topic, msg)
+        return msg
+
+    def subscribe_messages(self, topic: str, callback: Callable[[str, M.Message], None]) -> None:
+        """Like ``subscribe``, decoding each sample; undecodable samples are dropped."""
+
+        def cb(r: Received) -> None:
+            try:
+                msg = r.decode()
+            except M.MessageError:
+                return
+            callback(r.topic, msg)
+
+        self.subscribe(topic, cb)
+
+
+class Bus(MessageBus):
     """One process's connection to the run's bus. Thread-safe for publishing.
 
     ``publish(topic, msg)`` encodes and sends; ``publish_raw`` sends bytes as they are (replay);
@@ -455,20 +490,6 @@ class Bus:
         with self._lock:
             return self._seq.next(topic)
 
-    def publish(self, topic: str, msg: M.Message) -> bytes:
-        """Encode and publish ``msg`` on ``topic``; returns the bytes sent. Its seq must be set by the
-        caller (use :meth:`next_seq`, or :meth:`send`)."""
-        payload = M.encode(msg)
-        self.publish_raw(topic, payload, msg.seq, msg.stamp, type(msg).__name__)
-        return payload
-
-    def send(self, topic: str, cls: type[M.Message], **fields) -> M.Message:
-        """Build a message with the next seq for ``topic`` (and ``stamp`` now unless given), publish it."""
-        fields.setdefault("stamp", M.now_ns())
-        msg = cls(seq=self.next_seq(topic), **fields)
-        self.publish(topic, msg)
-        return msg
-
     def publish_raw(self, topic: str, payload: bytes, seq: int, stamp: int, type_name: str) -> None:
         """Publish bytes as they are (replay: the logged bytes go out unchanged)."""
         with self._lock:
@@ -506,18 +527,6 @@ class Bus:
             self._handlers.append((expr, handler))
             if not self._down:
                 self._subscribers.append(self._session.declare_subscriber(expr, handler))
-
-    def subscribe_messages(self, topic: str, callback: Callable[[str, M.Message], None]) -> None:
-        """Like :meth:`subscribe`, decoding each sample; undecodable samples are dropped."""
-
-        def cb(r: Received) -> None:
-            try:
-                msg = r.decode()
-            except M.MessageError:
-                return
-            callback(r.topic, msg)
-
-        self.subscribe(topic, cb)
 
     # -- peers ----------------------------------------------------------------------------------
     def peers(self) -> list[str]:

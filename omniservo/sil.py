@@ -388,9 +388,13 @@ class SilRun:
         self.interrupted = interrupted
         self.stop_lines = lines
         summary = self.summary(t_run)
-        # written before the report (which shows it) and again after, with the report's path
+        return self.write_summary(summary)
+
+    def write_summary(self, summary: dict[str, Any]) -> dict[str, Any]:
+        """``summary.json`` written before the report (which shows it) and again after, with the report's
+        path (or why there is none); returns ``summary``."""
         (self.out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2))
-        if o.report and (self.out / "run.mcap").exists():
+        if self.opts.report and (self.out / "run.mcap").exists():
             try:
                 from omniservo.report import make_report
 

@@ -1550,6 +1550,25 @@ class MavlinkBase(Base):
     def _last_text(self) -> str:
         return f"; vehicle said: {self._texts[-1][1]!r}" if self._texts else ""
 
+    def _open_link(self, timeout: float, on_progress: ProgressCallback | None):
+        """The first phase of :meth:`connect` and :meth:`probe`: a fresh state and the link open.
+        Returns (start time, deadline, the progress reporter)."""
+        self.close()
+        self._reset_state()
+        t0 = self._clock.monotonic()
+        report = self._reporter(t0, on_progress)
+        report("link", t0, timeout, self.url)
+        self._open(timeout)
+        return t0, t0 + timeout, report
+
+    def _identify(self, t0: float, deadline: float, timeout: float, report: Callable[..., None]) -> None:
+        """The next phases: the vehicle's heartbeat, then its telemetry streams and version."""
+        self._find_vehicle(deadline)
+        report("vehicle found", t0, timeout, self._found_line())
+        self._request_telemetry(deadline)
+        self._request_version(deadline)
+        report("telemetry", t0, timeout, self._telemetry_line())
+
     def _reporter(self, t0: float, on_progress: ProgressCallback | None) -> Callable[..., None]:
         """report(phase, budget_start, budget, detail="") → one ConnectProgress to ``on_progress``."""
 
@@ -1579,19 +1598,9 @@ class MavlinkBase(Base):
         budget = self.arm_timeout if arm_timeout is None else float(arm_timeout)
         if not 0.0 < budget < math.inf:
             raise BaseError(f"arm_timeout must be a finite number of seconds > 0, got {arm_timeout!r}")
-        self.close()
-        self._reset_state()
-        t0 = self._clock.monotonic()
-        report = self._reporter(t0, on_progress)
-        deadline = t0 + timeout
-        report("link", t0, timeout, self.url)
-        self._open(timeout)
+        t0, deadline, report = self._open_link(timeout, on_progress)
         try:
-            self._find_vehicle(deadline)
-            report("vehicle found", t0, timeout, self._found_line())
-            self._request_telemetry(deadline)
-            self._request_version(deadline)
-            report("telemetry", t0, timeout, self._telemetry_line())
+            self._identify(t0, deadline, timeout, report)
             if self._armed and self._custom_mode != GUIDED:
                 raise BaseError(
                     f"MAVLink vehicle on {self.url} is armed in {self.mode}: someone else is driving it; "
@@ -1862,19 +1871,9 @@ class MavlinkBase(Base):
         in the mode it was found in (unless it was still INITIALISING) and never armed; an armed vehicle
         is only looked at. The link stays open (:attr:`status`, :attr:`odometry`, :attr:`info`):
         :meth:`close` it."""
-        self.close()
-        self._reset_state()
-        t0 = self._clock.monotonic()
-        report = self._reporter(t0, on_progress)
-        deadline = t0 + timeout
-        report("link", t0, timeout, self.url)
-        self._open(timeout)
+        t0, deadline, report = self._open_link(timeout, on_progress)
         try:
-            self._find_vehicle(deadline)
-            report("vehicle found", t0, timeout, self._found_line())
-            self._request_telemetry(deadline)
-            self._request_version(deadline)
-            report("telemetry", t0, timeout, self._telemetry_line())
+            self._identify(t0, deadline, timeout, report)
             i = self._info
             assert i is not None
             self._info = BaseInfo(i.protocol, i.name, i.robot_class, i.subclass, self._firmware)

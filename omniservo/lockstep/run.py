@@ -39,7 +39,7 @@ from omniservo.launcher import Failure
 from omniservo.lockstep.lines import Line, register, unregister
 from omniservo.lockstep.scheduler import NS, Process, Scheduler, to_ns
 from omniservo.lockstep.simbus import SimBus, SimNetwork
-from omniservo.sil import GOAL, WATCHDOG, SilOptions, SilRun, _jsonable
+from omniservo.sil import GOAL, WATCHDOG, SilOptions, SilRun
 
 __all__ = ["LockstepOptions", "LockstepRun", "Timing", "run_lockstep"]
 
@@ -536,18 +536,8 @@ class LockstepRun(SilRun):
         summary["sim_time_s"] = sched.t
         summary["seed"] = o.seed
         summary["timing"] = o.timing.to_dict()
-        (self.out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2))
         (self.out / "run.log").write_text("\n".join(self.log_lines) + "\n")
-        if o.report and (self.out / "run.mcap").exists():
-            try:
-                from omniservo.report import make_report
-
-                summary["report"] = str(make_report(self.out / "run.mcap", self.out / "report"))
-            except Exception as e:  # the summary stands without the pictures; say why
-                summary["report"] = None
-                summary["report_error"] = f"{type(e).__name__}: {e}"
-        (self.out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2))
-        return summary
+        return self.write_summary(summary)
 
     def _stop(self, failure: Failure | None) -> list[str]:
         """Stop as the launcher does: the driver first (zero, then close the base), then the rest; the log

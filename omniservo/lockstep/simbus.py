@@ -12,7 +12,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from omniservo import messages as M
-from omniservo.bus import Received
+from omniservo.bus import MessageBus, Received
 from omniservo.lockstep.scheduler import Process, Scheduler, to_ns
 
 __all__ = ["SimBus", "SimNetwork"]
@@ -59,7 +59,7 @@ class SimNetwork:
             self.scheduler.at(t, arrive)
 
 
-class SimBus:
+class SimBus(MessageBus):
     """One process's session: the part of :class:`omniservo.bus.Bus` the node cores use."""
 
     def __init__(self, network: SimNetwork, name: str, process: Process | None = None) -> None:
@@ -73,16 +73,8 @@ class SimBus:
     def next_seq(self, topic: str) -> int:
         return self._seq.next(topic)
 
-    def publish(self, topic: str, msg: M.Message) -> bytes:
-        payload = M.encode(msg)
-        self.publish_raw(topic, payload, msg.seq, msg.stamp, type(msg).__name__)
-        return payload
-
-    def send(self, topic: str, cls: type[M.Message], **fields) -> M.Message:
-        fields.setdefault("stamp", self.network.scheduler.time_ns())
-        msg = cls(seq=self.next_seq(topic), **fields)
-        self.publish(topic, msg)
-        return msg
+    def now_ns(self) -> int:
+        return self.network.scheduler.time_ns()
 
     def publish_raw(self, topic: str, payload: bytes, seq: int, stamp: int, type_name: str) -> None:
         if self.closed:
@@ -91,16 +83,6 @@ class SimBus:
 
     def subscribe(self, topic: str, callback: Callable[[Received], None]) -> None:
         self.network._subs.append((topic, self, callback))
-
-    def subscribe_messages(self, topic: str, callback: Callable[[str, M.Message], None]) -> None:
-        def cb(r: Received) -> None:
-            try:
-                msg = r.decode()
-            except M.MessageError:
-                return
-            callback(r.topic, msg)
-
-        self.subscribe(topic, cb)
 
     def log(self, node: str, text: str, level: int = 20) -> None:
         """A node's log line on the ``log`` topic, as :meth:`omniservo.nodes._node.Node.log` sends it."""
