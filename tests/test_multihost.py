@@ -79,6 +79,11 @@ BAD = [
     (H2, NODES.replace("vision: {host: robot}", "vision: {host: station}"), "  frames: 5\n",
      "field 'bus.frames': the vision on host 'station' needs every frame of the camera on host 'robot'"),
     (H2, NODES, "  frames: true\n", "field 'bus.frames': unexpected value True"),
+    (H2, NODES, "  speed: 3\n", "field 'bus': unknown field(s) speed; known: "),
+    ("hosts:\n  robot: 127.0.0.2\n  station: {address: 127.0.0.3, colour: red}\n", NODES, "",
+     "field 'hosts.station': unknown field(s) colour; known: address"),
+    ("hosts:\n  robot: 127.0.0.2\n  station: {address: 127.0.0.3, port: true}\n", NODES, "",
+     "field 'hosts.station.port': unexpected value True"),
 ]
 
 

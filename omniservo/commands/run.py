@@ -116,6 +116,16 @@ def _bracket(a: str) -> str:
     return f"[{a}]" if ":" in a and not a.startswith("[") else a
 
 
+def _check_fields(p, f: str, d: dict, known: dict[str, type | tuple[type, ...]]) -> None:
+    """Every key of the launch file's mapping ``f`` is one of ``known`` and of its type (bools refused)."""
+    unknown = sorted(set(d) - set(known))
+    if unknown:
+        raise LaunchError(f"{p}: field {f!r}: unknown field(s) {', '.join(map(str, unknown))}; "
+                          f"known: {', '.join(known)}")
+    for k, x in d.items():
+        if not isinstance(x, known[k]) or isinstance(x, bool):
+            raise LaunchError(f"{p}: field '{f}.{k}': unexpected value {x!r}")
+
 def _placement(p: Path, data: dict) -> Placement | None:
     from omniservo.certs import CertError, check_host_name
 
@@ -128,13 +138,7 @@ def _placement(p: Path, data: dict) -> Placement | None:
         raise LaunchError(f"{p}: field 'hosts' is missing: 'nodes' places nodes on hosts it names")
     if not nodes_d:
         raise LaunchError(f"{p}: field 'nodes' is missing: say on which host each of {', '.join(NODES)} runs")
-    unknown = sorted(set(bus_d) - set(BUS_KEYS))
-    if unknown:
-        raise LaunchError(f"{p}: field 'bus': unknown field(s) {', '.join(map(str, unknown))}; "
-                          f"known: {', '.join(BUS_KEYS)}")
-    for k, v in bus_d.items():
-        if not isinstance(v, BUS_KEYS[k]) or isinstance(v, bool):
-            raise LaunchError(f"{p}: field 'bus.{k}': unexpected value {v!r}")
+    _check_fields(p, "bus", bus_d, BUS_KEYS)
     port = bus_d.get("port", DEFAULT_PORT)
     if not 1 <= port <= 65535:
         raise LaunchError(f"{p}: field 'bus.port': {port} is not a TCP port (1-65535)")
@@ -153,13 +157,7 @@ def _placement(p: Path, data: dict) -> Placement | None:
             v = {"address": v}
         if not isinstance(v, dict):
             raise LaunchError(f"{p}: field {f!r}: expected an address or a mapping ({', '.join(HOST_KEYS)})")
-        unknown = sorted(set(v) - set(HOST_KEYS))
-        if unknown:
-            raise LaunchError(f"{p}: field {f!r}: unknown field(s) {', '.join(map(str, unknown))}; "
-                              f"known: {', '.join(HOST_KEYS)}")
-        for k, x in v.items():
-            if not isinstance(x, HOST_KEYS[k]) or isinstance(x, bool):
-                raise LaunchError(f"{p}: field '{f}.{k}': unexpected value {x!r}")
+        _check_fields(p, f, v, HOST_KEYS)
         addr = str(v.get("address") or "").strip()
         if not addr or any(c in addr for c in " /?#,"):
             raise LaunchError(f"{p}: field '{f}.address': expected the host's IP address or DNS name, "
