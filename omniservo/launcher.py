@@ -205,31 +205,36 @@ class Launcher:
         return st
 
     def start_all(self, specs: list[ProcSpec], first: tuple[str, ...] = ("recorder",),
-                  remote_wait: float = 0.0, on_wait=None) -> Failure | None:
-        """Start every process, those of a kind named in ``first`` before the others: they must report
-        running (the recorder: subscribed to every topic) before anything that publishes starts, so the
-        log holds a run from its first frame; watched nodes of those kinds on other hosts too (for up to
-        ``remote_wait`` s; ``on_wait(missing)`` is called meanwhile). Then the other processes, and every
-        watched node must report running. Returns the first failure, or None when all of them run."""
-        early = [s for s in specs if kind(s.name) in first]
-        for spec in early:
-            self.start(spec)
-        if early:
-            failure = self.wait_running()
-            if failure is not None:
-                return failure
-        remote_first = tuple(n for n in self.remote if kind(n) in first)
-        if remote_first:
-            failure = self.wait_remote(remote_first, remote_wait, on_wait)
-            if failure is not None:
-                return failure
-        for spec in specs:
-            if kind(spec.name) not in first:
+                  remote_wait: float = 0.0, on_wait=None,
+                  last: tuple[str, ...] = ("camera",)) -> Failure | None:
+        """Start every process in three stages, each waited for before the next: those of a kind named
+        in ``first`` (the recorder: once running it has subscribed to every topic, so the log holds a run
+        from its first frame), and watched nodes of those kinds on other hosts (for up to ``remote_wait``
+        s; ``on_wait(missing)`` is called meanwhile); then the others; then those of a kind in ``last``
+        (the camera: a recorded folder or video streams from its first moment and would run out, or a
+        live camera's first frames be lost, while the vision process is still loading its goal). Then
+        every watched node must report running. Returns the first failure, or None when all of them run."""
+        stages = (
+            [s for s in specs if kind(s.name) in first],
+            [s for s in specs if kind(s.name) not in first and kind(s.name) not in last],
+            [s for s in specs if kind(s.name) in last and kind(s.name) not in first],
+        )
+        for i, stage in enumerate(stages):
+            for spec in stage:
                 self.start(spec)
-        failure = self.wait_running()
-        if failure is None and self.remote:
-            failure = self.wait_remote(None, remote_wait, on_wait)
-        return failure
+            if stage or i == len(stages) - 1:
+                failure = self.wait_running()
+                if failure is not None:
+                    return failure
+            if i == 0:
+                remote_first = tuple(n for n in self.remote if kind(n) in first)
+                if remote_first:
+                    failure = self.wait_remote(remote_first, remote_wait, on_wait)
+                    if failure is not None:
+                        return failure
+        if self.remote:
+            return self.wait_remote(None, remote_wait, on_wait)
+        return None
 
     def watch(self, nodes: dict[str, str]) -> None:
         """Follow the nodes of other hosts (name -> host) by their heartbeats (see the module docstring)."""

@@ -344,7 +344,9 @@ class SilRun:
                 if self.progress_cb is not None:
                     self.progress_cb(f"live view: connect Foxglove to {viz.url}")
             try:
-                failure = la.start_all(self.specs())
+                # the rendered camera shows the pose of the moment: a frame before the vision process
+                # runs loses nothing, so it starts with the others (camera last is for real sources)
+                failure = la.start_all(self.specs(), last=())
                 if failure is None:
                     t_run = time.monotonic()
                     last_emit = 0.0

@@ -136,6 +136,25 @@ def test_the_recorder_runs_before_anything_that_publishes_starts(tmp_path):
         la.stop()
 
 
+def test_a_real_camera_starts_once_the_processes_that_use_its_frames_run(tmp_path):
+    """A recorded folder streams from its first moment: ``start_all`` starts the camera last, after the
+    vision side (here the controller) reports running, so no frame is spent before anyone listens."""
+    import cv2
+    import numpy as np
+
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for i in range(3):
+        cv2.imwrite(str(frames / f"{i}.png"), np.full((8, 8), 40 * i, np.uint8))
+    cam = ProcSpec("camera", "omniservo.nodes.camera_node", ["--source", str(frames), "--fps", "1"])
+    with Launcher("launch-camera", tmp_path, startup_timeout=60) as la:
+        assert la.start_all([cam, *_specs(tmp_path)]) is None
+        rec, ctrl, camera = la.procs["recorder"], la.procs["controller"], la.procs["camera"]
+        assert ctrl.running_at is not None and ctrl.running_at <= camera.started
+        assert rec.running_at is not None and rec.running_at <= ctrl.started
+        la.stop()
+
+
 def test_a_process_can_be_given_its_own_bus_configuration(tmp_path):
     from omniservo.bus import BusConfig
 

@@ -318,9 +318,10 @@ def test_omniservo_run_supervises_a_real_source_and_stops_the_base_first(tmp_pat
     save_goal(tmp_path / "goal", ren.render((0.0, 0.0, math.pi / 2)), load_calibration(sc.camera_path()))
     frames = tmp_path / "frames"
     frames.mkdir()
-    # 120 frames at the folder source's 15 Hz: 8 s, so the vision process has measured and the driver has
-    # connected (six processes start on two cores) before the folder runs out, even on a loaded machine
-    for i in range(120):
+    # 45 frames at the folder source's 15 Hz: 3 s. The launcher starts the camera once the vision process
+    # and the driver run, so every frame reaches a vision process that is ready for it, however slowly the
+    # other processes start (in CI once, with the camera started among them, all 120 of 8 s were spent)
+    for i in range(45):
         cv2.imwrite(str(frames / f"{i:04d}.png"), ren.render((1.0, 1.0, math.pi / 2), i))
     link = tmp_path / "robot.tty"
     (tmp_path / "robot.yaml").write_text(
@@ -352,7 +353,7 @@ def test_omniservo_run_supervises_a_real_source_and_stops_the_base_first(tmp_pat
     (run_dir,) = list((tmp_path / "runs").iterdir())
     log = read_log(run_dir / "run.mcap")
     assert not log.truncated
-    assert 1 <= log.topics.get("camera/image", 0) <= 120
+    assert 1 <= log.topics.get("camera/image", 0) <= 45  # frames are dropped, not queued, under congestion
     assert log.topics.get("vision/measurement", 0) >= 1
     assert any("connected: arcos" in m.decode().text for m in log.messages if m.topic == "log")
     assert "launch.yaml" in log.attachments and "goal.png" in log.attachments
