@@ -12,11 +12,13 @@ builds anything:
 
 The refusal is a :class:`RefusedYAMLError`, a :class:`yaml.YAMLError`, so every loader's existing
 ``except yaml.YAMLError`` turns it into its own error class; its message names the file, the line and
-column, the field, and what was expected. Integers, floats and dates that do not convert (an integer of
-more than 4300 digits, ``!!float abc``, month 13) become a ``yaml.YAMLError`` at their line too, and bytes
-that are not UTF-8 a ``yaml.YAMLError`` naming their position, instead of a bare ``ValueError``. Mapping
-keys must be text (every key in this project is a field name): ``1:``, ``~:``, ``yes:`` or a date as a key
-is a ``yaml.YAMLError`` at its line, not a ``None`` or ``True`` key for a parser to trip over.
+column, the field, and what was expected. Numbers in exponent notation read as YAML 1.2 reads them
+(``2e-4`` is a float, not the text YAML 1.1 makes of it). Integers, floats and dates that do not convert
+(an integer of more than 4300 digits, ``!!float abc``, month 13) become a ``yaml.YAMLError`` at their
+line too, and bytes that are not UTF-8 a ``yaml.YAMLError`` naming their position, instead of a bare
+``ValueError``. Mapping keys must be text (every key in this project is a field name): ``1:``, ``~:``,
+``yes:`` or a date as a key is a ``yaml.YAMLError`` at its line, not a ``None`` or ``True`` key for a
+parser to trip over.
 
 It lives in ``robot_driver`` because that is the one pure package the dependency table already lets
 another pure package import, and the module imports only PyYAML and the standard library, so
@@ -28,6 +30,7 @@ from __future__ import annotations
 
 import io
 import os
+import re
 import stat
 from typing import Any
 
@@ -98,6 +101,16 @@ class _Constructor(_Loader):
                 node.start_mark,
             ) from None
 
+
+
+# YAML 1.1 (PyYAML) reads a number in exponent notation without a decimal point or without the exponent's
+# sign (``2e-4``, ``1e3``, ``1.5e3``) as text, so ``s_tol: 2e-4`` was refused as "not a number"; YAML 1.2
+# and every engineer read it as a float. Those forms resolve to floats here (this loader only).
+_Constructor.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."),
+)
 
 def _clip(text: str, n: int = 40) -> str:
     return text if len(text) <= n else text[: n - 3] + "..."

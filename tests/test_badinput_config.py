@@ -533,6 +533,25 @@ def test_values_that_do_not_convert_are_yaml_errors_at_their_line(text, expect):
     assert expect in str(e.value) and str(e.value).startswith("c.yaml, line 1, column")
 
 
+@pytest.mark.parametrize(
+    "text, value",
+    [("2e-4", 2e-4), ("1e3", 1000.0), ("-1.5E+3", -1500.0), (".5e-2", 0.005), ("5.0e-4", 5e-4), ("12", 12),
+     ("2e", "2e"), ("e5", "e5"), ("1e3x", "1e3x")],
+)
+def test_exponent_notation_is_a_number_as_in_yaml_1_2(text, value):
+    """PyYAML (YAML 1.1) reads ``2e-4`` as text, so ``--controller-set s_tol=2e-4`` was refused as not a
+    number; the project's loader reads it as YAML 1.2 does (and leaves text that is not a number alone)."""
+    got = load_yaml("c.yaml", text=f"s_tol: {text}")["s_tol"]
+    assert got == value and type(got) is type(value)
+
+
+def test_a_command_line_override_in_exponent_notation_reaches_the_controller():
+    from omniservo.nodes.controller_node import load_config
+
+    assert load_config("robust", None, ["s_tol=2e-4", "k_t=1e1"]).s_tol == 2e-4
+    assert load_config("robust", None, ["k_t=1e1"]).k_t == 10.0
+
+
 def test_bytes_that_are_not_utf8_are_a_yaml_error_naming_the_position(tmp_path):
     p = tmp_path / "b.yaml"
     p.write_bytes(b"a: 1\nb: \xff\n")
@@ -637,7 +656,7 @@ def test_every_yaml_parse_goes_through_the_one_loader():
     loader = ast.parse((ROOT / "robot_driver" / "safe_yaml.py").read_text())
     imported = {a.name.split(".")[0] for n in ast.walk(loader) if isinstance(n, ast.Import) for a in n.names}
     imported |= {n.module.split(".")[0] for n in ast.walk(loader) if isinstance(n, ast.ImportFrom)}
-    assert imported <= {"__future__", "io", "os", "stat", "typing", "yaml"}, imported
+    assert imported <= {"__future__", "io", "os", "re", "stat", "typing", "yaml"}, imported
 
 
 # ------------------------------------------------------------ found by the fuzzers (tests/fuzz/)
