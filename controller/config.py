@@ -59,7 +59,7 @@ class ControllerConfig:
     tau_v_deg: float = 7.0  #: step 1 -> step 2 switch when |y1|, |y2| below this
     # --- step 2 (paper eqs. 19-20) ---
     k_t: float = 10.0  #: m/s per rad of arc length s
-    s_tol: float = 5.0e-4  #: rad, stop when s is below this
+    s_tol: float = 2.0e-4  #: rad, stop when s is below this
     # --- safety ---
     max_measurement_age: float = 0.5  #: s, older measurements give a zero command
     sin_min: float = 1.0e-6  #: |sin y1| floor in the paper law (no division by zero)
@@ -88,7 +88,7 @@ class ControllerConfig:
     lateral_gain: float = 1.5  #: step 2 steers the heading to -lateral_gain * y2 (> 1 converges)
     lateral_max_deg: float = 8.0  #: bound of that heading offset
     lateral_smoothing: float = 0.15  #: weight of a new y2 in its exponential average (0-1] for steering
-    steer_min_s: float = 0.015  #: rad, below this s the epipoles are not used for steering
+    steer_min_s: float = 0.002  #: rad, below this s the epipoles are not used for steering
     s_flip_margin: float = 3.0e-3  #: rad, s above its minimum by this (+ 30 %) = moving away
     max_flips: int = 2
     done_count: int = 3  #: consecutive measurements below tolerance needed to stop

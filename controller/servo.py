@@ -15,8 +15,9 @@ Modes:
   decreasing), time-scaled so that y2 moves by a bounded fraction of itself per measurement; a rotation
   in place once y2 reaches 0 (no division by a vanishing sin y1); step 2 with its direction
   fixed by the half of the axis (never by a noisy epipole sign), heading held from the relative rotation
-  y1 - y2, lateral steering while the baseline is long, reversal if s grows, a final heading alignment,
-  and restarts (iterative refinement) when step 2 ends above tolerance.
+  y1 - y2, lateral steering on y2 until s is below ``steer_min_s`` (a short baseline included), reversal
+  if s grows, a final heading alignment, and restarts (iterative refinement) when step 2 ends above
+  tolerance.
 
   Actuation of the base (``config.limits``, normally the base configuration's): rotations in place
   never ask a yaw rate below the base's resolution ``w_quantum`` (ARCOS RVEL is an integer in deg/s,
@@ -56,6 +57,10 @@ from controller.types import INVALID_QUALITIES, Command, Measurement, Phase
 
 DEG = math.pi / 180.0
 _MAX_LOG_STEP = 5.0  #: bound of one d_hat update, in log units (d_hat stays finite and positive)
+
+
+#: Measurement qualities whose y2 steers step 2 (not "too_few_features" or "lost")
+_STEER_QUALITIES = ("good", "short_baseline")
 
 
 def _finite(*xs: float) -> bool:
@@ -353,7 +358,10 @@ class ServoController:
                         k = v_stop / abs(u1)
                         u1, u2, d_rate = k * u1, k * u2, k * d_rate
                 return self._half * u1, u2, d_rate
-        use_epi = m.quality == "good" and s > cfg.steer_min_s
+        # lateral steering on y2 while s > steer_min_s, the baseline short included: near the goal the
+        # epipoles are noisier (smoothed, the heading offset bounded) but they show the lateral offset that
+        # is left, and one that steering gives up on at a long s_min stays to the end (campaign: 1.5 cm)
+        use_epi = m.quality in _STEER_QUALITIES and s > cfg.steer_min_s
         if self._phase is Phase.ALIGN:
             target = 0.0 if self._final_align else self._heading_target(y2p, use_epi)
             err = wrap(target - phi)

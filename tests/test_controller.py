@@ -352,6 +352,30 @@ def test_step2_direction_does_not_flip_with_a_noisy_epipole(noise, half):
     assert moved >= len(noise) // 2
 
 
+@pytest.mark.parametrize("quality", ["good", "short_baseline"])
+def test_step2_steers_off_a_lateral_offset_until_s_is_below_steer_min_s(quality):
+    """Heading on the axis (y1 - y2 = 0), the goal seen 2° to one side (a lateral offset): step 2 turns
+    against it while s > steer_min_s, a short baseline included (a campaign's runs ended 1.5 cm beside
+    the goal when steering stopped with the quality "good"); below steer_min_s it only holds the heading."""
+    cfg = load_controller_config("robust")
+    c = ServoController(cfg)
+    now = _into_step2(c, 1)
+    y2 = math.radians(2.0)
+
+    def step(s: float) -> Command:
+        nonlocal now
+        now += 100_000_000
+        cmd = c.update(meas(y1=y2, y2=y2, s=s, stamp=now, quality=quality, e_current=(1.0, 0.0, 0.0)), now)
+        assert c.phase is Phase.STEP2 and cmd.reason == "ok"
+        return cmd
+
+    steering = [step(s).u2 for s in (0.012, 0.011, 0.010, 0.009, 0.008)]
+    assert all(u2 < 0.0 for u2 in steering)  # heading target -lateral_gain * y2
+    assert cfg.steer_min_s > 0.0015
+    held = [step(0.0015).u2 for _ in range(5)]
+    assert held[-1] == 0.0  # heading on the axis, nothing to steer: no rotation
+
+
 def test_step2_one_s_of_the_other_sign_does_not_reverse_u1_a_sustained_change_does():
     # a signed s (the vision pipeline's): its side is decided on the trimmed mean of the last s_window
     # values, so one noisy s of the other sign near the goal neither reverses nor stops u1, while a
