@@ -50,6 +50,8 @@ so a box on the path ends the run as blocked instead of a timeout or a crash.
 from __future__ import annotations
 
 import math
+import numbers
+from dataclasses import replace
 
 from controller.config import ControllerConfig
 from controller.law import common_scale, odd_power, step1_paper, step2_paper, wrap
@@ -143,6 +145,9 @@ class ServoController:
         if reason is not None:
             return self._zero(reason)
         assert meas is not None
+        # the laws get plain floats (a numpy float32 would fail the finiteness checks of the result)
+        meas = replace(meas, y1=float(meas.y1), y2=float(meas.y2), s=float(meas.s),
+                       e_current=tuple(map(float, meas.e_current)), e_goal=tuple(map(float, meas.e_goal)))
         stamp = int(meas.stamp_ns)
         if self._last_stamp is not None:
             p = (stamp - self._last_stamp) * 1e-9
@@ -203,8 +208,15 @@ class ServoController:
         if meas.quality not in ("good", "short_baseline"):
             return "invalid"
         try:
-            vals = (float(meas.y1), float(meas.y2), float(meas.s), *map(float, meas.e_current),
-                    *map(float, meas.e_goal))
+            raw = (meas.y1, meas.y2, meas.s, *meas.e_current, *meas.e_goal)
+        except TypeError:
+            return "degenerate"
+        # numbers only: "0.5" passes float() but is no measurement (it raised out of update() at the
+        # first abs() of the law)
+        if not all(isinstance(v, numbers.Real) and not isinstance(v, bool) for v in raw):
+            return "degenerate"
+        try:
+            vals = tuple(float(v) for v in raw)
         except (TypeError, ValueError, OverflowError):
             return "degenerate"
         if len(vals) != 9 or not _finite(*vals):

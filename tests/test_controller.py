@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+import numpy as np
 import pytest
 import yaml
 from hypothesis import given, settings
@@ -419,6 +420,13 @@ def test_each_bad_measurement_gives_its_reason_and_a_zero_command(mode):
         (_r(good, quality=3), "invalid"),
         (_r(good, y1=math.nan), "degenerate"),
         (_r(good, y1="a"), "degenerate"),
+        # text that float() reads: the laws use the fields, so these raised TypeError out of update()
+        (_r(good, y1="0.5"), "degenerate"),
+        (_r(good, y2="0.3"), "degenerate"),
+        (_r(good, s="0.1"), "degenerate"),
+        (_r(good, e_current=("1", 0.0, 0.0)), "degenerate"),
+        (_r(good, y1=True), "degenerate"),
+        (_r(good, e_goal=None), "degenerate"),
         (_r(good, e_current=(1.0, 0.0)), "degenerate"),
         (_r(good, e_goal=(1.0, 0.0, math.inf)), "degenerate"),
         (_r(good, y1=4.1), "degenerate"),
@@ -436,7 +444,8 @@ def test_each_bad_measurement_gives_its_reason_and_a_zero_command(mode):
     # and the edges that are still good
     for m in (_r(good, stamp_ns=T0 - 400_000_000), _r(good, stamp_ns=T0 + 400_000_000),
               _r(good, quality="short_baseline"), _r(good, y1=3.9, y2=-3.9),
-              _r(good, e_current=(0.6, 0.0, 0.0)), _r(good, e_current=(0.0, 1.4, 0.0))):
+              _r(good, e_current=(0.6, 0.0, 0.0)), _r(good, e_current=(0.0, 1.4, 0.0)),
+              _r(good, y1=np.float32(0.5), s=np.float64(0.1)), _r(good, y2=0)):
         cmd = ServoController(load_controller_config(mode)).update(m, T0)
         assert cmd.reason == "ok", m
 
