@@ -49,7 +49,7 @@ MODULES: dict[str, tuple[str, tuple[str, ...]]] = {
     "epipolar": ("vision/epipolar.py", ("tests/test_epipolar.py",)),
     "camera": ("vision/camera.py", ("tests/test_camera.py", "tests/test_calibration.py")),
     "law": ("controller/law.py", _CONTROLLER_TESTS),
-    "servo": ("controller/servo.py", _CONTROLLER_TESTS),
+    "servo": ("controller/servo.py", (*_CONTROLLER_TESTS, "tests/test_mutants_servo.py")),
     "arcos": ("robot_driver/arcos.py", ("tests/test_arcos_codec.py", "tests/test_badinput_arcos.py")),
     "arcos_base": (
         "robot_driver/arcos_base.py",
@@ -98,6 +98,11 @@ _BACKWARD = "a one-sided difference the other way: the same derivative to O(h), 
 
 _TIE = ("the two sides differ only when a measured angle equals the threshold exactly, a tie the design "
         "leaves to either side")
+
+_GUARD_SIGMA = ("unreachable guard: for finite u1, u2 (checked just before) common_scale() returns a finite "
+                "factor in [0, 1]")
+_GUARD_FINAL = ("unreachable guard: u1, u2 were checked finite, are scaled by a factor in [0, 1] and "
+                "raised at most to a finite floor")
 
 #: Known equivalent mutants per module (matched on function and mutated line, so they stay matched when
 #: code moves; a changed line is a new mutant and must be looked at again).
@@ -272,6 +277,109 @@ EQUIVALENT: dict[str, list[Equivalent]] = {
                    "u1 is zero in a rotation, and a zero command is never raised to a floor"),
         Equivalent("ServoController._robust", "self._half = 1 if abs(m.y2) < math.pi / 2.0 else -1", _TIE),
         Equivalent("ServoController._robust", "if abs(err) >= cfg.rotate_tol_deg * DEG:", _TIE),
+        Equivalent("ServoController._paper",
+                   "self._rot_target = math.copysign(cfg.prelim_rotation_deg * DEG, y1 if y1 != 0.0 else 2.0)",  # noqa: E501
+                   "only the sign of copysign's second argument is used: 2.0 and 1.0 are both positive"),
+        Equivalent("ServoController._check",
+                   "if not isinstance(meas.quality, str) and meas.quality in INVALID_QUALITIES:",
+                   "the next check refuses every quality but 'good' and 'short_baseline': the two differ "
+                   "only for an object that is not a str and still compares equal to one of those two"),
+        *[Equivalent("ServoController.reset", line, "every use of this field is preceded by its assignment "
+                     "in the run: _begin() (called in the start phase, before step 1) for the step-1 "
+                     "memory, the align -> step 2 transition for the step-2 latches, the start phase for the "
+                     "half and the rotation target, update() before the law for the floor")
+          for line in (
+              "self._half = None  # +1: the goal axis ahead of the goal (y > 0); -1: the half behind it",
+              "self._half = 2  # +1: the goal axis ahead of the goal (y > 0); -1: the half behind it",
+              "self._rot_target = None", "self._rot_target = 1.0",
+              'self._last_y2p: float | None = ""', 'self._y2_prev: float | None = ""',
+              "self._y2_rate = None", "self._y2_rate = 1.0",
+              "self._dir = None  # step-2 direction of u1, latched",
+              "self._dir = 1  # step-2 direction of u1, latched",
+              "self._s_min = None", "self._s_hist: list[float] = None", 'self._y2_f: float | None = ""',
+              "self._rising = None", "self._rising = 1", "self._below = None", "self._below = 1",
+              "self._flips = None", "self._flips = 1",
+              "self._s_sign = None  # sign of s at the start of step 2 (s * this > 0 on the side it started "
+              "from)",
+              "self._s_sign = 2.0  # sign of s at the start of step 2 (s * this > 0 on the side it started "
+              "from)",
+              "self._floor = None  # |u1|, |u2| the current command must not fall below (base resolution)",
+              "self._floor = (1.0, 0.0)  # |u1|, |u2| the current command must not fall below (base "
+              "resolution)",
+              "self._floor = (0.0, 1.0)  # |u1|, |u2| the current command must not fall below (base "
+              "resolution)")],
+        Equivalent("ServoController.reset", "self._final_align = None", _FALSY),
+        *[Equivalent("ServoController.reset", line, "the first update after reset() has no time step "
+                     "(_last_ns is None, dt = 0), so common_scale() ignores the previous command, and every "
+                     "update then sets it (a command or a zero)")
+          for line in ("self._prev = None", "self._prev = (1.0, 0.0)", "self._prev = (0.0, 1.0)")],
+        Equivalent("ServoController._zero",
+                   "d_hat = self.d_hat if (_finite(self.d_hat)) or True else self.config.d_hat0",
+                   "d_hat is d_hat0 or a value update() accepted as finite: when it is not finite it is "
+                   "d_hat0 itself"),
+        *[Equivalent("ServoController.update", line, "common_scale() treats a time step <= 0 as none (speed "
+                     "limits only), the same as dt=None")
+          for line in ("sigma = common_scale(u1, u2, cfg.limits, self._prev, dt if (dt > 0.0) or True else None)",  # noqa: E501
+                       "sigma = common_scale(u1, u2, cfg.limits, self._prev, dt if dt >= 0.0 else None)")],
+        Equivalent("ServoController.update", "if not _finite(sigma) and sigma < 0.0:", _GUARD_SIGMA),
+        *[Equivalent("ServoController.update", line, _GUARD_SIGMA + "; " + _GUARD_FINAL + " (the other "
+                     "zero commands of update() with this line are killed by tests/test_mutants_servo.py)")
+          for line in ("return self._zero(None)", 'return self._zero("XXdegenerateXX")',
+                       'return self._zero("DEGENERATE")')],
+        *[Equivalent("ServoController.update", line, _GUARD_FINAL)
+          for line in ("if not _finite(u2):", "if not _finite(u1, ):")],
+        *[Equivalent("ServoController.update", line, "at |u| equal to the floor, raising it to the floor "
+                     "gives the same value") for line in ("if 0.0 < abs(u1) <= self._floor[0]:",
+                                                          "if 0.0 < abs(u2) <= self._floor[1]:")],
+        *[Equivalent("ServoController.update", line, "with d_rate = 0 or dt = 0 the log step is 0 and d_hat "
+                     "* exp(0) = d_hat; d_hat is never <= 0 (d_hat0 > 0, and only a positive update is kept)")
+          for line in ("if d_rate != 0.0 and dt > 0.0 or self.d_hat > 0.0:",
+                       "if d_rate != 0.0 or dt > 0.0 and self.d_hat > 0.0:",
+                       "if d_rate != 0.0 and dt >= 0.0 and self.d_hat > 0.0:",
+                       "if d_rate != 0.0 and dt > 0.0 and self.d_hat >= 0.0:")],
+        Equivalent("ServoController.update",
+                   "return Command(u1=u1, u2=u2, phase=self._phase, d_hat=self.d_hat, scale=sigma, )",
+                   'reason="ok" is the default of Command.reason'),
+        *[Equivalent("ServoController._robust", line, _TIE) for line in (
+            "and abs(y2p) <= cfg.tau_v_deg * DEG", "if abs(y2p) <= cfg.y2_tol_deg * DEG or crossed:",
+            "elif abs(math.sin(y1p)) <= math.sin(cfg.sin_guard_deg * DEG):",
+            "use_epi = m.quality in _STEER_QUALITIES and s >= cfg.steer_min_s", "if abs(err) >= tol:",
+            "if s_f <= cfg.s_tol:", "if abs(phi) >= cfg.heading_tol_deg * DEG:", "elif s_f <= self._s_min:",
+            "elif s_f >= 1.3 * self._s_min + cfg.s_flip_margin:",
+            "toward = -1.0 if self._s_sign * s_mean <= 0.0 else 1.0")],
+        Equivalent("ServoController._robust", "and (y2p >= 0.0) != (self._last_y2p > 0.0)",
+                   "differs only at y2 = 0 exactly, where |y2| < y2_tol ends step 1 anyway"),
+        Equivalent("ServoController._robust", "and (y2p > 0.0) != (self._last_y2p >= 0.0)",
+                   "a last y2 of exactly 0 ended step 1 (|y2| < y2_tol), and step 1 is entered again only "
+                   "through _begin(), which clears the last y2"),
+        Equivalent("ServoController._robust",
+                   "self._begin(None, y2p)  # y1 reached 0 before y2: rotate again (d_hat kept)",
+                   "_begin() does not use its y1 argument"),
+        *[Equivalent("ServoController._robust", line, "at equality the scaling factor is exactly 1")
+          for line in ("if y2dot * period >= cfg.y2_step * abs(y2p):", "if abs(u1) >= v_stop:")],
+        *[Equivalent("ServoController._robust", line, "the bound changes nothing when a is infinite (v_stop "
+                     "= inf) or u1 = 0, and |sin y1| >= sin(sin_guard_deg) > 0 in that branch of step 1")
+          for line in ("if math.isfinite(a) and u1 != 0.0 or sin1 > 0.0:",
+                       "if math.isfinite(a) or u1 != 0.0 and sin1 > 0.0:",
+                       "if math.isfinite(a) and u1 != 0.0 and sin1 >= 0.0:")],
+        *[Equivalent("ServoController._robust", line, "the phase is done: update() sends zero whatever the "
+                     "law returned (the refinement's return, phase start, is killed by "
+                     "tests/test_mutants_servo.py)")
+          for line in ("return 1.0, 0.0, 0.0", "return 0.0, 1.0, 0.0", "return 0.0, 0.0, 1.0")],
+        Equivalent("ServoController._robust",
+                   "self._s_min, self._rising, self._below, self._flips = math.inf, 1, 0, 0",
+                   "s_min starts at inf, so the first step-2 measurement above tolerance sets the rising "
+                   "count to 0 before it can be counted up"),
+        *[Equivalent("ServoController._robust", line, "only the sign of _s_sign is used (toward)")
+          for line in ("self._s_sign = -2.0 if m.s < 0.0 else 1.0",
+                       "self._s_sign = -1.0 if m.s < 0.0 else 2.0")],
+        Equivalent("ServoController._robust", "u1 = self._dir * cfg.k_t * s / toward",
+                   "toward is +1 or -1: dividing by it is multiplying by it, exactly"),
+        *[Equivalent("ServoController._robust", line, "_heading_target() reads y2 only when the epipoles "
+                     "steer (use_epi), and then _y2_f has just been set")
+          for line in ("y2p = self._y2_f if (use_epi and self._y2_f is not None) or True else 0.0",
+                       "y2p = self._y2_f if (use_epi or self._y2_f is not None) else 0.0",
+                       "y2p = self._y2_f if (use_epi and self._y2_f is not None) else 1.0")],
     ],
     "law": [
         Equivalent("wrap", "r = math.fmod(a - math.pi, TWO_PI)",
