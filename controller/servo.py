@@ -145,9 +145,10 @@ class ServoController:
         if reason is not None:
             return self._zero(reason)
         assert meas is not None
-        # the laws get plain floats (a numpy float32 would fail the finiteness checks of the result)
+        # the laws get plain floats (a numpy float32 would fail the finiteness checks of the result);
+        # e_goal is only checked, never used
         meas = replace(meas, y1=float(meas.y1), y2=float(meas.y2), s=float(meas.s),
-                       e_current=tuple(map(float, meas.e_current)), e_goal=tuple(map(float, meas.e_goal)))
+                       e_current=tuple(map(float, meas.e_current)))
         stamp = int(meas.stamp_ns)
         if self._last_stamp is not None:
             p = (stamp - self._last_stamp) * 1e-9

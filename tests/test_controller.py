@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -427,6 +428,7 @@ def test_each_bad_measurement_gives_its_reason_and_a_zero_command(mode):
         (_r(good, e_current=("1", 0.0, 0.0)), "degenerate"),
         (_r(good, y1=True), "degenerate"),
         (_r(good, e_goal=None), "degenerate"),
+        (_r(good, y1=Fraction(10**400)), "degenerate"),  # a number, but none a float can hold
         (_r(good, e_current=(1.0, 0.0)), "degenerate"),
         (_r(good, e_goal=(1.0, 0.0, math.inf)), "degenerate"),
         (_r(good, y1=4.1), "degenerate"),
@@ -445,9 +447,18 @@ def test_each_bad_measurement_gives_its_reason_and_a_zero_command(mode):
     for m in (_r(good, stamp_ns=T0 - 400_000_000), _r(good, stamp_ns=T0 + 400_000_000),
               _r(good, quality="short_baseline"), _r(good, y1=3.9, y2=-3.9),
               _r(good, e_current=(0.6, 0.0, 0.0)), _r(good, e_current=(0.0, 1.4, 0.0)),
-              _r(good, y1=np.float32(0.5), s=np.float64(0.1)), _r(good, y2=0)):
+              _r(good, y2=0)):
         cmd = ServoController(load_controller_config(mode)).update(m, T0)
         assert cmd.reason == "ok", m
+    # numpy's float32 (not a float subclass) in any field the laws use gives the same command as floats
+    ref = ServoController(load_controller_config(mode)).update(good, T0)
+    f32 = _r(good, y1=np.float32(good.y1), y2=np.float32(good.y2), s=np.float32(good.s),
+             e_current=tuple(np.float32(v) for v in good.e_current))
+    exact = _r(good, y1=float(f32.y1), y2=float(f32.y2), s=float(f32.s),
+               e_current=tuple(float(v) for v in f32.e_current))
+    cmd = ServoController(load_controller_config(mode)).update(f32, T0)
+    assert cmd == ServoController(load_controller_config(mode)).update(exact, T0) and cmd.reason == "ok"
+    assert cmd.u1 == pytest.approx(ref.u1, rel=1e-5) and cmd.u2 == pytest.approx(ref.u2, rel=1e-5)
 
 
 def test_paper_mode_phases_and_commands_step_by_step():
