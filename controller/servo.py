@@ -146,9 +146,8 @@ class ServoController:
             return self._zero(reason)
         assert meas is not None
         # the laws get plain floats (a numpy float32 would fail the finiteness checks of the result);
-        # e_goal is only checked, never used
-        meas = replace(meas, y1=float(meas.y1), y2=float(meas.y2), s=float(meas.s),
-                       e_current=tuple(map(float, meas.e_current)))
+        # of the epipoles only e_current[0] is used, and converted where it is
+        meas = replace(meas, y1=float(meas.y1), y2=float(meas.y2), s=float(meas.s))
         stamp = int(meas.stamp_ns)
         if self._last_stamp is not None:
             p = (stamp - self._last_stamp) * 1e-9

@@ -459,6 +459,16 @@ def test_each_bad_measurement_gives_its_reason_and_a_zero_command(mode):
     cmd = ServoController(load_controller_config(mode)).update(f32, T0)
     assert cmd == ServoController(load_controller_config(mode)).update(exact, T0) and cmd.reason == "ok"
     assert cmd.u1 == pytest.approx(ref.u1, rel=1e-5) and cmd.u2 == pytest.approx(ref.u2, rel=1e-5)
+    if mode == "robust":  # in step 2 u1 is k_t * s itself
+        c32, c64 = (ServoController(load_controller_config(mode)) for _ in range(2))
+        now = _into_step2(c32, 1)
+        assert _into_step2(c64, 1) == now
+        now += 100_000_000
+        m32 = meas(y1=0.0, y2=0.0, s=np.float32(0.05), stamp=now, quality="short_baseline",
+                   e_current=(1.0, 0.0, 0.0))
+        cmd = c32.update(m32, now)
+        assert cmd.reason == "ok" and cmd.u1 < 0.0
+        assert cmd == c64.update(_r(m32, s=float(np.float32(0.05))), now)
 
 
 def test_paper_mode_phases_and_commands_step_by_step():
