@@ -102,7 +102,6 @@ class _Constructor(_Loader):
             ) from None
 
 
-
 # YAML 1.1 (PyYAML) reads a number in exponent notation without a decimal point or without the exponent's
 # sign (``2e-4``, ``1e3``, ``1.5e3``) as text, so ``s_tol: 2e-4`` was refused as "not a number"; YAML 1.2
 # and every engineer read it as a float. Those forms resolve to floats here (this loader only).
@@ -111,6 +110,7 @@ _Constructor.add_implicit_resolver(
     re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
     list("-+0123456789."),
 )
+
 
 def _clip(text: str, n: int = 40) -> str:
     return text if len(text) <= n else text[: n - 3] + "..."
