@@ -51,7 +51,11 @@ def test_drive_json_moves_forward_and_stops(capsys):
     with MiniArcos("pty") as srv:
         code, out, err = _run(capsys, "drive", "--base", "pioneer3dx", "--port", srv.url, "--u1", "0.2",
                               "--u2", "0", "--seconds", "1.0", "--json", "--no-guard")
-        time.sleep(0.1)  # let the server read the last bytes
+        # the command has closed the port: the server reads the last bytes (the stop, then CLOSE) when
+        # it gets a core, which on a loaded machine can be later than any fixed sleep
+        deadline = time.monotonic() + 10.0
+        while (srv.vel != 0.0 or srv.open) and time.monotonic() < deadline:
+            time.sleep(0.02)
         assert srv.vel == 0.0 and not srv.open
     assert code == 0, err
     assert "warning: obstacle guard OFF (--no-guard): nothing stops the robot" in err
@@ -203,7 +207,9 @@ def test_sigint_during_drive_stops_the_base_before_exit():
         t_sig = time.monotonic()
         p.send_signal(signal.SIGINT)
         out, err = p.communicate(timeout=20)
-        time.sleep(0.1)
+        deadline = time.monotonic() + 10.0  # the server reads the last bytes when it gets a core
+        while srv.open and time.monotonic() < deadline:
+            time.sleep(0.02)
         zero = [t for t, a in srv.commands(11) if a == 0 and t > t_sig]
         assert p.returncode == 130, err
         assert zero and zero[0] - t_sig < 0.5  # VEL 0 went out promptly
