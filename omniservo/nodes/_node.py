@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import gc
 import os
 import signal
@@ -16,6 +17,8 @@ from omniservo import messages as M
 from omniservo.bus import Bus, add_bus_args, config_from_args
 
 HEARTBEAT_PERIOD = 0.2  #: s
+#: s, the longest one call of a main loop may last (inside :meth:`Node.working`) with the heartbeat going on
+WORK_LIMIT_S = 10.0
 
 
 class Node:
@@ -33,6 +36,8 @@ class Node:
         self.counters: dict[str, float] = {}
         self._last_hb = 0.0
         self._hb_state = "starting"
+        self._work_until: float | None = None  #: monotonic end of the current :meth:`working` call
+        self._work_thread: threading.Thread | None = None
         relay_signals((signal.SIGTERM, signal.SIGINT), self._on_signal)
         self.bus: Bus = Bus(config_from_args(args))
         self.bus.wait_for_peers(1, timeout=10.0)
@@ -61,6 +66,33 @@ class Node:
             self.bus.send("log", M.Log, level=level, node=self.name, text=text)
         except Exception:  # the bus may be closing; stderr has the line
             pass
+
+    @contextlib.contextmanager
+    def working(self, limit_s: float = WORK_LIMIT_S):
+        """The main loop is inside one call that may take long when the machine is loaded (a vision frame
+        waiting for its re-match thread on a starved core took 2.8 s of wall time for 60 ms of CPU): a
+        helper thread goes on heartbeating meanwhile, for at most ``limit_s`` s, so a hung call is still
+        a silent process. What the call publishes is unchanged (a late measurement is stale for the
+        controller, which then stops the robot)."""
+        if self._work_thread is None:
+            self._work_thread = threading.Thread(target=self._work_beat, name="work-heartbeat", daemon=True)
+            self._work_thread.start()
+        self._work_until = time.monotonic() + limit_s
+        try:
+            yield
+        finally:
+            self._work_until = None
+
+    def _working_at(self, now: float) -> bool:
+        """Inside a :meth:`working` call that has not outlasted its limit at monotonic time ``now``."""
+        until = self._work_until
+        return until is not None and now < until
+
+    def _work_beat(self) -> None:
+        while not self.stop.is_set():
+            if self._working_at(time.monotonic()):
+                self.heartbeat()
+            time.sleep(HEARTBEAT_PERIOD / 2)
 
     def heartbeat(self, state: str | None = None, force: bool = False) -> None:
         if state == "running" and self._hb_state != "running":

@@ -367,7 +367,8 @@ def run(args) -> int:
                 ready.clear()
             if frame is None:
                 continue
-            core.handle(frame)
+            with node.working():
+                core.handle(frame)
             node.heartbeat()
     finally:
         node.log(
