@@ -221,33 +221,30 @@ def test_successive_commands_respect_the_acceleration_limits_from_a_zero_command
     command after a refused measurement)."""
     cfg = robust(limits=ACT)
     # step 2, toward the goal on the axis at s = 0.2: u1 ramps to -sqrt(2 a s / s_per_metre)
+    v_stop = math.sqrt(2.0 * cfg.stop_margin * ACT.max_acc_v * 0.2 / cfg.s_per_metre)
+    _ramp_from_rest(cfg, dict(y1=0.0, y2=0.0, s=0.2), Phase.STEP2, "u1", ACT.max_acc_v, v_stop, 20)
+    # a rotation from rest: u2 ramps to the braking bound sqrt(2 stop_margin max_acc_w |err|)
+    err = -cfg.rotate_target_deg * DEG
+    w_max = math.sqrt(2.0 * cfg.stop_margin * ACT.max_acc_w * abs(err))
+    _ramp_from_rest(cfg, dict(y1=0.0, y2=0.6, s=0.3), Phase.ROTATE, "u2", ACT.max_acc_w, w_max, 12)
+
+
+def _ramp_from_rest(cfg, kw: dict, phase: Phase, channel: str, acc: float, bound: float, steps: int) -> None:
+    """After a refused measurement (a zero command), ``steps`` measurements 100 ms apart: the ``channel``
+    command grows by at most acc·dt a step, is exactly -min(acc·dt·k, bound), and the other channel is 0."""
     c = ServoController(cfg)
     assert c.update(None, T0).reason == "no_measurement"
     clock = Clock(c)
-    v_stop = math.sqrt(2.0 * cfg.stop_margin * ACT.max_acc_v * 0.2 / cfg.s_per_metre)
+    other = "u2" if channel == "u1" else "u1"
     prev = 0.0
-    for k in range(1, 21):
-        cmd = clock(y1=0.0, y2=0.0, s=0.2)
-        assert (c.phase, cmd.reason) == (Phase.STEP2, "ok")
-        assert abs(cmd.u1 - prev) <= ACT.max_acc_v * 0.1 * (1 + 1e-9)
-        assert cmd.u1 == pytest.approx(-min(ACT.max_acc_v * 0.1 * k, v_stop), rel=1e-9)
-        assert cmd.u2 == 0.0
-        prev = cmd.u1
-    # a rotation from rest: u2 ramps to the braking bound sqrt(2 stop_margin max_acc_w |err|)
-    c = ServoController(cfg)
-    c.update(None, T0)
-    clock = Clock(c)
-    err = -cfg.rotate_target_deg * DEG
-    w_max = math.sqrt(2.0 * cfg.stop_margin * ACT.max_acc_w * abs(err))
-    prev = 0.0
-    for k in range(1, 13):
-        cmd = clock(y1=0.0, y2=0.6, s=0.3)
-        assert (c.phase, cmd.reason) == (Phase.ROTATE, "ok")
-        assert abs(cmd.u2 - prev) <= ACT.max_acc_w * 0.1 * (1 + 1e-9)
-        assert cmd.u2 == pytest.approx(-min(ACT.max_acc_w * 0.1 * k, w_max), rel=1e-9)
-        assert cmd.u1 == 0.0
-        prev = cmd.u2
-
+    for k in range(1, steps + 1):
+        cmd = clock(**kw)
+        assert (c.phase, cmd.reason) == (phase, "ok")
+        u = getattr(cmd, channel)
+        assert abs(u - prev) <= acc * 0.1 * (1 + 1e-9)
+        assert u == pytest.approx(-min(acc * 0.1 * k, bound), rel=1e-9)
+        assert getattr(cmd, other) == 0.0
+        prev = u
 
 def test_a_zero_command_is_never_raised_to_the_base_resolution():
     """The resolution floor raises only a non-zero command: a robot at the goal (s = 0) in step 2, or a
