@@ -64,6 +64,14 @@ MODULES: dict[str, tuple[str, tuple[str, ...]]] = {
     "recorder": ("omniservo/recorder.py", ("tests/test_recorder.py", "tests/test_badinput_log.py")),
 }
 
+#: tests left out of a module's mutation run, with the reason: rules on the source text, which parse the
+#: mutated file (every mutant of the module compiled into it at once, tens of thousands of lines: minutes
+#: per run, past the per-test limit) and test no behaviour that a mutant changes
+DESELECT: dict[str, tuple[tuple[str, str], ...]] = {
+    "mavlink": (("tests/test_mavlink.py::test_no_direct_reads_of_the_time_module",
+                 "the clock rule on the source text (no time.monotonic, time.sleep... in the module)"),),
+}
+
 
 @dataclass(frozen=True)
 class Equivalent:
@@ -434,11 +442,15 @@ def _toml_value(v: object) -> str:
     raise TypeError(f"[tool.mutmut]: cannot write {v!r}")
 
 
-def _narrowed_pyproject(text: str, source: str, tests: tuple[str, ...]) -> str:
-    """pyproject.toml with its ``[tool.mutmut]`` table narrowed to one module and its tests."""
+def _narrowed_pyproject(text: str, source: str, tests: tuple[str, ...],
+                        deselect: tuple[str, ...] = ()) -> str:
+    """pyproject.toml with its ``[tool.mutmut]`` table narrowed to one module and its tests (without the
+    test ids of ``deselect``)."""
     base = dict(tomllib.loads(text).get("tool", {}).get("mutmut", {}))
     base["only_mutate"] = [source]
     base["pytest_add_cli_args_test_selection"] = list(tests)
+    base["pytest_add_cli_args"] = [*base.get("pytest_add_cli_args", []),
+                                   *(a for t in deselect for a in ("--deselect", t))]
     kept, skipping = [], False
     for line in text.splitlines():
         if re.match(r"^\s*\[", line):
@@ -591,7 +603,8 @@ def run_module(name: str, work: Path, keep: bool, verbose: bool, only: list[str]
         scratch.mkdir(parents=True)
         _scratch_copy(scratch)
         pyproject = scratch / "pyproject.toml"
-        pyproject.write_text(_narrowed_pyproject(pyproject.read_text(), source, tests))
+        deselect = tuple(t for t, _ in DESELECT.get(name, ()))
+        pyproject.write_text(_narrowed_pyproject(pyproject.read_text(), source, tests, deselect))
     log = work / f"{name}.log"
     log.unlink(missing_ok=True)
     t0 = time.monotonic()
@@ -670,6 +683,8 @@ def main(argv: list[str] | None = None) -> int:
     if a.list:
         for n, (src, tests) in MODULES.items():
             print(f"{n:11s} {src:28s} {' '.join(tests)}")
+            for t, why in DESELECT.get(n, ()):
+                print(f"{'':40s} without {t}: {why}")
         return 0
     if a.again and a.work is None:
         ap.error("--again needs the --work folder of a --keep run")

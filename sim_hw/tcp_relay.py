@@ -166,16 +166,14 @@ class _Direction:
                 if not r._flowing.is_set():
                     clock.sleep(0.01)
                     continue
-                r._late(clock.monotonic() - due)
+                # counted as the write begins: the other end may read the bytes before sendall()
+                # returns, and a count it reads then must already hold them
+                r._late(clock.monotonic() - due, len(data), self.up)
                 self.dst.sendall(data)
                 with self.cv:
                     self.queue.popleft()
                     self.queued -= len(data)
                     self.cv.notify_all()
-                if self.up:
-                    r.bytes_up += len(data)
-                else:
-                    r.bytes_down += len(data)
         except (OSError, ValueError):
             pass
         self.dead = True
@@ -210,8 +208,8 @@ class TcpRelay:
         self._closed = False
         self.accepted = 0  #: connections relayed
         self.refused = 0  #: connections closed at once because the relay was cut
-        self.bytes_up = 0  #: client → target
-        self.bytes_down = 0  #: target → client
+        self.bytes_up = 0  #: client → target (counted as each write begins)
+        self.bytes_down = 0  #: target → client (counted as each write begins)
         self.retransmits = 0  #: chunks delayed by a modelled loss
         self.delivered = 0  #: chunks delivered
         self.late_total = 0.0  #: s, sum over the chunks of how much later than due they were written
@@ -296,9 +294,13 @@ class TcpRelay:
             for d in dirs:
                 d.start()
 
-    def _late(self, late: float) -> None:
+    def _late(self, late: float, nbytes: int, up: bool) -> None:
         with self._lock:
             self.delivered += 1
+            if up:
+                self.bytes_up += nbytes
+            else:
+                self.bytes_down += nbytes
             self.late_total += late
             self.late_max = max(self.late_max, late)
 

@@ -122,10 +122,15 @@ def test_a_soak_of_two_goals_reaches_both_in_the_same_processes(tmp_path):
     phases = [m.phase for m in log.decoded("controller/state")]
     runs = "".join("d" if p == "done" else "-" for p in phases)
     assert runs.strip("-").count("d-") == 1, runs  # done ... then moving ... then done again
-    # the robot really drove to the goal from the second start: the ground truth right after the teleport
+    # the robot really drove to the goal from the second start: after the teleport (logged when it was sent;
+    # the base acts on it when its process next runs, later on a busy machine, within the soak's 2 s wait)
+    # the ground truth stays at the first goal, then jumps to the second start
     gt = log.decoded("sim/ground_truth")
     after = [g for g in gt if g.stamp > tps[0].stamp]
-    assert math.hypot(after[5].x - 0.3, after[5].y - 0.4) < 0.01
+    there = [i for i, g in enumerate(after) if math.hypot(g.x - 0.3, g.y - 0.4) < 0.01]
+    assert there, "the teleport never showed in the ground truth"
+    assert after[there[0]].stamp - tps[0].stamp < 2 * 10**9
+    assert all(math.hypot(g.x, g.y) <= 0.05 for g in after[: there[0]])
     assert math.hypot(gt[-1].x, gt[-1].y) <= 0.05
     # the base reported nothing odd through the teleport: no fault at any time
     st = log.decoded("base/status")
