@@ -152,7 +152,7 @@ def test_a_flood_of_noise_and_foreign_frames_is_survived(rig):
     junk = bytes((i * 131 + 7) % 256 for i in range(4096)) + forged(7, 1, "hold") + forged(1, 50, "hold")
     end = time.monotonic() + 1.0
     n = 0
-    while time.monotonic() < end:
+    while n < 25 or time.monotonic() < end:  # a flood: 25 bursts at least, for 1 s at least
         rig.relay.inject(junk)
         n += 1
         try:
@@ -160,7 +160,7 @@ def test_a_flood_of_noise_and_foreign_frames_is_survived(rig):
         except BaseDisconnected:
             pytest.fail("a noisy line was taken for a lost vehicle")
     rig.base.poll(0.3)
-    assert n > 20 and rig.base.rx_errors > 0
+    assert rig.base.rx_errors > 0
     assert_untouched(rig, mark)
     seen = rig.base._others  # the foreign senders are remembered, bounded
     assert 0 < len(seen) <= 16
