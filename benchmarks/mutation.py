@@ -476,7 +476,11 @@ def _progress(log: Path) -> str:
 
 
 def _mutmut(args: list[str], cwd: Path, log: Path | None = None, every: float = 60.0) -> str:
-    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
+    # fixtures that compute only third-party results (OpenCV's stereo calibration, seconds) keep them in
+    # the scratch copy's folder instead of computing them again for every mutant (tests/test_epipolar.py)
+    cache = cwd / ".test-cache"
+    cache.mkdir(exist_ok=True)
+    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1", OMNISERVO_TEST_CACHE=str(cache))
     cmd = [sys.executable, "-m", "mutmut", *args]
     if log is not None:  # a run: its output to the log, its progress here every minute
         with open(log, "ab") as f:

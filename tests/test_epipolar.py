@@ -4,6 +4,8 @@ the real stereo rig against ``cv2.omnidir.stereoCalibrate``, arcs and conics, ba
 from __future__ import annotations
 
 import math
+import os
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -391,12 +393,26 @@ def stereo_rig(data_dir):
 
     obj, im1, im2 = views("objectPoints", 3), views("imagePoints1", 2), views("imagePoints2", 2)
     fs.release()
-    # 60 iterations: within 0.005 deg of the 200-iteration rig pose, in a third of the time
-    crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 60, 1e-8)
-    out = cv2.omnidir.stereoCalibrate(
-        obj, im1, im2, (704, 576), (704, 576), None, None, None, None, None, None, 0, crit
-    )
-    rms, _, _, _, K1, xi1, D1, K2, xi2, D2, rvec, tvec, _, _, idx = out
+    names = ("rms", "K1", "xi1", "D1", "K2", "xi2", "D2", "rvec", "tvec", "idx")
+    # OpenCV's stereo calibration takes seconds; the mutation check (benchmarks/mutation.py) runs this
+    # fixture once per mutant and names a folder to keep its result in: OpenCV's numbers, which no mutant
+    # of this project's code changes (the suite itself computes them every time)
+    cache = os.environ.get("OMNISERVO_TEST_CACHE")
+    stored = Path(cache) / f"stereo_rig_{cv2.__version__}.npz" if cache else None
+    if stored is not None and stored.is_file():
+        with np.load(stored) as z:
+            rms, K1, xi1, D1, K2, xi2, D2, rvec, tvec, idx = (z[n] for n in names)
+    else:
+        # 60 iterations: within 0.005 deg of the 200-iteration rig pose, in a third of the time
+        crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 60, 1e-8)
+        out = cv2.omnidir.stereoCalibrate(
+            obj, im1, im2, (704, 576), (704, 576), None, None, None, None, None, None, 0, crit
+        )
+        rms, _, _, _, K1, xi1, D1, K2, xi2, D2, rvec, tvec, _, _, idx = out
+        if stored is not None:
+            tmp = stored.with_suffix(f".{os.getpid()}.npz")
+            np.savez(tmp, **dict(zip(names, (rms, K1, xi1, D1, K2, xi2, D2, rvec, tvec, idx), strict=True)))
+            os.replace(tmp, stored)
     assert rms < 0.6
 
     def cam(K, xi, D):
