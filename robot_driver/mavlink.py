@@ -2020,12 +2020,19 @@ class MavlinkBase(Base):
         """Zero setpoint, disarm if armed in GUIDED, close the link. Safe twice and after a lost link
         (then the disarm is sent once without waiting for an answer). A vehicle that has left GUIDED is
         the pilot's or a failsafe's: it is left armed in its mode (a disarm would take it from the
-        pilot); :meth:`estop` disarms whatever the mode."""
+        pilot); :meth:`estop` disarms whatever the mode. Only a vehicle this base drove (a finished
+        :meth:`connect` or :meth:`resume`) or asked to arm is disarmed: one that :meth:`check_armable`
+        found armed is someone else's and is left as it is."""
         if self._link is None:
             return
+        in_charge = self._engaged or self.arm_requests > 0
         self._engaged = False  # our own disarm is not a fault
         try:
-            if self._armed and not self._lost and self._custom_mode != GUIDED:
+            if not in_charge:
+                if self._armed:
+                    log.info("MAVLink %s: closing; the vehicle is armed in %s by someone else: left as it is",
+                             self.url, self.mode)
+            elif self._armed and not self._lost and self._custom_mode != GUIDED:
                 log.warning("MAVLink %s: closing; the vehicle is armed in %s, not GUIDED: left to whoever "
                             "switched it (not disarmed)", self.url, self.mode)
             elif self._armed and not self._lost:

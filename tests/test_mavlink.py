@@ -638,13 +638,26 @@ def test_setpoints_heartbeats_over_a_pseudo_terminal() -> None:
     try:
         base.connect(timeout=5.0)
         assert base.keepalive_period <= 0.2
-        t0 = time.monotonic()
-        drive(base, 0.4, 0.3, 1.6)
-        t1 = time.monotonic()
-        # (the zero setpoint that ends connect() may arrive just after t0)
-        sps = [r.frame for r in rover.received("SET_POSITION_TARGET_LOCAL_NED", since=t0 + 0.05)]
-        # rate ≥ 5 Hz over the window
-        assert len(sps) / (t1 - t0) >= 5.0
+
+        def moving() -> list:  # the setpoints of the drive below (connect() ends with a zero one)
+            got = rover.received("SET_POSITION_TARGET_LOCAL_NED")
+            return [r.frame for r in got if r.frame.values[4] != 0]  # values[4]: vx
+
+        # what a driver loop does (drive()), counting its calls and the longest time between two of them
+        calls, calls_at = 0, [time.monotonic()]
+        while calls_at[-1] - calls_at[0] < 1.6:
+            base.send_velocity(0.4, 0.3)
+            calls += 1
+            base.poll(timeout=base.keepalive_period)
+            calls_at.append(time.monotonic())
+        longest_call_gap = max(b - a for a, b in zip(calls_at, calls_at[1:], strict=False))
+        # one setpoint on the wire for every call (at least one per keepalive period of the loop)
+        deadline = time.monotonic() + 10.0
+        while len(moving()) < calls:
+            assert time.monotonic() < deadline, "setpoints missing on the wire"
+            time.sleep(0.02)
+        sps = moving()
+        assert len(sps) == calls
         for f in sps:
             (ms, x, y, z, vx, vy, vz, afx, afy, afz, yaw, yaw_rate, mask, ts, tc, frame) = f.values
             assert (frame, mask, ts, tc) == (8, 1511, 1, 1)
@@ -653,8 +666,11 @@ def test_setpoints_heartbeats_over_a_pseudo_terminal() -> None:
         # the rover turned clockwise-negative, i.e. counter-clockwise seen from above
         assert rover.yaw < -0.3
         hbs = [r.t for r in rover.received("HEARTBEAT")]  # 1 Hz since connect() began
-        assert len(hbs) >= 2 and max(b - a for a, b in zip(hbs, hbs[1:], strict=False)) < 1.5
-        assert min(b - a for a, b in zip(hbs, hbs[1:], strict=False)) > 0.5
+        # no more often than 1 Hz; at least every second of the owner's loop (a loop that a busy machine
+        # held up for longer sends the next one at its next call)
+        gaps = [b - a for a, b in zip(hbs, hbs[1:], strict=False)]
+        assert len(hbs) >= 2 and max(gaps) < 1.3 + longest_call_gap
+        assert min(gaps) > 0.5
         # the owner stops polling: heartbeats stop too (no thread keeps the vehicle's GCS failsafe quiet)
         t2 = time.monotonic()
         time.sleep(1.7)
