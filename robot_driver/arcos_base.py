@@ -245,7 +245,7 @@ class ArcosBase(Base):
         try:
             info = self._handshake(self.clock.monotonic() + timeout)
         except BaseError:
-            self._close_port()
+            self.close()  # a robot already OPENed is stopped, disabled and CLOSEd; not connected either way
             raise
         self.info = info
         self.connects += 1
@@ -397,7 +397,7 @@ class ArcosBase(Base):
             pkt = self._next_packet(end - self.clock.monotonic())
             if pkt is not None:
                 self._handle(pkt)
-            if self._sip is not None and (self._sip.motors_enabled or self.clock.monotonic() >= end):
+            if self._sip is not None and self._sip.motors_enabled:
                 return
         if self._sip is None:
             raise BaseError(f"{self.url}: handshake done (SYNC0-2, OPEN) but no SIP arrived: not streaming")
