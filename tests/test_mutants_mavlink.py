@@ -15,6 +15,7 @@ from __future__ import annotations
 import errno
 import logging
 import os
+import re
 import socket
 import threading
 import time
@@ -105,18 +106,27 @@ BAD_FIELDS = [
 ]
 
 
-@pytest.mark.parametrize(("body", "message"), BAD_FIELDS, ids=[b.strip()[:40] for b, _ in BAD_FIELDS])
+def _ids(texts) -> list[str]:
+    """Test ids of letters, digits and '_' only: a test is then selected by its id on a command line (the
+    mutation check's runner selects each test by id; brackets or quotes inside one break that)."""
+    return [f"{i}_" + re.sub(r"\W+", "_", t).strip("_")[:40] for i, t in enumerate(texts)]
+
+
+@pytest.mark.parametrize(("body", "message"), BAD_FIELDS, ids=_ids(b for b, _ in BAD_FIELDS))
 def test_a_bad_field_is_refused_naming_the_file_the_field_what_was_expected_and_the_value(tmp_path, body,
                                                                                           message):
     cfg = base_file(tmp_path, body)
     assert refused(cfg) == f"{cfg}: {message}"
 
 
-@pytest.mark.parametrize(("head", "message"), [
+HEADS = [
     ("protocol: arcos\nurl: /dev/ttyUSB0\n", "protocol is 'arcos', expected 'mavlink'"),
     ("protocol: mavlink\n", "no link URL (set url: or pass a port)"),
     ("protocol: mavlink\nurl: 5\n", "field 'url' must be text (a link URL), got 5"),
-])
+]
+
+
+@pytest.mark.parametrize(("head", "message"), HEADS, ids=_ids(h for h, _ in HEADS))
 def test_the_protocol_and_the_url_are_checked_naming_the_file(tmp_path, head, message):
     cfg = base_file(tmp_path, head=head)
     assert refused(cfg) == f"{cfg}: {message}"
@@ -151,7 +161,7 @@ SHOWN = [
 ]
 
 
-@pytest.mark.parametrize(("value", "shown"), SHOWN, ids=[s[:24] for _, s in SHOWN])
+@pytest.mark.parametrize(("value", "shown"), SHOWN, ids=_ids(s for _, s in SHOWN))
 def test_a_bad_value_is_shown_whole_up_to_60_characters_and_a_huge_integer_by_its_size(value, shown):
     assert len(shown) <= 60
     msg = refused({"url": value})
@@ -335,12 +345,15 @@ def test_an_uninitialised_ekf_has_no_position_whatever_its_other_flags_say():
         assert not ekf_has_position(flags | pred) and not ekf_has_position(flags | pred, armed=True)
 
 
-@pytest.mark.parametrize(("progress", "line"), [
+PROGRESS_LINES = [
     (ConnectProgress("link", 0.04, 0.04, 10.0, "tcp:127.0.0.1:5760"), "[  0.0 s] link: tcp:127.0.0.1:5760"),
     (ConnectProgress("armed", 12.34, 3.0, 10.0, "GUIDED, armed"), "[ 12.3 s] armed: GUIDED, armed"),
     (ConnectProgress("telemetry", 1.0, 1.0, 10.0), "[  1.0 s] telemetry (1/10 s)"),
     (ConnectProgress("pre-arm wait", 5.0, 2.6, 90.0, ""), "[  5.0 s] pre-arm wait (3/90 s)"),
-])
+]
+
+
+@pytest.mark.parametrize(("progress", "line"), PROGRESS_LINES, ids=_ids(p.phase for p, _ in PROGRESS_LINES))
 def test_a_progress_line_has_the_budget_except_for_link_and_armed_and_no_colon_without_detail(progress, line):
     assert progress.line() == line
 
