@@ -46,7 +46,7 @@ _CONTROLLER_TESTS = ("tests/test_controller.py", "tests/test_controller_actuatio
 
 #: module name -> (source file, the test files of that module)
 MODULES: dict[str, tuple[str, tuple[str, ...]]] = {
-    "epipolar": ("vision/epipolar.py", ("tests/test_epipolar.py",)),
+    "epipolar": ("vision/epipolar.py", ("tests/test_epipolar.py", "tests/test_mutants_epipolar.py")),
     "camera": ("vision/camera.py", ("tests/test_camera.py", "tests/test_calibration.py")),
     "law": ("controller/law.py", _CONTROLLER_TESTS),
     "servo": ("controller/servo.py", (*_CONTROLLER_TESTS, "tests/test_mutants_servo.py")),
@@ -58,7 +58,8 @@ MODULES: dict[str, tuple[str, tuple[str, ...]]] = {
     ),
     "mavlink": (
         "robot_driver/mavlink.py",
-        ("tests/test_mavlink.py", "tests/test_badinput_mavlink.py", "tests/test_security_mavlink.py"),
+        ("tests/test_mavlink.py", "tests/test_badinput_mavlink.py", "tests/test_security_mavlink.py",
+         "tests/test_mavlink_sensors.py", "tests/test_mutants_mavlink.py"),
     ),
     "driver": ("robot_driver/driver.py", ("tests/test_driver_loop.py", "tests/test_mutants_driver.py")),
     "recorder": ("omniservo/recorder.py", ("tests/test_recorder.py", "tests/test_badinput_log.py")),
@@ -120,6 +121,10 @@ EQUIVALENT: dict[str, list[Equivalent]] = {
                    "codec names are case-insensitive: LATIN-1 is latin-1"),
         Equivalent("encode_config", 'out += (str(v).encode("LATIN-1") + b"\\x00") if kind == "str" else struct.pack("<" + kind, v)',  # noqa: E501
                    "codec names are case-insensitive: LATIN-1 is latin-1"),
+    ],
+    "arcos_base": [
+        Equivalent("ArcosBase.close", "self._write(self.velocity_packets(0.0, 0.0) + arcos.enable(None))",
+                   "arcos.enable() only tests its argument for truth: None sends ENABLE 0 as False does"),
     ],
     "driver": [
         Equivalent("clamp", "return lo if v <= lo else hi if v > hi else v", "at v = lo both return lo = v"),
@@ -206,6 +211,121 @@ EQUIVALENT: dict[str, list[Equivalent]] = {
         Equivalent("robust_mean", "if abs(mu_new - mu) < 1e-12 / (1.0 + abs(mu)):", _ITERATE),
         Equivalent("robust_mean", "if abs(mu_new - mu) < 1e-12 * (1.0 - abs(mu)):", _ITERATE),
         Equivalent("robust_mean", "if abs(mu_new - mu) < 1e-12 * (2.0 + abs(mu)):", _ITERATE),
+        *[Equivalent("_finish", line, "float('NAN') is NaN") for line in (
+            'med = _median(ri) if ni else float("NAN")',
+            'rms = float(np.sqrt(np.mean(ri * ri))) if ni else float("NAN")',
+            'par_med = _median(par) if ni else float("NAN")')],
+        # numpy reads any negative size as "the rest"; a slice past the last column is the same columns
+        *[Equivalent(fn, line, "numpy reads any negative size as 'the rest'") for fn, line in (
+            ("_is_planar_scene", "H = _null_vector(M.reshape(-2, 9)).reshape(3, 3)"),
+            ("servo_outputs", "eg = np.asarray(e_goal, dtype=np.float64).reshape(-2)"),
+            ("servo_outputs", "ec = np.asarray(e_current, dtype=np.float64).reshape(-2)"),
+            ("_general_design", "return (x2[:, :, None] * x1[:, None, :]).reshape(-2, 9)"),
+            ("_general_minimal", "E = v.reshape(-2, 3, 3)"))],
+        Equivalent("_is_planar_scene", "M[:, 1, 0:3] = x2[:, 2:4] * x1",
+                   "a slice past the last column is the same column (x2 has 3)"),
+        Equivalent("_is_planar_scene", "M[:, 1, 6:10] = -x2[:, 0:1] * x1",
+                   "a slice past the last column is the same columns (M has 9)"),
+        Equivalent("_planar_residuals", "a, b, cc, dd = h[:, 0:1], h[:, 1:2], h[:, 2:3], h[:, 3:5]",
+                   "a slice past the last column is the same column (h has 4)"),
+        # numpy defaults that are the values the code spells out
+        *[Equivalent(fn, line, "the default of numpy's argument is the value replaced (the last axis of a "
+                     "2-D array; full_matrices=True; axis=0)") for fn, line in (
+            ("_sample_fast", "srt = np.sort(idx, )"),
+            ("_sample", "return np.argpartition(rng.random((k, n)), m, )[:, :m] if n > m else "
+                        "np.tile(np.arange(n), (k, 1))"),
+            ("_planar_minimal", "_, _, vt = np.linalg.svd(As, )"),
+            ("_planar_minimal", "H = np.concatenate(hyps, )"))],
+        # ties at an exact threshold
+        *[Equivalent(fn, line, "a tie at the exact threshold (a value equal to it to the last bit), which "
+                     "the design leaves to either side") for fn, line in (
+            ("_is_planar_scene", "return bool(np.mean(err <= threshold) >= 0.9)"),
+            ("servo_outputs", "if math.hypot(eg[0], eg[1]) <= 1e-12 or math.hypot(ec[0], ec[1]) < 1e-12:"),
+            ("servo_outputs", "if math.hypot(eg[0], eg[1]) < 1e-12 or math.hypot(ec[0], ec[1]) <= 1e-12:"),
+            ("_planar_minimal", "ok = disc > 0"),
+            ("_planar_minimal", "good = ok & np.isfinite(mu) & (np.abs(den) >= 1e-15)"),
+            ("_lm", "small = float(np.max(np.abs(delta))) <= 1e-10 or (f - fc) <= rtol * max(f, 1e-300)"),
+            ("_lm", "small = float(np.max(np.abs(delta))) < 1e-10 or (f - fc) < rtol * max(f, 1e-300)"))],
+        Equivalent("_check_rays", "zero = n <= 1e-12",
+                   "a ray of length exactly 1e-12 is as unusable either way (never a measured ray)"),
+        Equivalent("_so3_exp", "if th2 <= 1e-24:",
+                   "a tie at th^2 = 1e-24 exactly, where sin(th)/th rounds to 1 and the two forms differ "
+                   "only by b x y <= 5e-25 in an off-diagonal entry"),
+        *[Equivalent("_cheirality", f"return int(np.count_nonzero({a})) - int(np.count_nonzero({b}))",
+                     "a depth of exactly 0 (a point at a camera centre to the last bit) is not measured; "
+                     "only the sign of the total is used") for a, b in (
+            ("(l1 >= 0) & (l2 > 0)", "(l1 < 0) & (l2 < 0)"),
+            ("(l1 > 0) & (l2 >= 0)", "(l1 < 0) & (l2 < 0)"),
+            ("(l1 > 0) & (l2 > 0)", "(l1 <= 0) & (l2 < 0)"),
+            ("(l1 > 0) & (l2 > 0)", "(l1 < 0) & (l2 <= 0)"))],
+        # conversions the arithmetic does anyway
+        *[Equivalent(fn, line, "the rays are float64, so the product promotes any real R (float32, int, "
+                     "bool) to float64 first: the same values") for fn, line in (
+            ("arc_lengths", "Rm = np.asarray(R, dtype=None)"),
+            ("arc_lengths", "Rm = np.asarray(R, )"),
+            ("arc_lengths_px", 'c = _unit_rows(rays_current, "rays_current") @ np.asarray(R, dtype=None)'),
+            ("arc_lengths_px", 'c = _unit_rows(rays_current, "rays_current") @ np.asarray(R, )'))],
+        *[Equivalent("arc_lengths_px", line, "s_sign is 0 only for a zero arc (parallel rays), whose pixel "
+                     "length is 0: -0.0 == 0.0") for line in (
+            "s_px = np.where(s_sign <= 0, -s_px, s_px)", "s_px = np.where(s_sign < 1, -s_px, s_px)")],
+        Equivalent("_half_sphere_grid", "keep = z > 0",
+                   "z = 1 - (k + 1/2) / n is never exactly 0 for an integer n (k + 1/2 is not an integer)"),
+        Equivalent("_half_sphere_grid", "k = np.arange(3 * n) + 0.5",
+                   "the extra points have z < 0 and are dropped by the z >= 0 mask"),
+        *[Equivalent("_decompose_essential", line, "the determinant of an orthogonal SVD factor is +-1, "
+                     "never 0") for line in ("if np.linalg.det(u) <= 0:", "if np.linalg.det(vt) <= 0:")],
+        *[Equivalent("_decompose_essential", line, "(R, t) in place of (R, -t): the sign of t is decided "
+                     "again by positive depths after the refinement, which is symmetric in that sign (the "
+                     "same steps, negated), so the same pose results") for line in (
+            "return [(R1, t), (R1, +t), (R2, t), (R2, -t)]",
+            "return [(R1, t), (R1, -t), (R2, t), (R2, +t)]")],
+        Equivalent("_general_minimal",
+                   "sol = np.linalg.solve(As[:, :, cols], -As[:, :, pivot : pivot + 2])[:, :, 0]",
+                   "solve treats the right-hand sides column by column; [:, :, 0] keeps the same first "
+                   "column"),
+        Equivalent("_general_linear", "return _rank2(_null_vector(A, w).reshape(3, 3))[0]",
+                   "_rank2 broadcasts a (3, 3) matrix to (1, 3, 3): the same [0]"),
+        *[Equivalent("_planar_scan_psi", line, "|off| <= 1/2 at the grid minimum (c0 <= cm, cp gives "
+                     "|cm - cp| <= den): the clip never acts") for line in (
+            "return phi, float(psis[j] + np.clip(off, None, 1.0) * (np.pi / n))",
+            "return phi, float(psis[j] + np.clip(off, -1.0, None) * (np.pi / n))",
+            "return phi, float(psis[j] + np.clip(off, -2.0, 1.0) * (np.pi / n))",
+            "return phi, float(psis[j] + np.clip(off, -1.0, 2.0) * (np.pi / n))")],
+        *[Equivalent("_planar_minimal", line, "D is +-1: x / D == x * D exactly") for line in (
+            "q11 = np.sum(v1 * v1 / D, axis=1)", "q12 = np.sum(v1 * v2 / D, axis=1)",
+            "q22 = np.sum(v2 * v2 / D, axis=1)")],
+        *[Equivalent("_planar_minimal", line, "|h| = sqrt(1 + mu^2) >= 1 (v1, v2 orthonormal, mu finite): "
+                     "every row passes n > 0 and n >= 0, and n > 1 fails only for mu = 0 to the last bit")
+          for line in (
+            "return H[n >= 0] / n[n > 0, None]", "return H[n > 1] / n[n > 0, None]",
+            "return H[n > 0] / n[n >= 0, None]", "return H[n > 0] / n[n > 1, None]")],
+        Equivalent("_planar_minimal", "sq = np.sqrt(np.where(ok, disc, 1.0))",
+                   "sq of a sample without a real root is used only in rows that `good` drops"),
+        Equivalent("_planar_minimal", "den = -q12 + sgn * sq",
+                   "the two roots in the other order: the same hypotheses, scored together"),
+        *[Equivalent("_sample_fast", line, "another split between the two samplers or another number of "
+                     "rounds of integer draws: every row is still m distinct, uniformly drawn indices (rows "
+                     "that still repeat one are drawn by _sample); only the random stream, which no result "
+                     "promises, differs") for line in (
+            "if n <= 4 * m:", "if n < 4 / m:", "if n < 5 * m:", "for _ in range(9):",
+            "idx[bad] = rng.integers(0, n, None)", "idx[bad] = rng.integers(0, n, )",
+            "bad = np.flatnonzero(np.any(srt[:, 1:] != srt[:, :-1], axis=1))")],
+        Equivalent("_lm", "iterations: int = 16,", "every caller passes iterations= (and rtol=)"),
+        Equivalent("_lm", "w = 2.0 / (1.0 + r * r / c2)",
+                   "a constant factor on the IRLS weights scales H and g alike: the same step (the 1e-12 "
+                   "regulariser aside)"),
+        Equivalent("_lm", "improved = small = None", _FALSY),
+        Equivalent("_lm", "improved = small = True",
+                   "both flags are set again by every accepted step, and after six failed tries the loop "
+                   "ends either way"),
+        Equivalent("_lm", "break",
+                   "unreachable: H + lam diag(diag(H) + 1e-12), lam >= 1e-9, is positive definite, so solve "
+                   "never raises LinAlgError"),
+        *[Equivalent("_lm", line, _ITERATE) for line in (
+            "for _ in range(7):", "if fc < f:", "small = None",
+            "small = float(np.max(np.abs(delta))) < 1e-10 and (f - fc) <= rtol * max(f, 1e-300)",
+            "small = float(np.max(np.abs(delta))) < 1e-10 or (f + fc) <= rtol * max(f, 1e-300)",
+            "if not improved and small:")],
     ],
     "camera": [
         Equivalent('UnifiedCamera._undistort', 'for _ in range(21):', _NEWTON),
@@ -412,6 +532,26 @@ EQUIVALENT: dict[str, list[Equivalent]] = {
                    "1.0 is clipped to hi (already a candidate); 0 is still among the clipped endpoints "
                    "whenever it is the answer (the channel binding at 0 has an interval endpoint <= 0)"),
     ],
+    "mavlink": [
+        Equivalent("load_signing_key", "data = f.read(MAX_KEY_FILE_BYTES + 2)",
+                   "one byte past the limit already tells a file too long: the read is still bounded and "
+                   "refuses the same files"),
+        Equivalent("load_signing_key", 'return parse_signing_key(value.encode("UTF-8", "replace"), '
+                   'f"environment variable {key_env}")', "codec names are case-insensitive: UTF-8 is utf-8"),
+        Equivalent("parse_signing_key", 'return bytes.fromhex(text.decode("ASCII"))',
+                   "codec names are case-insensitive: ASCII is ascii"),
+        Equivalent("_TcpLink.__init__", "self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 2)",
+                   "TCP_NODELAY is a boolean option: any non-zero value switches it on"),
+        *[Equivalent("MavlinkBase.from_config", f"sensors = parse_sensors(dict(config), where, {protocol}, "
+                     "limits or Limits(1.0, 1.0, 1.0, 1.0))",
+                     "parse_sensors() only tells 'arcos' (which needs a sonar ring) from any other protocol")
+          for protocol in ("None", '"XXmavlinkXX"', '"MAVLINK"')],
+        *[Equivalent("MavlinkBase.from_config", 'sensors = parse_sensors(dict(config), where, "mavlink", '
+                     f"limits or Limits({speeds}, 1.0, 1.0))",
+                     "of the stand-in limits (none in the file) parse_sensors() reads only the accelerations "
+                     "(the guard's default decelerations), never max_v or max_w")
+          for speeds in ("None, 1.0", "1.0, None", "2.0, 1.0", "1.0, 2.0")],
+    ],
 }
 
 
@@ -493,7 +633,8 @@ def _mutmut(args: list[str], cwd: Path, log: Path | None = None, every: float = 
                 except subprocess.TimeoutExpired:
                     print(f"    {time.monotonic() - t0:6.0f} s  {_progress(log)}", flush=True)
         if p.returncode != 0:
-            raise RuntimeError(f"mutmut {' '.join(args)} failed (exit {p.returncode}), see {log}")
+            shown = " ".join(args if len(args) <= 6 else [*args[:3], f"... {len(args) - 3} mutants"])
+            raise RuntimeError(f"mutmut {shown} failed (exit {p.returncode}), see {log}")
         return ""
     p = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True)
     if p.returncode != 0:
@@ -598,9 +739,18 @@ def run_module(name: str, work: Path, keep: bool, verbose: bool, only: list[str]
     if again:
         if not (scratch.is_dir() and saved.is_file()):
             raise RuntimeError(f"--again: no kept run of {name} in {work} (run it with --keep --work {work})")
+        if (scratch / source).read_bytes() != (ROOT / source).read_bytes():
+            raise RuntimeError(f"--again: {source} changed since the kept run in {work}: its mutants are of "
+                               f"the old code; run {name} again from scratch")
         before = json.loads(saved.read_text())
         only = only or sorted(m for m, st in before.items() if st in _NOT_KILLED)
         _refresh_tests(scratch)
+        # the module's test files as they are now (a file added to MODULES since the run counts)
+        deselect = tuple(t for t, _ in DESELECT.get(name, ()))
+        for pyproject in (scratch / "pyproject.toml", scratch / "mutants" / "pyproject.toml"):
+            if pyproject.is_file():
+                pyproject.write_text(_narrowed_pyproject((ROOT / "pyproject.toml").read_text(), source, tests,
+                                                         deselect))
     else:
         if scratch.exists():
             shutil.rmtree(scratch)
