@@ -64,7 +64,8 @@ def sniff_protocol(raw: bytes) -> str | None:
 
     One CRC-valid MAVLink frame turns up by chance in a few kilobytes of noise (a Pioneer read at the
     wrong baud rate), so a protocol is named only when at least two frames from the same system and
-    component are found."""
+    component are found, of messages the dialect knows (a frame of an unknown id has no CRC seed to
+    check it by: repeated noise such as ``fe 09 fe 09 ...`` parses as such frames)."""
     if not raw:
         return None
     try:
@@ -72,7 +73,8 @@ def sniff_protocol(raw: bytes) -> str | None:
 
         m = mavcommon.MAVLink(None)
         m.robust_parsing = True
-        msgs = [x for x in (m.parse_buffer(bytes(raw)) or []) if x.get_type() != "BAD_DATA"]
+        msgs = [x for x in (m.parse_buffer(bytes(raw)) or [])
+                if x.get_type() != "BAD_DATA" and not x.get_type().startswith("UNKNOWN_")]
         senders = collections.Counter((x.get_srcSystem(), x.get_srcComponent()) for x in msgs)
         if senders and max(senders.values()) >= 2:
             return "MAVLink"

@@ -167,6 +167,9 @@ def test_sniffer_needs_more_than_one_chance_frame():
     assert sniff_protocol(noise[:1500] + hb + noise[1500:]) is None
     assert sniff_protocol(noise[:1000] + hb + noise[1000:2000] + hb2 + noise[2000:]) is None  # two senders
     assert sniff_protocol(noise[:1000] + hb + noise[1000:2000] + hb + noise[2000:]) == "MAVLink"
+    # repeated noise that frames as messages of an unknown id (which have no CRC seed to check) from
+    # one "sender": not MAVLink either
+    assert sniff_protocol(b"\xfe\x09" * 20) is None
 
 
 def test_device_speaking_mavlink(capsys):
