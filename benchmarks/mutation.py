@@ -125,6 +125,29 @@ EQUIVALENT: dict[str, list[Equivalent]] = {
     "arcos_base": [
         Equivalent("ArcosBase.close", "self._write(self.velocity_packets(0.0, 0.0) + arcos.enable(None))",
                    "arcos.enable() only tests its argument for truth: None sends ENABLE 0 as False does"),
+        Equivalent("wrap_angle", "a = math.fmod(a - math.pi, 2 * math.pi)",
+                   "a - pi and a + pi are the same angle modulo 2 pi, brought into (-pi, pi] after: the two "
+                   "differ only by the rounding of the sum (< 1e-14 rad)"),
+        Equivalent("ArcosBase._open_port", "sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 2)",
+                   "TCP_NODELAY is a boolean option: any non-zero value turns Nagle off"),
+        *[Equivalent("ArcosBase._reset_state", line, "set before it is read: by the first SIP (_on_sip "
+                     "assigns the position when _raw_xy is None), the first byte read (a partial packet is "
+                     "pending only after one), the handshake's first write or the SIP that "
+                     "_wait_first_sip needs before connect() returns (poll() refuses before)")
+          for line in ("self._x_mm = None", "self._x_mm = 1.0", "self._y_mm = None", "self._y_mm = 1.0",
+                       "self._last_byte_mono = None", "self._last_byte_mono = 1.0",
+                       "self._last_write_mono = None", "self._last_write_mono = 1.0",
+                       'self._last_sip_mono: float | None = ""')],
+        Equivalent("ArcosBase._reset_state", "self._lost_reason = None",
+                   "only tested for truth (status faults, poll's message): None is as false as \"\""),
+        Equivalent("ArcosBase._read", "raise BaseDisconnected(None)",
+                   "unreachable: every caller runs with the port open (poll() checks it first, the handshake "
+                   "reads only after _open_port())"),
+        Equivalent("ArcosBase._read", "data = ser.read(4097)",
+                   "the size of one read of a streamed byte sequence: the incremental parser and the "
+                   "4096-byte capture see the same bytes"),
+        *[Equivalent("ArcosBase._read", line, "with 4096 bytes kept the slice added is empty either way")
+          for line in ("if len(self._raw_capture) <= 4096:", "if len(self._raw_capture) < 4097:")],
     ],
     "driver": [
         Equivalent("clamp", "return lo if v <= lo else hi if v > hi else v", "at v = lo both return lo = v"),

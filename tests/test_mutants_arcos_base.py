@@ -363,6 +363,44 @@ def test_handshake_failure_on_a_mavlink_device_names_mavlink(rig):
                             f"(protocol: mavlink), not pioneer3dx")
 
 
+def test_mavlink_is_named_from_heartbeats_that_came_in_separate_reads(rig):
+    """One heartbeat per SYNC, each read on its own (0.3 s apart): the bytes kept for the diagnosis
+    add up over the reads, so two frames of one sender are found and MAVLink named."""
+    hb = _heartbeat_bytes()
+
+    def one_per_sync(line, cmd):
+        if cmd.arg is None:
+            _arrive(line, line.clock.t + 0.01, hb)
+        return True
+
+    base, line = rig(line={"script": one_per_sync})
+    with pytest.raises(BaseError) as e:
+        base.connect(timeout=1.0)
+    assert str(e.value).startswith(f"{URL} speaks MAVLink, not ARCOS")
+
+
+@pytest.mark.parametrize(("junk", "named"), [(4096 - 2 * 21, True), (4096 - 2 * 21 + 1, False)])
+def test_the_diagnosis_looks_at_the_first_4096_bytes_only(rig, junk, named):
+    """Junk, then two heartbeats (21 bytes each) in a later read: MAVLink is named when both frames
+    end within the first 4096 bytes, not when the second ends one byte past them."""
+    hb = _heartbeat_bytes()
+    assert len(hb) == 21
+
+    def late_frames(line, cmd):
+        if len(line.got) == 1:
+            _arrive(line, line.clock.t + 0.01, b"\x13\x37" * (junk // 2) + b"\x13" * (junk % 2))
+            _arrive(line, line.clock.t + 0.02, hb + hb)
+        return True
+
+    base, line = rig(line={"script": late_frames})
+    with pytest.raises(BaseError) as e:
+        base.connect(timeout=1.0)
+    if named:
+        assert str(e.value).startswith(f"{URL} speaks MAVLink, not ARCOS")
+    else:
+        assert str(e.value).startswith(f"{URL} sent {junk + 42} bytes but no valid ARCOS packet")
+
+
 def test_handshake_failure_on_junk_names_the_baud_rate(rig):
     """Bytes but no valid packet: the error counts them and points at the baud rate."""
 
@@ -406,6 +444,20 @@ def test_config_is_asked_every_200_ms_until_config_wait(rig):
     enable_t = line.commands(4)[0][0]
     assert enable_t - asks[0] == pytest.approx(0.5, abs=1e-9)  # then ENABLE, at the end of config_wait
     assert base.config_packet is None and info.firmware == ""
+    base.close()
+
+
+def test_config_is_asked_at_once_on_a_clock_that_starts_at_zero(rig):
+    """A clock whose origin is 0 (a lockstep run's scheduler starts there, so a connect comes within
+    its first second): the first CONFIG request still goes out right after OPEN 1, not only once the
+    clock reads 1 s, and the robot's answer is read within ``config_wait``."""
+    base, line = rig(line={"config": config_data(0)}, config_wait=0.5)
+    base.clock.t = 0.0
+    info = base.connect(timeout=5)
+    (t_open, _, _), = [g for g in line.commands(1) if g[2].arg == 1]
+    asks = [t for t, _, _ in line.commands(18)]
+    assert t_open < 0.1 and asks == [t_open]  # at once, and once: the answer came
+    assert base.config_packet is not None and "serial=SN7" in info.firmware
     base.close()
 
 
@@ -595,6 +647,98 @@ def test_poll_waits_only_as_asked(rig):
     base.close()
 
 
+def _arrive(line: SimLine, t: float, raw: bytes) -> None:
+    """Raw bytes from the robot arriving at ``t``."""
+    line.inbox.append((t, raw, line.robot_baud))
+    line.inbox.sort(key=lambda item: item[0])
+
+
+def _sips_by_hand(base: ArcosBase, line: SimLine, t: float) -> None:
+    """The robot's own stream stopped and the clock moved to ``t`` (a time exact in binary, as every
+    time handed out here is), where one SIP is read: from then on a SIP comes only when a test emits
+    one, so the ages poll() compares are exact (the robot stays open: it does not echo a PULSE)."""
+    line.next_sip = math.inf
+    line.inbox.clear()
+    base.clock.advance_to(t)
+    line.emit(sip(), at=t)
+    assert base.poll() is True and base.clock.t == t
+
+
+_STOP_ON_THE_WIRE = bytes.fromhex("fafb060b3b00000b3b" "fafb06153b0000153b")  # VEL 0, RVEL 0
+
+
+def test_the_link_is_lost_only_past_sip_timeout_with_the_age_and_a_stop(rig):
+    """sip_timeout 0.5 s: a poll exactly 0.5 s after the last SIP keeps the link; the next one, at
+    0.75 s, loses it with "no SIP for 0.75 s (limit 0.5 s)", after writing VEL 0 + RVEL 0 (and nothing
+    else, no PULSE) so that a robot whose SIPs are lost but still hears us stops."""
+    cfg = dataclasses.replace(CFG, arcos=dataclasses.replace(CFG.arcos, sip_timeout=0.5))
+    base, line = rig(cfg=cfg)
+    base.connect(timeout=5)
+    base.send_velocity(0.3, 0.2)  # moving when the SIPs stop
+    _sips_by_hand(base, line, 1100.0)
+    assert base.poll(0.5) is False and base.clock.t == 1100.5
+    assert base.connected and base.status.faults == ()
+    n, k = len(line.wire), len(line.got)
+    with pytest.raises(BaseDisconnected) as e:
+        base.poll(0.25)
+    assert base.clock.t == 1100.75
+    assert str(e.value) == f"{URL}: no SIP for 0.75 s (limit 0.5 s)"
+    assert bytes(line.wire[n:]) == _STOP_ON_THE_WIRE
+    assert line.got[k:] == [(1100.75, 9600, ac.Command(11, 0)), (1100.75, 9600, ac.Command(21, 0))]
+    assert base.last_command == (0, 0)
+    assert base.connected is False and str(e.value) in base.status.faults
+
+
+def test_poll_sends_a_pulse_once_keepalive_has_passed_since_the_last_write(rig):
+    """keepalive 0.5 s: a poll within 0.5 s of the driver's last write writes nothing; the first poll
+    0.5 s after it (exactly) writes one PULSE, and the count starts again from that PULSE; a command
+    counts as a write too."""
+    base, line = rig()
+    base.connect(timeout=5)
+    _sips_by_hand(base, line, 1100.0)  # long after the handshake's last write: a PULSE at once
+    assert line.got[-1] == (1100.0, 9600, ac.Command(0))
+    for t in (1100.25, 1100.5, 1100.75, 1101.0, 1101.125, 1101.5, 1101.625):
+        line.emit(sip(), at=t)
+    k = len(line.got)
+    assert base.poll(1.0) is True and base.clock.t == 1100.25
+    assert line.got[k:] == []
+    assert base.poll(1.0) is True and base.clock.t == 1100.5
+    assert line.got[k:] == [(1100.5, 9600, ac.Command(0))]
+    assert base.poll(1.0) is True and base.poll(1.0) is True and base.clock.t == 1101.0
+    assert line.got[k:] == [(1100.5, 9600, ac.Command(0)), (1101.0, 9600, ac.Command(0))]
+    assert base.poll(1.0) is True and base.clock.t == 1101.125
+    base.send_velocity(0.1, 0.0)
+    k = len(line.got)
+    assert base.poll(1.0) is True and base.clock.t == 1101.5
+    assert line.got[k:] == []  # 0.375 s after the command
+    assert base.poll(1.0) is True and base.clock.t == 1101.625
+    assert line.got[k:] == [(1101.625, 9600, ac.Command(0))]
+    base.close()
+
+
+def test_poll_without_a_timeout_does_not_ask_the_port_to_wait(rig):
+    """poll() (timeout 0) reads what has arrived without calling the port's wait_readable at all (on a
+    lockstep line even a zero wait runs the scheduler's other events inside the driver's poll);
+    poll(0.25) waits through it, never with a zero or negative timeout."""
+    base, line = rig()
+    base.connect(timeout=5)
+    _sips_by_hand(base, line, 1100.0)
+    waits: list[float] = []
+    wait = line.wait_readable
+
+    def recorded(timeout: float) -> bool:
+        waits.append(timeout)
+        return wait(timeout)
+
+    line.wait_readable = recorded
+    line.emit(sip(), at=1100.0)
+    assert base.poll() is True and base.poll() is False and waits == []
+    line.emit(sip(), at=1100.25)
+    assert base.poll(0.25) is True and base.clock.t == 1100.25
+    assert waits and min(waits) > 0
+    base.close()
+
+
 def test_close_stops_disables_then_closes(rig):
     """close(): VEL 0, RVEL 0, ENABLE 0, flushed, a short pause, CLOSE 1, flushed, port closed; the
     base then says disconnected."""
@@ -687,6 +831,94 @@ def test_sonar_readings_become_ranges_by_configured_index(rig):
     base.close()
 
 
+def test_odometry_adds_up_steps_past_half_the_counter_range(rig):
+    """Counters 0x3000, 0x5000, 0x7000: each step (+0x2000) is unwrapped and added, so x reaches
+    0x7000 units, not the value read signed (-0x1000)."""
+    dist = CFG.arcos.dist_conv_factor
+    base, line = rig(line={"config": config_data(0)})
+    line.sips = [sip(0x3000, 0x3000)]
+    base.connect(timeout=5)
+    line.sips = [sip(0x5000, 0x3000), sip(0x7000, 0x1000)]
+    _next_sip(base)
+    _next_sip(base)
+    odo = base.odometry
+    assert (odo.x, odo.y) == pytest.approx((0x7000 * dist / 1000, 0x1000 * dist / 1000), abs=1e-12)
+    base.close()
+
+
+def test_velocities_and_ranges_use_the_models_factors(rig):
+    """VelConvFactor 2 (mm/s per unit) and RangeConvFactor 2 (mm per unit): wheel speeds 100 and 300
+    units are 0.2 and 0.6 m/s; a sonar range of 250 units is 0.5 m."""
+    arcos = dataclasses.replace(CFG.arcos, vel_conv_factor=2.0, range_conv_factor=2.0)
+    sensors = dataclasses.replace(CFG.sensors, sonar_index={2: 0})
+    base, line = rig(cfg=dataclasses.replace(CFG, arcos=arcos, sensors=sensors))
+    base.connect(timeout=5)
+    base.take_ranges()
+    line.sips = [sip(lv=100, rv=300, sonars=((2, 250),))]
+    _next_sip(base)
+    odo = base.odometry
+    assert odo.v == pytest.approx(0.4, abs=1e-12)
+    assert odo.w == pytest.approx((600 - 200) / 2 * CFG.arcos.diff_conv_factor, abs=1e-12)
+    assert [r.range for r in base.take_ranges()] == [pytest.approx(0.5)]
+    base.close()
+
+
+def test_unknown_sonar_numbers_are_each_counted_and_do_not_hide_the_rest(rig):
+    """Two sonar numbers the configuration lacks, before a known one: two sensor errors, and the
+    known one's reading still kept."""
+    sensors = dataclasses.replace(CFG.sensors, sonar_index={2: 0})
+    base, line = rig(cfg=dataclasses.replace(CFG, sensors=sensors))
+    base.connect(timeout=5)
+    base.take_ranges()
+    errors = base.sensor_errors
+    line.sips = [sip(sonars=((9, 100), (11, 100), (2, 400)))]
+    _next_sip(base)
+    assert base.sensor_errors == errors + 2
+    assert [(r.sensor, r.range) for r in base.take_ranges()] == [(0, pytest.approx(0.4))]
+    base.close()
+
+
+def test_sips_are_counted_from_zero(rig):
+    """stats["sips"]: every SIP read, from the first; no sensor error on a clean link."""
+    base, line = rig()
+    base.connect(timeout=5)
+    n = base.stats["sips"]
+    assert n >= 1 and base.sensor_errors == 0
+    _sips_by_hand(base, line, 1100.0)
+    assert base.stats["sips"] == n + 1
+    base.close()
+
+
+# ------------------------------------------------------------------ ArcosBase._handle
+
+
+def test_a_sip_that_cannot_be_decoded_is_counted_and_is_no_sip(rig):
+    """A SIP too short to decode: one bad_length and one sensor error each (its sonar readings are
+    lost), poll() reports no SIP, and the odometry and SIP count stay as they were."""
+    base, line = rig()
+    base.connect(timeout=5)
+    _sips_by_hand(base, line, 1100.0)
+    bad, errors, sips, odo = base.stats["bad_length"], base.sensor_errors, base.stats["sips"], base.odometry
+    line.emit(sip(x=500)[:10], at=1100.25)
+    assert base.poll(0.25) is False and base.clock.t == 1100.25
+    assert base.stats["bad_length"] == bad + 1 and base.sensor_errors == errors + 1
+    line.emit(sip(x=500)[:10], at=1100.5)
+    assert base.poll(0.25) is False and base.clock.t == 1100.5
+    assert base.stats["bad_length"] == bad + 2 and base.sensor_errors == errors + 2
+    assert base.stats["sips"] == sips and base.odometry is odo
+    base.close()
+
+
+def test_a_garbled_config_packet_is_a_warning(rig):
+    """A CONFIG answer whose strings cannot be read: a warning naming the port and the fault, no
+    CONFIG, and the handshake goes on."""
+    base, _ = rig(line={"config": b"\x20abc"})
+    info = base.connect(timeout=5)
+    assert base.warnings[0] == f"{URL}: CONFIG packet: CONFIG packet ends inside string field 'robot_type'"
+    assert base.config_packet is None and info.firmware == "" and base.status.ready
+    base.close()
+
+
 # ------------------------------------------------------------------ ArcosBase._open_port, _write, _read
 
 
@@ -700,6 +932,57 @@ def test_the_port_is_opened_non_blocking_with_the_rate_and_write_timeout(rig):
     base, line = rig()
     base.connect(timeout=5)
     assert line.opened == [(URL, 9600, 0, 0.5)]
+    base.close()
+
+
+def test_a_socket_url_is_opened_with_nagle_off():
+    """socket:// (MobileSim over TCP): the driver's TCP socket has TCP_NODELAY set, so each small
+    command goes out at once (pyserial leaves Nagle on)."""
+    import socket
+
+    with socket.create_server(("127.0.0.1", 0)) as server:
+        base = ArcosBase(f"socket://127.0.0.1:{server.getsockname()[1]}", CFG)
+        base._open_port()
+        try:
+            sock = base._ser._socket
+            assert sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY) != 0
+        finally:
+            base.close()
+
+
+def test_writing_before_connect_names_the_port():
+    """A command on a base never connected: BaseDisconnected "<url>: port is not open"."""
+    with pytest.raises(BaseDisconnected) as e:
+        ArcosBase(URL, CFG).send_velocity(0.1, 0.0)
+    assert str(e.value) == f"{URL}: port is not open"
+
+
+def test_a_partial_packet_is_kept_until_no_byte_came_for_the_expiry_time(rig, monkeypatch):
+    """Expiry 0.125 s: the first bytes of a SIP are held through empty reads until 0.125 s after
+    they came (exactly: still held), so the rest completes the SIP; a partial packet held longer is
+    dropped (one bad_length) and the next SIP is read whole."""
+    import robot_driver.arcos_base as arcos_base
+
+    monkeypatch.setattr(arcos_base, "_PKT_EXPIRE_S", 0.125)
+    dist = CFG.arcos.dist_conv_factor
+    base, line = rig()
+    base.connect(timeout=5)
+    _sips_by_hand(base, line, 1100.0)
+    frame = ac.frame(sip(x=7))
+    _arrive(line, 1100.0, frame[:8])
+    assert base.poll() is False and base.poll() is False  # the second read is empty
+    base.clock.advance_to(1100.125)
+    assert base.poll() is False
+    _arrive(line, 1100.125, frame[8:])
+    assert base.poll() is True and base.odometry.x == pytest.approx(7 * dist / 1000, abs=1e-12)
+    bad = base.stats["bad_length"]
+    _arrive(line, 1100.25, ac.frame(sip(x=9))[:8])
+    base.clock.advance_to(1100.25)
+    assert base.poll() is False
+    base.clock.advance_to(1100.5)
+    assert base.poll() is False and base.stats["bad_length"] == bad + 1
+    line.emit(sip(x=11), at=1100.5)
+    assert base.poll() is True and base.odometry.x == pytest.approx(11 * dist / 1000, abs=1e-12)
     base.close()
 
 
@@ -765,12 +1048,13 @@ def test_vel_rvel_quantised_and_capped():
 
 def test_vel2_wheel_speeds_quantised_and_clamped_to_a_byte():
     """VEL2: left/right = (v ∓ w / DiffConvFactor) / Vel2Divisor, rounded, in -128..127 (high byte
-    left); the inputs capped first."""
+    left); the inputs capped first; each wheel clamped at both ends; 1.689 m/s is 84.45 units."""
     cfg = dataclasses.replace(CFG, arcos=dataclasses.replace(CFG.arcos, velocity_command="vel2"))
     base = ArcosBase(URL, cfg)
     for (u1, u2), wheels in [((0.2, 0.0), (10, 10)), ((0.0, -0.112), (1, -1)), ((3.0, 0.0), (110, 110)),
                              ((0.0, 8.0), (-71, 71)), ((0.0, 20.0), (-78, 78)), ((2.2, 8.0), (39, 127)),
-                             ((-2.2, 8.0), (-128, -39))]:
+                             ((-2.2, 8.0), (-128, -39)), ((2.2, -8.0), (127, 39)),
+                             ((-2.2, -8.0), (-39, -128)), ((1.689, 0.0), (84, 84))]:
         (cmd,) = _commands(base.velocity_packets(u1, u2))
         assert cmd.cmd == 32 and ac.vel2_wheels(cmd.arg) == wheels, (u1, u2)
         assert base.last_command == wheels
@@ -787,6 +1071,36 @@ def test_a_non_finite_command_is_refused(u1, u2):
 
 
 # ------------------------------------------------------------------ ArcosBase.__init__
+
+
+def test_a_configuration_of_another_protocol_is_refused():
+    """A base configuration without an ``arcos`` section: BaseError naming its file and protocol."""
+    ardu = load_base_config("ardurover")
+    with pytest.raises(BaseError) as e:
+        ArcosBase(URL, ardu)
+    assert str(e.value) == f"{ardu.path}: protocol is 'mavlink', not 'arcos'"
+
+
+def test_before_connect_nothing_is_known(rig):
+    """A new base: no info, no CONFIG, no warnings, no odometry, no ranges, nothing counted, not
+    connected."""
+    base, _ = rig()
+    assert base.info is None and base.config_packet is None and base.warnings == []
+    assert base.odometry is None and base.take_ranges() == [] and base.sensor_errors == 0
+    assert base.connected is False and base.status.connected is False and base.status.faults == ()
+    assert base.stats["sips"] == 0 and base.stats["connects"] == 0
+
+
+def test_a_configuration_without_sensors_connects_without_sonar(rig):
+    """No sensors section (``sensors: None``): the base is built, connects without SONAR, and the
+    sonar readings of its SIPs are ignored, not counted as errors."""
+    base, line = rig(cfg=dataclasses.replace(CFG, sensors=None), line={"config": config_data(0)})
+    base.connect(timeout=5)
+    assert 28 not in line.names()
+    line.sips = [sip(sonars=((2, 250), (9, 100)))]
+    _next_sip(base)
+    assert base.take_ranges() == [] and base.sensor_errors == 0 and base.stats["sonar_readings"] == 0
+    base.close()
 
 
 def test_default_timing_is_arias(rig):
@@ -820,6 +1134,63 @@ def test_silence_gets_close_after_two_tries_and_open_after_three(rig):
                                            ac.Command(1, 1), ac.Command(0), ac.Command(0), ac.Command(2, 1)]
     assert str(e.value) == (f"no answer from {URL} in 4.5 s (5 SYNC packets sent): is the robot switched "
                             f"on, the cable plugged in and the port right?")
+
+
+def test_an_answer_starts_the_silence_count_over(rig):
+    """A robot that echoes the first SYNC0 and then falls silent: SYNC1 unanswered is the first
+    silent try (SYNC0 again), SYNC0 unanswered the second (CLOSE 1), not CLOSE right after SYNC1."""
+
+    def once(line, cmd):
+        if len(line.got) == 1:
+            line.emit(b"\x00")
+        return True
+
+    base, line = rig(line={"script": once}, sync_wait=1.0)
+    with pytest.raises(BaseError):
+        base.connect(timeout=3.5)
+    assert [c for _, _, c in line.got][:5] == [ac.Command(0), ac.Command(1), ac.Command(0),
+                                               ac.Command(2, 1), ac.Command(0)]
+
+
+def test_a_reply_with_another_id_restarts_at_sync0(rig):
+    """SYNC1 answered once with a packet of id 0x05 (not a SIP): the next try is SYNC0, not SYNC1."""
+
+    def odd_reply(line, cmd):
+        if cmd == ac.Command(1) and not line.commands(1)[:-1]:
+            line.emit(b"\x05")
+            return True
+        return False
+
+    base, line = rig(line={"script": odd_reply, "config": config_data(0)})
+    base.connect(timeout=5)
+    assert line.names()[:6] == [0, 1, 0, 1, 2, 1]
+    base.close()
+
+
+def test_connect_gives_up_after_10_s_by_default(rig):
+    """connect() with no timeout: a silent robot is given 10 s."""
+    base, _ = rig(line={"script": lambda _, c: True}, sync_wait=1.0)
+    with pytest.raises(BaseError) as e:
+        base.connect()
+    assert str(e.value).startswith(f"no answer from {URL} in 10.0 s (10 SYNC packets sent)")
+
+
+def test_each_connect_is_counted_and_its_info_kept(rig):
+    """Two connects: stats["connects"] 2, and base.info is what the last connect() returned."""
+    base, _ = rig(line={"config": config_data(0)})
+    for n in (1, 2):
+        info = base.connect(timeout=5)
+        assert base.info is info and base.stats["connects"] == n
+        base.close()
+
+
+def test_firmware_limits_are_capped_at_the_largest_argument(rig):
+    """Limits beyond what a 16-bit argument holds (40 m/s, 40 000 deg/s): SETV and SETRV 32767."""
+    limits = dataclasses.replace(CFG.limits, max_v=40.0, max_w=math.radians(40000))
+    base, line = rig(cfg=dataclasses.replace(CFG, limits=limits), line={"config": config_data(0)})
+    base.connect(timeout=5)
+    assert [c for _, _, c in line.got if c.cmd in (6, 10)] == [ac.Command(6, 32767), ac.Command(10, 32767)]
+    base.close()
 
 
 def test_after_sync2_open_config_enable_sonar_limits_and_zero(rig):
