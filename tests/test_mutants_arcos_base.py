@@ -52,6 +52,8 @@ def test_sniff_protocol_names_mavlink_and_nothing_else():
     assert sniff_protocol(hb) is None  # one frame could be chance in random bytes: two of one sender
     assert sniff_protocol(b"\x00\x17junk" + hb + hb) == "MAVLink"  # found after garbage too
     assert sniff_protocol(b"") is None
+    # frames of an unknown message id (no CRC seed to check them): repeated noise, not a MAVLink device
+    assert sniff_protocol(b"\xfe\x09" * 20) is None
     assert sniff_protocol(b"\x00\x01\x02 hello, not a protocol \xff" * 3) is None
     assert sniff_protocol(bytes.fromhex("fafb03000000")) is None  # ARCOS is not named here
 
