@@ -445,24 +445,38 @@ def test_fake_reader_finds_every_packet_behind_junk_in_any_chunking(cmds, junk, 
 def test_head_dhead_and_move_position_modes(fake_pty):
     fp, world, c = fake_pty
     opened(c)
+
+    def settled(pred, timeout: float = 10.0) -> bool:
+        """Read the robot's packets until ``pred()`` holds with the drives at rest (a loaded machine runs the
+        fake's world late: wait for the motion to end, not for a fixed time)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            c.packets(0.1)
+            if world.motor_velocity == (0.0, 0.0) and world.target_velocity == (0.0, 0.0) and pred():
+                return True
+        return False
+
+    def heading_near(target: float) -> bool:
+        return abs(world.odometry().theta - target) <= math.radians(1.0)
+
     c.send(10, 90)  # SETRV 90 deg/s
     c.send(12, 90)  # HEAD 90: absolute heading in the odometry frame
-    c.packets(1.5)
-    assert world.odometry().theta == pytest.approx(math.pi / 2, abs=math.radians(1.0))
+    assert settled(lambda: heading_near(math.pi / 2)), world.odometry()
     c.send(13, -45)  # DHEAD -45
-    c.packets(1.0)
-    assert world.odometry().theta == pytest.approx(math.pi / 4, abs=math.radians(1.0))
+    assert settled(lambda: heading_near(math.pi / 4)), world.odometry()
     x0, y0, _ = world.odometry()
     c.send(8, 300)  # MOVE 300 mm along the current heading
-    c.packets(1.2)
+    c.packets(0.3)  # (under way)
+    assert settled(lambda: True)
     x1, y1, _ = world.odometry()
     assert math.hypot(x1 - x0, y1 - y0) == pytest.approx(0.3, abs=0.006)
-    assert world.target_velocity == (0.0, 0.0)
     c.send(8, 2000)
     c.packets(0.3)
+    assert world.target_velocity != (0.0, 0.0)  # moving toward the 2 m
     c.send(11, 0)  # VEL cancels MOVE
-    c.packets(0.6)
-    assert world.motor_velocity == (0.0, 0.0)
+    assert settled(lambda: True)
+    x2, y2, _ = world.odometry()
+    assert math.hypot(x2 - x1, y2 - y1) < 1.0  # stopped long before the 2 m
 
 
 def test_close_1_and_open_1_before_sync_are_not_sync_packets(fake_pty):

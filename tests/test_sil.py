@@ -152,7 +152,10 @@ def test_the_report_of_a_real_sil_run_reads_at_a_glance(pioneer_run):
     dropped = int(dict(zip(hb.counters, hb.values, strict=True))["frames_dropped"])
     assert r["frames"].startswith(f"{log.topics['vision/measurement']} processed (measurements), "
                                   f"{dropped} dropped by the vision")
-    assert [p for p, _, _ in phase_times(log.decoded("controller/state"))][:2] == ["start", "rotate"]
+    phases = [p for p, _, _ in phase_times(log.decoded("controller/state"))]
+    # "start" is logged only when the controller was updated before the first measurement came (one that
+    # came up after the vision, as on a loaded machine, goes to its first rotation at its first update)
+    assert phases[phases[0] == "start":][:2] == ["rotate", "step1"]
     page = Path(s["report"]).read_text()
     assert "REACHED" in page and "final_position_error_m" not in page
     n = log.topics["camera/image"]
