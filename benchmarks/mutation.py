@@ -759,6 +759,7 @@ def run_module(name: str, work: Path, keep: bool, verbose: bool, only: list[str]
     scratch = work / name
     saved = work / f"{name}.json"
     before: dict[str, str] = {}
+    deselect = tuple(t for t, _ in DESELECT.get(name, ()))
     if again:
         if not (scratch.is_dir() and saved.is_file()):
             raise RuntimeError(f"--again: no kept run of {name} in {work} (run it with --keep --work {work})")
@@ -769,7 +770,6 @@ def run_module(name: str, work: Path, keep: bool, verbose: bool, only: list[str]
         only = only or sorted(m for m, st in before.items() if st in _NOT_KILLED)
         _refresh_tests(scratch)
         # the module's test files as they are now (a file added to MODULES since the run counts)
-        deselect = tuple(t for t, _ in DESELECT.get(name, ()))
         for pyproject in (scratch / "pyproject.toml", scratch / "mutants" / "pyproject.toml"):
             if pyproject.is_file():
                 pyproject.write_text(_narrowed_pyproject((ROOT / "pyproject.toml").read_text(), source, tests,
@@ -780,7 +780,6 @@ def run_module(name: str, work: Path, keep: bool, verbose: bool, only: list[str]
         scratch.mkdir(parents=True)
         _scratch_copy(scratch)
         pyproject = scratch / "pyproject.toml"
-        deselect = tuple(t for t, _ in DESELECT.get(name, ()))
         pyproject.write_text(_narrowed_pyproject(pyproject.read_text(), source, tests, deselect))
     log = work / f"{name}.log"
     log.unlink(missing_ok=True)
