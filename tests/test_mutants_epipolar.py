@@ -31,11 +31,13 @@ from vision.epipolar import (
     _median,
     _n_iterations,
     _planar_design,
+    _planar_E,
     _planar_h,
     _planar_linear,
     _planar_minimal,
     _planar_residuals,
     _planar_scan_psi,
+    _planar_step,
     _sample,
     _sample_fast,
     _sampson_jac,
@@ -464,19 +466,22 @@ def test_sampson_jacobian_is_the_derivative_of_the_sampson_residual() -> None:
 
 
 # ------------------------------------------------------------------------------------- Levenberg-Marquardt
-def _planar_E(s: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
-    """E(phi, psi) of the planar model and its derivative (9, 2) (as the estimator parametrises it)."""
-    sp, cp = math.sin(s[1]), math.cos(s[1])
-    sd, cd = math.sin(s[0] - s[1]), math.cos(s[0] - s[1])
-    E = np.array([[0.0, 0.0, sp], [0.0, 0.0, -cp], [sd, cd, 0.0]])
-    dE = np.zeros((9, 2))
-    dE[6, 0], dE[7, 0] = cd, -sd
-    dE[2, 1], dE[5, 1], dE[6, 1], dE[7, 1] = cp, sp, -cd, sd
-    return E, dE
-
-
-def _planar_step(s: tuple[float, float], d: np.ndarray) -> tuple[float, float]:
-    return (s[0] + float(d[0]), s[1] + float(d[1]))
+def test_the_planar_model_is_the_essential_matrix_of_its_pose_and_its_derivative() -> None:
+    """_planar_E(phi, psi) is the essential matrix of the rotation phi about z and the translation at
+    azimuth psi, up to scale and sign, and its (9, 2) derivative matches central differences;
+    _planar_step adds the step to both angles."""
+    for s in ((0.3, 0.8), (-2.0, 1.1), (3.0, -2.9)):
+        E, dE = _planar_E(s)
+        ref = essential_from_pose(rz(s[0]), np.array([math.cos(s[1]), math.sin(s[1]), 0.0]))
+        En = E / np.linalg.norm(E)  # (the reference is of unit Frobenius norm; E of norm sqrt 2)
+        assert min(np.abs(En - ref).max(), np.abs(En + ref).max()) < 1e-12
+        h = 1e-6
+        for k in range(2):
+            d = np.zeros(2)
+            d[k] = h
+            num = (_planar_E(_planar_step(s, d))[0] - _planar_E(_planar_step(s, -d))[0]) / (2 * h)
+            np.testing.assert_allclose(dE[:, k], num.ravel(), atol=1e-8)
+    assert _planar_step((0.5, -1.0), np.array([0.25, 2.0])) == (0.75, 1.0)
 
 
 def _cauchy_cost(s, x1, x2, scale, rw=None) -> float:

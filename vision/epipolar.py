@@ -431,6 +431,24 @@ def _sampson_jac(E: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> tuple[np.ndar
     return r, dr
 
 
+def _planar_E(s: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """E(phi, psi) of the planar model and its derivative (9, 2) with respect to (phi, psi): the model
+    :func:`_lm` refines in the planar method."""
+    # a = sin psi, b = -cos psi, c = sin(phi - psi), d = cos(phi - psi)
+    sp, cp = math.sin(s[1]), math.cos(s[1])
+    sd, cd = math.sin(s[0] - s[1]), math.cos(s[0] - s[1])
+    E = np.array([[0.0, 0.0, sp], [0.0, 0.0, -cp], [sd, cd, 0.0]])
+    dE = np.zeros((9, 2))
+    dE[6, 0], dE[7, 0] = cd, -sd
+    dE[2, 1], dE[5, 1], dE[6, 1], dE[7, 1] = cp, sp, -cd, sd
+    return E, dE
+
+
+def _planar_step(s: tuple[float, float], d: np.ndarray) -> tuple[float, float]:
+    """(phi, psi) moved by the step ``d`` of :func:`_lm`."""
+    return (s[0] + float(d[0]), s[1] + float(d[1]))
+
+
 def _lm(
     E_of: Callable[[Any], tuple[np.ndarray, np.ndarray]],
     apply: Callable[[Any, np.ndarray], Any],
@@ -720,23 +738,10 @@ def estimate_relative_pose(
         phi, psi = _planar_decompose(best_h)
         state = (float(phi[0]), float(psi[0]))
 
-        def E_p(s: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
-            # a = sin psi, b = -cos psi, c = sin(phi - psi), d = cos(phi - psi)
-            sp, cp = math.sin(s[1]), math.cos(s[1])
-            sd, cd = math.sin(s[0] - s[1]), math.cos(s[0] - s[1])
-            E = np.array([[0.0, 0.0, sp], [0.0, 0.0, -cp], [sd, cd, 0.0]])
-            dE = np.zeros((9, 2))
-            dE[6, 0], dE[7, 0] = cd, -sd
-            dE[2, 1], dE[5, 1], dE[6, 1], dE[7, 1] = cp, sp, -cd, sd
-            return E, dE
-
         def residual_p(s: tuple[float, float], xa: np.ndarray, xb: np.ndarray,
                        wa: np.ndarray | None) -> np.ndarray:
             r = _planar_residuals(_planar_h(np.array([s[0]]), np.array([s[1]])), xa, xb)[0]
             return r if wa is None else r * wa
-
-        def apply_p(s: tuple[float, float], d: np.ndarray) -> tuple[float, float]:
-            return (s[0] + float(d[0]), s[1] + float(d[1]))
 
         if refine and np.count_nonzero(inl) >= 3:
             # At short baselines every direction of t fits the inliers almost equally well, so the sampled
@@ -747,7 +752,7 @@ def estimate_relative_pose(
                 xa, xb, wa = x1[inl], x2[inl], None if rw is None else rw[inl]
                 r0 = residual_p(state, xa, xb, wa)
                 scale = max(2.3849 * 1.4826 * _median(np.abs(r0)), threshold / 20)
-                state = _lm(E_p, apply_p, state, 2, xa, xb, scale, wa, iterations=20, rtol=1e-9)
+                state = _lm(_planar_E, _planar_step, state, 2, xa, xb, scale, wa, iterations=20, rtol=1e-9)
                 new = residual_p(state, x1, x2, rw) ** 2 < th2
                 same = bool(np.array_equal(new, inl))
                 inl = new
