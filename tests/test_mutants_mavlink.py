@@ -12,6 +12,7 @@ The fake runs in real time; every wait on it is for a condition, with a generous
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import logging
 import os
@@ -467,89 +468,81 @@ def _never_armed(rv: FakeRover) -> None:
     assert all(cmd != CMD_ARM_DISARM for cmd, _ in rv.acks)  # not even asked
 
 
-def test_check_armable_of_a_ready_vehicle_says_armable_and_puts_it_back_in_its_mode_unarmed():
-    with _rover(ready_delay=0.0) as rv:
+@contextlib.contextmanager
+def _checking(**rover):
+    """A fake rover (``rover``: its options) and a MavlinkBase on its TCP port, closed afterwards, with the
+    list the base's progress reports go to: ``(rover, base, progress)``."""
+    with _rover(**rover) as rv:
         base = MavlinkBase(f"tcp:127.0.0.1:{rv.tcp_port}")
-        progress: list[ConnectProgress] = []
         try:
-            st = base.check_armable(timeout=10.0, on_progress=progress.append)
-            assert (st.mode, st.armed, st.armable, st.prearm_check) == ("GUIDED", False, True, True)
-            assert st.reasons == ()  # once its checks pass, what it said before is resolved
-            assert st.ekf == "attitude, velocity, position (absolute)" and st.gps == "3D fix, 10 satellites"
-            phases = _phases(progress)
-            assert phases[:4] == ["link", "vehicle found", "telemetry", "mode GUIDED"]
-            assert phases[-1] == "pre-arm wait" and "| armable |" in progress[-1].detail
-            assert progress[-1].budget == PROBE_PERIOD  # not asked to wait: the probe's own period
-            assert "MANUAL, disarmed" in progress[1].detail
-            # the link stays open, with what was found
-            assert base.status.connected and base.info is not None and base.info.firmware.startswith("4.7.0")
-            _wait_for(lambda: rv.mode == MANUAL, "back in MANUAL")
-            assert [(a, b, who) for _, a, b, who in rv.mode_changes] == [(MANUAL, GUIDED, "gcs"),
-                                                                         (GUIDED, MANUAL, "gcs")]
-            _never_armed(rv)
+            yield rv, base, []
         finally:
             base.close()
+
+
+def test_check_armable_of_a_ready_vehicle_says_armable_and_puts_it_back_in_its_mode_unarmed():
+    with _checking(ready_delay=0.0) as (rv, base, progress):
+        st = base.check_armable(timeout=10.0, on_progress=progress.append)
+        assert (st.mode, st.armed, st.armable, st.prearm_check) == ("GUIDED", False, True, True)
+        assert st.reasons == ()  # once its checks pass, what it said before is resolved
+        assert st.ekf == "attitude, velocity, position (absolute)" and st.gps == "3D fix, 10 satellites"
+        phases = _phases(progress)
+        assert phases[:4] == ["link", "vehicle found", "telemetry", "mode GUIDED"]
+        assert phases[-1] == "pre-arm wait" and "| armable |" in progress[-1].detail
+        assert progress[-1].budget == PROBE_PERIOD  # not asked to wait: the probe's own period
+        assert "MANUAL, disarmed" in progress[1].detail
+        # the link stays open, with what was found
+        assert base.status.connected and base.info is not None and base.info.firmware.startswith("4.7.0")
+        _wait_for(lambda: rv.mode == MANUAL, "back in MANUAL")
+        assert [(a, b, who) for _, a, b, who in rv.mode_changes] == [(MANUAL, GUIDED, "gcs"),
+                                                                     (GUIDED, MANUAL, "gcs")]
+        _never_armed(rv)
 
 
 def test_check_armable_of_a_vehicle_without_position_says_why_and_returns_without_waiting():
     # the vehicle also says its reasons unasked every second (as ArduPilot does every 30 s)
     boot = RoverBoot(initialising_s=0.0, manual_arm_s=0.2, prearm_s=300.0, prearm_report_s=1.0)
-    with _rover(boot=boot) as rv:
-        base = MavlinkBase(f"tcp:127.0.0.1:{rv.tcp_port}")
-        progress: list[ConnectProgress] = []
-        try:
-            st = base.check_armable(timeout=10.0, on_progress=progress.append)
-            assert (st.mode, st.armed, st.armable, st.prearm_check) == ("GUIDED", False, False, False)
-            assert "AHRS: waiting for home" in st.reasons
-            assert st.ekf == "attitude, velocity; no horizontal position (constant-position mode)"
-            assert st.gps == "no fix, 0 satellites"
-            assert st.summary().startswith("GUIDED, disarmed | pre-arm checks failing | vehicle says: ")
-            assert all(p.budget == PROBE_PERIOD for p in progress if p.phase == "pre-arm wait")
-            # it asked the vehicle to run its checks (answered with the PreArm: texts)
-            _wait_for(lambda: (CMD_RUN_PREARM_CHECKS, 0) in rv.acks, "RUN_PREARM_CHECKS answered")
-            assert "PreArm: AHRS: waiting for home" in rv.statustexts
-            _wait_for(lambda: rv.mode == MANUAL, "back in MANUAL")
-            _never_armed(rv)
-        finally:
-            base.close()
+    with _checking(boot=boot) as (rv, base, progress):
+        st = base.check_armable(timeout=10.0, on_progress=progress.append)
+        assert (st.mode, st.armed, st.armable, st.prearm_check) == ("GUIDED", False, False, False)
+        assert "AHRS: waiting for home" in st.reasons
+        assert st.ekf == "attitude, velocity; no horizontal position (constant-position mode)"
+        assert st.gps == "no fix, 0 satellites"
+        assert st.summary().startswith("GUIDED, disarmed | pre-arm checks failing | vehicle says: ")
+        assert all(p.budget == PROBE_PERIOD for p in progress if p.phase == "pre-arm wait")
+        # it asked the vehicle to run its checks (answered with the PreArm: texts)
+        _wait_for(lambda: (CMD_RUN_PREARM_CHECKS, 0) in rv.acks, "RUN_PREARM_CHECKS answered")
+        assert "PreArm: AHRS: waiting for home" in rv.statustexts
+        _wait_for(lambda: rv.mode == MANUAL, "back in MANUAL")
+        _never_armed(rv)
 
 
 def test_check_armable_with_wait_waits_until_the_vehicle_is_armable():
     boot = RoverBoot(initialising_s=0.0, manual_arm_s=0.2, prearm_s=3.0, prearm_report_s=30.0)
-    with _rover(boot=boot) as rv:
-        base = MavlinkBase(f"tcp:127.0.0.1:{rv.tcp_port}")
-        progress: list[ConnectProgress] = []
-        try:
-            st = base.check_armable(timeout=10.0, wait=60.0, on_progress=progress.append)
-            assert (st.armable, st.prearm_check, st.reasons, st.armed) == (True, True, (), False)
-            assert rv.ready  # armable only once the vehicle was
-            waits = [p for p in progress if p.phase == "pre-arm wait"]
-            assert waits and all(p.budget == 60.0 for p in waits)
-            assert any("pre-arm checks failing" in p.detail for p in waits)  # it waited through them
-            _wait_for(lambda: rv.mode == MANUAL, "back in MANUAL")
-            _never_armed(rv)
-        finally:
-            base.close()
+    with _checking(boot=boot) as (rv, base, progress):
+        st = base.check_armable(timeout=10.0, wait=60.0, on_progress=progress.append)
+        assert (st.armable, st.prearm_check, st.reasons, st.armed) == (True, True, (), False)
+        assert rv.ready  # armable only once the vehicle was
+        waits = [p for p in progress if p.phase == "pre-arm wait"]
+        assert waits and all(p.budget == 60.0 for p in waits)
+        assert any("pre-arm checks failing" in p.detail for p in waits)  # it waited through them
+        _wait_for(lambda: rv.mode == MANUAL, "back in MANUAL")
+        _never_armed(rv)
 
 
 def test_check_armable_leaves_a_vehicle_found_initialising_in_guided_not_in_initialising():
     """INITIALISING is the boot's own mode: nobody can set it, so it is not asked for again."""
     boot = RoverBoot(initialising_s=60.0, manual_arm_s=60.0, prearm_s=60.0, prearm_report_s=30.0)
-    with _rover(boot=boot) as rv:
-        base = MavlinkBase(f"tcp:127.0.0.1:{rv.tcp_port}")
-        progress: list[ConnectProgress] = []
-        try:
-            st = base.check_armable(timeout=10.0, on_progress=progress.append)
-            assert "INITIALISING, disarmed" in progress[1].detail
-            assert st.armable is False and st.mode == "GUIDED"
-            # GUIDED asked for and accepted; INITIALISING never asked for (it would be refused)
-            assert [(a, b, who) for _, a, b, who in rv.mode_changes] == [(16, GUIDED, "gcs")]
-            assert [c for c in rv.acks if c[0] == CMD_SET_MODE] != []
-            assert all(result == 0 for cmd, result in rv.acks if cmd == CMD_SET_MODE)
-            assert "Flight mode change failed" not in rv.statustexts
-            _never_armed(rv)
-        finally:
-            base.close()
+    with _checking(boot=boot) as (rv, base, progress):
+        st = base.check_armable(timeout=10.0, on_progress=progress.append)
+        assert "INITIALISING, disarmed" in progress[1].detail
+        assert st.armable is False and st.mode == "GUIDED"
+        # GUIDED asked for and accepted; INITIALISING never asked for (it would be refused)
+        assert [(a, b, who) for _, a, b, who in rv.mode_changes] == [(16, GUIDED, "gcs")]
+        assert [c for c in rv.acks if c[0] == CMD_SET_MODE] != []
+        assert all(result == 0 for cmd, result in rv.acks if cmd == CMD_SET_MODE)
+        assert "Flight mode change failed" not in rv.statustexts
+        _never_armed(rv)
 
 
 def test_check_armable_of_an_armed_vehicle_only_looks_at_it():
