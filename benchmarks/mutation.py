@@ -47,10 +47,12 @@ _CONTROLLER_TESTS = ("tests/test_controller.py", "tests/test_controller_actuatio
 #: module name -> (source file, the test files of that module)
 MODULES: dict[str, tuple[str, tuple[str, ...]]] = {
     "epipolar": ("vision/epipolar.py", ("tests/test_epipolar.py", "tests/test_mutants_epipolar.py")),
-    "camera": ("vision/camera.py", ("tests/test_camera.py", "tests/test_calibration.py")),
+    "camera": ("vision/camera.py", ("tests/test_camera.py", "tests/test_calibration.py",
+                                   "tests/test_mutants_camera.py")),
     "law": ("controller/law.py", _CONTROLLER_TESTS),
     "servo": ("controller/servo.py", (*_CONTROLLER_TESTS, "tests/test_mutants_servo.py")),
-    "arcos": ("robot_driver/arcos.py", ("tests/test_arcos_codec.py", "tests/test_badinput_arcos.py")),
+    "arcos": ("robot_driver/arcos.py", ("tests/test_arcos_codec.py", "tests/test_badinput_arcos.py",
+                                        "tests/test_mutants_arcos.py")),
     "arcos_base": (
         "robot_driver/arcos_base.py",
         ("tests/test_arcos_codec.py", "tests/test_arcos_link.py", "tests/test_badinput_arcos.py",
