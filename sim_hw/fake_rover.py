@@ -787,8 +787,8 @@ class FakeRover(FakeBase):
             if m.get_type() == "BAD_DATA":
                 p.rx_errors += 1
                 continue
-            p.frames += 1
-            with self._lock:
+            with self._lock:  # counted and handled at once: a count seen means the message was handled
+                p.frames += 1
                 self._handle(p, m, self._now())
 
     def _for_us(self, m: Any) -> bool:

@@ -40,6 +40,15 @@ def drive(base: MavlinkBase, u1: float, u2: float, seconds: float) -> None:
         base.poll(timeout=base.keepalive_period)
 
 
+def wait_read(rover: FakeRover, base: MavlinkBase, timeout: float = 10.0) -> None:
+    """Until the fake has read and handled every message the base has sent so far."""
+    sent = base._mav.total_packets_sent
+    end = time.monotonic() + timeout
+    while rover.status()["frames"] < sent:
+        assert time.monotonic() < end, f"the fake read {rover.status()['frames']} of {sent} messages"
+        time.sleep(0.01)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("link", ["udp", "pty"])
 def test_drive_the_fake_rover(link: str) -> None:
@@ -169,11 +178,15 @@ def test_switched_to_manual_while_armed_the_setpoints_stop_within_one_keepalive(
                 base.send_velocity(0.31, 0.0)
                 base.poll(timeout=base.keepalive_period)
             assert not base.status.ready
+            # what the base sent until now has all been read by the fake (on a loaded machine its thread
+            # may still hold the last setpoints when the base has already stopped)
+            wait_read(rover, base)
             n_seen = len(rover.setpoints)
             drive(base, 0.31, 0.0, 1.0)
             after = [sp for sp in rover.setpoints if sp[3] == pytest.approx(0.31)]
             # the one iteration that sent before it read the heartbeat, at most; none once it had
             assert len(after) <= 1 and all(sp[1] == MANUAL for sp in after)
+            wait_read(rover, base)
             assert len(rover.setpoints) == n_seen
             fault = [f for f in base.status.faults if "left GUIDED" in f]
             assert fault and "while armed: now MANUAL" in fault[0]
