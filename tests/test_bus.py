@@ -6,18 +6,10 @@ import threading
 import time
 
 import pytest
+from waits import until
 
 from omniservo import messages as M
 from omniservo.bus import BusError, free_port, key, open_bus
-
-
-def _wait(pred, timeout=5.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return pred()
 
 
 @pytest.fixture
@@ -50,7 +42,7 @@ def test_publish_subscribe_in_order_with_envelope(hub):
     launcher.subscribe("**", lambda r: None)
     time.sleep(0.3)
     sent = [a.send("controller/cmd_vel", M.VelocityCommand, u1=0.01 * i, u2=-0.01 * i) for i in range(50)]
-    assert _wait(lambda: len(got) == 50)
+    assert until(lambda: len(got) == 50)
     assert [r.seq for r in got] == list(range(50))
     assert [r.decode() for r in got] == sent
     assert got[0].topic == "controller/cmd_vel" and got[0].type_name == "VelocityCommand"
@@ -71,7 +63,7 @@ def test_two_runs_on_one_machine_do_not_cross(hub):
     for i in range(20):
         a_pub.send("base/odom", M.Odometry, x=float(i))
         b_pub.send("base/odom", M.Odometry, x=-float(i))
-    assert _wait(lambda: len(got_a) == 20 and len(got_b) == 20)
+    assert until(lambda: len(got_a) == 20 and len(got_b) == 20)
     time.sleep(0.2)
     assert len(got_a) == 20 and len(got_b) == 20
     assert all(r.decode().x >= 0 for r in got_a) and all(r.decode().x <= 0 for r in got_b)
@@ -105,7 +97,7 @@ def test_live_view_forwards_bus_topics_to_foxglove_channels():
         src.send("base/odom", M.Odometry, x=1.0)
         src.send("vision/measurement", M.EpipolarMeasurement, quality="good", goal_uv=(1.0, 2.0),
                  current_uv=(3.0, 4.0), inlier_mask=(1,))
-        assert _wait(lambda: sorted(view.forwarded) == ["base/odom", "vision/measurement"])
+        assert until(lambda: sorted(view.forwarded) == ["base/odom", "vision/measurement"])
         # the fixed topics' channels exist from the start (a client's first advertisement lists them)
         assert {"camera/image", "controller/state", "base/odom", "guard/state"} <= set(view._channels)
     finally:
@@ -181,7 +173,7 @@ def test_a_peer_restarted_on_its_endpoint_is_dialled_again_and_keeps_its_subscri
     stop = threading.Event()
     th = _stream(a, "hb", stop)
     try:
-        assert _wait(lambda: at_launcher and at_b)
+        assert until(lambda: at_launcher and at_b)
         done = threading.Event()
         result = {}
 
@@ -191,7 +183,7 @@ def test_a_peer_restarted_on_its_endpoint_is_dialled_again_and_keeps_its_subscri
             done.set()
 
         threading.Thread(target=restart, daemon=True).start()
-        assert _wait(lambda: launcher.down, 2.0)
+        assert until(lambda: launcher.down, 2.0)
         with pytest.raises(BusError, match="restarting"):
             launcher.send("log", M.Log, text="while down")
         t_down = time.monotonic()
@@ -199,7 +191,7 @@ def test_a_peer_restarted_on_its_endpoint_is_dialled_again_and_keeps_its_subscri
         assert result["down"] >= 3.5
         during = [t for t in at_b if t_down < t < result["back"]]
         assert len(during) > 50, "the peers stopped talking to each other while the launcher was away"
-        assert _wait(lambda: any(t > result["back"] for t in at_launcher), 5.0)
+        assert until(lambda: any(t > result["back"] for t in at_launcher), 5.0)
         first = min(t for t in at_launcher if t > result["back"])
         assert first - result["back"] < 2.0
         assert launcher.wait_for_peers(2) and launcher.send("log", M.Log, text="back").seq >= 0
@@ -230,7 +222,7 @@ def test_a_client_cut_off_by_its_link_gets_nothing_then_comes_back():
         peer.subscribe("up", lambda r: at_peer.append(time.monotonic()))
         time.sleep(0.3)
         ths = [_stream(peer, "down", stop), _stream(client, "up", stop)]
-        assert _wait(lambda: at_client and at_peer)
+        assert until(lambda: at_client and at_peer)
         assert relay.accepted == 1  # everything the client does crosses that one link
         relay.cut()
         t_cut = time.monotonic()
@@ -242,7 +234,7 @@ def test_a_client_cut_off_by_its_link_gets_nothing_then_comes_back():
         assert time.monotonic() - t_sent < 0.5
         relay.restore()
         t_back = time.monotonic()
-        assert _wait(lambda: any(t > t_back for t in at_client) and any(t > t_back for t in at_peer), 5.0)
+        assert until(lambda: any(t > t_back for t in at_client) and any(t > t_back for t in at_peer), 5.0)
         assert min(t for t in at_client if t > t_back) - t_back < 2.0
         assert relay.refused + relay.accepted >= 2 and t_back - t_cut >= 1.5
     finally:
@@ -308,7 +300,7 @@ def test_never_block_makes_every_publication_drop_under_congestion(hub):
     other.subscribe("base/status", got.append)
     time.sleep(0.3)
     drv.send("base/status", M.BaseStatus, protocol="arcos")
-    assert _wait(lambda: len(got) == 1)  # still delivered when the link is free
+    assert until(lambda: len(got) == 1)  # still delivered when the link is free
 
 
 def test_the_stop_and_the_measurement_to_command_path_go_first_and_frames_last(hub):

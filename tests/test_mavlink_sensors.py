@@ -14,6 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from test_badinput_arcos import Relay
+from waits import until
 
 from robot_driver.collision import STOPPED, CollisionMonitor
 from robot_driver.driver import DriverLoop
@@ -208,17 +209,6 @@ def test_a_base_without_sectors_uses_nothing_of_a_scan():
 # ------------------------------------------------------------------------------ end to end
 
 
-def _wait(pred, timeout=5.0, poll=None):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if poll is not None:
-            poll()
-        if pred():
-            return True
-        time.sleep(0.02)
-    return pred()
-
-
 @pytest.mark.slow
 def test_the_driver_reads_the_fake_rover_s_rangefinder_and_scan_and_counts_forged_bad_packets():
     """Over a real pseudo-terminal (relay) to the fake rover with a box 1.5 m ahead of its front edge: the
@@ -240,7 +230,7 @@ def test_the_driver_reads_the_fake_rover_s_rangefinder_and_scan_and_counts_forge
             base.poll(0.02)
             got.update((r.sensor, r.range) for r in base.take_ranges())
 
-        assert _wait(lambda: RF in got and SECTORS[0] in got and len(got) == 20, poll=take)
+        assert until(lambda: RF in got and SECTORS[0] in got and len(got) == 20, poll=take)
         assert got[RF] == pytest.approx(1.5, abs=0.06)  # front edge to box (cm, less 2 sigma)
         assert got[SECTORS[0]] == pytest.approx(1.75, abs=0.05)  # the lidar sits at the centre
         assert got[SECTORS[45]] > 2.0  # 45 deg to the right: the room's wall beyond the box
@@ -254,7 +244,7 @@ def test_the_driver_reads_the_fake_rover_s_rangefinder_and_scan_and_counts_forge
         before = base.sensor_errors
         for frame in bad:
             relay.inject(frame)
-        assert _wait(lambda: base.sensor_errors >= before + 3 + 71, poll=take)  # 71 elements of the last
+        assert until(lambda: base.sensor_errors >= before + 3 + 71, poll=take)  # 71 elements of the last
         assert "rangefinder 0: orientation 180 deg clockwise" in " ".join(base.sensor_refusals)
         assert base.status.ready  # nothing else changed
     finally:

@@ -38,6 +38,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from waits import wait_for
 
 from omniservo.certs import make_certs
 from omniservo.recorder import read_log
@@ -137,18 +138,6 @@ def net(tmp_path_factory):
         yield n
     finally:
         n.close()
-
-
-def _wait(pred, timeout, what, *outputs: list[str]):
-    """Poll ``pred`` until true; after ``timeout`` s fail naming ``what``, with the tails of ``outputs``
-    (the runs' progress lines) to say why."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return
-        time.sleep(0.05)
-    tails = "\n---\n".join("\n".join(o[-15:]) for o in outputs)
-    raise AssertionError(f"timed out waiting for {what}\n{tails}")
 
 
 def _finish(p: subprocess.Popen, timeout=120) -> str:
@@ -330,14 +319,14 @@ def test_the_paper_geometry_reaches_its_goal_over_a_slow_lossy_link_rides_out_a_
     station, slines = net.run("station", launch, "net-goal", "--viz", "--viz-port", "8799")
     said = net.watch("net-goal", phase="step1")
     try:
-        _wait(lambda: any("live view" in ln for ln in slines), 150, "the live view line", slines, rlines)
+        wait_for(lambda: any("live view" in ln for ln in slines), 150, "the live view line", slines, rlines)
         viz = net.hosts.popen("station", [PY, "-c", VIZ, "ws://127.0.0.1:8799"], stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True, cwd=ROOT)
-        _wait(lambda: any(re.search(r"\] (rotate|step1|align|step2)", ln) for ln in slines), 150,
+        wait_for(lambda: any(re.search(r"\] (rotate|step1|align|step2)", ln) for ln in slines), 150,
               "the servo to start", slines, rlines)
         rogue = net.hosts.popen("ops", [PY, "-c", ROGUE, "net-goal", str(net.certs), str(net.tmp)],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
-        _wait(lambda: "moving" in said, 120, "the robot driving in step 1", slines, rlines)
+        wait_for(lambda: "moving" in said, 120, "the robot driving in step 1", slines, rlines)
         t_cut = net.relay_cmd("cut")
         time.sleep(2.0)  # the cut's length, not a wait for a condition
         t_back = net.relay_cmd("restore")
@@ -403,15 +392,15 @@ def test_a_remote_stop_from_a_third_host_reaches_the_driver_across_the_link(net)
     station, slines = net.run("station", launch, "net-stop")
     said = net.watch("net-stop", phase="step1")
     try:
-        _wait(lambda: "moving" in said, 150, "the robot driving in step 1", slines, rlines)
+        wait_for(lambda: "moving" in said, 150, "the robot driving in step 1", slines, rlines)
         t_moving = time.time_ns()
         stop = net.hosts.run("ops", [PY, "-m", "omniservo", "stop", "--config", str(launch), "--run-id",
                                      "net-stop", "--as", "ops", "--via", "station"],
                              capture_output=True, text=True, cwd=net.tmp, timeout=60)
         rdir = net.tmp / "runs" / "net-stop" / "robot"
-        _wait(lambda: "E-STOP from omniservo stop" in (rdir / "driver.log").read_text(), 30,
+        wait_for(lambda: "E-STOP from omniservo stop" in (rdir / "driver.log").read_text(), 30,
               "the driver's e-stop line", slines, rlines)
-        _wait(lambda: "commanded" in said, 30, "a command with motion after the e-stop (to refuse)",
+        wait_for(lambda: "commanded" in said, 30, "a command with motion after the e-stop (to refuse)",
               slines, rlines)
         for p in (station, robot):
             p.send_signal(signal.SIGINT)

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
+from waits import wait_for
 
 from omniservo import messages as M
 from omniservo import recorder
@@ -294,13 +295,6 @@ def _received(i: int):
                     type_name="GroundTruth", receive_ns=m.stamp)
 
 
-def _wait_for(cond, what: str, timeout: float = 30.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not cond():
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        time.sleep(0.01)
-
-
 def test_stop_with_a_full_queue_writes_every_queued_message(tmp_path):
     bus = _OneProcessBus()
     rec = Recorder(bus, tmp_path / "run.mcap")
@@ -335,7 +329,7 @@ def test_any_exception_in_the_writer_ends_writing_and_is_reported(tmp_path):
     rec.writer.write_received = buggy_write
     for i in range(20):
         bus.callback(_received(i))
-    _wait_for(lambda: rec.error, "the writer's error")
+    wait_for(lambda: rec.error, 30.0, "the writer's error")
     assert rec.error == f"{tmp_path / 'run.mcap'}: cannot write the log (ValueError: write to closed file)"
     for i in range(20, 30):  # received after: counted, not queued for a writer that is gone
         bus.callback(_received(i))
@@ -360,7 +354,7 @@ def test_a_full_disk_while_idle_ends_writing_and_is_reported(tmp_path):
         raise OSError(errno.ENOSPC, "No space left on device")
 
     rec.writer.maybe_flush = full  # the periodic flush of a writer with nothing queued
-    _wait_for(lambda: rec.error, "the writer's error")
+    wait_for(lambda: rec.error, 30.0, "the writer's error")
     assert rec.error == f"{tmp_path / 'run.mcap'}: cannot write the log (No space left on device)"
     bus.callback(_received(0))
     with pytest.raises(LogWriteError, match=r"No space left on device\); 1 message\(s\) received were not "):
@@ -388,7 +382,7 @@ def test_stop_gives_up_on_a_writer_that_makes_no_progress(tmp_path, monkeypatch)
     rec.writer.write_received = hung_write
     for i in range(10):
         bus.callback(_received(i))
-    _wait_for(hung.is_set, "the writer to hang")
+    wait_for(hung.is_set, 30.0, "the writer to hang")
     try:
         with pytest.raises(LogWriteError, match=r"wrote nothing for 0\.5 s; 7 queued message\(s\)"):
             rec.stop()  # returns (raising) instead of waiting forever or closing the file under the writer
@@ -485,7 +479,7 @@ def test_the_recorder_passes_its_options_on_and_flushes_the_header_at_once(tmp_p
     assert inspect.signature(Recorder).parameters["flush_period"].default == 1.0  # documented: 1 s
     assert rec.writer._flush_period == 0.0  # passed on
     bus.callback(_received(0))
-    _wait_for(lambda: len(read_log(tmp_path / "run.mcap").messages) == 1, "the first message on disk")
+    wait_for(lambda: len(read_log(tmp_path / "run.mcap").messages) == 1, 30.0, "the first message on disk")
     for i in range(1, 300):
         bus.callback(_received(i))
     rec.stop()
@@ -587,7 +581,7 @@ def test_a_file_that_cannot_be_finished_is_reported_by_stop(tmp_path):
 
         rec.writer.write_received, rec.writer.close = failing_write, failing_close
         bus.callback(_received(0))
-        _wait_for(lambda rec=rec: rec.error, "the writer's error")
+        wait_for(lambda rec=rec: rec.error, 30.0, "the writer's error")
         with pytest.raises(LogWriteError) as got:
             rec.stop()
         assert rec.error == f"{tmp_path / 'run2.mcap'}: cannot write the log (ValueError: bug){text}"

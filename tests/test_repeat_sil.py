@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+from waits import until
 
 from omniservo import messages as M
 from omniservo.launcher import Launcher, ProcSpec
@@ -22,20 +23,11 @@ pytestmark = pytest.mark.slow
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def _until(cond, timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.05)
-    return cond()
-
-
 def test_the_controller_process_restarts_on_a_fresh_request_and_refuses_a_stale_one(tmp_path):
     with Launcher("restart-node", tmp_path, startup_timeout=60) as la:
         la.start(ProcSpec("controller", "omniservo.nodes.controller_node", ["--config", "robust"]))
         assert la.wait_running() is None
-        assert _until(lambda: la.counter("controller", "restarts", -1.0) == 0.0, 5.0)
+        assert until(lambda: la.counter("controller", "restarts", -1.0) == 0.0, 5.0)
         # a request from a replayed log or a late message: refused
         la.bus.send("controller/restart", M.ServoRestart, stamp=M.now_ns() - 5_000_000_000, source="test",
                     reason="old")
@@ -44,7 +36,7 @@ def test_the_controller_process_restarts_on_a_fresh_request_and_refuses_a_stale_
         time.sleep(1.0)
         assert la.counter("controller", "restarts") == 0.0
         la.bus.send("controller/restart", M.ServoRestart, source="test", reason="go again")
-        assert _until(lambda: la.counter("controller", "restarts") == 1.0, 5.0)
+        assert until(lambda: la.counter("controller", "restarts") == 1.0, 5.0)
         la.stop("end")
     text = (tmp_path / "controller.log").read_text()
     assert "restart from test (old) refused: stamped +5.0 s from now" in text
@@ -70,11 +62,11 @@ def test_the_sil_base_teleports_to_free_floor_only_and_refuses_stale_requests(tm
         la.start(ProcSpec("simbase", "omniservo.nodes.simbase_node",
                           ["--scenario", "paper_section6", "--base", "pioneer", "--pioneer-link", str(link)]))
         assert la.wait_running() is None
-        assert _until(lambda: last() is not None, 5.0)
+        assert until(lambda: last() is not None, 5.0)
         g0 = last()
         assert (g0.x, g0.y) == pytest.approx((math.sqrt(2), math.sqrt(2)), abs=1e-6)
         la.bus.send("sim/teleport", M.SimTeleport, x=0.25, y=-2.0, theta=1.2, source="test", reason="next")
-        assert _until(lambda: math.hypot(last().x - 0.25, last().y + 2.0) < 1e-9, 5.0)
+        assert until(lambda: math.hypot(last().x - 0.25, last().y + 2.0) < 1e-9, 5.0)
         assert last().theta == pytest.approx(1.2) and last().v == 0.0 and last().v_target == 0.0
         for x, y, stamp in ((100.0, 0.0, None),  # outside the room
                             (math.nan, 0.0, None),

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import psutil
 import pytest
+from waits import until
 
 from omniservo import messages as M
 from omniservo.bus import free_port, open_bus
@@ -145,15 +146,6 @@ class DriverProcess:
         return self.proc.returncode
 
 
-def _wait(pred, timeout: float) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return pred()
-
-
 @pytest.mark.slow
 @pytest.mark.sil
 def test_a_second_run_on_the_machine_cannot_command_this_runs_driver():
@@ -167,7 +159,7 @@ def test_a_second_run_on_the_machine_cannot_command_this_runs_driver():
         ours.subscribe_messages("base/status", lambda _t, m: statuses.append(m))
         drv = DriverProcess("run-a", ep, "pioneer3dx", fp.pty_path)
         try:
-            assert _wait(lambda: any(s.ready for s in statuses), 20.0), "driver never became ready"
+            assert until(lambda: any(s.ready for s in statuses), 20.0), "driver never became ready"
             assert other.wait_for_peers(1, 5.0)
             driver_pid = drv.proc.pid
             assert all(ip == "127.0.0.1" for ip, _ in _listening(driver_pid))
@@ -193,7 +185,7 @@ def test_a_second_run_on_the_machine_cannot_command_this_runs_driver():
             assert max_target(1.0, lambda: ours.send("controller/cmd_vel", M.VelocityCommand, u1=0.2)) > 0.1
             assert not any(s.state == "estop" for s in statuses)
             t0 = time.monotonic()
-            assert _wait(lambda: world.target_velocity == (0.0, 0.0), 2.0)  # commands stop: cmd_timeout
+            assert until(lambda: world.target_velocity == (0.0, 0.0), 2.0)  # commands stop: cmd_timeout
             assert time.monotonic() - t0 < 0.5 + 0.3
         finally:
             code = drv.stop()
@@ -219,7 +211,7 @@ def test_the_signing_key_never_reaches_the_log_the_report_or_the_output(tmp_path
         drv = DriverProcess("signed-run", ep, "ardurover", f"udpout:127.0.0.1:{rover.udp_port}",
                             env={"OMNISERVO_MAVLINK_KEY": key.hex()})
         try:
-            assert _wait(lambda: any(s.ready for s in statuses), 25.0), "driver never became ready"
+            assert until(lambda: any(s.ready for s in statuses), 25.0), "driver never became ready"
             end = time.monotonic() + 1.0
             while time.monotonic() < end:
                 bus.send("controller/cmd_vel", M.VelocityCommand, u1=0.2, u2=0.1)
@@ -291,7 +283,7 @@ def test_bus_callbacks_survive_foreign_publishers():
         raw.put(k, b"\x00" * 40, attachment=b"\x00" * 16 + b"NoSuchType")
         time.sleep(0.3)
         good = ours.send("controller/cmd_vel", M.VelocityCommand, u1=0.1, u2=0.0)
-        assert _wait(lambda: len(got) >= 1, 3.0)
+        assert until(lambda: len(got) >= 1, 3.0)
         with lock:
             assert got == [good]
     finally:

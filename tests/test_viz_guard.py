@@ -5,20 +5,11 @@ topics."""
 from __future__ import annotations
 
 import math
-import time
 
 import pytest
+from waits import until
 
 from omniservo import messages as M
-
-
-def _wait(pred, timeout=5.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.05)
-    return pred()
 
 
 def test_live_view_draws_the_guard_s_sensors_and_state_as_a_scene():
@@ -46,7 +37,7 @@ def test_live_view_draws_the_guard_s_sensors_and_state_as_a_scene():
         view._scene.log(scene)  # the typed channel takes it
         view.bus.send("base/range/sonar3", M.Range, frame_id="sonar3", max_range=5.0, range=0.4)
         view.bus.send("guard/state", M.GuardState, state="slowing", reason="slow zone: 0.3 m")
-        assert _wait(lambda: view._latest.get("sonar3") == pytest.approx(0.4)
+        assert until(lambda: view._latest.get("sonar3") == pytest.approx(0.4)
                      and view._guard_state[0] == "slowing" and view.scenes_sent >= 1)
     finally:
         view.close()
