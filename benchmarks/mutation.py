@@ -409,6 +409,45 @@ EQUIVALENT: dict[str, list[Equivalent]] = {
         Equivalent('UnifiedCamera.pixels_per_radian', 'a = np.where(np.abs(s[:, 0:1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 1.0]]))', _AXIS),  # noqa: E501
         Equivalent('UnifiedCamera.pixels_per_radian', 'pu, _ = self.project(s - h * u)', _BACKWARD),  # noqa: E501
         Equivalent('UnifiedCamera.pixels_per_radian', 'pv, _ = self.project(s - h * v)', _BACKWARD),  # noqa: E501
+        # the calibration files
+        Equivalent("_int", 'shown = f"an integer of {len(str(abs(value)))} digits" if isinstance(value, int) '
+                   'and value >= 2 * 31 \\',
+                   "shown is made only for a refused value, and the only refused integers >= 62 are those "
+                   ">= 2^31, where both conditions hold"),
+        Equivalent("_opencv_matrix",
+                   "r, c, n = int(rows.real()), int(cols.real()), 1 if (single) and False else data.size()",
+                   "FileNode.size() of a scalar (real or int) node is 1"),
+        *[Equivalent("_opencv_matrix", line, "FileNode.real() gives Python floats: numpy makes float64 of "
+                     "them (and of an empty list) anyway")
+          for line in ("return np.array(values, dtype=None).reshape(r, c * channels)",
+                       "return np.array(values, ).reshape(r, c * channels)")],
+        *[Equivalent("_from_opencv", line, "m is float64 already (from _opencv_matrix, or np.array of a "
+                     "Python float)") for line in ("m = np.asarray(m, dtype=None)", "m = np.asarray(m, )")],
+        Equivalent("_from_opencv", "fs = cv2.FileStorage(str(path), None)",
+                   "OpenCV's Python binding takes None for an int flag as 0, which is FILE_STORAGE_READ"),
+        Equivalent("_from_opencv", "return m.reshape(shape) if (shape is not None) or True else m",
+                   "every call of mat() passes a shape"),
+        Equivalent("load_calibration", "raw = f.read(MAX_BYTES + 2)  # no more than the YAML loader accepts",
+                   "load_yaml refuses any text over MAX_BYTES, with the same message: one byte more read "
+                   "changes nothing"),
+        *[Equivalent("load_calibration", line, "UTF-8 is bytes.decode's default, and codec names are "
+                     "case-insensitive")
+          for line in ('head = raw.decode(errors="replace").lstrip()[:64]',
+                       'head = raw.decode("UTF-8", errors="replace").lstrip()[:64]')],
+        Equivalent("load_calibration", 'head = raw.decode("utf-8", errors="replace").lstrip()[:65]',
+                   "head is only compared with prefixes of at most 15 characters"),
+        *[Equivalent("load_calibration", line, "load_yaml then reads the same file itself, to the same "
+                     "limit: the same text (it differs only if the file changes between the two reads)")
+          for line in ("d = load_yaml(p, text=None)", "d = load_yaml(p, )")],
+        *[Equivalent("save_calibration", f"Path(path).write_text(yaml.safe_dump(camera.to_dict(), "
+                     f"sort_keys=False), {arg})",
+                     "safe_dump writes ASCII only (allow_unicode is off: any other character is escaped), "
+                     "the same bytes in UTF-8 or in the locale's encoding")
+          for arg in ('encoding="UTF-8"', "encoding=None", "")],
+        Equivalent("save_calibration",
+                   'Path(path).write_text(yaml.safe_dump(camera.to_dict(), sort_keys=None), '
+                   'encoding="utf-8")',
+                   _FALSY),
     ],
     "servo": [
         *[Equivalent("ServoController._paper", line, _TIE) for line in (

@@ -176,6 +176,9 @@ GOOD = Path(__file__).resolve().parent.parent / "config" / "cameras" / "sim_para
         (lambda d: d.__setitem__("width", 640.5), "width"),
         (lambda d: d["valid_annulus"].__setitem__("r_max", 10.0), "valid_annulus.r_max"),
         (lambda d: d.__setitem__("mounting", [0, 1]), "mounting"),
+        (lambda d: d.__setitem__("mounting", 0), "mounting"),  # falsy, still not a mapping
+        (lambda d: d.__setitem__("mounting", False), "mounting"),
+        (lambda d: d.__setitem__("valid_annulus", []), "valid_annulus"),
         (lambda d: d["mounting"].__setitem__("yaw", None), "mounting.yaw"),
         (lambda d: d["mirror"].__setitem__("type", "hyperboloid"), "mirror.type"),
     ],
@@ -187,6 +190,17 @@ def test_project_yaml_malformed(tmp_path: Path, edit, field: str) -> None:
     p.write_text(yaml.safe_dump(d))
     with pytest.raises(CalibrationError, match=rf"cam\.yaml: field '{field}'"):
         load_calibration(p)
+
+
+def test_an_unparsable_opencv_file_says_opencv_s_reason_and_line(tmp_path: Path) -> None:
+    p = tmp_path / "omni.yml"
+    p.write_text("%YAML:1.0\n---\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: [\n")
+    with pytest.raises(CalibrationError) as err:
+        load_calibration(p)
+    msg = str(err.value)
+    assert msg.startswith(f"{p}: not a readable OpenCV FileStorage file: ")
+    assert "omni.yml(5)" in msg and "returned a result with an exception set" not in msg
+    assert "\n" not in msg  # one line
 
 
 def test_unreadable_files(tmp_path: Path) -> None:

@@ -388,7 +388,8 @@ def _from_project_yaml(path: Path, d: dict) -> UnifiedCamera:
     k = [_num(path, f"distortion[{i}]", v) for i, v in enumerate(dist)]
     width = _int(path, "width", _req(path, d, "width"))
     height = _int(path, "height", _req(path, d, "height"))
-    ann = d.get("valid_annulus", {}) or {}
+    ann = d.get("valid_annulus")
+    ann = {} if ann is None else ann  # absent or empty (null): the whole image; [], 0, false: an error
     if not isinstance(ann, dict):
         raise CalibrationError(f"{path}: field 'valid_annulus': expected a mapping {{r_min, r_max}}, "
                                f"got {ann!r}")
@@ -398,7 +399,8 @@ def _from_project_yaml(path: Path, d: dict) -> UnifiedCamera:
     if r_max <= r_min:
         raise CalibrationError(f"{path}: field 'valid_annulus.r_max': expected > r_min ({r_min}), "
                                f"got {r_max}")
-    m = d.get("mounting", {}) or {}
+    m = d.get("mounting")
+    m = {} if m is None else m
     if not isinstance(m, dict):
         raise CalibrationError(f"{path}: field 'mounting': expected a mapping {{yaw, height}}, got {m!r}")
     mounting = Mounting(yaw=_num(path, "mounting.yaw", m.get("yaw", 0.0)),
@@ -495,7 +497,9 @@ def _from_opencv(path: Path) -> UnifiedCamera:
     try:
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
     except (cv2.error, SystemError) as exc:  # the parser's error; SystemError on a NUL byte
-        raise CalibrationError(f"{path}: not a readable OpenCV FileStorage file: {exc}") from exc
+        # OpenCV's own reason (file, line, what it expected) is the cause of the binding's SystemError
+        raise CalibrationError(f"{path}: not a readable OpenCV FileStorage file: "
+                               f"{str(exc.__cause__ or exc).strip()}") from exc
     if not fs.isOpened():
         raise CalibrationError(f"{path}: not a readable OpenCV FileStorage file")
     try:
