@@ -123,6 +123,23 @@ EQUIVALENT: dict[str, list[Equivalent]] = {
                    "codec names are case-insensitive: LATIN-1 is latin-1"),
         Equivalent("encode_config", 'out += (str(v).encode("LATIN-1") + b"\\x00") if kind == "str" else struct.pack("<" + kind, v)',  # noqa: E501
                    "codec names are case-insensitive: LATIN-1 is latin-1"),
+        *[Equivalent(fn, line, "codec names are case-insensitive: LATIN-1 is latin-1") for fn, line in (
+            ("_cstrings", 'out.append(data[i:].decode("LATIN-1"))'),
+            ("_cstrings", 'out.append(data[i:j].decode("LATIN-1"))'),
+            ("decode_config", 'out[name] = data[off:j].decode("LATIN-1")'),
+            ("encode_command_data", 'raw = arg.encode("LATIN-1") if isinstance(arg, str) else bytes(arg)'))],
+        *[Equivalent("_cstrings", line, "the strings follow the packet's id byte (its one caller starts at "
+                     "1, and data[0] is named as the id in its error): find() from there returns -1 or an "
+                     "index >= 1, never 0") for line in ("if j <= 0:", "if j < 1:")],
+        Equivalent("decode_config", "if j <= 0:",
+                   "the search starts after the type byte (off >= 1): find() returns -1 or an index >= 1"),
+        Equivalent("encode_sip",
+                   "last = max((i for i, v in enumerate(values) if v is not None), default=-2)",
+                   "with no extension set, range(-1) and range(0) are both empty"),
+        Equivalent("PacketParser._scan", "i = None",
+                   "the loop breaks right after: del buf[:None] drops the whole buffer, as del buf[:n] does"),
+        Equivalent("PacketParser._scan", "while i <= n:",
+                   "at i == n the search finds no 0xFA, adds n - i = 0 junk bytes and breaks"),
     ],
     "arcos_base": [
         Equivalent("ArcosBase.close", "self._write(self.velocity_packets(0.0, 0.0) + arcos.enable(None))",

@@ -152,8 +152,8 @@ def encode_command_data(cmd: int, arg: int | str | bytes | None = None) -> bytes
     if isinstance(arg, bool | int):
         return head + encode_int_arg(int(arg))
     raw = arg.encode("latin-1") if isinstance(arg, str) else bytes(arg)
-    if len(raw) > 196:
-        raise ArcosError(f"ARCOS string argument is {len(raw)} bytes, at most 196 fit in a packet")
+    if len(raw) > 195:  # command, type and length bytes + the string: at most MAX_COUNT - 2 = 198
+        raise ArcosError(f"ARCOS string argument is {len(raw)} bytes, at most 195 fit in a packet")
     return head + bytes((STRARG, len(raw))) + raw
 
 

@@ -134,7 +134,7 @@ def test_frame_unframe_round_trip(data):
     assert arcos.unframe(pkt) == data
 
 
-@given(st.integers(0, 255), st.one_of(st.none(), st.integers(-65535, 65535), st.binary(max_size=196)))
+@given(st.integers(0, 255), st.one_of(st.none(), st.integers(-65535, 65535), st.binary(max_size=195)))
 def test_command_round_trip(cmd, arg):
     data = arcos.encode_command_data(cmd, arg)
     assert arcos.decode_command_data(data) == arcos.Command(cmd, arg)

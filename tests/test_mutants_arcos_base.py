@@ -911,6 +911,25 @@ def test_a_sip_that_cannot_be_decoded_is_counted_and_is_no_sip(rig):
     base.close()
 
 
+def test_packets_that_are_not_sips_do_not_end_a_poll(rig):
+    """A late CONFIG answer and a packet of an id the driver does not know, with no SIP: poll(0.25)
+    waits its whole timeout and reports no SIP (its caller would take the odometry as new); the CONFIG
+    is kept, the odometry and SIP count stay as they were."""
+    base, line = rig()
+    base.connect(timeout=5)
+    _sips_by_hand(base, line, 1100.0)
+    sips, odo = base.stats["sips"], base.odometry
+    line.emit(config_data(auto_baud=0), at=1100.125)
+    line.emit(b"\x90\x01\x02", at=1100.125)
+    assert base.poll(0.25) is False and base.clock.t == 1100.25
+    assert base.config_packet is not None and base.config_packet["serial"] == "SN7"
+    line.emit(b"\x90\x01\x02", at=1100.375)
+    assert base.poll() is False and base.clock.t == 1100.25
+    assert base.poll(0.25) is False and base.clock.t == 1100.5
+    assert base.stats["sips"] == sips and base.odometry is odo
+    base.close()
+
+
 def test_a_garbled_config_packet_is_a_warning(rig):
     """A CONFIG answer whose strings cannot be read: a warning naming the port and the fault, no
     CONFIG, and the handshake goes on."""
