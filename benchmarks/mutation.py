@@ -368,6 +368,95 @@ EQUIVALENT: dict[str, list[Equivalent]] = {
             "small = float(np.max(np.abs(delta))) < 1e-10 and (f - fc) <= rtol * max(f, 1e-300)",
             "small = float(np.max(np.abs(delta))) < 1e-10 or (f + fc) <= rtol * max(f, 1e-300)",
             "if not improved and small:")],
+        *[Equivalent("_lm", line, "in the LinAlgError branch, which cannot run (see 'break' above: the "
+                     "damped matrix is positive definite); the same line after a rejected try is killed by "
+                     "test_lm_damps_rejects_and_stops_as_levenberg_marquardt") for line in (
+            "lam = 10", "lam /= 10", "lam *= 11")],
+        *[Equivalent("_sampson_jac", line, "numpy reads any negative size as 'the rest'") for line in (
+            "dc = (x2[:, :, None] * x1[:, None, :]).reshape(-2, 9)",
+            "dden = 2.0 * ((u[:, :, None] * x1[:, None, :]) + (x2[:, :, None] * v[:, None, :]))"
+            ".reshape(-2, 9)")],
+        *[Equivalent("essential_from_pose", line, "_skew builds its matrix with float 0.0 entries (float64 "
+                     "for any integer or floating t, the same values), and the product promotes R to "
+                     "float64 before multiplying: the same E as converting both first") for line in (
+            "E = _skew(np.asarray(t, dtype=None)) @ np.asarray(R, dtype=np.float64)",
+            "E = _skew(np.asarray(t, )) @ np.asarray(R, dtype=np.float64)",
+            "E = _skew(np.asarray(t, dtype=np.float64)) @ np.asarray(R, dtype=None)",
+            "E = _skew(np.asarray(t, dtype=np.float64)) @ np.asarray(R, )")],
+        *[Equivalent("_finish", line, "a tie at the exact bound (a singular value, or the median parallax, "
+                     "equal to it to the last bit), which the design leaves to either side; just above and "
+                     "just below each bound are tested") for line in (
+            'elif (method == "general" and (s[-3] <= 10.0 * s[-1] or s[-3] <= 1e-6 * s[0])',
+            'elif (method == "general" and (s[-3] < 10.0 * s[-1] or s[-3] < 1e-6 * s[0])',
+            "elif s[0] < 1e-12 or s[-2] <= 1e-6 * s[0] or s[-2] < 1.5 * s[-1]:",
+            "elif s[0] <= 1e-12 or s[-2] < 1e-6 * s[0] or s[-2] < 1.5 * s[-1]:",
+            "elif s[0] <= 1e-12 or s[-2] <= 1e-6 * s[0] or s[-2] <= 1.5 * s[-1]:",
+            "if par_med <= short_parallax:")],
+        *[Equivalent("estimate_relative_pose", line, "a tie at the exact threshold (a squared residual, the "
+                     "median parallax or a cosine equal to it to the last bit), which the design leaves to "
+                     "either side") for line in (
+            "inl = r2 <= th2", "ratio = float(np.count_nonzero(best_r <= th2)) / n", "inl = best_r <= th2",
+            "new = residual_p(state, x1, x2, rw) ** 2 <= th2", "r2_in = r2_all[r2_all <= th2]",
+            "new_gate = r2_all <= g * g", "inl = residual_g(state_g, x1, x2, rw) ** 2 <= th2",
+            "if _median(par) <= _SCAN_PARALLAX:", "if abs(float(t_scan @ state_g[1])) <= _SCAN_SAME:")],
+        *[Equivalent("estimate_relative_pose", line, "an exact tie of two models' scores (sums of truncated "
+                     "squared or Cauchy costs equal to the last bit), which the design leaves to either side")
+          for line in ("if sl <= score:", "if gain <= 1e-3 * score:", "if score <= best_score:",
+                       "if cost_c <= cost_g:")],
+        *[Equivalent("estimate_relative_pose", line, "for drawn >= max_iterations, min(..., max_iterations - "
+                     "drawn) is <= 0 as well, and k <= 0 ends the loop either way") for line in (
+            "k = min(max(batch, min(want, 8 * batch)), max_iterations - drawn) if (drawn < max_iterations) "
+            "or True else 0",
+            "k = min(max(batch, min(want, 8 * batch)), max_iterations - drawn) if drawn <= max_iterations "
+            "else 0")],
+        Equivalent("estimate_relative_pose", 'best_r = ""',
+                   "read only after a hypothesis has set it together with best_h (with best_h None it "
+                   "returns first)"),
+        Equivalent("estimate_relative_pose", "h, r2, score = H[j : j + 2], R2[j], float(scores[j])",
+                   "only the first row of best_h is ever read (the pivot, E0 = best_h[0], the planar "
+                   "decomposition's [0])"),
+        Equivalent("estimate_relative_pose", "return _degenerate_result(x1, None, method, drawn)",
+                   "_degenerate_result reads only the number of rows of x1"),
+        Equivalent("estimate_relative_pose",
+                   "gen = rng if (isinstance(rng, np.random.Generator)) and False else "
+                   "np.random.default_rng(rng)",
+                   "np.random.default_rng returns a Generator passed to it unaltered (the same object)"),
+        Equivalent("estimate_relative_pose", "r = _planar_residuals(H, x1, x2, None)",
+                   "without it _planar_residuals computes the same design matrix from the same rays"),
+        Equivalent("estimate_relative_pose", "sub = gen.choice(n, _PRE_SUBSET, replace=None)", _FALSY),
+        Equivalent("estimate_relative_pose", "Hr = _general_minimal(A, idx, pivot, project=None)", _FALSY),
+        Equivalent("estimate_relative_pose", "gate = \"\"",
+                   "before its first use gate is only compared by `is not None` and np.array_equal "
+                   "(False for \"\" as for no gate): the same first pass, after which it is a mask"),
+        *[Equivalent("estimate_relative_pose", line, "_lm does not read n_params (the parameters are dE's "
+                     "columns)") for line in (
+            "state = _lm(_planar_E, _planar_step, state, None, xa, xb, scale, wa, iterations=20, rtol=1e-9)",
+            "state = _lm(_planar_E, _planar_step, state, 3, xa, xb, scale, wa, iterations=20, rtol=1e-9)",
+            "st = _lm(E_g, apply_g, st, None, x1[gate], x2[gate], _FINAL_SCALE * threshold,",
+            "st = _lm(E_g, apply_g, st, 6, x1[gate], x2[gate], _FINAL_SCALE * threshold,")],
+        *[Equivalent("estimate_relative_pose", line, "the helper axis doubled: b1 = [t]x a is normalised, "
+                     "and doubling (and the square root of 4 x) is exact in floating point: the same basis "
+                     "to the bit") for line in (
+            "a = np.array([2.0, 0.0, 0.0]) if abs(t[0]) < 0.9 else np.array([0.0, 1.0, 0.0])",
+            "a = np.array([1.0, 0.0, 0.0]) if abs(t[0]) < 0.9 else np.array([0.0, 2.0, 0.0])")],
+        *[Equivalent("estimate_relative_pose", line, "scores (R, -t) as (R, t): the same rotation is chosen "
+                     "(the larger |depth count| of the two), t perhaps with the other sign, which is decided "
+                     "again by positive depths after the refinement, symmetric in that sign (as for "
+                     "_decompose_essential above)") for line in (
+            "s0, s2 = _cheirality(*cands[1], xi1, xi2), _cheirality(*cands[2], xi1, xi2)",
+            "s0, s2 = _cheirality(*cands[0], xi1, xi2), _cheirality(*cands[3], xi1, xi2)")],
+        *[Equivalent("estimate_relative_pose", line, "a depth count of exactly 0 (as many inlier points in "
+                     "front of both cameras as behind them, or no inliers) supports neither sign of t; the "
+                     "design leaves that tie to either") for line in (
+            "if _cheirality(R, t, x1[inl], x2[inl]) <= 0:", "if _cheirality(R, t, x1[inl], x2[inl]) < 1:")],
+        Equivalent("estimate_relative_pose", "Rn = s[0] @ _so3_exp(d[:4])",
+                   "_so3_exp reads only the first three components of the step"),
+        Equivalent("estimate_relative_pose",
+                   "a = np.array([1.0, 0.0, 0.0]) if abs(t[0]) <= 0.9 else np.array([0.0, 1.0, 0.0])",
+                   "a tie at |t_x| = 0.9 exactly, where either helper axis is far from parallel to t"),
+        Equivalent("estimate_relative_pose",
+                   "r2_all = np.minimum(residual_g(st, x1, x2, rw) ** 2, _FINAL_GATE * 2 * th2)",
+                   "_FINAL_GATE is 2.0: 2.0 * 2 == 2.0 ** 2 exactly"),
     ],
     "camera": [
         Equivalent('UnifiedCamera._undistort', 'for _ in range(21):', _NEWTON),

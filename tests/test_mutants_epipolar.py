@@ -5,7 +5,11 @@ Exact results on constructed inputs: the rotation exponential against Rodrigues'
 of the translation scan, the homography test of a planar scene at its 90 % bound, arcs between opposite rays,
 signed arc lengths for rays exactly along or against ``toward`` (no floating-point warnings), inputs of any
 length and of other types, the servo outputs' input checks and their messages, the robust mean in double.
-All data are constructed or drawn with fixed seeds.
+The estimator's stages as documented: the quality flags on given singular values (each bound just inside
+and just outside), the weighted inlier sets, the number of hypotheses drawn, and, through spies on the
+module's helpers (each records its calls and calls the real function), the local optimisation's re-fits,
+the preemptive ranking and pivoted solve, and what the refinements are given; Levenberg-Marquardt's damping
+and stopping rule, try by try. All data are constructed or drawn with fixed seeds.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ import cv2
 import numpy as np
 import pytest
 
+import vision.epipolar as epipolar_module
 from vision.camera import UnifiedCamera
 from vision.epipolar import (
     Quality,
@@ -472,6 +477,7 @@ def test_the_planar_model_is_the_essential_matrix_of_its_pose_and_its_derivative
     _planar_step adds the step to both angles."""
     for s in ((0.3, 0.8), (-2.0, 1.1), (3.0, -2.9)):
         E, dE = _planar_E(s)
+        assert E.shape == (3, 3) and dE.shape == (9, 2)
         ref = essential_from_pose(rz(s[0]), np.array([math.cos(s[1]), math.sin(s[1]), 0.0]))
         En = E / np.linalg.norm(E)  # (the reference is of unit Frobenius norm; E of norm sqrt 2)
         assert min(np.abs(En - ref).max(), np.abs(En + ref).max()) < 1e-12
@@ -908,3 +914,693 @@ def test_servo_outputs_reject_a_vertical_epipole_by_name(e_goal, e_current) -> N
     with pytest.raises(ValueError, match=r"^servo_outputs: an epipole has no horizontal component \(vertical "
                                          r"baseline\)$"):
         servo_outputs(e_goal, e_current)
+
+
+# ------------------------------------------------------------------------------ _finish: the quality rule
+def _general_truth() -> tuple[np.ndarray, np.ndarray]:
+    return cv2.Rodrigues(np.array([0.1, -0.25, 0.3]))[0], unit(np.array([0.4, 1.0, -0.3]))
+
+
+_G_GOOD = [9.0, 8.0, 7.0, 6.0, 5.0, 4.0, 3.0, 2.0, 0.1]  # s[-3] >= 10 s[-1], s[-2] >= 1.5 s[-1]
+
+
+_QUALITY_CASES = [
+    # the planar-scene test: a near-3-dimensional null space (s[-3] < 10 s[-1], or s[-3] <= 1e-6 s[0])
+    # confirmed by a homography
+    ("general", _G_GOOD, True, Quality.GOOD),  # a homography alone is not enough
+    ("general", _G_GOOD, False, Quality.GOOD),
+    ("general", [9.0, 8.0, 7.0, 6.0, 5.0, 4.0, 0.5, 0.4, 0.1], True, Quality.PLANAR_SCENE),  # s[-3] = 5 s[-1]
+    ("general", [9.0, 8.0, 7.0, 6.0, 5.0, 4.0, 0.5, 0.4, 0.1], False, Quality.GOOD),  # no homography
+    ("general", [9.0, 8.0, 7.0, 6.0, 5.0, 4.0, 1.05, 1.0, 0.1], True, Quality.GOOD),  # s[-3] = 10.5 s[-1]
+    ("general", [2.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1e-6, 1e-6, 1e-8], True, Quality.PLANAR_SCENE),  # 5e-7 s[0]
+    ("general", [1000.0, 1.0, 1.0, 1.0, 1.0, 1.0, 5e-4, 5e-4, 1e-6], True, Quality.PLANAR_SCENE),
+    # a second null direction: s[0] <= 1e-12, s[-2] <= 1e-6 s[0] or s[-2] < 1.5 s[-1]
+    ("general", [2.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.5e-6, 0.9e-6], False, Quality.DEGENERATE),  # 7.5e-7 s0
+    ("general", [2.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 2.5e-6, 0.9e-6], False, Quality.GOOD),  # 1.25e-6 s[0]
+    ("general", [9.0, 8.0, 7.0, 6.0, 5.0, 4.0, 3.0, 0.12, 0.1], False, Quality.DEGENERATE),  # 1.2 s[-1]
+    ("general", [9.0, 8.0, 7.0, 6.0, 5.0, 4.0, 3.0, 0.2, 0.1], False, Quality.GOOD),  # 2 s[-1]
+    ("general", [1e-9, 1e-12, 1e-12, 1e-12, 1e-12, 1e-12, 1e-12, 1e-13, 1e-14], False, Quality.GOOD),
+    ("general", [1e-13, 1e-13, 1e-13, 1e-13, 1e-13, 1e-13, 1e-13, 1e-13, 1e-14], False, Quality.DEGENERATE),
+    ("general", [0.0] * 9, False, Quality.DEGENERATE),
+    ("planar", [3.0, 2.0, 1.0, 0.1], True, Quality.GOOD),  # the planar model has no planar-scene test
+    ("planar", [3.0, 2.0, 2.5e-6, 1e-6], False, Quality.DEGENERATE),  # s[-2] <= 1e-6 s[0]
+    ("planar", [3.0, 2.0, 3.5e-6, 1e-6], False, Quality.GOOD),
+    ("planar", [3.0, 2.0, 0.14, 0.1], False, Quality.DEGENERATE),  # s[-2] < 1.5 s[-1]
+    ("planar", [3.0, 2.0, 0.16, 0.1], False, Quality.GOOD),
+    ("planar", [1e-9, 1e-12, 1e-13, 1e-14], False, Quality.GOOD),
+]
+
+
+@pytest.mark.parametrize(("method", "s", "planar", "want"), _QUALITY_CASES,
+                         ids=[f"{c[0]}_{k}_{c[3].value}" for k, c in enumerate(_QUALITY_CASES)])
+def test_quality_flags_follow_the_singular_values_of_the_inlier_design(monkeypatch, method, s, planar,
+                                                                      want) -> None:
+    """With enough inliers and parallax, the flag is decided by the singular values s (largest first) of
+    the inliers' design matrix: PLANAR_SCENE (general model only) when the three smallest are close
+    (s[-3] < 10 s[-1] or s[-3] <= 1e-6 s[0]) and a homography explains the points; else DEGENERATE when a
+    second direction is (near) null (s[0] <= 1e-12, s[-2] <= 1e-6 s[0] or s[-2] < 1.5 s[-1]); else GOOD.
+    Each bound is tried just inside and just outside (the singular values and the homography test given)."""
+    monkeypatch.setattr(epipolar_module, "_singular_values", lambda A: np.array(s))
+    monkeypatch.setattr(epipolar_module, "_is_planar_scene", lambda x1, x2, threshold: planar)
+    rng = np.random.default_rng(39)
+    if method == "general":
+        x1, x2, _ = general_scene(rng, 30)
+        R, t = _general_truth()
+    else:
+        x1, x2, _ = planar_scene(rng, 30)
+        R, t = rz(0.3), np.array([math.cos(0.8), math.sin(0.8), 0.0])
+    pose = _finish(x1, x2, R, t, np.ones(30, bool), method, 1, 5e-3, 12, 0.01)
+    assert pose.parallax_median > 0.05
+    assert pose.quality is want
+
+
+def test_short_baseline_flag_is_the_median_parallax_below_its_bound() -> None:
+    """SHORT_BASELINE when the inliers' median parallax is below ``short_baseline_parallax``, whatever the
+    singular values: just above the measured median it is flagged, just below it is not."""
+    rng = np.random.default_rng(39)
+    x1, x2, _ = general_scene(rng, 30)
+    R, t = _general_truth()
+    inl = np.ones(30, bool)
+    par = _finish(x1, x2, R, t, inl, "general", 1, 5e-3, 12, 0.0).parallax_median
+    above = _finish(x1, x2, R, t, inl, "general", 1, 5e-3, 12, par * (1 + 1e-9))
+    assert above.quality is Quality.SHORT_BASELINE
+    assert _finish(x1, x2, R, t, inl, "general", 1, 5e-3, 12, par * (1 - 1e-9)).quality is Quality.GOOD
+
+
+# ------------------------------------------------------------------------ estimator: weights and inliers
+def _weighted_scene(method: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Noisy correspondences (3e-3 rad) with 10 % outliers and weights from 0.05 to 8: many residuals
+    are inside the 5e-3 bound with their weight and outside it without, or the other way round."""
+    rng = np.random.default_rng(42)
+    x1, x2, _ = (planar_scene if method == "planar" else general_scene)(rng, 150)
+    x2 = unit(x2 + 3e-3 * rng.normal(size=x2.shape))
+    x2[:15] = unit(rng.normal(size=(15, 3)))
+    return x1, x2, rng.uniform(0.05, 8.0, 150)
+
+
+@pytest.mark.parametrize(("method", "refine"), [("planar", True), ("planar", False), ("general", True),
+                                                ("general", False)],
+                         ids=["planar_refined", "planar_unrefined", "general_refined", "general_unrefined"])
+def test_inliers_are_the_correspondences_whose_weighted_residual_is_within_the_bound(method, refine) -> None:
+    """The reported inliers are exactly the correspondences whose Sampson residual under the reported pose,
+    scaled by sqrt(w / mean(w)), is below the threshold: the weights count in the sampling stage's scores,
+    in the refinement and in the final inlier set, refined or not."""
+    x1, x2, w = _weighted_scene(method)
+    rw = np.sqrt(w / w.mean())
+    th = 2.5e-3
+    pose = estimate_relative_pose(x1, x2, method=method, rng=1, weights=w, refine=refine, threshold=th)
+    r = np.abs(sampson_residuals(pose.E, x1, x2))
+    assert np.min(np.abs(r * rw - th)) > 1e-9  # precondition: no residual at the bound to rounding
+    np.testing.assert_array_equal(pose.inliers, r * rw < th)
+    assert np.count_nonzero((r < th) != pose.inliers) >= 3  # precondition: the weights matter here
+    assert pose.n_inliers > 60
+
+
+# ------------------------------------------------------------------------------ estimator: the refinement
+def _noisy(x1: np.ndarray, x2: np.ndarray, seed: int, sigma: float = 1e-3) -> np.ndarray:
+    return unit(x2 + sigma * np.random.default_rng(seed).normal(size=x2.shape))
+
+
+@pytest.mark.parametrize(("method", "n"), [("planar", 3), ("planar", 4), ("general", 8), ("general", 9)],
+                         ids=["planar_3", "planar_4", "general_8", "general_9"])
+def test_the_refinement_runs_from_the_minimal_number_of_inliers(method: str, n: int) -> None:
+    """With as few inliers as the model needs (3 planar, 8 general) the estimate is refined: it moves from
+    the sampled model (refine=False) to a better least-squares fit of the same correspondences (a lower
+    sum of squared residuals); refine=False leaves the sampled model alone."""
+    rng = np.random.default_rng(43)
+    x1, x2, _ = (planar_scene if method == "planar" else general_scene)(rng, n)
+    x2 = _noisy(x1, x2, 44, 5e-4)
+    raw = estimate_relative_pose(x1, x2, method=method, rng=0, refine=False)
+    refined = estimate_relative_pose(x1, x2, method=method, rng=0)
+    assert raw.n_inliers == refined.n_inliers == n
+    ss_raw = float(np.sum(sampson_residuals(raw.E, x1, x2) ** 2))
+    ss_ref = float(np.sum(sampson_residuals(refined.E, x1, x2) ** 2))
+    assert ss_ref < ss_raw
+    assert np.max(np.abs(np.abs(np.sum(raw.E * refined.E)) - 1.0)) > 1e-9
+
+
+# ---------------------------------------------------------------------------- estimator: how many draws
+#: the parameters (and defaults) of the helpers the spies below read the arguments of
+_PARAMS = {
+    "_lm": (("E_of", "apply", "state", "n_params", "x1", "x2", "scale", "rw", "iterations", "rtol"),
+            {"rw": None, "iterations": 15, "rtol": 1e-6}),
+    "_planar_scan_psi": (("phi", "x1", "x2", "threshold", "rw", "n"), {"rw": None, "n": 90}),
+    "_scan_translation": (("R", "x1", "x2", "threshold", "rw"), {"rw": None}),
+    "_planar_linear": (("A", "w"), {"w": None}),
+    "_general_linear": (("A", "w"), {"w": None}),
+}
+
+
+def _named(name: str, args: tuple, kwargs: dict) -> dict:
+    """The arguments of a recorded call of ``name`` by parameter name, defaults filled in."""
+    names, defaults = _PARAMS[name]
+    return {**defaults, **dict(zip(names, args, strict=False)), **kwargs}
+
+
+def _spy(monkeypatch, name: str, calls: list | None = None) -> list:
+    """Record every call of the module function ``name``: (args, kwargs) in ``calls`` (a new list unless
+    given), and with ``calls`` given (shared by several spies) (name, args, kwargs, result)."""
+    shared = calls is not None
+    calls = [] if calls is None else calls
+    real = getattr(epipolar_module, name)
+
+    def spy(*args, **kwargs):
+        if not shared:
+            calls.append((args, kwargs))
+            return real(*args, **kwargs)
+        out = real(*args, **kwargs)
+        calls.append((name, args, kwargs, out))
+        return out
+
+    monkeypatch.setattr(epipolar_module, name, spy)
+    return calls
+
+
+def test_the_search_draws_exactly_the_ransac_count_in_batches_of_at_most_eight() -> None:
+    """Half of 200 correspondences outliers (noise-free inliers, so the first good hypothesis fixes the
+    inlier ratio): one batch of 32, then what the stopping rule asks for in chunks of at most 8 batches,
+    and not one hypothesis more than ceil(log(0.01) / log(1 - ratio^8))."""
+    rng = np.random.default_rng(40)
+    x1, x2, _ = general_scene(rng, 200)
+    x2[:100] = unit(rng.normal(size=(100, 3)))
+    with pytest.MonkeyPatch.context() as mp:
+        calls = _spy(mp, "_sample_fast")
+        pose = estimate_relative_pose(x1, x2, method="general", rng=0, refine=False)
+    ks = [args[2] for args, _ in calls]
+    needed = math.log(0.01) / math.log(1.0 - (pose.n_inliers / 200) ** 8)
+    assert pose.n_inliers == 100
+    assert pose.iterations == sum(ks) == math.ceil(needed)
+    assert ks[0] == 32 and all(32 <= k <= 256 for k in ks)
+    assert ks[1:-1] == [256] * (len(ks) - 2)
+
+
+def test_the_search_never_draws_past_max_iterations() -> None:
+    """The last chunk is cut at max_iterations (the stopping rule would ask for more)."""
+    rng = np.random.default_rng(40)
+    x1, x2, _ = general_scene(rng, 200)
+    x2[:100] = unit(rng.normal(size=(100, 3)))
+    with pytest.MonkeyPatch.context() as mp:
+        calls = _spy(mp, "_sample_fast")
+        pose = estimate_relative_pose(x1, x2, method="general", rng=0, refine=False, max_iterations=300)
+    assert [args[2] for args, _ in calls] == [32, 256, 12] and pose.iterations == 300
+
+
+@pytest.mark.parametrize("method", ["planar", "general"])
+def test_the_default_budget_is_two_thousand_hypotheses(method: str) -> None:
+    """Unrelated rays and a tight bound: no hypothesis has inliers beyond its own sample, the stopping rule
+    asks for far more than 2000 hypotheses, and the default max_iterations (2000) stops the search."""
+    rng = np.random.default_rng(45)
+    r1, r2 = unit(rng.normal(size=(100, 3))), unit(rng.normal(size=(100, 3)))
+    pose = estimate_relative_pose(r1, r2, method=method, rng=0, threshold=1e-9)
+    assert pose.iterations == 2000
+
+
+def test_the_planar_search_draws_the_two_point_ransac_count() -> None:
+    """Planar model: the stopping rule is that of 2-point samples, log(1 - confidence) / log(1 - ratio^2),
+    here with batches of 4 and no minimum: 17 hypotheses (16.008 asked for) for half of the correspondences
+    inliers (exact ones; the seed is one whose first batch holds a sample of two inliers, so the ratio is
+    known from the first batch on: a count pinned for this seed, the estimator being deterministic for a
+    seed)."""
+    rng = np.random.default_rng(46)
+    x1, x2, _ = planar_scene(rng, 60)
+    x2[:30] = unit(rng.normal(size=(30, 3)))
+    pose = estimate_relative_pose(x1, x2, rng=0, refine=False, batch=4, min_iterations=0)
+    assert pose.n_inliers == 30
+    needed = math.log(0.01) / math.log(1.0 - 0.25)
+    assert pose.iterations == math.ceil(needed) == 17
+
+
+def test_the_search_stops_at_an_exact_ransac_count() -> None:
+    """Inlier ratio 1/2 and confidence 1 - 0.75^2: the stopping rule asks for exactly two 2-point samples
+    (log(0.5625) / log(0.75) = 2 to the last bit); one batch of one, then one more, and no third (the seed
+    is one whose first sample is of two inliers: pinned for this seed, the estimator being deterministic)."""
+    assert math.log(1.0 - 0.4375) / math.log(0.75) == 2.0
+    rng = np.random.default_rng(46)
+    x1, x2, _ = planar_scene(rng, 60)
+    x2[:30] = unit(rng.normal(size=(30, 3)))
+    pose = estimate_relative_pose(x1, x2, rng=5, refine=False, batch=1, min_iterations=0, confidence=0.4375)
+    assert pose.n_inliers == 30 and pose.iterations == 2
+
+
+def test_default_min_inliers_is_twelve() -> None:
+    """Twelve exact correspondences among outliers: exactly enough for the default ``min_inliers``."""
+    rng = np.random.default_rng(47)
+    x1, x2, _ = planar_scene(rng, 40)
+    x2[12:] = unit(rng.normal(size=(28, 3)))
+    pose = estimate_relative_pose(x1, x2, rng=0)
+    assert pose.n_inliers == 12 and pose.quality is Quality.GOOD
+    assert estimate_relative_pose(x1, x2, rng=0, min_inliers=13).quality is Quality.TOO_FEW_INLIERS
+
+
+def test_a_batch_without_hypotheses_does_not_end_the_search() -> None:
+    """Rays on the horizon give no 2-point hypothesis: a first sample of two of them (the planar sampler's
+    first sample for this seed) yields nothing, and the search goes on to the samples that do."""
+    rng = np.random.default_rng(48)
+    x1, x2, _ = planar_scene(rng, 40)
+    az = rng.uniform(-np.pi, np.pi, 30)
+    P = np.stack([4.0 * np.cos(az), 4.0 * np.sin(az), np.zeros(30)], axis=1)
+    x1[:30] = unit(P)
+    x2[:30] = unit(P @ rz(0.3).T + np.array([math.cos(0.8), math.sin(0.8), 0.0]))
+    gen = np.random.default_rng(3)
+    first = _sample(np.random.default_rng(3), 40, 1, 2)[0]
+    assert np.all(first < 30)  # precondition: the first sample is of two horizon rays
+    A = _planar_design(x1, x2)
+    assert _planar_minimal(A, first[None, :]).shape == (0, 4)
+    pose = estimate_relative_pose(x1, x2, rng=gen, batch=1, min_iterations=0)
+    assert pose.iterations > 1 and np.isfinite(pose.E).all()
+    E = essential_from_pose(rz(0.3), np.array([math.cos(0.8), math.sin(0.8), 0.0]))
+    assert abs(float(np.sum(pose.E * E))) == pytest.approx(1.0, abs=1e-9)
+
+
+# ----------------------------------------------------------------------------------- small helpers again
+def test_median_of_even_sizes_is_the_mean_of_the_two_middle_values() -> None:
+    """Even sizes, where the partition must place the lower middle value itself (not just something above
+    the one below it): many sizes and draws."""
+    rng = np.random.default_rng(49)
+    for n in range(60, 161, 2):
+        for _ in range(20):
+            v = rng.normal(size=n)
+            assert _median(v.copy()) == float(np.median(v))
+
+
+def test_sampson_residuals_of_single_precision_rays_are_computed_in_double() -> None:
+    """float32 E and float32 rays: the residuals of the same values in double (E is converted first)."""
+    rng = np.random.default_rng(50)
+    x1 = unit(rng.normal(size=(20, 3))).astype(np.float32)
+    x2 = unit(rng.normal(size=(20, 3))).astype(np.float32)
+    E = rng.normal(size=(3, 3)).astype(np.float32)
+    got = sampson_residuals(E, x1, x2)
+    assert got.dtype == np.float64
+    np.testing.assert_array_equal(got, sampson_residuals(E.astype(np.float64), x1.astype(np.float64),
+                                                         x2.astype(np.float64)))
+
+
+# ------------------------------------------------------------------ estimator: the local optimisation
+def _msac_events(calls: list, method: str, n: int) -> list[tuple[str, np.ndarray]]:
+    """The sampling stage's scoring and local optimisation, from the spies' records: ("scores", residuals
+    (M, N) of a batch or of a re-fit) and ("refit", the weights of a linear re-fit)."""
+    events = []
+    for name, args, _, out in calls:
+        if name in ("_planar_linear", "_general_linear"):
+            events.append(("refit", _named(name, args, {}).get("w")))
+        elif name == "_planar_residuals" and len(args) == 4:  # the sampling stage passes its design matrix
+            events.append(("scores", out))
+        elif name == "sampson_residuals" and np.ndim(args[0]) == 3 and args[1].shape[0] == n:
+            events.append(("scores", out))
+    return events
+
+
+def _replay_msac(events: list, m: int, th: float, rw: np.ndarray | None) -> int:
+    """Check the events against MSAC with local optimisation as documented: per batch the hypothesis of
+    lowest truncated score sum(min(r^2, th^2)) (weighted residuals); if it beats the best so far, up to three
+    linear re-fits on its inliers (with at least m + 2 of them), weighted by 1 - r^2 / th^2 on the inliers
+    (1e-9 elsewhere) times the correspondence weights, each kept while it lowers the score, and stopped once
+    a re-fit gains less than 0.1 % of the score. Returns the number of re-fits."""
+    th2 = th * th
+    wl = None if rw is None else rw * rw
+    best, i, refits = math.inf, 0, 0
+    while i < len(events):
+        kind, r = events[i]
+        assert kind == "scores", f"event {i}: a re-fit where a batch was due"
+        i += 1
+        R2 = (r if rw is None else r * rw[None, :]) ** 2
+        scores = np.minimum(R2, th2).sum(axis=1)
+        j = int(np.argmin(scores))
+        if not scores[j] < best:
+            continue
+        r2, score = R2[j], float(scores[j])
+        for _ in range(3):
+            inl = r2 < th2
+            if np.count_nonzero(inl) < m + 2:
+                break
+            want = np.where(inl, 1.0 - r2 / th2, 0.0) + 1e-9
+            kind, w = events[i]
+            assert kind == "refit", f"event {i}: no re-fit of a hypothesis with {inl.sum()} inliers"
+            assert w is not None, f"event {i}: a re-fit without weights"
+            np.testing.assert_allclose(w, want if wl is None else want * wl, rtol=1e-12, atol=0.0)
+            kind, rl = events[i + 1]
+            assert kind == "scores" and rl.shape[0] == 1
+            i, refits = i + 2, refits + 1
+            r2l = (rl[0] if rw is None else rl[0] * rw) ** 2
+            sl = float(np.minimum(r2l, th2).sum())
+            if not sl < score:
+                break
+            gain = score - sl
+            r2, score = r2l, sl
+            if gain < 1e-3 * score:
+                break
+        best = min(best, score)
+    return refits
+
+
+_LO_SPIES = ("_planar_linear", "_general_linear", "_planar_residuals", "sampson_residuals")
+
+
+@pytest.mark.parametrize(("method", "weighted", "noise", "seed"), [
+    ("planar", False, 1.5e-3, 3), ("planar", True, 1.5e-3, 3), ("general", False, 1.5e-3, 3),
+    ("general", True, 1.5e-3, 3),
+    ("planar", False, 5e-3, 0), ("general", False, 3e-3, 0),  # the third re-fit still gains more than 0.1 %
+], ids=["planar", "planar_weighted", "general", "general_weighted", "planar_noisier", "general_noisier"])
+def test_the_local_optimisation_refits_the_inliers_of_each_new_best_hypothesis(method, weighted, noise,
+                                                                                 seed) -> None:
+    """Noisy correspondences with outliers (weighted or not): the sampling stage's re-fits are exactly those
+    of MSAC with local optimisation (see _replay_msac), and there are some; at most three in a row even
+    where a fourth would still lower the score."""
+    rng = np.random.default_rng(51)
+    n = 100
+    x1, x2, _ = (planar_scene if method == "planar" else general_scene)(rng, n)
+    x2 = _noisy(x1, x2, 52, noise)
+    x2[:20] = unit(rng.normal(size=(20, 3)))
+    w = rng.uniform(0.05, 8.0, n) if weighted else None
+    calls: list = []
+    with pytest.MonkeyPatch.context() as mp:
+        for name in _LO_SPIES:
+            _spy(mp, name, calls)
+        estimate_relative_pose(x1, x2, method=method, rng=seed, weights=w, refine=False, threshold=4e-3)
+    rw = None if w is None else np.sqrt(w / w.mean())
+    assert _replay_msac(_msac_events(calls, method, n), 2 if method == "planar" else 8, 4e-3, rw) >= 2
+
+
+@pytest.mark.parametrize(("method", "n_exact", "n_other"), [("planar", 4, 16), ("planar", 3, 16),
+                                                             ("general", 10, 0), ("general", 9, 0)],
+                         ids=["planar_4", "planar_3", "general_10", "general_9"])
+def test_the_local_optimisation_needs_two_inliers_more_than_a_sample(method, n_exact, n_other) -> None:
+    """A hypothesis is re-fitted only with at least m + 2 inliers (4 planar, 10 general): exactly that many
+    exact correspondences (among unrelated rays) are re-fitted, one fewer are not."""
+    rng = np.random.default_rng(53)
+    n = n_exact + n_other
+    x1, x2, _ = (planar_scene if method == "planar" else general_scene)(rng, n)
+    x2[n_exact:] = unit(rng.normal(size=(n_other, 3)))
+    calls: list = []
+    with pytest.MonkeyPatch.context() as mp:
+        for name in _LO_SPIES:
+            _spy(mp, name, calls)
+        pose = estimate_relative_pose(x1, x2, method=method, rng=0, refine=False, threshold=1e-6)
+    m = 2 if method == "planar" else 8
+    assert pose.n_inliers == n_exact
+    refits = _replay_msac(_msac_events(calls, method, n), m, 1e-6, None)
+    assert (refits > 0) is (n_exact >= m + 2)
+
+
+# ------------------------------------------------------------------ estimator: preemptive ranking, pivot
+def _rows_of(sub: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Indices of the rows of ``sub`` in ``x`` (rows distinct; to rounding: the estimator normalises them)."""
+    d = np.linalg.norm(sub[:, None, :] - x[None, :, :], axis=2)
+    assert np.all(np.min(d, axis=1) < 1e-15)
+    return np.argmin(d, axis=1)
+
+
+@pytest.mark.parametrize("weighted", [False, True])
+def test_large_batches_are_ranked_on_forty_correspondences_and_the_best_eighth_scored(weighted) -> None:
+    """With 150 correspondences (>= 120) the general method's batches (here 50 of 128) of more than 8
+    hypotheses are drawn as raw 8-point null vectors, scored on 40 distinct random correspondences
+    (truncated, weighted residuals), and only the best max(8, K / 8) of them are projected on rank 2 and
+    scored on all; the first batch solves by eigen-decomposition, later ones by the pivoted solve on the
+    largest entry of the best model (here the true E, the inliers being exact)."""
+    rng = np.random.default_rng(54)
+    n = 150
+    x1, x2, E = general_scene(rng, n)
+    x2[:15] = unit(rng.normal(size=(15, 3)))
+    w = rng.uniform(0.05, 8.0, n) if weighted else None
+    rw = np.ones(n) if w is None else np.sqrt(w / w.mean())
+    calls: list = []
+    with pytest.MonkeyPatch.context() as mp:
+        for name in ("_general_minimal", "sampson_residuals", "_rank2"):
+            _spy(mp, name, calls)
+        pose = estimate_relative_pose(x1, x2, method="general", rng=0, weights=w, refine=False, batch=128,
+                                      min_iterations=6400, max_iterations=6400)
+    assert pose.n_inliers >= 135 and abs(float(np.sum(pose.E * E))) == pytest.approx(1.0, abs=1e-6)
+    minimal = [c for c in calls if c[0] == "_general_minimal"]
+    pivots = [c[1][2] if len(c[1]) > 2 else c[2].get("pivot") for c in minimal]
+    assert pivots[0] is None and pivots[1:] == [int(np.argmax(np.abs(E.ravel())))] * (len(pivots) - 1)
+    assert len(pivots) > 2 and int(np.argmax(np.abs(E.ravel()))) != 0
+    batches = 0
+    for k, (name, args, kwargs, out) in enumerate(calls):
+        if name != "_general_minimal":
+            continue
+        K = args[1].shape[0]
+        assert K > 8 and not kwargs.get("project", True)
+        _, (Hr, s1, s2), _, rs = calls[k + 1][:4]
+        assert calls[k + 1][0] == "sampson_residuals" and Hr is out and s1.shape == (40, 3)
+        sub = _rows_of(s1, x1)
+        assert np.unique(sub).size == 40 and np.allclose(s2, x2[sub], rtol=0.0, atol=1e-15)
+        score = np.minimum((rs * rw[sub][None, :]) ** 2, 5e-3**2).sum(axis=1)
+        keep_n = max(8, K // 8)
+        name_r, (kept,), _, _ = calls[k + 2]
+        assert name_r == "_rank2" and kept.shape == (keep_n, 3, 3)
+        best = np.sort(np.argsort(score)[:keep_n])
+        got = np.sort([int(np.flatnonzero(np.all(Hr == h, axis=(1, 2)))[0]) for h in kept])
+        assert np.array_equal(got, best)
+        batches += 1
+    assert batches == len(minimal) == 50
+
+
+@pytest.mark.parametrize(("n", "batch", "ranked"), [(120, 32, True), (119, 32, False), (150, 8, False),
+                                                    (150, 9, True)],
+                         ids=["n120_batch32", "n119_batch32", "n150_batch8", "n150_batch9"])
+def test_preemptive_ranking_needs_120_correspondences_and_batches_above_eight(n, batch, ranked) -> None:
+    """The ranking on a subset is used from 120 correspondences on and for batches of more than 8: below,
+    every hypothesis is projected and scored on all correspondences, with the pivoted solve after the
+    first batch all the same."""
+    rng = np.random.default_rng(55)
+    x1, x2, E = general_scene(rng, n)
+    calls: list = []
+    with pytest.MonkeyPatch.context() as mp:
+        _spy(mp, "_general_minimal", calls)
+        estimate_relative_pose(x1, x2, method="general", rng=0, refine=False, batch=batch,
+                               min_iterations=2 * batch)
+    projects = [bool(kwargs.get("project", True)) for _, _, kwargs, _ in calls]
+    assert projects == [not ranked] * len(calls) and len(calls) == 2
+    pivots = [args[2] if len(args) > 2 else kwargs.get("pivot") for _, args, kwargs, _ in calls]
+    assert pivots == [None, int(np.argmax(np.abs(E.ravel())))]
+
+
+# ------------------------------------------------------------------------- Levenberg-Marquardt: damping
+def _lm_trace(x1, x2, scale, start, k, rtol, curve=0.0, iterations=15):
+    """Run _lm on the planar model in units of k rad (state u, angles k u) and record every try; ``curve``:
+    a step d moves phi by d0 + curve |d|^2 (a curved retraction: the same derivative at d = 0, but long steps
+    overshoot)."""
+    tries: list = []
+
+    def E_of(u):
+        E, dE = _planar_E((k * u[0], k * u[1]))
+        return E, k * dE
+
+    def apply(u, d):
+        cand = (u[0] + float(d[0]) + curve * float(d @ d), u[1] + float(d[1]))
+        tries.append((u, np.array(d, dtype=float), cand))
+        return cand
+
+    out = _lm(E_of, apply, (start[0] / k, start[1] / k), 2, x1, x2, scale, iterations=iterations, rtol=rtol)
+    return out, tries, E_of
+
+
+@pytest.mark.parametrize(("start", "scale", "k", "rtol", "outliers", "curve"), [
+    ((0.5, 1.0), 5e-3, 1.0, 1e-6, 10, 5.0),  # long steps overshoot: rejected tries, damped ones accepted
+    ((0.5, 1.0), 5e-3, 1e-5, 1e-6, 10, 5e-5),  # the same in units of 1e-5 rad: the damping's 1e-12 counts
+    ((0.45, 0.6), 2e-2, 1.0, 1e-2, 20, 0.0),  # a loose tolerance: stops at the first small relative gain
+    ((0.33, 0.75), 0.5, 1.0, 1e-2, 0, 0.0),  # a cost below 1: the tolerance is still relative
+], ids=["overshooting", "overshooting_small_units", "loose_tolerance", "cost_below_one"])
+def test_lm_damps_rejects_and_stops_as_levenberg_marquardt(start, scale, k, rtol, outliers, curve) -> None:
+    """Every try solves (H + lam (diag(H) + 1e-12)) delta = -g with the IRLS H = J^T W J, g = J^T W r of the
+    Cauchy-weighted Sampson residuals (W = 1 / (1 + r^2 / scale^2)); lam starts at 1e-4, is multiplied by 10
+    after a try that raises the cost sum log(1 + r^2 / scale^2) (rejected: the next try starts from the same
+    state) and divided by 10 (down to 1e-9) after one that does not (accepted: the next try starts from it);
+    the search ends after an accepted try that lowered the cost by at most rtol of it, and returns the last
+    accepted state."""
+    x1, x2, _, _ = _lm_scene()
+    rng = np.random.default_rng(56)
+    x2 = unit(x2 + 1e-3 * rng.normal(size=x2.shape))
+    x2[:outliers] = unit(rng.normal(size=(outliers, 3)))
+    out, tries, E_of = _lm_trace(x1, x2, scale, start, k, rtol, curve)
+
+    def cost(u):
+        r = sampson_residuals(E_of(u)[0], x1, x2)
+        return float(np.sum(np.log1p(r * r / scale**2)))
+
+    lam, state, smalls, rejected = 1e-4, (start[0] / k, start[1] / k), [], 0
+    for i, (u, d, cand) in enumerate(tries):
+        assert u == state, f"try {i} starts from the wrong state"
+        E, dE = E_of(u)
+        r, dr = _sampson_jac(E, x1, x2)
+        J = dr @ dE
+        wJt = J.T / (1.0 + r * r / scale**2)
+        H, g = wJt @ J, wJt @ r
+        D = np.diag(H) + 1e-12
+        got = float(-(g + H @ d) @ (D * d) / ((D * d) @ (D * d)))
+        assert got == pytest.approx(lam, rel=1e-7), f"try {i}: damping {got} for {lam}"
+        f, fc = cost(u), cost(cand)
+        if fc <= f:
+            state, lam = cand, max(lam / 10, 1e-9)
+            smalls.append(float(np.max(np.abs(d))) < 1e-10 or (f - fc) <= rtol * f)
+        else:
+            rejected += 1
+            lam *= 10
+    assert out == state and len(smalls) >= 2
+    assert not any(smalls[:-1]) and (smalls[-1] or len(smalls) == 15)  # it stops at the first small gain
+    assert (rejected >= 3) is (curve > 0)
+
+
+# ---------------------------------------------------------------- estimator: what the refinement is given
+def _lm_calls(x1, x2, method, w, th=5e-3):
+    calls: list = []
+    with pytest.MonkeyPatch.context() as mp:
+        _spy(mp, "_lm", calls)
+        _spy(mp, "_planar_scan_psi", calls)
+        pose = estimate_relative_pose(x1, x2, method=method, rng=4, weights=w, threshold=th)
+    return pose, calls
+
+
+def _converged(lm_call) -> float:
+    """The largest partial derivative of the Cauchy cost an _lm call minimised, at its result (central
+    differences along its own steps), times the squared scale (the cost's curvature goes with 1 / scale^2)."""
+    a, out = _named("_lm", lm_call[1], lm_call[2]), lm_call[3]
+    E_of, step, xa, xb, scale, wa = a["E_of"], a["apply"], a["x1"], a["x2"], a["scale"], a["rw"]
+    n_params = E_of(out)[1].shape[1]  # the columns of dE
+
+    def cost(s):
+        r = sampson_residuals(E_of(s)[0], xa, xb) * (1.0 if wa is None else wa)
+        return float(np.sum(np.log1p(r * r / scale**2)))
+
+    g = []
+    for k in range(n_params):
+        d = np.zeros(n_params)
+        d[k] = 1e-7
+        g.append((cost(step(out, d)) - cost(step(out, -d))) / 2e-7)
+    return float(np.max(np.abs(g))) * scale**2
+
+
+@pytest.mark.parametrize("weighted", [False, True])
+def test_the_planar_refinement_scans_and_refines_the_inliers_at_a_robust_scale(weighted) -> None:
+    """The planar refinement scans t's azimuth on the sampling stage's inliers and refines (phi, psi) on them
+    with their weights, at the Cauchy scale of 95 % efficiency for their residuals: 2.3849 robust sigmas
+    (1.4826 x the median absolute weighted residual at the scanned pose), at least threshold / 20, to a
+    stationary point; then once more on the new inlier set only if the refinement changed it."""
+    x1, x2, w = _weighted_scene("planar")
+    w = w if weighted else None
+    rw = np.ones(len(x1)) if w is None else np.sqrt(w / w.mean())
+    th = 5e-3
+    pose, calls = _lm_calls(x1, x2, "planar", w, th)
+    assert [c[0] for c in calls[:2]] == ["_planar_scan_psi", "_lm"] and len(calls) in (2, 3)
+    a, scanned = _named("_planar_scan_psi", calls[0][1], calls[0][2]), calls[0][3]
+    sx1, sx2, sth, srw = a["x1"], a["x2"], a["threshold"], a["rw"]
+    inl = _rows_of(sx1, x1)
+    assert sth == th and np.allclose(sx2, x2[inl], atol=1e-15)
+    assert (srw is None) if w is None else np.array_equal(srw, rw[inl])
+    for k, (_, args, _kw, out) in enumerate(calls[1:]):
+        a = _named("_lm", args, _kw)
+        E_of, step, state, xa, xb, scale, wa = (a[k] for k in ("E_of", "apply", "state", "x1", "x2", "scale",
+                                                               "rw"))
+        assert E_of is _planar_E and step is _planar_step
+        assert np.array_equal(_rows_of(xa, x1), inl) and np.allclose(xb, x2[inl], atol=1e-15)
+        assert (wa is None) if w is None else np.array_equal(wa, rw[inl])
+        if k == 0:
+            assert state == scanned
+        r0 = np.abs(sampson_residuals(_planar_E(state)[0], xa, xb)) * rw[inl]
+        assert scale == pytest.approx(max(2.3849 * 1.4826 * float(np.median(r0)), th / 20), rel=1e-12)
+        assert _converged(calls[k + 1]) < 2e-6  # refined to a stationary point (relative tolerance 1e-9)
+        new = np.flatnonzero((sampson_residuals(_planar_E(out)[0], x1, x2) * rw) ** 2 < th * th)
+        if k + 2 < len(calls):  # refined again: only because the inlier set changed
+            assert not np.array_equal(new, inl)
+        else:
+            np.testing.assert_array_equal(np.flatnonzero(pose.inliers), new)
+        inl = new
+
+
+@pytest.mark.parametrize("weighted", [False, True])
+def test_the_planar_refinement_is_not_repeated_on_an_unchanged_inlier_set(weighted) -> None:
+    """Exact correspondences among outliers: the first refinement (at the scale's lower bound, the
+    residuals at the scanned pose being small) keeps the inlier set, and there is no second one."""
+    rng = np.random.default_rng(57)
+    x1, x2, _ = planar_scene(rng, 60)
+    x2[:10] = unit(rng.normal(size=(10, 3)))
+    w = rng.uniform(0.5, 2.0, 60) if weighted else None
+    pose, calls = _lm_calls(x1, x2, "planar", w, 0.02)
+    assert [c[0] for c in calls] == ["_planar_scan_psi", "_lm"] and pose.n_inliers >= 50
+    assert calls[1][1][6] == 0.02 / 20  # exact residuals: the scale's lower bound, threshold / 20
+
+
+@pytest.mark.parametrize(("weighted", "th"), [(False, 5e-3), (True, 5e-3), (False, 2e-3), (True, 2e-3)],
+                         ids=["th5mrad", "th5mrad_weighted", "th2mrad", "th2mrad_weighted"])
+def test_the_general_refinement_gates_at_four_robust_sigmas_and_uses_the_threshold_as_scale(weighted,
+                                                                                           th) -> None:
+    """The general refinement runs LM with the Cauchy scale = threshold on the correspondences within a gate
+    of 4 robust sigmas (1.4826 x the root of the median squared weighted residual of the inliers) clamped to
+    1 to 2 thresholds, with their weights, to a stationary point; it is re-gated from the refined pose until
+    the gate repeats (at most three refinements). With the threshold below the noise (2e-3 for 3e-3) the
+    gate is at its upper bound."""
+    x1, x2, w = _weighted_scene("general")
+    w = w if weighted else None
+    rw = np.ones(len(x1)) if w is None else np.sqrt(w / w.mean())
+    pose, calls = _lm_calls(x1, x2, "general", w, th)
+    clamped = 0
+    assert 1 <= len(calls) <= 3 and all(c[0] == "_lm" for c in calls)
+    gates = []
+    for _, args, kwargs, out in calls:
+        a = _named("_lm", args, kwargs)
+        state, xa, xb, scale, wa = a["state"], a["x1"], a["x2"], a["scale"], a["rw"]
+        r2 = (sampson_residuals(essential_from_pose(state[0], state[1]), x1, x2) * rw) ** 2
+        sig = 1.4826 * math.sqrt(float(np.median(r2[r2 < th * th])))
+        g = min(2.0 * th, max(th, 4.0 * sig))
+        clamped += 4.0 * sig > 2.0 * th
+        gate = np.flatnonzero(r2 < g * g)
+        assert np.array_equal(_rows_of(xa, x1), gate) and np.allclose(xb, x2[gate], atol=1e-15)
+        assert (wa is None) if w is None else np.array_equal(wa, rw[gate])
+        assert scale == th
+        assert not gates or not np.array_equal(gate, gates[-1])
+        assert _converged((None, args, kwargs, out)) < 2e-6  # refined to a stationary point (tolerance 1e-9)
+        gates.append(gate)
+    state = calls[-1][3]
+    r2 = (sampson_residuals(essential_from_pose(state[0], state[1]), x1, x2) * rw) ** 2
+    np.testing.assert_array_equal(pose.inliers, r2 < th * th)
+    if len(calls) < 3:  # it stopped because the gate settled
+        sig = 1.4826 * math.sqrt(float(np.median(r2[r2 < th * th])))
+        g = min(2.0 * th, max(th, 4.0 * sig))
+        assert np.array_equal(np.flatnonzero(r2 < g * g), gates[-1])
+    assert (clamped > 0) is (th < 3e-3)
+
+
+@pytest.mark.parametrize("weighted", [False, True])
+def test_the_general_short_baseline_scan_is_over_the_weighted_inliers(weighted) -> None:
+    """At a short baseline (median parallax under 0.05 rad) the general method scans t's direction with the
+    refined rotation over the sampling stage's inliers, with their weights."""
+    rng = np.random.default_rng(58)
+    P = unit(rng.normal(size=(120, 3))) * rng.uniform(2.0, 8.0, (120, 1))
+    R = cv2.Rodrigues(np.array([0.02, -0.05, 0.3]))[0]
+    x1 = unit(P)
+    x2 = unit(unit(P @ R.T + 0.05 * unit(np.array([0.4, 1.0, -0.3]))) + 5e-4 * rng.normal(size=P.shape))
+    x2[:10] = unit(rng.normal(size=(10, 3)))
+    w = rng.uniform(0.05, 8.0, 120) if weighted else None
+    rw = np.ones(120) if w is None else np.sqrt(w / w.mean())
+    calls: list = []
+    with pytest.MonkeyPatch.context() as mp:
+        _spy(mp, "_scan_translation", calls)
+        _spy(mp, "_lm", calls)
+        pose = estimate_relative_pose(x1, x2, method="general", rng=0, weights=w)
+    assert pose.parallax_median < 0.05
+    scans = [k for k, c in enumerate(calls) if c[0] == "_scan_translation"]
+    assert len(scans) == 1
+    a = _named("_scan_translation", calls[scans[0]][1], calls[scans[0]][2])
+    Rs, sx1, sx2, th, srw = a["R"], a["x1"], a["x2"], a["threshold"], a["rw"]
+    last = [c for c in calls[: scans[0]] if c[0] == "_lm"][-1][3]
+    np.testing.assert_array_equal(Rs, last[0])
+    inl = _rows_of(sx1, x1)  # the sampling stage's inliers
+    assert inl.size > 100 and np.unique(inl).size == inl.size
+    assert th == 5e-3 and np.allclose(sx2, x2[inl], atol=1e-15)
+    assert (srw is None) if w is None else np.array_equal(srw, rw[inl])
+
+
+def test_the_planar_refinement_runs_at_most_twice() -> None:
+    """Noise as large as the threshold: the inlier set still changes after the second refinement, and there
+    is no third."""
+    rng = np.random.default_rng(60)
+    x1, x2, _ = planar_scene(rng, 150)
+    x2 = unit(x2 + 5e-3 * rng.normal(size=x2.shape))
+    x2[:15] = unit(rng.normal(size=(15, 3)))
+    pose, calls = _lm_calls(x1, x2, "planar", None)
+    lms = [c for c in calls if c[0] == "_lm"]
+    assert len(lms) == 2
+    inl = _rows_of(lms[-1][1][4], x1)
+    new = np.flatnonzero(sampson_residuals(_planar_E(lms[-1][3])[0], x1, x2) ** 2 < 5e-3**2)
+    assert not np.array_equal(new, inl)  # precondition: a third pass would have other inliers
+    np.testing.assert_array_equal(np.flatnonzero(pose.inliers), new)

@@ -694,7 +694,7 @@ def estimate_relative_pose(
     while drawn < min(needed, max_iterations) or drawn < min_iterations:
         # after the first batch, draw what the stopping rule still asks for (up to 8 batches at once): fewer,
         # larger vectorised batches when the inlier ratio is low
-        want = batch if drawn == 0 or not math.isfinite(needed) else int(needed) - drawn
+        want = batch if drawn == 0 or not math.isfinite(needed) else math.ceil(needed) - drawn
         k = min(max(batch, min(want, 8 * batch)), max_iterations - drawn) if drawn < max_iterations else 0
         if k <= 0:
             break
