@@ -721,6 +721,82 @@ EQUIVALENT: dict[str, list[Equivalent]] = {
                      "of the stand-in limits (none in the file) parse_sensors() reads only the accelerations "
                      "(the guard's default decelerations), never max_v or max_w")
           for speeds in ("None, 1.0", "1.0, None", "2.0, 1.0", "1.0, 2.0")],
+        *[Equivalent("MavlinkBase._not_armed", f"f\"{{self.mode or '{text}'}}, {{'armed' if self._armed else "
+                     "'disarmed'}\"",
+                     "_not_armed() runs only in the arming wait, which follows a vehicle heartbeat "
+                     "(connect's _find_vehicle, resume's wait for one): the mode is never empty there")
+          for text in ("XXno heartbeatXX", "NO HEARTBEAT")],
+        *[Equivalent(function, "self._disarm(force=None)",
+                     "_disarm() reads force only for truth (the magic number; True after a refusal): "
+                     "None is as false as False")
+          for function in ("MavlinkBase.resume", "MavlinkBase._abandon")],
+        Equivalent("MavlinkBase._abandon", "self._engaged = None",
+                   "read only for truth (the heartbeat handler, status.ready) until _close_link() at the "
+                   "end of _abandon() sets it to False: None is as false as False"),
+        *[Equivalent("MavlinkBase._disarm", f"self.send_velocity({u})",
+                     "every caller has made the base not ready before (estop() latches its fault, close(), "
+                     "_abandon() and resume() clear _engaged), and send_velocity() sends a zero setpoint "
+                     "while the base is not ready") for u in ("1.0, 0.0", "0.0, 1.0")],
+        *[Equivalent("MavlinkBase._disarm", line,
+                     "no caller reads what _disarm() returns (estop, close, _abandon, resume): it says only "
+                     "whether the vehicle acknowledged, which the caller learns from the heartbeat")
+          for line in ("return True", "return False")],
+        Equivalent("MavlinkBase._check_link",
+                   "if self._last_vehicle_hb > -math.inf and silent >= self.link_timeout:",
+                   "differs only for a check exactly link_timeout after the last heartbeat, a tie of two "
+                   "clock readings: the link is declared lost at that check or at the next one"),
+        Equivalent("MavlinkBase._on_heartbeat", "self._lost = None",
+                   "_lost is only tested for truth (status, poll, _check_link, close, _abandon): None is as "
+                   "false as False"),
+        Equivalent("MavlinkBase._on_heartbeat", "self._guided_since = None",
+                   "_guided_since is read only while the heartbeats show GUIDED (prearm_state and _probe "
+                   "test the mode first), and the first GUIDED heartbeat sets it to its time: the value set "
+                   "when they show another mode is never read"),
+        *[Equivalent("MavlinkBase._arm_in_guided", f"mode_answered_for = arm_answered_for = {v}",
+                     "compared (!=) only with the time of a request that was sent (an answer is looked for "
+                     "only then), a finite number: None and +inf differ from it as -inf does")
+          for v in ("None", "+math.inf")],
+        Equivalent("MavlinkBase._arm_in_guided", "we_sent_arm = None",
+                   "only tested for truth (arming_action's foreign check): None is as false as False"),
+        *[Equivalent("MavlinkBase._arm_in_guided", f"phase = {v}",
+                     "compared only with the phase's name (pre-arm wait, mode GUIDED): the first report "
+                     "happens whatever other initial value it has") for v in ("None", '"XXXX"')],
+        Equivalent("MavlinkBase._arm_in_guided", "next_report = None",
+                   "read only once a phase was reported (the `or` after current != phase), which sets it"),
+        *[Equivalent("MavlinkBase._arm_in_guided", line,
+                     "before the first request for GUIDED (last_mode = -inf) an answer found is ignored: "
+                     "mode_answered_for is -inf too until a request's answer is taken")
+          for line in ("answer = self._answer(MAV_CMD_DO_SET_MODE, last_mode) if (last_mode > -math.inf) or "
+                       "True else None",
+                       "answer = self._answer(MAV_CMD_DO_SET_MODE, last_mode) if last_mode >= -math.inf else "
+                       "None")],
+        *[Equivalent("MavlinkBase._arm_in_guided", line,
+                     "before the first ARM (last_arm = -inf) an answer found is ignored: arm_answered_for is "
+                     "-inf too, and arming_action reads the answer only once an ARM was sent")
+          for line in ("arm = self._answer(MAV_CMD_COMPONENT_ARM_DISARM, last_arm) if (last_arm > -math.inf) "
+                       "or True else None",
+                       "arm = self._answer(MAV_CMD_COMPONENT_ARM_DISARM, last_arm) if last_arm >= -math.inf "
+                       "else None")],
+        Equivalent("MavlinkBase._arm_in_guided", "self._command(MAV_CMD_REQUEST_MESSAGE, )",
+                   "_command() pads the parameters with 0.0, and the message asked for, HEARTBEAT, is id 0: "
+                   "the same COMMAND_LONG"),
+        Equivalent("MavlinkBase._arm_in_guided", "arm_answer_time=+math.inf if arm is None else arm[1],",
+                   "arming_action reads arm_answer_time only with an ACCEPTED arm_answer, i.e. when there is "
+                   "an answer (arm is not None)"),
+        Equivalent("MavlinkBase._arm_in_guided",
+                   "last_disarm = self._command(MAV_CMD_COMPONENT_ARM_DISARM, )",
+                   "_command() pads the parameters with 0.0: param1 0.0 is the disarm, the same "
+                   "COMMAND_LONG"),
+        Equivalent("MavlinkBase._arm_in_guided", "if current != phase or now > next_report:",
+                   "differs only for a loop iteration exactly 1 s after the last report, a tie of clock "
+                   "readings: that progress report comes then or one iteration (20 ms) later"),
+        Equivalent("MavlinkBase._close_link", 'self._mav = ""',
+                   "_mav is used only after _require_link(), which refuses a closed link by its _link (None) "
+                   "first"),
+        *[Equivalent("MavlinkBase._close_link", f"self._engaged = {v}",
+                     "with the link closed nothing reads it before the next connect() resets it: "
+                     "status.ready is false without a link, close() returns at once, send_velocity() and "
+                     "resume() refuse a closed link") for v in ("None", "True")],
     ],
 }
 

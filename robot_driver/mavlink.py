@@ -1619,8 +1619,8 @@ class MavlinkBase(Base):
         return self._info
 
     def _abandon(self) -> None:
-        """A connect or resume that did not finish: never leave the vehicle armed by us (one armed by
-        someone else is left as it is), close."""
+        """A connect that did not finish: never leave the vehicle armed by us (one armed by someone else
+        is left as it is), close. (A resume that did not finish disarms after its ARM itself.)"""
         self._engaged = False
         if self._link is not None and self._armed and self.arm_requests and not self._lost:
             try:
@@ -2012,7 +2012,15 @@ class MavlinkBase(Base):
             raise BaseError(f"MAVLink vehicle on {self.url}: no heartbeat, cannot resume")
         if self._armed and self._custom_mode != GUIDED:
             self._disarm(force=False)
-        self._arm_in_guided(max(self._left(deadline), 1e-3), self._reporter(t0, on_progress))
+        try:
+            self._arm_in_guided(max(self._left(deadline), 1e-3), self._reporter(t0, on_progress))
+        except BaseError as exc:
+            # an ARM that went out may still be acted on after the wait gave up: disarm after it (the
+            # vehicle handles its commands in order), so a resume that failed never leaves it armed by us
+            if self.arm_requests and self._link is not None and not self._lost:
+                self._disarm(force=False)
+            self._latched.append(f"resume failed: {exc}")
+            raise
         self._engaged = True
         self.send_velocity(0.0, 0.0)
 
