@@ -2018,7 +2018,10 @@ class MavlinkBase(Base):
             # an ARM that went out may still be acted on after the wait gave up: disarm after it (the
             # vehicle handles its commands in order), so a resume that failed never leaves it armed by us
             if self.arm_requests and self._link is not None and not self._lost:
-                self._disarm(force=False)
+                try:
+                    self._disarm(force=False)  # it warns itself when the disarm is not acknowledged
+                except BaseError:
+                    pass
             self._latched.append(f"resume failed: {exc}")
             raise
         self._engaged = True
