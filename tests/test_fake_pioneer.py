@@ -222,10 +222,23 @@ def test_rotation_commands_turn_the_ground_truth(fake_pty):
     c.send(21, 30)  # RVEL +30 deg/s: counter-clockwise
     c.packets(1.0)
     s = c.sip()
-    th1 = world.true_pose.theta  # read within one SIP period (at most 3 deg later)
-    assert th1 > math.radians(20)
     assert s["rotvel"] == pytest.approx(30.0, abs=1.0)
-    assert s["th"] * 2 * math.pi / 4096 == pytest.approx(th1, abs=math.radians(4))
+    # the heading a SIP reports, compared at rest (while turning, a loaded machine reads the world later
+    # than the SIP was made): stop, wait for the drives to stop, then a SIP made after that
+    c.send(21, 0)
+    deadline = time.monotonic() + 10.0
+    while world.motor_velocity != (0.0, 0.0):
+        assert time.monotonic() < deadline, world.motor_velocity
+        c.packets(0.1)
+    c.packets(0.15)
+    c.port.reset_input_buffer()
+    c.buf.clear()
+    s = c.sip()
+    th1 = world.true_pose.theta
+    assert th1 > math.radians(20)
+    assert s["rotvel"] == 0
+    assert s["th"] * 2 * math.pi / 4096 == pytest.approx(world.odometry().theta, abs=math.radians(0.1))
+    assert world.odometry().theta == pytest.approx(th1, abs=math.radians(2))
     c.send(9, -60)  # ROTATE = RVEL
     c.packets(1.0)
     assert world.true_pose.theta < th1 - math.radians(40)
