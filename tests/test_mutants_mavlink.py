@@ -718,6 +718,16 @@ class _Lockstep:
     def base(self, **kw) -> MavlinkBase:
         return MavlinkBase(self.url, clock=self.sched, **kw)
 
+    @contextlib.contextmanager
+    def connected(self, **kw):
+        """A base on this link, connected (within 5 s), closed afterwards whatever the test did."""
+        base = self.base(**kw)
+        base.connect(timeout=5.0)
+        try:
+            yield base
+        finally:
+            base.close()
+
     def drive(self, base: MavlinkBase, until: float, u1: float = 0.2) -> None:
         """The driver loop: a setpoint every 0.1 s, polling in between, until ``until`` s."""
         while self.t < until:
@@ -836,38 +846,28 @@ LEFT = (
 def test_leaving_guided_names_the_vehicles_text_of_the_last_second_and_no_older_one(lockstep, before, said):
     """The text a failsafe announces itself with, up to 1 s (inclusive) before the mode change."""
     ls = lockstep(latency=0.0)  # arrivals at the exact times the fake sends
-    base = ls.base()
-    base.connect(timeout=5.0)
-    try:
+    with ls.connected() as base:
         ls.at(4.0 - before, lambda: ls.rover.say("Failsafe: radio"))
         ls.at(4.0, lambda: ls.rover.pilot_set_mode(HOLD))
         ls.drive(base, 4.5)
         assert base.status.faults == ((LEFT + "; vehicle said: 'Failsafe: radio'") if said else LEFT,)
-    finally:
-        base.close()
 
 
 def test_a_disarm_names_the_vehicles_latest_text_that_is_not_about_arming(lockstep):
     """Of the texts of the last second: not the arming reasons, not the fake's own 'Throttle disarmed'."""
     ls = lockstep(stream_rates={0: 20.0})  # a heartbeat every 50 ms shows the disarm at once
-    base = ls.base()
-    base.connect(timeout=5.0)
-    try:
+    with ls.connected() as base:
         ls.at(2.0, lambda: ls.rover.say("Battery 1 is critical"))
         ls.at(2.1, lambda: ls.rover.say("PreArm: Battery 1 below minimum arming voltage"))
         ls.at(2.2, lambda: ls.rover.set_stop_button(True))
         ls.drive(base, 2.6)
         assert "Throttle disarmed" in ls.rover.statustexts[-1]
         assert base.status.faults == ("vehicle disarmed; vehicle said: 'Battery 1 is critical'",)
-    finally:
-        base.close()
 
 
 def test_resume_after_an_estop_rearms_reports_its_progress_and_sends_only_zero(lockstep):
     ls = lockstep()
-    base = ls.base()
-    base.connect(timeout=5.0)
-    try:
+    with ls.connected() as base:
         ls.drive(base, 1.0)
         base.estop()
         assert not ls.rover.armed and not base.status.ready
@@ -879,15 +879,11 @@ def test_resume_after_an_estop_rearms_reports_its_progress_and_sends_only_zero(l
         ls.sched.run_until(ls.sched.t_ns + to_ns(0.05))  # what resume() sent has arrived
         after = [vx for t, _mode, _armed, vx, _w in ls.rover.setpoints if t >= t0]
         assert after and all(vx == 0.0 for vx in after)  # resumed at a standstill, not at a speed
-    finally:
-        base.close()
 
 
 def test_resume_of_a_vehicle_back_in_guided_and_still_armed_neither_disarms_nor_arms_it(lockstep):
     ls = lockstep()
-    base = ls.base()
-    base.connect(timeout=5.0)
-    try:
+    with ls.connected() as base:
         ls.at(1.0, lambda: ls.rover.pilot_set_mode(HOLD))
         ls.at(1.5, lambda: ls.rover.pilot_set_mode(GUIDED))
         ls.drive(base, 2.0)
@@ -896,15 +892,11 @@ def test_resume_of_a_vehicle_back_in_guided_and_still_armed_neither_disarms_nor_
         base.resume(timeout=5.0)
         assert base.status.ready and ls.rover.armed
         assert ls.rover.arm_disarms(since=t0) == [] and len(ls.rover.arm_events) == 1
-    finally:
-        base.close()
 
 
 def test_resume_of_a_vehicle_armed_in_hold_disarms_it_unforced_before_asking_for_guided(lockstep):
     ls = lockstep()
-    base = ls.base()
-    base.connect(timeout=5.0)
-    try:
+    with ls.connected() as base:
         ls.at(1.0, lambda: ls.rover.pilot_set_mode(HOLD))
         ls.drive(base, 1.5)
         t0 = ls.t
@@ -914,15 +906,11 @@ def test_resume_of_a_vehicle_armed_in_hold_disarms_it_unforced_before_asking_for
                                                                                             CMD_ARM_DISARM)]
         assert sent[:3] == [(CMD_ARM_DISARM, (0.0, 0.0)), (CMD_SET_MODE, (1.0, GUIDED)),
                             (CMD_ARM_DISARM, (1.0, 0.0))]
-    finally:
-        base.close()
 
 
 def test_resume_of_a_vehicle_that_refuses_to_arm_gives_up_after_its_default_ten_seconds(lockstep):
     ls = lockstep()
-    base = ls.base()
-    base.connect(timeout=5.0)
-    try:
+    with ls.connected() as base:
         base.estop()
         ls.rover.refuse_arm = True
         t0 = ls.t
@@ -933,31 +921,23 @@ def test_resume_of_a_vehicle_that_refuses_to_arm_gives_up_after_its_default_ten_
             r"attempts, refused \d+ times \(last answer FAILED\); 0 requests for GUIDED \(last answer no "
             r"answer\), now GUIDED, disarmed; .*", msg)
         assert base.status.ready is False and not ls.rover.armed
-    finally:
-        base.close()
 
 
 def test_resume_without_a_heartbeat_gives_up_after_two_seconds_naming_the_link(lockstep):
     ls = lockstep()
-    base = ls.base()
-    base.connect(timeout=5.0)
-    try:
+    with ls.connected() as base:
         base.estop()
         ls.alive = False
         t0 = ls.t
         assert _refused(base.resume) == f"MAVLink vehicle on {ls.url}: no heartbeat, cannot resume"
         assert 2.0 <= ls.t - t0 < 2.05
-    finally:
-        base.close()
 
 
 def test_resume_counts_a_heartbeat_read_at_that_instant_and_keeps_a_millisecond_with_no_time_left(lockstep):
     """The driver read a heartbeat (buffered meanwhile) just before resume(): that one is fresh. With the
     time left used up, the arming wait still gets 1 ms (one ARM, the answer not yet back), not more."""
     ls = lockstep(latency=0.001, stream_rates={0: 20.0})
-    base = ls.base()
-    base.connect(timeout=5.0)
-    try:
+    with ls.connected() as base:
         base.estop()
         ls.rover.refuse_arm = True
         ls.sched.run_until(ls.sched.t_ns + to_ns(0.2))  # heartbeats arrive; the driver reads them now
@@ -965,16 +945,12 @@ def test_resume_counts_a_heartbeat_read_at_that_instant_and_keeps_a_millisecond_
         msg = _refused(lambda: base.resume(timeout=1e-4))
         assert msg.startswith(f"MAVLink vehicle on {ls.url} not armed in GUIDED within 0.001 s of pre-arm "
                               "wait: 1 arming attempts, refused 0 times (last answer no answer); ")
-    finally:
-        base.close()
 
 
 def test_an_estop_of_a_vehicle_that_does_not_answer_sends_two_forced_disarms_and_waits_two_ack_timeouts(
         lockstep, caplog):
     ls = lockstep()
-    base = ls.base()
-    base.connect(timeout=5.0)
-    try:
+    with ls.connected() as base:
         ls.drive(base, 1.0)
         ls.alive = False
         t0 = ls.t
@@ -989,8 +965,6 @@ def test_an_estop_of_a_vehicle_that_does_not_answer_sends_two_forced_disarms_and
             f"MAVLink {ls.url}: e-stop, disarming",
             f"MAVLink {ls.url}: disarm not acknowledged; vehicle said: 'Throttle armed'"]
         assert "e-stop: disarmed" in base.status.faults and not base.status.ready
-    finally:
-        base.close()
 
 
 def test_a_setpoint_on_the_wire_has_every_field_for_the_vehicle_it_drives(lockstep):
@@ -998,9 +972,7 @@ def test_a_setpoint_on_the_wire_has_every_field_for_the_vehicle_it_drives(lockst
     ids, stamped in ms since the link opened, velocity and yaw rate only (BODY_NED, mask 1511: the
     position, acceleration and yaw fields zero and ignored), yaw rate clockwise."""
     ls = lockstep(system=7, component=3)
-    base = ls.base(system_id=7, component_id=3, gcs_system_id=250, gcs_component_id=191)
-    base.connect(timeout=5.0)
-    try:
+    with ls.connected(system_id=7, component_id=3, gcs_system_id=250, gcs_component_id=191) as base:
         ls.drive(base, 1.234)
         t = ls.t
         base.send_velocity(0.25, -0.5)
@@ -1012,15 +984,11 @@ def test_a_setpoint_on_the_wire_has_every_field_for_the_vehicle_it_drives(lockst
         assert (m.x, m.y, m.z, m.vx, m.vy, m.vz, m.afx, m.afy, m.afz, m.yaw, m.yaw_rate) == (
             0.0, 0.0, 0.0, 0.25, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5)
         assert ls.rover.armed and base.status.ready
-    finally:
-        base.close()
 
 
 def test_heartbeats_go_once_a_second_from_the_ground_station_whatever_the_loop_calls(lockstep):
     ls = lockstep(system=7, component=3)
-    base = ls.base(system_id=7, component_id=3, gcs_system_id=250, gcs_component_id=191)
-    base.connect(timeout=5.0)
-    try:
+    with ls.connected(system_id=7, component_id=3, gcs_system_id=250, gcs_component_id=191) as base:
         ls.drive(base, 1.0)
         t0 = ls.t
         ls.drive(base, t0 + 2.0)
@@ -1032,16 +1000,12 @@ def test_heartbeats_go_once_a_second_from_the_ground_station_whatever_the_loop_c
         for _, m in hbs:
             assert (m.get_srcSystem(), m.get_srcComponent()) == (250, 191)
             assert (m.type, m.autopilot, m.base_mode, m.custom_mode, m.system_status) == (6, 8, 0, 0, 4)
-    finally:
-        base.close()
 
 
 def test_an_estop_the_vehicle_acknowledges_sends_one_forced_disarm_and_returns_with_its_answer(lockstep,
                                                                                              caplog):
     ls = lockstep()
-    base = ls.base()
-    base.connect(timeout=5.0)
-    try:
+    with ls.connected() as base:
         ls.drive(base, 1.0)
         t0 = ls.t
         with caplog.at_level(logging.WARNING, logger="robot_driver.mavlink"):
@@ -1051,15 +1015,11 @@ def test_an_estop_the_vehicle_acknowledges_sends_one_forced_disarm_and_returns_w
         assert commands == [(CMD_ARM_DISARM, 0.0, FORCE_DISARM, 0)]
         assert caplog.messages == [f"MAVLink {ls.url}: e-stop, disarming"]
         assert base.status.motors_enabled is False and base.status.faults == ("e-stop: disarmed",)
-    finally:
-        base.close()
 
 
 def test_while_not_ready_every_setpoint_is_zero_and_outside_guided_there_is_none(lockstep):
     ls = lockstep()
-    base = ls.base()
-    base.connect(timeout=5.0)
-    try:
+    with ls.connected() as base:
         ls.drive(base, 1.0, u1=0.4)
         base.estop()
         t0 = ls.t
@@ -1071,8 +1031,6 @@ def test_while_not_ready_every_setpoint_is_zero_and_outside_guided_there_is_none
         t1 = ls.t
         ls.drive(base, t1 + 0.5, u1=0.4)
         assert base.mode == "HOLD" and ls.sent(t1, "SET_POSITION_TARGET_LOCAL_NED") == []
-    finally:
-        base.close()
 
 
 def test_a_silent_vehicle_is_lost_after_link_timeout_logged_once_and_poll_raises_naming_the_link(lockstep,
@@ -1242,9 +1200,7 @@ def test_an_exception_of_the_progress_callback_ends_the_connect_disarming_what_i
 
 def test_each_fault_of_the_vehicle_is_latched_and_logged_once_however_often_it_happens(lockstep, caplog):
     ls = lockstep(stream_rates={0: 20.0})
-    base = ls.base()
-    base.connect(timeout=5.0)
-    try:
+    with ls.connected() as base:
         for t, mode in ((1.0, HOLD), (1.5, GUIDED), (2.0, HOLD), (2.5, GUIDED)):
             ls.at(t, lambda mode=mode: ls.rover.pilot_set_mode(mode))
         ls.at(3.0, lambda: ls.rover.set_stop_button(True))
@@ -1256,15 +1212,11 @@ def test_each_fault_of_the_vehicle_is_latched_and_logged_once_however_often_it_h
             ls.drive(base, 4.0)
         assert base.status.faults == (LEFT, "vehicle disarmed")
         assert caplog.messages == [f"MAVLink {ls.url}: {LEFT}", f"MAVLink {ls.url}: vehicle disarmed"]
-    finally:
-        base.close()
 
 
 def test_leaving_guided_while_disarmed_after_an_estop_is_latched_as_disarmed(lockstep):
     ls = lockstep()
-    base = ls.base()
-    base.connect(timeout=5.0)
-    try:
+    with ls.connected() as base:
         ls.drive(base, 1.0)
         base.estop()
         ls.at(1.5, lambda: ls.rover.pilot_set_mode(HOLD))
@@ -1274,21 +1226,15 @@ def test_leaving_guided_while_disarmed_after_an_estop_is_latched_as_disarmed(loc
             "vehicle left GUIDED while disarmed: now HOLD (the pilot's switch or a failsafe); setpoints "
             "stopped, not taking it back")
         assert base.status.mode == "HOLD" and base.status.motors_enabled is False
-    finally:
-        base.close()
 
 
 def test_poll_says_whether_new_odometry_arrived(lockstep):
     ls = lockstep()
-    base = ls.base()
-    base.connect(timeout=5.0)
-    try:
+    with ls.connected() as base:
         assert base.poll(0.3) is True  # LOCAL_POSITION_NED and ATTITUDE at 10 Hz
         ls.alive = False
         base.poll(0.05)  # what was on its way
         assert base.poll(0.3) is False
-    finally:
-        base.close()
 
 
 def test_connect_waits_ten_seconds_for_a_vehicle_by_default_and_its_arm_timeout_is_the_bases(lockstep):
