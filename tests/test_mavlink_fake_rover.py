@@ -10,6 +10,7 @@ import math
 import time
 
 import pytest
+from waits import wait_for
 
 from robot_driver.base import BaseError
 from robot_driver.mavlink import MavlinkBase
@@ -43,10 +44,7 @@ def drive(base: MavlinkBase, u1: float, u2: float, seconds: float) -> None:
 def wait_read(rover: FakeRover, base: MavlinkBase, timeout: float = 10.0) -> None:
     """Until the fake has read and handled every message the base has sent so far."""
     sent = base._mav.total_packets_sent
-    end = time.monotonic() + timeout
-    while rover.status()["frames"] < sent:
-        assert time.monotonic() < end, f"the fake read {rover.status()['frames']} of {sent} messages"
-        time.sleep(0.01)
+    wait_for(lambda: rover.status()["frames"] >= sent, timeout, f"the fake to read the {sent} messages sent")
 
 
 @pytest.mark.slow
